@@ -5,6 +5,8 @@ repeatable (the same on every repetition of a mission, so learning can cancel it
   - a gust field fixed in space: wind that depends on where the vehicle is, not on when
   - an estimator bias fixed in space: the position the vehicle believes minus the truth,
     depending on position (optical-flow scale, a tilted floor seen by the sonar, ...)
+  - an attitude bias (IMU mounted slightly crooked, accelerometers off calibration): the vehicle
+    holds "level" while tilted, so it leans on its position loop, which has no integrator
 
 non-repeatable (different on every repetition; no law can learn it)
   - turbulence: first-order Gauss-Markov wind, per axis
@@ -36,6 +38,7 @@ class Profile:
     bias_amplitude: float = 0.0  # m, RMS over space per horizontal axis
     bias_vertical: float = 0.0  # m, RMS over space of the altitude bias
     bias_wavelength: float = 2.0  # m, typical
+    attitude_bias: tuple[float, float] = (0.0, 0.0)  # rad, believed minus true (roll, pitch)
     turbulence_sigma: float = 0.0  # m/s per axis
     turbulence_time_constant: float = 1.0  # s
     position_noise_sigma: float = 0.0  # m per axis
@@ -49,14 +52,16 @@ PROFILES: dict[str, Profile] = {
     "calm": Profile("calm", "no wind, no bias, no noise: the autopilot's own tracking error only"),
     "lab": Profile(
         "lab",
-        "small indoor lab (the seed's setting): a faint draught, air-conditioning gusts fixed in the room, "
-        "an optical-flow/sonar estimator bias of a few cm that depends on position, mm-level estimator noise",
-        steady_wind=(0.15, -0.10, 0.0),
-        gust_amplitude=0.25,
+        "small indoor lab (the seed's setting): a draught of 0.5 m/s, air-conditioning gusts fixed in the "
+        "room, an IMU 1-2 degrees off level, an optical-flow/sonar position bias of a few cm that depends "
+        "on position, mm-level estimator noise and light turbulence",
+        steady_wind=(0.4, -0.3, 0.0),
+        gust_amplitude=0.4,
         gust_wavelength=1.2,
         bias_amplitude=0.03,
         bias_vertical=0.01,
         bias_wavelength=1.5,
+        attitude_bias=(0.03, -0.02),
         turbulence_sigma=0.05,
         turbulence_time_constant=0.5,
         position_noise_sigma=0.003,
@@ -73,6 +78,7 @@ PROFILES: dict[str, Profile] = {
         bias_amplitude=0.05,
         bias_vertical=0.02,
         bias_wavelength=2.0,
+        attitude_bias=(0.035, -0.025),
         turbulence_sigma=0.25,
         turbulence_time_constant=1.0,
         position_noise_sigma=0.01,
@@ -148,6 +154,7 @@ class Disturbances:
         self.position_noise = self._rng.normal(size=3) * profile.position_noise_sigma
         self.velocity_noise = np.zeros(3)
         self.attitude_noise = np.zeros(3)
+        self.attitude_bias = np.array([*profile.attitude_bias, 0.0])
         self.wind = np.zeros(3)
 
     def update(self, true_position: np.ndarray) -> None:

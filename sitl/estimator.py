@@ -20,14 +20,14 @@ from .physics import Physics
 
 
 @njit(cache=True)
-def _estimate(s, bias, pos_noise, vel_noise, att_noise, pos, vel, euler, quat, rates):
+def _estimate(s, bias, pos_noise, vel_noise, att_bias, att_noise, pos, vel, euler, quat, rates):
     for i in range(3):
         pos[i] = s[i] + bias[i] + pos_noise[i]
         vel[i] = s[3 + i] + vel_noise[i]
         rates[i] = s[10 + i]
     w, x, y, z = s[6], s[7], s[8], s[9]
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)) + att_noise[0]
-    pitch = math.asin(min(1.0, max(-1.0, 2.0 * (w * y - z * x)))) + att_noise[1]
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)) + att_bias[0] + att_noise[0]
+    pitch = math.asin(min(1.0, max(-1.0, 2.0 * (w * y - z * x)))) + att_bias[1] + att_noise[1]
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)) + att_noise[2]
     yaw = (yaw + math.pi) % (2.0 * math.pi) - math.pi
     euler[0], euler[1], euler[2] = roll, pitch, yaw
@@ -49,6 +49,6 @@ class Estimator:
     def update(self, now: float, physics: Physics, disturbances: Disturbances) -> Estimate:
         e = self.estimate
         _estimate(physics.state, disturbances.bias, disturbances.position_noise, disturbances.velocity_noise,
-                  disturbances.attitude_noise, e.position, e.velocity, e.euler, e.quaternion, e.body_rates)
+                  disturbances.attitude_bias, disturbances.attitude_noise, e.position, e.velocity, e.euler, e.quaternion, e.body_rates)
         e.position_valid = now >= self.convergence_time
         return e

@@ -127,6 +127,7 @@ def step_rk4(s, w_cmd, wind, p, dt, n):
     tmp = np.empty(STATE_SIZE)
     for _ in range(n):
         was_on_ground = s[17] > 0.5
+        x0, y0 = s[0], s[1]
         _derivative(s, w_cmd, wind, p, k1)
         for i in range(STATE_SIZE):
             tmp[i] = s[i] + 0.5 * dt * k1[i]
@@ -144,6 +145,8 @@ def step_rk4(s, w_cmd, wind, p, dt, n):
             s[i] /= norm
         if was_on_ground:
             if _vertical_force(s, p) >= 0.0:
+                # Static friction: a resting vehicle does not slide in the wind.
+                s[0], s[1] = x0, y0
                 _rest_on_ground(s)
             else:
                 s[17] = 0.0

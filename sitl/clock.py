@@ -1,0 +1,49 @@
+"""The one clock that steps the vehicle: simulated time, paced against the wall at a speed factor
+(1 = real time) or not at all (`max`). MAVLink only ever sees simulated time."""
+
+from __future__ import annotations
+
+import select
+import time
+
+
+def parse_speed(text: str) -> float | None:
+    """'max' -> None (unpaced); otherwise a positive factor."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        speed = float(text)
+    except ValueError:
+        raise ValueError(f"--speed must be a number or 'max', not {text!r}") from None
+    if not 0.01 <= speed <= 10000:
+        raise ValueError(f"--speed {speed} is outside 0.01..10000 (or use 'max')")
+    return speed
+
+
+class Pacer:
+    """Holds simulated time back to `speed` times the wall clock, waking early for input."""
+
+    def __init__(self, speed: float | None):
+        self.speed = speed
+        self._wall_start = time.monotonic()
+        self._sim_start = 0.0
+
+    def restart(self, sim_time: float) -> None:
+        self._wall_start = time.monotonic()
+        self._sim_start = sim_time
+
+    def wait(self, sim_time: float, sockets, on_input) -> None:
+        """Return once the wall clock has caught up with sim_time; call on_input() when a socket is readable."""
+        if self.speed is None:
+            return
+        deadline = self._wall_start + (sim_time - self._sim_start) / self.speed
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                # A stall (debugger, suspended laptop) must not make the vehicle sprint to catch up.
+                if remaining < -0.5:
+                    self.restart(sim_time)
+                return
+            readable, _, _ = select.select(sockets, [], [], remaining)
+            if readable:
+                on_input()

@@ -1,0 +1,144 @@
+"""`ilc-companion sitl`: run the simulated vehicle behind its MAVLink endpoint until stopped."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+
+from .clock import Pacer, parse_speed
+from .commander import PERSONALITIES
+from .disturbances import PROFILES
+from .mavlink_endpoint import LinkSpec, MavlinkEndpoint
+from .simulator import Simulator
+from .truth_log import TruthLog
+
+API_REMOTE_BASE = 14540  # PX4 SITL: the offboard/API link sends to 14540 + instance
+API_LOCAL_BASE = 14580
+GCS_REMOTE = 14550  # the ground-station link sends to 14550, where QGroundControl listens
+GCS_LOCAL_BASE = 18570
+# The EKF needs time for its first good fixes before it reports a position (ArduCopter is slower).
+ESTIMATOR_CONVERGENCE_S = {"px4": 1.0, "ardupilot": 3.0}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--speed", default="1", metavar="F|max",
+                        help="simulated seconds per wall second, or 'max' for as fast as the CPU allows (default 1)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the non-repeatable disturbances (default 0)")
+    parser.add_argument("--wind", default="lab", choices=sorted(PROFILES),
+                        help="disturbance profile (default lab; see README)")
+    parser.add_argument("--instance", type=int, default=0, metavar="N",
+                        help="shift all ports by N so several vehicles can run side by side (default 0)")
+    parser.add_argument("--autopilot", default="px4", choices=PERSONALITIES,
+                        help="MAVLink personality: PX4 modes/offboard or ArduCopter modes/GUIDED (default px4)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S simulated seconds (default: run until Ctrl-C)")
+    parser.add_argument("--api-port", type=int, default=None, metavar="PORT",
+                        help="where the API link sends (default 14540 + N)")
+    parser.add_argument("--gcs-port", type=int, default=None, metavar="PORT",
+                        help="where the ground-station link sends (default 14550; 0 disables the link)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="start with a writable parameter changed, e.g. MIS_TAKEOFF_ALT=1.5 (repeatable)")
+    parser.add_argument("--truth-log", metavar="CSV", help="write the simulator's ground truth here at 50 Hz")
+    parser.add_argument("--ready-json", action="store_true",
+                        help="print the start line as JSON (for programs that start the SITL)")
+
+
+def _parse_params(items: list[str]) -> dict[str, float]:
+    overrides = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            overrides[name.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"--param {item!r}: write NAME=VALUE with a number, e.g. MIS_TAKEOFF_ALT=1.5") from None
+    return overrides
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        speed = parse_speed(args.speed)
+        overrides = _parse_params(args.param)
+        if args.instance < 0 or args.instance > 100:
+            raise ValueError(f"--instance {args.instance} is outside 0..100")
+        sim = Simulator(profile=args.wind, seed=args.seed, personality=args.autopilot,
+                        parameter_overrides=overrides,
+                        estimator_convergence_time=ESTIMATOR_CONVERGENCE_S[args.autopilot])
+    except ValueError as problem:
+        print(f"ilc-companion sitl: {problem}", file=sys.stderr)
+        return 2
+    n = args.instance
+    api_port = args.api_port if args.api_port is not None else API_REMOTE_BASE + n
+    gcs_port = args.gcs_port if args.gcs_port is not None else GCS_REMOTE
+    links = [LinkSpec("api", ("127.0.0.1", API_LOCAL_BASE + n if args.api_port is None else 0),
+                      ("127.0.0.1", api_port))]
+    if gcs_port:
+        links.append(LinkSpec("gcs", ("127.0.0.1", GCS_LOCAL_BASE + n if args.gcs_port is None else 0),
+                              ("127.0.0.1", gcs_port)))
+    try:
+        endpoint = MavlinkEndpoint(sim, links)
+    except OSError as problem:
+        print(f"ilc-companion sitl: cannot open the MAVLink ports ({problem}); "
+              f"another SITL may be running: use --instance N", file=sys.stderr)
+        return 2
+    truth = TruthLog(args.truth_log) if args.truth_log else None
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    ports = endpoint.bound_ports()
+    _announce(args, speed, api_port, gcs_port, ports)
+    pacer = Pacer(speed)
+    sockets = endpoint.sockets()
+    end_us = None if args.duration is None else int(args.duration * 1e6)
+    wall_start = time.monotonic()
+    try:
+        while not stop and (end_us is None or sim.time_us < end_us):
+            sim.step()
+            endpoint.service()
+            if truth:
+                truth.record(sim)
+            pacer.wait(sim.time, sockets, endpoint.service)
+    finally:
+        endpoint.close()
+        if truth:
+            truth.close()
+    wall = time.monotonic() - wall_start
+    print(f"SITL stopped at {sim.time:.1f} s simulated after {wall:.1f} s wall "
+          f"({sim.time / max(wall, 1e-9):.1f}x real time)", file=sys.stderr, flush=True)
+    return 0
+
+
+def _announce(args, speed, api_port, gcs_port, ports) -> None:
+    info = {
+        "autopilot": args.autopilot,
+        "instance": args.instance,
+        "speed": "max" if speed is None else speed,
+        "wind": args.wind,
+        "seed": args.seed,
+        "api_port": api_port,
+        "gcs_port": gcs_port or None,
+        "bound": ports,
+        "pymavlink": f"udpin:0.0.0.0:{api_port}",
+        "mavsdk": f"udpin://0.0.0.0:{api_port}",
+    }
+    if args.ready_json:
+        print(json.dumps(info), flush=True)
+        return
+    pace = "as fast as possible" if speed is None else f"{speed:g}x real time"
+    print(f"ilc-companion SITL ({args.autopilot}, wind {args.wind}, seed {args.seed}, {pace}) ready.\n"
+          f"  API link: sends to 127.0.0.1:{api_port}; connect with pymavlink "
+          f"'{info['pymavlink']}' or MAVSDK '{info['mavsdk']}'", flush=True)
+    if gcs_port:
+        print(f"  Ground-station link: sends to 127.0.0.1:{gcs_port} (QGroundControl and MAVProxy "
+              f"'--master=udpin:0.0.0.0:{gcs_port}' listen there)", flush=True)
+    print("  Ctrl-C stops it.", flush=True)
+
+
+def standalone() -> int:
+    parser = argparse.ArgumentParser(prog="python -m sitl", description=__doc__)
+    add_arguments(parser)
+    return main(parser.parse_args())
