@@ -9,20 +9,37 @@ from . import __version__
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from sitl import runner
+
+    from . import commands
+
     parser = argparse.ArgumentParser(
         prog="ilc-companion",
         description="Iterative Learning Control for quadrotors whose autopilot is closed: fly a repeated "
                     "mission over MAVLink and rewrite its waypoint table between flights.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
-    from sitl import runner
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    sitl_parser = commands.add_parser(
+    fly = sub.add_parser("fly", help="fly a mission repeatedly, learning between flights",
+                         description="Fly a mission over MAVLink (the bundled SITL unless --connect is given), "
+                                     "record every flight, and rewrite the waypoint table between flights.")
+    commands.add_fly_arguments(fly)
+    fly.set_defaults(handler=commands.fly)
+
+    listing = sub.add_parser("missions", help="list the bundled missions")
+    listing.set_defaults(handler=commands.missions)
+
+    check = sub.add_parser("check", help="validate a mission file and print its summary")
+    check.add_argument("mission", help="mission name or path to a YAML file")
+    check.add_argument("--json", action="store_true", help="print the summary as JSON")
+    check.set_defaults(handler=commands.check)
+
+    sitl = sub.add_parser(
         "sitl", help="run the bundled simulated quadrotor (PX4- or ArduPilot-style MAVLink)",
         description="Run the bundled SITL quadrotor: Parrot-Mambo physics, the seed paper's closed "
                     "cascaded autopilot, and a PX4-style MAVLink 2 endpoint.")
-    runner.add_arguments(sitl_parser)
-    sitl_parser.set_defaults(handler=runner.main)
+    runner.add_arguments(sitl)
+    sitl.set_defaults(handler=runner.main)
     return parser
 
 

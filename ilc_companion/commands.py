@@ -1,0 +1,132 @@
+"""The companion's subcommands: fly, missions, check."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+from pathlib import Path
+
+from .embedded import EmbeddedSitl, EmbeddedSitlError
+from .flight import Flight, FlightError
+from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
+from .missions import MissionError, bundled_missions, load_mission
+from .progress import Progress
+from .session import Session, new_run_directory
+
+# Fastest SITL speed at which the recorded trajectory is as good as at real time
+# (benchmarks/fly_speed.py measures it; README states the figure).
+DEFAULT_SITL_SPEED = "10"
+
+
+def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--mission", default="lemniscate",
+                        help="mission name (see 'ilc-companion missions') or path to a mission YAML file "
+                             "(default lemniscate)")
+    parser.add_argument("--connect", metavar="URL",
+                        help="fly a real vehicle or an already running SITL: udpin:0.0.0.0:14540 (PX4), "
+                             "tcp:127.0.0.1:5760 (ArduPilot), /dev/ttyACM0,57600, or MAVSDK forms such as "
+                             "udpin://0.0.0.0:14540. Without it the bundled SITL is started and flown.")
+    parser.add_argument("--backend", default="pymavlink", choices=BACKENDS,
+                        help="MAVLink implementation of the vehicle link (default pymavlink)")
+    parser.add_argument("--iterations", type=int, default=None, metavar="K",
+                        help="fly at most K repetitions (default: the mission's iteration limit)")
+    parser.add_argument("--out", default="runs", metavar="DIR", help="where run directories go (default runs/)")
+    parser.add_argument("--speed", default=DEFAULT_SITL_SPEED, metavar="F|max",
+                        help=f"speed of the bundled SITL (default {DEFAULT_SITL_SPEED}; ignored with --connect)")
+    parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the bundled SITL's noise (default 0)")
+    parser.add_argument("--timeout", type=float, default=60.0, metavar="S",
+                        help="seconds to wait for the vehicle and its position estimate (default 60)")
+    output = parser.add_mutually_exclusive_group()
+    output.add_argument("--quiet", action="store_true", help="print only the result")
+    output.add_argument("--json", action="store_true", help="progress and result as JSON lines (for scripts)")
+
+
+def fly(args: argparse.Namespace) -> int:
+    progress = Progress("quiet" if args.quiet else "json" if args.json else "auto")
+    try:
+        mission = load_mission(args.mission)
+        if args.iterations is not None and not 1 <= args.iterations <= 100:
+            raise MissionError(f"--iterations {args.iterations} is outside 1..100")
+        connection = parse_connection(args.connect) if args.connect else Connection("udpin", "127.0.0.1", 0)
+        if not args.connect and args.backend != "pymavlink":
+            # MAVSDK listens on its own port; the SITL is pointed at it.
+            connection = Connection("udpin", "127.0.0.1", _free_udp_port())
+    except (MissionError, ConnectionStringError) as problem:
+        print(f"ilc-companion fly: {problem}", file=sys.stderr)
+        return 2
+    iterations = args.iterations or mission.learning.iterations
+    run_dir = None
+    with contextlib.ExitStack() as stack:
+        try:
+            link = open_link(connection, args.backend)
+            stack.callback(link.close)
+            seeds = {}
+            vehicle = {"connect": args.connect or "bundled SITL", "backend": args.backend}
+            if not args.connect:
+                port = link.local_port() if connection.port == 0 else connection.port
+                sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed))
+                seeds = {"sitl_noise": args.seed}
+                vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind})
+                progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, speed {args.speed})")
+            run_dir = new_run_directory(Path(args.out), mission)
+            progress.message(f"run directory {run_dir}")
+            session = Session(mission, run_dir, iterations, seeds=seeds, vehicle=vehicle)
+            session.fly(Flight(link, mission, progress), progress)
+        except (LinkError, FlightError, EmbeddedSitlError, OSError) as problem:
+            print(f"ilc-companion fly: {problem}" + (f" (run kept in {run_dir})" if run_dir else ""),
+                  file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            print("ilc-companion fly: interrupted; the vehicle was told to hold" +
+                  (f"; run kept in {run_dir}" if run_dir else ""), file=sys.stderr)
+            return 130
+    _report(session, run_dir, args)
+    return 0
+
+
+def _report(session: Session, run_dir: Path, args) -> None:
+    if args.json:
+        print(json.dumps({"run_dir": str(run_dir), "iterations": session.results,
+                          "stop_reason": session.stop_reason}))
+        return
+    for entry in session.results:
+        print(f"iteration {entry['index']}: MSE {entry['mse']:.5f} m^2")
+    print(f"stopped by {session.stop_reason}")
+    print(f"run directory: {run_dir}")
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def missions(args: argparse.Namespace) -> int:
+    for name, path in sorted(bundled_missions().items()):
+        try:
+            m = load_mission(str(path))
+            print(f"{name:18s} {len(m.rows):4d} rows  {m.duration:6.1f} s  {m.timing.waypoint_rate:g} wp/s  "
+                  f"{m.learning.law}  {m.description.splitlines()[0][:60] if m.description else ''}")
+        except MissionError as problem:
+            print(f"{name:18s} BROKEN: {problem}")
+    return 0
+
+
+def check(args: argparse.Namespace) -> int:
+    try:
+        mission = load_mission(args.mission)
+    except MissionError as problem:
+        print(f"ilc-companion check: {problem}", file=sys.stderr)
+        return 2
+    summary = mission.summary()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for key, value in summary.items():
+            print(f"{key:14s} {value}")
+    return 0

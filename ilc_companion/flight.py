@@ -1,0 +1,287 @@
+"""One repetition of a mission: go to the first row, settle, stream the table, return.
+
+Every time here is the vehicle's clock (seconds): row j becomes active at t0 + j / waypoint_rate and
+the active row is re-sent at the setpoint rate, so a SITL running 50x faster than real time is flown
+50x faster by the same code. The error of row j is the reference row minus the reported position at
+the end of row j's hold interval (interpolated between the two reports around it).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .link.base import LinkError, Sample, VehicleLink
+from .missions import Mission
+from .recorder import FlightRecorder
+
+
+class FlightError(RuntimeError):
+    """A repetition could not be flown or was aborted; the message says why and what to do."""
+
+
+@dataclass
+class FlightResult:
+    index: int
+    table: np.ndarray  # (N, 4) NED rows flown
+    reference: np.ndarray  # (N, 4) NED reference rows
+    t0: float  # vehicle time row 0 became active
+    row_positions: np.ndarray  # (N, 3) reported position at the end of each row's hold
+    samples_time: np.ndarray  # (M,) every position report during streaming
+    samples_position: np.ndarray  # (M, 3)
+    send_times: np.ndarray  # vehicle time of every setpoint sent while streaming
+    switch_times: np.ndarray  # vehicle time each row was first sent
+    aborted: str = ""
+
+    @property
+    def errors(self) -> np.ndarray:
+        """e_k(j) = reference row j minus the reported position at the end of row j's hold, NED."""
+        return self.reference[:, :3] - self.row_positions
+
+    @property
+    def mse(self) -> float:
+        return float(np.mean(self.errors ** 2))
+
+    @property
+    def rms_continuous(self) -> float:
+        """RMS over every telemetry sample of (active reference row - position), m."""
+        rows = np.clip(np.floor((self.samples_time - self.t0) * self.rate).astype(int), 0, len(self.reference) - 1)
+        e = self.reference[rows, :3] - self.samples_position
+        return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
+    rate: float = 1.0
+
+
+Progress = Callable[[dict], None]
+
+
+@dataclass
+class Flight:
+    """Flies repetitions of one mission on one connected vehicle."""
+
+    link: VehicleLink
+    mission: Mission
+    progress: Progress = lambda info: None
+    home: np.ndarray | None = None
+    _recorder: FlightRecorder | None = None
+    _phase: str = ""
+    _samples: list[Sample] = field(default_factory=list)
+
+    # -- whole-session steps --------------------------------------------------------------------
+    def prepare(self, connect_timeout: float = 30.0) -> None:
+        """Wait for the vehicle and its position; arm and take off unless it is already flying."""
+        link = self.link
+        self._set_phase("connect")
+        link.connect(connect_timeout)
+        self._set_phase("preflight")
+        link.wait_position(connect_timeout)
+        last = self._latest_sample()
+        if link.status.armed and link.status.landed == "in_air":
+            return  # a resumed session on a vehicle already in the air
+        self.home = last.position.copy()
+        if link.status.autopilot == "ardupilot":
+            link.set_mode("guided")
+        self._set_phase("arm")
+        link.arm()
+        first = self.mission.rows_ned()[0]
+        altitude = max(0.3, float(self.home[2] - first[2]))
+        self._set_phase("takeoff")
+        link.takeoff(altitude)
+        target_z = self.home[2] - altitude
+        self._wait_vehicle(lambda: abs(self._latest_sample().position[2] - target_z) < 0.1, 60.0,
+                           "the take-off to finish", "check the vehicle's messages and the take-off altitude")
+
+    def finish(self) -> None:
+        """Land where the vehicle is and wait for it to disarm."""
+        self._set_phase("land")
+        self.link.land()
+        self._wait_vehicle(lambda: not self.link.status.armed, 120.0, "the vehicle to land and disarm",
+                           "watch it: it may need a manual landing")
+        self._set_phase("landed")
+
+    def abort(self) -> None:
+        """Stop streaming and let the autopilot hold: never leave the vehicle without a mode."""
+        try:
+            self.link.hold()
+        except LinkError:
+            pass
+
+    # -- one repetition -------------------------------------------------------------------------
+    def repetition(self, index: int, table_ned: np.ndarray, recorder: FlightRecorder | None) -> FlightResult:
+        self._recorder = recorder
+        try:
+            return self._repetition(index, table_ned, recorder)
+        finally:
+            self._recorder = None
+
+    def _repetition(self, index: int, table_ned: np.ndarray, recorder: FlightRecorder | None) -> FlightResult:
+        timing = self.mission.timing
+        reference = self.mission.rows_ned()
+        if recorder:
+            recorder.reference_path(self._now(), reference)
+        first = table_ned[0]
+        self._set_phase("go-to-start")
+        self._stream_until(first, self._settled(), timing.settle_timeout,
+                           start_position_control=True)
+        t0 = math.ceil(self._now() * 10) / 10  # a round start time makes logs easier to read
+        self._set_phase("stream")
+        period = 1.0 / timing.waypoint_rate
+        n = len(table_ned)
+        end = t0 + n * period
+        send_period = 1.0 / timing.setpoint_rate
+        next_send = t0
+        active = -1
+        send_times, switch_times = [], []
+        samples_before = len(self._samples)
+        limit = self.mission.safety.max_tracking_error
+        while True:
+            now = self._now()
+            if now >= end:
+                break
+            row = min(int((now - t0) / period), n - 1) if now >= t0 else 0
+            if row != active or now >= next_send:
+                if row != active:
+                    active = row
+                    switch_times.append(now)
+                    if recorder:
+                        recorder.waypoint(now, row, n)
+                        recorder.reference(now, reference[row])
+                self._send(table_ned[row], now)
+                send_times.append(now)
+                next_send = max(next_send + send_period, now + 0.5 * send_period)
+            for sample in self._pump_until(min(next_send, t0 + (active + 1) * period, end)):
+                error = reference[active, :3] - sample.position
+                if recorder:
+                    recorder.error(sample.time, error)
+                if np.linalg.norm(error) > limit:
+                    raise FlightError(f"tracking error {np.linalg.norm(error):.2f} m at row {active} is over the "
+                                      f"mission's max_tracking_error {limit} m: aborted, vehicle holding")
+                self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
+                               "error": float(np.linalg.norm(error))})
+            self._check_in_control()
+        # The report just after the end time is needed to interpolate the last row.
+        self._pump_until(end + 0.1)
+        times = np.array([s.time for s in self._samples[samples_before:]])
+        positions = np.array([s.position for s in self._samples[samples_before:]])
+        row_ends = t0 + period * np.arange(1, n + 1)
+        row_positions = np.column_stack([np.interp(row_ends, times, positions[:, i]) for i in range(3)])
+        in_stream = (times >= t0) & (times <= end)
+        result = FlightResult(index, table_ned.copy(), reference, t0, row_positions, times[in_stream],
+                              positions[in_stream], np.array(send_times), np.array(switch_times),
+                              rate=timing.waypoint_rate)
+        self._set_phase("return")
+        self._stream_for(first, timing.hover_after)
+        return result
+
+    # -- internals ------------------------------------------------------------------------------
+    def _set_phase(self, phase: str) -> None:
+        self._phase = phase
+        t = self._now() if self.link.clock.valid else 0.0
+        if self._recorder:
+            self._recorder.phase(t, phase)
+        self.progress({"phase": phase, "time": t})
+
+    def _now(self) -> float:
+        return self.link.clock.now()
+
+    def _latest_sample(self) -> Sample:
+        if self.link.last_sample is None:
+            raise FlightError("no position report from the vehicle yet")
+        return self.link.last_sample
+
+    def _pump(self, timeout: float) -> list[Sample]:
+        new = self.link.pump(timeout)
+        self.link.check_alive()
+        if new:
+            self._samples.extend(new)
+            if self._recorder:
+                status = self.link.status
+                for s in new:
+                    self._recorder.vehicle(s.time, s.position, s.velocity, status.attitude)
+                self._recorder.attitude(status.attitude_time, status.attitude)
+        return new
+
+    def _pump_until(self, vehicle_time: float) -> list[Sample]:
+        """Handle telemetry until the vehicle clock reads `vehicle_time`; the samples that came in."""
+        new: list[Sample] = []
+        while True:
+            remaining = (vehicle_time - self._now()) / self.link.clock.speed
+            if remaining <= 0:
+                return new
+            new.extend(self._pump(min(remaining, 0.05)))
+
+    def _send(self, row: np.ndarray, now: float) -> None:
+        self.link.send_setpoint(row[:3], row[3])
+        if self._recorder:
+            self._recorder.setpoint(now, row[:3], row[3])
+
+    def _settled(self) -> Callable[[], bool]:
+        """True once the vehicle has hovered still (within the settle tolerances) for the hold time.
+
+        Still, not on the reference: before learning, a steady disturbance holds the vehicle off the
+        first row, and every repetition must still start from that same hover state."""
+        timing = self.mission.timing
+        window: list[Sample] = []
+
+        def check() -> bool:
+            s = self._latest_sample()
+            if window and s.time <= window[-1].time:
+                return False
+            window.append(s)
+            while window and s.time - window[0].time > timing.settle_hold:
+                window.pop(0)
+            if np.linalg.norm(s.velocity) > timing.settle_speed:
+                window.clear()
+                return False
+            positions = np.array([w.position for w in window])
+            spread = np.linalg.norm(positions - positions.mean(axis=0), axis=1).max()
+            if spread > timing.settle_position:
+                window.pop(0)
+                return False
+            return s.time - window[0].time >= 0.95 * timing.settle_hold
+
+        return check
+
+    def _stream_until(self, row: np.ndarray, done: Callable[[], bool], timeout: float,
+                      start_position_control: bool = False) -> None:
+        """Stream one row until done() or `timeout` vehicle seconds; switch to offboard/guided first."""
+        period = 1.0 / self.mission.timing.setpoint_rate
+        start = self._now()
+        if start_position_control and self.link.status.mode != self.link.position_control_mode():
+            for _ in range(3):  # PX4 wants a setpoint stream before it accepts offboard
+                self._send(row, self._now())
+                self._pump_until(self._now() + period)
+            self.link.start_position_control()
+        while not done():
+            now = self._now()
+            if now - start > timeout:
+                raise FlightError(f"the vehicle did not hover still at the first row within {timeout:.0f} s "
+                                  f"(position steady within {self.mission.timing.settle_position} m, speed under "
+                                  f"{self.mission.timing.settle_speed} m/s): loosen timing.settle or check the wind")
+            self._send(row, now)
+            self._pump_until(now + period)
+            self._check_in_control()
+
+    def _stream_for(self, row: np.ndarray, seconds: float) -> None:
+        end = self._now() + seconds
+        self._stream_until(row, lambda: self._now() >= end, seconds + 1.0)
+
+    def _check_in_control(self) -> None:
+        mode = self.link.status.mode
+        if mode != self.link.position_control_mode():
+            said = self.link.status.messages[-1] if self.link.status.messages else ""
+            raise FlightError(f"the vehicle left {self.link.position_control_mode()} mode (now {mode}"
+                              + (f", it said '{said}'" if said else "") + "): someone or a failsafe took over; "
+                              "the companion stopped streaming and does not fight it")
+
+    def _wait_vehicle(self, condition: Callable[[], bool], vehicle_seconds: float, what: str, fix: str) -> None:
+        start = self._now()
+        wall_start = time.monotonic()
+        while not condition():
+            if self._now() - start > vehicle_seconds or time.monotonic() - wall_start > max(vehicle_seconds, 30.0):
+                raise FlightError(f"timed out waiting for {what}: {fix}")
+            self._pump(0.05)

@@ -1,0 +1,24 @@
+"""The vehicle link: the only part of the companion that speaks MAVLink."""
+
+from __future__ import annotations
+
+from .base import LinkError, Sample, VehicleLink, VehicleStatus
+from .connection import Connection, ConnectionStringError, parse_connection
+
+BACKENDS = ("pymavlink", "mavsdk")
+
+
+def open_link(connection: Connection, backend: str = "pymavlink") -> VehicleLink:
+    if backend == "pymavlink":
+        from .pymavlink_link import PymavlinkLink
+
+        return PymavlinkLink(connection)
+    if backend == "mavsdk":
+        from .mavsdk_link import MavsdkLink
+
+        return MavsdkLink(connection)
+    raise LinkError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+
+
+__all__ = ["BACKENDS", "Connection", "ConnectionStringError", "LinkError", "Sample", "VehicleLink", "VehicleStatus",
+           "open_link", "parse_connection"]

@@ -1,0 +1,158 @@
+"""The one interface between the companion and a vehicle. Above it nothing knows MAVLink; below
+it two backends speak it (pymavlink, MAVSDK 4.x). Positions are NED metres, angles radians, times
+the vehicle's clock in seconds."""
+
+from __future__ import annotations
+
+import abc
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class LinkError(RuntimeError):
+    """The vehicle cannot be reached, refused something, or stopped answering. One line, with a fix."""
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One position report of the vehicle's estimator."""
+
+    time: float  # vehicle clock, s
+    position: np.ndarray  # NED, m
+    velocity: np.ndarray  # NED, m/s
+
+
+@dataclass
+class VehicleStatus:
+    autopilot: str = "unknown"  # px4 | ardupilot | unknown
+    mode: str = "unknown"  # offboard, guided, hold, position, takeoff, land, rtl, manual, other names
+    armed: bool = False
+    landed: str = "unknown"  # on_ground | in_air | takeoff | landing | unknown
+    attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))  # roll, pitch, yaw, rad
+    attitude_time: float = 0.0
+    home_amsl: float | None = None  # m
+    last_heartbeat: float = 0.0  # wall monotonic, s
+    messages: deque = field(default_factory=lambda: deque(maxlen=50))  # STATUSTEXT from the vehicle
+
+
+class VehicleClock:
+    """Estimates the vehicle's clock now from the timestamps of its telemetry.
+
+    The vehicle may run at any speed relative to the wall (a SITL at 50x, a real vehicle at 1x);
+    the slope is measured, and the least-delayed recent sample anchors the offset (network delay
+    only ever makes a timestamp look older).
+    """
+
+    def __init__(self, window: int = 50):
+        self._samples: deque[tuple[float, float]] = deque(maxlen=window)  # (wall, vehicle)
+        self.speed = 1.0
+        self._first: tuple[float, float] | None = None
+
+    def observe(self, vehicle_time: float, wall: float | None = None) -> None:
+        wall = time.monotonic() if wall is None else wall
+        if self._samples and vehicle_time < self._samples[-1][1] - 1.0:
+            # The vehicle rebooted (or another one took its place): start over.
+            self._samples.clear()
+            self._first = None
+        self._samples.append((wall, vehicle_time))
+        if self._first is None:
+            self._first = (wall, vehicle_time)
+        elif wall - self._first[0] > 0.05:
+            measured = (vehicle_time - self._first[1]) / (wall - self._first[0])
+            if measured > 0:
+                self.speed = measured
+
+    @property
+    def valid(self) -> bool:
+        return bool(self._samples)
+
+    def now(self) -> float:
+        if not self._samples:
+            raise LinkError("no timestamped telemetry from the vehicle yet")
+        wall = time.monotonic()
+        samples = tuple(self._samples)  # one atomic copy: the link's sender thread reads this too
+        return max(v + (wall - w) * self.speed for w, v in samples)
+
+    def wall_of(self, vehicle_time: float) -> float:
+        """Wall monotonic time at which the vehicle clock will read `vehicle_time`."""
+        return time.monotonic() + (vehicle_time - self.now()) / self.speed
+
+
+class VehicleLink(abc.ABC):
+    """A connected vehicle. Methods raise LinkError with a one-line reason and fix."""
+
+    backend = "abstract"
+    heartbeat_timeout = 3.5  # s of wall time without a heartbeat before the vehicle counts as lost
+
+    def __init__(self):
+        self.status = VehicleStatus()
+        self.clock = VehicleClock()
+        self.last_sample: Sample | None = None
+
+    # -- connection -----------------------------------------------------------------------------
+    @abc.abstractmethod
+    def connect(self, timeout: float) -> None:
+        """Wait for the vehicle's heartbeat and identify its autopilot."""
+
+    @abc.abstractmethod
+    def pump(self, timeout: float = 0.0) -> list[Sample]:
+        """Handle incoming telemetry for up to `timeout` s; return the new position samples."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        ...
+
+    # -- commands -------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def arm(self) -> None:
+        ...
+
+    @abc.abstractmethod
+    def takeoff(self, altitude: float) -> None:
+        """Climb to `altitude` metres above home (the autopilot's own take-off)."""
+
+    @abc.abstractmethod
+    def start_position_control(self) -> None:
+        """Hand control to the setpoint stream: PX4 offboard, ArduPilot GUIDED. Stream first."""
+
+    @abc.abstractmethod
+    def send_setpoint(self, position_ned: np.ndarray, yaw: float) -> None:
+        ...
+
+    @abc.abstractmethod
+    def hold(self) -> None:
+        """Hold position with the autopilot's own mode (PX4 Hold, ArduPilot BRAKE/LOITER)."""
+
+    @abc.abstractmethod
+    def land(self) -> None:
+        ...
+
+    # -- recording ------------------------------------------------------------------------------
+    def start_tlog(self, path) -> None:
+        """Record every MAVLink message in and out to a .tlog file at `path`."""
+
+    def stop_tlog(self) -> None:
+        ...
+
+    # -- shared helpers -------------------------------------------------------------------------
+    def check_alive(self) -> None:
+        silent = time.monotonic() - self.status.last_heartbeat
+        if self.status.last_heartbeat and silent > self.heartbeat_timeout:
+            raise LinkError(f"the vehicle stopped sending heartbeats {silent:.1f} s ago: check the radio/"
+                            f"network link and that the autopilot is running")
+
+    def position_control_mode(self) -> str:
+        return "guided" if self.status.autopilot == "ardupilot" else "offboard"
+
+    def wait_for(self, condition, timeout: float, what: str, fix: str) -> None:
+        """Pump until condition() is true, or raise LinkError naming `what` and `fix`."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LinkError(f"timed out after {timeout:.0f} s waiting for {what}: {fix}")
+            self.pump(min(remaining, 0.05))
+            self.check_alive()

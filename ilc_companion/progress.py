@@ -1,0 +1,57 @@
+"""Progress of a flight for people and for scripts: a live line on a terminal, plain log lines
+otherwise, JSON lines with --json, nothing with --quiet."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+
+class Progress:
+    def __init__(self, mode: str = "auto", stream=None):
+        self.stream = stream or sys.stderr
+        if mode == "auto":
+            mode = "live" if self.stream.isatty() else "log"
+        self.mode = mode  # live | log | json | quiet
+        self._last_phase = None
+        self._last_live = 0.0
+
+    def __call__(self, info: dict) -> None:
+        if self.mode == "quiet":
+            return
+        if self.mode == "json":
+            if info.get("phase") != "stream" or info.get("row") != getattr(self, "_row", None):
+                self._row = info.get("row")
+                print(json.dumps(info), file=self.stream, flush=True)
+            return
+        phase = info.get("phase")
+        if phase == "iteration":
+            self._end_live()
+            print(f"iteration {info['index']}: MSE {info['mse']:.5f} m^2, continuous RMS "
+                  f"{info['rms_continuous']:.3f} m", file=self.stream, flush=True)
+            return
+        if phase == "stream" and "row" in info:
+            if self.mode == "live":
+                now = time.monotonic()
+                if now - self._last_live >= 0.1:
+                    self._last_live = now
+                    self.stream.write(f"\r  flight {info['index']}: stream row {info['row'] + 1}/{info['rows']}  "
+                                      f"t={info['time']:7.2f} s  error {info['error'] * 100:5.1f} cm   ")
+                    self.stream.flush()
+        elif phase != self._last_phase:
+            self._end_live()
+            print(f"  {phase} (vehicle t={info.get('time', 0.0):.2f} s)", file=self.stream, flush=True)
+        self._last_phase = phase
+
+    def message(self, text: str) -> None:
+        if self.mode in ("live", "log"):
+            self._end_live()
+            print(text, file=self.stream, flush=True)
+        elif self.mode == "json":
+            print(json.dumps({"message": text}), file=self.stream, flush=True)
+
+    def _end_live(self) -> None:
+        if self.mode == "live" and self._last_phase == "stream":
+            self.stream.write("\n")
+            self._last_phase = None

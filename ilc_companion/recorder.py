@@ -1,0 +1,160 @@
+"""Flight recording as MCAP, JSON-encoded, with Foxglove's well-known schemas for poses and paths
+so Foxglove's 3-D panel shows the flown path against the reference without setup.
+
+The file is written unchunked and flushed as it goes: a process killed mid-flight leaves every
+message up to the kill readable (the mcap reader's non-seeking mode reads it; only the index and
+summary at the end are missing). Poses are stored in an ENU frame called "world" (Foxglove is
+z-up); the vehicle's NED values are converted here, at the edge.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+_VECTOR3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+_QUATERNION = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
+_POSE = {"type": "object", "properties": {"position": _VECTOR3, "orientation": _QUATERNION}}
+SCHEMAS = {
+    "foxglove.PoseInFrame": {
+        "title": "foxglove.PoseInFrame", "type": "object",
+        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE},
+    },
+    "foxglove.PosesInFrame": {
+        "title": "foxglove.PosesInFrame", "type": "object",
+        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
+                       "poses": {"type": "array", "items": _POSE}},
+    },
+    "ilc.Velocity": {"title": "ilc.Velocity", "type": "object",
+                     "properties": {"time": {"type": "number"}, "north": {"type": "number"},
+                                    "east": {"type": "number"}, "down": {"type": "number"}}},
+    "ilc.Attitude": {"title": "ilc.Attitude", "type": "object",
+                     "properties": {"time": {"type": "number"}, "roll_deg": {"type": "number"},
+                                    "pitch_deg": {"type": "number"}, "yaw_deg": {"type": "number"}}},
+    "ilc.Waypoint": {"title": "ilc.Waypoint", "type": "object",
+                     "properties": {"time": {"type": "number"}, "index": {"type": "integer"},
+                                    "rows": {"type": "integer"}}},
+    "ilc.Phase": {"title": "ilc.Phase", "type": "object",
+                  "properties": {"time": {"type": "number"}, "phase": {"type": "string"}}},
+    "ilc.Error": {"title": "ilc.Error", "type": "object",
+                  "properties": {"time": {"type": "number"}, "north": {"type": "number"},
+                                 "east": {"type": "number"}, "down": {"type": "number"},
+                                 "norm": {"type": "number"}}},
+}
+CHANNELS = {
+    "/vehicle/pose": "foxglove.PoseInFrame",
+    "/vehicle/velocity": "ilc.Velocity",
+    "/vehicle/attitude": "ilc.Attitude",
+    "/setpoint": "foxglove.PoseInFrame",
+    "/reference": "foxglove.PoseInFrame",
+    "/reference/path": "foxglove.PosesInFrame",
+    "/vehicle/path": "foxglove.PosesInFrame",
+    "/waypoint": "ilc.Waypoint",
+    "/phase": "ilc.Phase",
+    "/error": "ilc.Error",
+}
+FRAME = "world"
+
+
+def _ned_to_enu(p) -> dict:
+    return {"x": float(p[1]), "y": float(p[0]), "z": float(-p[2])}
+
+
+def _yaw_quaternion_enu(yaw_ned: float) -> dict:
+    yaw = np.pi / 2 - yaw_ned
+    return {"x": 0.0, "y": 0.0, "z": float(np.sin(yaw / 2)), "w": float(np.cos(yaw / 2))}
+
+
+def _attitude_quaternion_enu(roll: float, pitch: float, yaw: float) -> dict:
+    """NED/FRD Euler angles to the ENU/FLU orientation quaternion Foxglove expects."""
+    # ENU/FLU: roll about forward unchanged, pitch and the yaw direction flip.
+    r, p, y = roll, -pitch, np.pi / 2 - yaw
+    cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
+    return {"x": float(sr * cp * cy - cr * sp * sy), "y": float(cr * sp * cy + sr * cp * sy),
+            "z": float(cr * cp * sy - sr * sp * cy), "w": float(cr * cp * cy + sr * sp * sy)}
+
+
+def _stamp(t: float) -> dict:
+    sec = int(np.floor(t))
+    return {"sec": sec, "nsec": int(round((t - sec) * 1e9)) % 1_000_000_000}
+
+
+class FlightRecorder:
+    """One MCAP file per flight; log times are the vehicle's clock."""
+
+    flush_interval = 0.5  # s of wall time between flushes to disk
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, compression=CompressionType.NONE, use_chunking=False)
+        self._writer.start(profile="", library="ilc-companion")
+        schema_ids = {name: self._writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+                      for name, schema in SCHEMAS.items()}
+        self._channels = {topic: self._writer.register_channel(topic, "json", schema_ids[schema])
+                          for topic, schema in CHANNELS.items()}
+        self._sequence = 0
+        self._last_flush = time.monotonic()
+        self._path_points: list[dict] = []
+        self._closed = False
+
+    def _write(self, topic: str, t: float, message: dict) -> None:
+        self._sequence += 1
+        stamp = max(0, int(t * 1e9))
+        self._writer.add_message(self._channels[topic], stamp, json.dumps(message, separators=(",", ":")).encode(),
+                                 stamp, self._sequence)
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_interval:
+            self._file.flush()
+            self._last_flush = now
+
+    def reference_path(self, t: float, rows_ned: np.ndarray) -> None:
+        poses = [{"position": _ned_to_enu(r[:3]), "orientation": _yaw_quaternion_enu(r[3])} for r in rows_ned]
+        self._write("/reference/path", t, {"timestamp": _stamp(t), "frame_id": FRAME, "poses": poses})
+
+    def vehicle(self, t: float, position, velocity, attitude) -> None:
+        pose = {"position": _ned_to_enu(position), "orientation": _attitude_quaternion_enu(*attitude)}
+        self._write("/vehicle/pose", t, {"timestamp": _stamp(t), "frame_id": FRAME, "pose": pose})
+        self._write("/vehicle/velocity", t, {"time": t, "north": float(velocity[0]), "east": float(velocity[1]),
+                                             "down": float(velocity[2])})
+        self._path_points.append(pose)
+
+    def attitude(self, t: float, attitude) -> None:
+        roll, pitch, yaw = np.degrees(attitude)
+        self._write("/vehicle/attitude", t, {"time": t, "roll_deg": float(roll), "pitch_deg": float(pitch),
+                                             "yaw_deg": float(yaw)})
+
+    def setpoint(self, t: float, position_ned, yaw: float) -> None:
+        pose = {"position": _ned_to_enu(position_ned), "orientation": _yaw_quaternion_enu(yaw)}
+        self._write("/setpoint", t, {"timestamp": _stamp(t), "frame_id": FRAME, "pose": pose})
+
+    def reference(self, t: float, row_ned) -> None:
+        pose = {"position": _ned_to_enu(row_ned[:3]), "orientation": _yaw_quaternion_enu(row_ned[3])}
+        self._write("/reference", t, {"timestamp": _stamp(t), "frame_id": FRAME, "pose": pose})
+
+    def waypoint(self, t: float, index: int, rows: int) -> None:
+        self._write("/waypoint", t, {"time": t, "index": index, "rows": rows})
+
+    def phase(self, t: float, phase: str) -> None:
+        self._write("/phase", t, {"time": t, "phase": phase})
+
+    def error(self, t: float, error_ned) -> None:
+        e = [float(v) for v in error_ned]
+        self._write("/error", t, {"time": t, "north": e[0], "east": e[1], "down": e[2],
+                                  "norm": float(np.linalg.norm(e))})
+
+    def close(self, t: float) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        # The flown path as one message too, decimated so the panel stays quick.
+        step = max(1, len(self._path_points) // 2000)
+        self._write("/vehicle/path", t, {"timestamp": _stamp(t), "frame_id": FRAME,
+                                         "poses": self._path_points[::step]})
+        self._writer.finish()
+        self._file.close()
