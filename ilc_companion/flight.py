@@ -83,8 +83,6 @@ class Flight:
         if link.status.armed and link.status.landed == "in_air":
             return  # a resumed session on a vehicle already in the air
         self.home = last.position.copy()
-        if link.status.autopilot == "ardupilot":
-            link.set_mode("guided")
         self._set_phase("arm")
         link.arm()
         first = self.mission.rows_ned()[0]

@@ -148,7 +148,7 @@ class Commander:
         if self.armed:
             return Outcome(Result.ACCEPTED)
         if not force:
-            reason = self._arming_check()
+            reason = self.arming_check()
             if reason:
                 return self._refuse(Result.DENIED, f"Arming denied: {reason}")
         self.armed = True
@@ -258,7 +258,8 @@ class Commander:
 
     # ---- internals ----------------------------------------------------------------------------
 
-    def _arming_check(self) -> str:
+    def arming_check(self) -> str:
+        """Why arming would be refused now, or "" if it would pass (MAVSDK's "armable")."""
         est = self._estimate
         if est is None or not est.position_valid:
             return "no position estimate yet"
@@ -270,8 +271,9 @@ class Commander:
             return "vehicle is not landed"
         return ""
 
-    def _enter(self, mode: FlightMode, keep_target: bool = False) -> None:
+    def _enter(self, mode: FlightMode, keep_target: bool = False, failsafe: str = "") -> None:
         self.mode = mode
+        self.failsafe_reason = failsafe
         self._failsafe_action_at = math.inf
         self._guided_takeoff = False
         if not keep_target:
@@ -315,10 +317,10 @@ class Commander:
             action = int(self.parameters["COM_OBL_RC_ACT"])
             if action == 3 and self.home is not None:
                 self._say(4, "Failsafe: returning to launch")
-                self._enter(FlightMode.RTL)
+                self._enter(FlightMode.RTL, failsafe=self.failsafe_reason)
             elif action == 4:
                 self._say(4, "Failsafe: landing")
-                self._enter(FlightMode.LAND)
+                self._enter(FlightMode.LAND, failsafe=self.failsafe_reason)
 
     def _climb(self, dt: float) -> None:
         self._target[2] = max(self._climb_to, self._target[2] - self.parameters["MPC_TKO_SPEED"] * dt)
@@ -352,9 +354,8 @@ class Commander:
             self._target[2] = min(self._target[2], est.position[2] + 0.3) + self.parameters["MPC_LAND_SPEED"] * dt
 
     def _failsafe(self, reason: str) -> None:
-        self.failsafe_reason = reason
         self._say(2, f"Failsafe: {reason}, holding")
-        self._enter(FlightMode.HOLD)
+        self._enter(FlightMode.HOLD, failsafe=reason)
         self._failsafe_action_at = self._now + self.parameters["COM_FAIL_ACT_T"]
 
     def _update_landed_state(self, now: float) -> None:
@@ -389,6 +390,7 @@ class Commander:
 
     def _disarm(self, why: str) -> None:
         self.armed = False
+        self.failsafe_reason = ""
         self._guided_takeoff = False
         self._failsafe_action_at = math.inf
         if self.mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF, FlightMode.OFFBOARD):

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from .commander import FlightMode, LandedState, Result
+from .commander import FlightMode, Result
 from .parameters import ParameterError
 
 try:
@@ -102,7 +102,6 @@ _COPTER_BASE_MODE = {mode: _CUSTOM | _MANUAL_INPUT | _STABILIZE | _GUIDED for mo
 _COPTER_BASE_MODE[FlightMode.MANUAL] = _CUSTOM | _MANUAL_INPUT | _STABILIZE
 
 _FAILSAFE_MODES = (FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL)
-_NOT_ARMABLE_MODES = (FlightMode.MANUAL, FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF)
 
 _CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -581,12 +580,7 @@ class MavlinkEndpoint:
         )
 
     def _armable(self) -> bool:
-        commander = self._commander
-        return (
-            self._sim.estimate.position_valid
-            and commander.landed_state == LandedState.ON_GROUND
-            and commander.mode not in _NOT_ARMABLE_MODES
-        )
+        return not self._commander.arming_check()
 
     def _sys_status(self) -> bytes:
         if not self._sim.estimate.position_valid:

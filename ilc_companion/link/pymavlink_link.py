@@ -133,6 +133,8 @@ class PymavlinkLink(VehicleLink):
 
     # -- commands -------------------------------------------------------------------------------
     def arm(self) -> None:
+        if self.status.autopilot == "ardupilot" and self.status.mode != "guided":
+            self.set_mode("guided")  # ArduCopter arms for a GUIDED take-off in GUIDED
         self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
         self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
 

@@ -1,0 +1,261 @@
+"""MAVSDK 4.x backend (the native `mavsdk` binding), for PX4-style vehicles.
+
+MAVSDK does the protocol: heartbeats, command retries, the offboard handshake and its own 20 Hz
+setpoint re-send. Python owns the transport through a `raw://` connection: pymavlink's mavutil
+moves the bytes (so every transport it knows works: UDP, TCP, serial), and every message in and
+out is framed into the flight's .tlog on the way.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import queue
+import struct
+import threading
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common  # noqa: E402
+
+from .base import LinkError, Sample, VehicleLink  # noqa: E402
+from .connection import Connection  # noqa: E402
+
+try:
+    from mavsdk import Autopilot, ComponentType, Configuration, LogLevel, Mavsdk, MavsdkError, log_subscribe
+    from mavsdk.plugins.action import Action, ActionError
+    from mavsdk.plugins.mavlink_direct import MavlinkDirect
+    from mavsdk.plugins.offboard import Offboard, OffboardError, PositionNedYaw
+    from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
+except ImportError as missing:  # pragma: no cover - mavsdk is a declared dependency
+    raise LinkError(f"the MAVSDK backend needs the mavsdk 4.x package ({missing}); pip install 'mavsdk>=4.1'") \
+        from None
+
+_MODES = {FlightMode.OFFBOARD: "offboard", FlightMode.HOLD: "hold", FlightMode.TAKEOFF: "takeoff",
+          FlightMode.LAND: "land", FlightMode.RETURN_TO_LAUNCH: "rtl", FlightMode.POSCTL: "position",
+          FlightMode.MANUAL: "manual", FlightMode.READY: "ready", FlightMode.MISSION: "mission"}
+_log = logging.getLogger("ilc_companion.mavsdk")
+
+
+def _route_mavsdk_log(level, message, file, line) -> bool:
+    """MAVSDK's own log lines go to Python logging (warnings and errors show by default)."""
+    _log.log({LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
+             .get(level, logging.ERROR), "%s", message)
+    return True
+
+
+_LANDED = {LandedState.ON_GROUND: "on_ground", LandedState.IN_AIR: "in_air", LandedState.TAKING_OFF: "takeoff",
+           LandedState.LANDING: "landing"}
+
+
+class _TlogFramer:
+    """Splits a byte stream into MAVLink messages and writes them to a .tlog."""
+
+    def __init__(self):
+        self.parser = common.MAVLink(None)
+        self.parser.robust_parsing = True
+
+    def write(self, handle, data: bytes) -> None:
+        stamp = struct.pack(">Q", int(time.time() * 1e6))
+        for message in self.parser.parse_buffer(data) or ():
+            if message.get_type() != "BAD_DATA":
+                handle.write(stamp + message.get_msgbuf())
+
+
+class MavsdkLink(VehicleLink):
+    backend = "mavsdk"
+
+    def __init__(self, connection: Connection):
+        super().__init__()
+        self.connection = connection
+        device, baud = connection.pymavlink()
+        try:
+            self._transport = mavutil.mavlink_connection(device, baud=baud or 57600)
+        except Exception as problem:
+            raise LinkError(f"cannot open {connection}: {problem}; check the address/device") from None
+        log_subscribe(_route_mavsdk_log)
+        self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        self._mavsdk.add_any_connection("raw://")
+        self._write_lock = threading.Lock()
+        self._tlog = None
+        self._in_framer, self._out_framer = _TlogFramer(), _TlogFramer()
+        self._mavsdk.subscribe_raw_bytes_to_be_sent(self._outgoing)
+        self._stopping = threading.Event()
+        self._reader = threading.Thread(target=self._read, name="mavsdk-transport", daemon=True)
+        self._reader.start()
+        self._events: queue.Queue = queue.Queue()
+        self._system = None
+        self._offboard_active = False
+
+    # -- transport ------------------------------------------------------------------------------
+    def local_port(self) -> int:
+        return self._transport.port.getsockname()[1]
+
+    def _read(self) -> None:
+        while not self._stopping.is_set():
+            try:
+                self._transport.select(0.02)
+                data = self._transport.recv()
+            except OSError:
+                continue
+            if not data:
+                continue
+            with self._write_lock:
+                if self._tlog is not None:
+                    self._in_framer.write(self._tlog, bytes(data))
+            self._mavsdk.pass_received_raw_bytes(bytes(data))
+
+    def _outgoing(self, data: bytes) -> None:
+        with self._write_lock:
+            if self._tlog is not None:
+                self._out_framer.write(self._tlog, data)
+            try:
+                self._transport.write(data)
+            except OSError:
+                pass  # no peer yet (udpin before the vehicle spoke); MAVSDK sends again
+
+    def start_tlog(self, path) -> None:
+        with self._write_lock:
+            self._tlog = open(path, "wb")
+
+    def stop_tlog(self) -> None:
+        with self._write_lock:
+            if self._tlog is not None:
+                self._tlog.close()
+                self._tlog = None
+
+    # -- connection -----------------------------------------------------------------------------
+    def connect(self, timeout: float) -> None:
+        system = self._mavsdk.first_autopilot(timeout)
+        if system is None:
+            raise LinkError(f"timed out after {timeout:.0f} s waiting for a heartbeat on {self.connection}: is the "
+                            f"vehicle powered and the connection string right? (see --connect)")
+        if system.autopilot_type() == Autopilot.ARDUPILOT:
+            raise LinkError("the MAVSDK backend flies PX4-style vehicles; for ArduPilot use --backend pymavlink")
+        self._system = system
+        self.status.autopilot = "px4"
+        self.status.last_heartbeat = time.monotonic()
+        self._action = Action(system)
+        self._offboard = Offboard(system)
+        self._telemetry = Telemetry(system)
+        self._direct = MavlinkDirect(system)
+        put = self._events.put
+        self._direct.subscribe_message("LOCAL_POSITION_NED", lambda m, _: put(("position", m.fields_json)))
+        self._telemetry.subscribe_attitude_euler(lambda a, _: put(("attitude", a)))
+        self._direct.subscribe_message("HEARTBEAT", lambda m, _: put(("heartbeat", m.system_id)))
+        self._telemetry.subscribe_flight_mode(lambda mode, _: put(("mode", mode)))
+        self._telemetry.subscribe_armed(lambda armed, _: put(("armed", armed)))
+        self._telemetry.subscribe_landed_state(lambda state, _: put(("landed", state)))
+        self._telemetry.subscribe_status_text(lambda text, _: put(("text", text.text)))
+
+    def wait_position(self, timeout: float) -> None:
+        self.wait_for(lambda: self.last_sample is not None, timeout, "a position estimate (LOCAL_POSITION_NED)",
+                      "the vehicle's estimator has no position yet (GPS/optical flow/motion capture?)")
+
+    def pump(self, timeout: float = 0.0) -> list[Sample]:
+        samples: list[Sample] = []
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                kind, value = self._events.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                return samples
+            sample = self._apply(kind, value)
+            if sample is not None:
+                samples.append(sample)
+            if time.monotonic() >= deadline and self._events.empty():
+                return samples
+
+    def _apply(self, kind: str, value) -> Sample | None:
+        s = self.status
+        if kind == "position":
+            f = json.loads(value)
+            t = f["time_boot_ms"] / 1000.0
+            self.clock.observe(t)
+            self.last_sample = Sample(t, np.array([f["x"], f["y"], f["z"]]), np.array([f["vx"], f["vy"], f["vz"]]))
+            return self.last_sample
+        if kind == "attitude":
+            s.attitude_time = value.timestamp_us / 1e6
+            s.attitude = np.radians([value.roll_deg, value.pitch_deg, value.yaw_deg])
+        elif kind == "heartbeat":
+            s.last_heartbeat = time.monotonic()
+        elif kind == "mode":
+            s.mode = _MODES.get(value, value.name.lower())
+        elif kind == "armed":
+            s.armed = bool(value)
+        elif kind == "landed":
+            s.landed = _LANDED.get(value, "unknown")
+        elif kind == "text":
+            s.messages.append(value)
+        return None
+
+    def close(self) -> None:
+        self._stopping.set()
+        self._reader.join(timeout=1.0)
+        self.stop_tlog()
+        try:
+            self._mavsdk.destroy()
+        finally:
+            self._transport.close()
+
+    # -- commands -------------------------------------------------------------------------------
+    def _call(self, what: str, function, *args) -> None:
+        """Run a blocking MAVSDK call while the main thread keeps handling telemetry."""
+        outcome: list = []
+        worker = threading.Thread(target=lambda: outcome.append(self._attempt(function, *args)), daemon=True)
+        worker.start()
+        while worker.is_alive():
+            self.pump(0.02)
+            self.check_alive()
+        if outcome and outcome[0] is not None:
+            last = self.status.messages[-1] if self.status.messages else ""
+            raise LinkError(f"the vehicle refused {what} ({outcome[0]})" + (f": {last}" if last else ""))
+
+    @staticmethod
+    def _attempt(function, *args):
+        try:
+            function(*args)
+        except (ActionError, OffboardError) as problem:
+            return problem._result.name.lower().replace("_", " ") if hasattr(problem, "_result") else str(problem)
+        except MavsdkError as problem:
+            return str(problem)
+        return None
+
+    def arm(self) -> None:
+        self._call("arming", self._action.arm)
+        self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
+
+    def takeoff(self, altitude: float) -> None:
+        self._call("setting the take-off altitude", self._action.set_takeoff_altitude, float(altitude))
+        self._call("take-off", self._action.takeoff)
+
+    def start_position_control(self) -> None:
+        self._call("offboard mode", self._offboard.start)
+        self._offboard_active = True
+        self.wait_for(lambda: self.status.mode == "offboard", 3.0, "the vehicle to report offboard mode",
+                      "it accepted offboard but did not switch; check its messages")
+
+    def send_setpoint(self, position_ned: np.ndarray, yaw: float) -> None:
+        n, e, d = (float(v) for v in position_ned)
+        self._offboard.set_position_ned(PositionNedYaw(n, e, d, math.degrees(yaw)))
+
+    def hold(self) -> None:
+        self._stop_offboard()
+        self._call("hold", self._action.hold)
+
+    def land(self) -> None:
+        self._stop_offboard()
+        self._call("landing", self._action.land)
+
+    def _stop_offboard(self) -> None:
+        if self._offboard_active:
+            self._offboard_active = False
+            try:
+                self._offboard.stop()
+            except (OffboardError, MavsdkError):
+                pass  # hold/land below takes over either way
