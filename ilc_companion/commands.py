@@ -8,6 +8,9 @@ import json
 import sys
 from pathlib import Path
 
+from sitl.clock import parse_speed
+from sitl.profiles import PROFILES
+
 from .embedded import EmbeddedSitl, EmbeddedSitlError
 from .flight import Flight, FlightError
 from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
@@ -50,11 +53,14 @@ def fly(args: argparse.Namespace) -> int:
         mission = load_mission(args.mission)
         if args.iterations is not None and not 1 <= args.iterations <= 100:
             raise MissionError(f"--iterations {args.iterations} is outside 1..100")
+        parse_speed(args.speed)
+        if args.wind not in PROFILES:
+            raise MissionError(f"--wind {args.wind!r}: choose one of {', '.join(PROFILES)}")
         connection = parse_connection(args.connect) if args.connect else Connection("udpin", "127.0.0.1", 0)
         if not args.connect and args.backend != "pymavlink":
             # MAVSDK listens on its own port; the SITL is pointed at it.
             connection = Connection("udpin", "127.0.0.1", _free_udp_port())
-    except (MissionError, ConnectionStringError) as problem:
+    except (MissionError, ConnectionStringError, ValueError) as problem:
         print(f"ilc-companion fly: {problem}", file=sys.stderr)
         return 2
     iterations = args.iterations or mission.learning.iterations
@@ -69,12 +75,13 @@ def fly(args: argparse.Namespace) -> int:
                 port = link.local_port() if connection.port == 0 else connection.port
                 sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed))
                 seeds = {"sitl_noise": args.seed}
-                vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind})
+                vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind,
+                                "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})
                 progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, speed {args.speed})")
             run_dir = new_run_directory(Path(args.out), mission)
             progress.message(f"run directory {run_dir}")
             session = Session(mission, run_dir, iterations, seeds=seeds, vehicle=vehicle)
-            session.fly(Flight(link, mission, progress), progress)
+            session.fly(Flight(link, mission, progress, connect_timeout=args.timeout), progress)
         except (LinkError, FlightError, EmbeddedSitlError, OSError) as problem:
             print(f"ilc-companion fly: {problem}" + (f" (run kept in {run_dir})" if run_dir else ""),
                   file=sys.stderr)

@@ -13,11 +13,22 @@ class EmbeddedSitlError(RuntimeError):
     pass
 
 
+def offboard_loss_timeout(speed: str) -> float:
+    """COM_OF_LOSS_T for a SITL at `speed`: 1 s of the companion's own (wall) time, as on a real vehicle.
+
+    The autopilot counts the timeout on its clock; at 10x that is 0.1 s of the companion's time, and a
+    companion process paused that long by the operating system would trip the failsafe in the
+    middle of a learning run. The failsafe itself is tested at the default (see tests)."""
+    factor = 100.0 if speed == "max" else max(1.0, float(speed))
+    return min(60.0, factor)
+
+
 class EmbeddedSitl:
     def __init__(self, api_port: int, speed: str, wind: str, seed: int, autopilot: str = "px4"):
+        self.offboard_loss_timeout = offboard_loss_timeout(speed)
         self.command = [sys.executable, "-m", "sitl", "--api-port", str(api_port), "--gcs-port", "0",
                         "--speed", speed, "--wind", wind, "--seed", str(seed), "--autopilot", autopilot,
-                        "--ready-json"]
+                        "--param", f"COM_OF_LOSS_T={self.offboard_loss_timeout:g}", "--ready-json"]
         self.process: subprocess.Popen | None = None
         self.info: dict = {}
         self._stderr: list[str] = []

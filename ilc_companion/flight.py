@@ -66,19 +66,20 @@ class Flight:
     link: VehicleLink
     mission: Mission
     progress: Progress = lambda info: None
+    connect_timeout: float = 30.0  # s to wait for the vehicle's heartbeat, then for its position
     home: np.ndarray | None = None
     _recorder: FlightRecorder | None = None
     _phase: str = ""
     _samples: list[Sample] = field(default_factory=list)
 
     # -- whole-session steps --------------------------------------------------------------------
-    def prepare(self, connect_timeout: float = 30.0) -> None:
+    def prepare(self) -> None:
         """Wait for the vehicle and its position; arm and take off unless it is already flying."""
         link = self.link
         self._set_phase("connect")
-        link.connect(connect_timeout)
+        link.connect(self.connect_timeout)
         self._set_phase("preflight")
-        link.wait_position(connect_timeout)
+        link.wait_position(self.connect_timeout)
         last = self._latest_sample()
         if link.status.armed and link.status.landed == "in_air":
             return  # a resumed session on a vehicle already in the air

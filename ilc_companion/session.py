@@ -90,6 +90,7 @@ class Session:
             for k in range(self.iterations):
                 result = self._fly_once(flight, k, u)
                 entry = {"index": k, "mse": result.mse, "rms_continuous": result.rms_continuous,
+                         "t0": result.t0, "waypoint_rate": result.rate,
                          "table": str(table_path.relative_to(self.run_dir)),
                          "flight": f"flights/flight_{k:03d}.mcap", "tlog": f"flights/flight_{k:03d}.tlog"}
                 self.results.append(entry)

@@ -10,10 +10,7 @@ import time
 
 from .clock import Pacer, parse_speed
 from .commander import PERSONALITIES
-from .disturbances import PROFILES
-from .mavlink_endpoint import LinkSpec, MavlinkEndpoint
-from .simulator import Simulator
-from .truth_log import TruthLog
+from .profiles import PROFILES
 
 API_REMOTE_BASE = 14540  # PX4 SITL: the offboard/API link sends to 14540 + instance
 API_LOCAL_BASE = 14580
@@ -60,6 +57,11 @@ def _parse_params(items: list[str]) -> dict[str, float]:
 
 
 def main(args: argparse.Namespace) -> int:
+    # Imported here: they load numba, which `ilc-companion fly` and `--help` need not pay for.
+    from .mavlink_endpoint import LinkSpec, MavlinkEndpoint
+    from .simulator import Simulator
+    from .truth_log import TruthLog
+
     try:
         speed = parse_speed(args.speed)
         overrides = _parse_params(args.param)

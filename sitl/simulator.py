@@ -8,7 +8,8 @@ import math
 
 from .commander import Commander, MotorState
 from .controller import Autopilot
-from .disturbances import Profile, Disturbances, get_profile
+from .disturbances import Disturbances
+from .profiles import Profile, get_profile
 from .estimator import Estimator
 from .parameters import ParameterStore
 from .physics import Physics

@@ -97,6 +97,11 @@ class VehicleLink(abc.ABC):
     def connect(self, timeout: float) -> None:
         """Wait for the vehicle's heartbeat and identify its autopilot."""
 
+    def wait_position(self, timeout: float) -> None:
+        """Wait for the first position report of the vehicle's estimator."""
+        self.wait_for(lambda: self.last_sample is not None, timeout, "a position estimate (LOCAL_POSITION_NED)",
+                      "the vehicle's estimator has no position yet (GPS/optical flow/motion capture?)")
+
     @abc.abstractmethod
     def pump(self, timeout: float = 0.0) -> list[Sample]:
         """Handle incoming telemetry for up to `timeout` s; return the new position samples."""

@@ -153,10 +153,6 @@ class MavsdkLink(VehicleLink):
         self._telemetry.subscribe_landed_state(lambda state, _: put(("landed", state)))
         self._telemetry.subscribe_status_text(lambda text, _: put(("text", text.text)))
 
-    def wait_position(self, timeout: float) -> None:
-        self.wait_for(lambda: self.last_sample is not None, timeout, "a position estimate (LOCAL_POSITION_NED)",
-                      "the vehicle's estimator has no position yet (GPS/optical flow/motion capture?)")
-
     def pump(self, timeout: float = 0.0) -> list[Sample]:
         samples: list[Sample] = []
         deadline = time.monotonic() + timeout

@@ -77,10 +77,6 @@ class PymavlinkLink(VehicleLink):
         self.wait_for(lambda: self.status.last_heartbeat > 0, timeout, f"a heartbeat on {self.connection}",
                       "is the vehicle powered and the connection string right? (see --connect)")
 
-    def wait_position(self, timeout: float) -> None:
-        self.wait_for(lambda: self.last_sample is not None, timeout, "a position estimate (LOCAL_POSITION_NED)",
-                      "the vehicle's estimator has no position yet (GPS/optical flow/motion capture?)")
-
     def local_port(self) -> int:
         """The UDP port this end listens on (for udpin connections)."""
         return self._conn.port.getsockname()[1]

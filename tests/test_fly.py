@@ -1,0 +1,142 @@
+"""`ilc-companion fly` end to end: the bundled SITL, the MAVSDK backend, ArduPilot via --connect,
+and the faults a user meets (no vehicle, a vehicle that goes silent mid-flight)."""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from mcap.reader import make_reader  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+
+from sitl_process import SitlProcess, free_udp_port  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def fly(*args, timeout=240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def only_run(out: Path) -> Path:
+    runs = list(out.iterdir())
+    assert len(runs) == 1, runs
+    return runs[0]
+
+
+def mcap_topics(path: Path) -> collections.Counter:
+    counts = collections.Counter()
+    with open(path, "rb") as handle:
+        for _, channel, _ in make_reader(handle).iter_messages():
+            counts[channel.topic] += 1
+    return counts
+
+
+def tlog_types(path: Path) -> collections.Counter:
+    log = mavutil.mavlink_connection(str(path))
+    counts = collections.Counter()
+    while (msg := log.recv_match()) is not None:
+        counts[msg.get_type()] += 1
+    return counts
+
+
+def check_flight_files(run: Path, min_rows=43):
+    summary = json.loads((run / "summary.json").read_text())
+    assert (run / "mission.yaml").is_file() and (run / "tables" / "u_000.csv").is_file()
+    entry = summary["iterations"][0]
+    topics = mcap_topics(run / entry["flight"])
+    # Pose and velocity at full telemetry rate (50 Hz) over at least the 43 s of streaming.
+    assert topics["/vehicle/pose"] >= 50 * 43 and topics["/vehicle/velocity"] == topics["/vehicle/pose"]
+    assert topics["/waypoint"] == min_rows and topics["/reference/path"] == 1 and topics["/vehicle/path"] == 1
+    assert topics["/setpoint"] >= 20 * 43 and topics["/phase"] >= 3 and topics["/error"] > 0
+    types = tlog_types(run / entry["tlog"])
+    assert types["HEARTBEAT"] > 40 and types["LOCAL_POSITION_NED"] >= 50 * 43
+    assert types["SET_POSITION_TARGET_LOCAL_NED"] >= 20 * 43
+    return summary
+
+
+def test_fly_one_iteration_on_the_bundled_sitl(tmp_path):
+    result = fly("--mission", "lemniscate", "--iterations", "1", "--out", str(tmp_path), "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = check_flight_files(only_run(tmp_path))
+    entry = summary["iterations"][0]
+    # The flown path follows the reference: the autopilot alone under 'lab' is where the seed's
+    # Mambo started (0.005-0.05 m^2), and nowhere near lost.
+    assert 0.005 <= entry["mse"] <= 0.05
+    assert entry["rms_continuous"] < 0.35
+    assert summary["stop_reason"].startswith("iteration limit")
+    assert summary["seeds"] == {"sitl_noise": 0}
+
+
+def test_fly_with_the_mavsdk_backend(tmp_path):
+    # MAVSDK's own 20 Hz re-send timer is wall-clock: a slower SITL keeps its offboard stream safe.
+    result = fly("--mission", "lemniscate", "--iterations", "1", "--backend", "mavsdk", "--speed", "3",
+                 "--out", str(tmp_path), "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = check_flight_files(only_run(tmp_path))
+    assert 0.005 <= summary["iterations"][0]["mse"] <= 0.05
+
+
+def test_fly_an_ardupilot_vehicle_in_guided(tmp_path):
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=10, wind="lab", autopilot="ardupilot"):
+        result = fly("--mission", "lemniscate", "--iterations", "1", "--connect", f"udpin:127.0.0.1:{port}",
+                     "--out", str(tmp_path), "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = check_flight_files(only_run(tmp_path))
+    assert 0.005 <= summary["iterations"][0]["mse"] <= 0.05
+    assert summary["vehicle"]["connect"] == f"udpin:127.0.0.1:{port}"
+
+
+def test_unreachable_vehicle_is_a_one_line_error(tmp_path):
+    port = free_udp_port()
+    started = time.monotonic()
+    result = fly("--connect", f"udpin:127.0.0.1:{port}", "--timeout", "2", "--out", str(tmp_path), timeout=60)
+    assert result.returncode == 1
+    assert time.monotonic() - started < 30
+    error = result.stderr.strip().splitlines()[-1]
+    assert error.startswith("ilc-companion fly: timed out after 2 s waiting for a heartbeat"), result.stderr
+    assert "Traceback" not in result.stderr
+    summary = json.loads((only_run(tmp_path) / "summary.json").read_text())
+    assert "heartbeat" in summary["stop_reason"]
+
+
+def test_vehicle_that_goes_silent_mid_flight(tmp_path):
+    """Freeze the vehicle while the table streams: the companion says so, exits non-zero, keeps the logs."""
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=5, wind="lab") as sitl:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+             "--iterations", "1", "--out", str(tmp_path), "--json"],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            for line in process.stderr:
+                event = json.loads(line)
+                if event.get("phase") == "stream" and event.get("row", 0) >= 5:
+                    break
+            sitl.proc.send_signal(signal.SIGSTOP)
+            _, stderr = process.communicate(timeout=60)
+        finally:
+            sitl.proc.send_signal(signal.SIGCONT)
+            if process.poll() is None:
+                process.kill()
+    assert process.returncode == 1
+    assert "stopped sending heartbeats" in stderr and "Traceback" not in stderr, stderr
+    run = only_run(tmp_path)
+    summary = json.loads((run / "summary.json").read_text())
+    assert "heartbeats" in summary["stop_reason"] and summary["iterations"] == []
+    # The recording up to the freeze is on disk and readable.
+    topics = mcap_topics(run / "flights" / "flight_000.mcap")
+    assert topics["/waypoint"] >= 5 and topics["/vehicle/pose"] > 100
+    assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] > 100
