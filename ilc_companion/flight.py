@@ -103,7 +103,9 @@ class Flight:
         self._set_phase("landed")
 
     def abort(self) -> None:
-        """Stop streaming and let the autopilot hold: never leave the vehicle without a mode."""
+        """Stop streaming and let the autopilot hold: never leave a flying vehicle without a mode."""
+        if not self.link.status.armed:
+            return
         try:
             self.link.hold()
         except LinkError:

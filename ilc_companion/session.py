@@ -85,8 +85,8 @@ class Session:
         table_path = self.run_dir / "tables" / "u_000.csv"
         write_table(table_path, mission.times, u, mission.frame)
         self._write_summary()
-        flight.prepare()
         try:
+            flight.prepare()
             for k in range(self.iterations):
                 result = self._fly_once(flight, k, u)
                 entry = {"index": k, "mse": result.mse, "rms_continuous": result.rms_continuous,
