@@ -26,6 +26,12 @@ def build_parser() -> argparse.ArgumentParser:
     commands.add_fly_arguments(fly)
     fly.set_defaults(handler=commands.fly)
 
+    report = sub.add_parser("report", help="write plots and a Markdown report of a run directory",
+                            description="Plots like the seed's Figures 9-11 (MSE per iteration, top view, per-axis "
+                                        "position and error) and report.md, into RUN_DIR/report/.")
+    report.add_argument("run_dir", metavar="RUN_DIR")
+    report.set_defaults(handler=commands.report)
+
     listing = sub.add_parser("missions", help="list the bundled missions")
     listing.set_defaults(handler=commands.missions)
 

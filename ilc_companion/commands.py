@@ -16,7 +16,9 @@ from .flight import Flight, FlightError
 from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
 from .missions import MissionError, bundled_missions, load_mission
 from .progress import Progress
-from .session import Session, new_run_directory
+from .laws import LawError
+from .report import ReportError, write_report
+from .session import Session, SessionError, new_run_directory
 
 # Fastest SITL speed at which the recorded trajectory is as good as at real time
 # (benchmarks/fly_speed.py measures it; README states the figure).
@@ -34,8 +36,13 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default="pymavlink", choices=BACKENDS,
                         help="MAVLink implementation of the vehicle link (default pymavlink)")
     parser.add_argument("--iterations", type=int, default=None, metavar="K",
-                        help="fly at most K repetitions (default: the mission's iteration limit)")
+                        help="learning iterations after the baseline flight, so at most K + 1 flights; 0 flies "
+                             "the reference once (default: the mission's iteration limit)")
     parser.add_argument("--out", default="runs", metavar="DIR", help="where run directories go (default runs/)")
+    parser.add_argument("--resume", metavar="RUN_DIR",
+                        help="continue a run directory from its last table (its mission.yaml is flown; "
+                             "--iterations counts from the start of that run)")
+    parser.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     parser.add_argument("--speed", default=DEFAULT_SITL_SPEED, metavar="F|max",
                         help=f"speed of the bundled SITL (default {DEFAULT_SITL_SPEED}; ignored with --connect)")
     parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab)")
@@ -50,9 +57,9 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
 def fly(args: argparse.Namespace) -> int:
     progress = Progress("quiet" if args.quiet else "json" if args.json else "auto")
     try:
-        mission = load_mission(args.mission)
-        if args.iterations is not None and not 1 <= args.iterations <= 100:
-            raise MissionError(f"--iterations {args.iterations} is outside 1..100")
+        mission = load_mission(str(Path(args.resume) / "mission.yaml") if args.resume else args.mission)
+        if args.iterations is not None and not 0 <= args.iterations <= 100:
+            raise MissionError(f"--iterations {args.iterations} is outside 0..100")
         parse_speed(args.speed)
         if args.wind not in PROFILES:
             raise MissionError(f"--wind {args.wind!r}: choose one of {', '.join(PROFILES)}")
@@ -63,7 +70,7 @@ def fly(args: argparse.Namespace) -> int:
     except (MissionError, ConnectionStringError, ValueError) as problem:
         print(f"ilc-companion fly: {problem}", file=sys.stderr)
         return 2
-    iterations = args.iterations or mission.learning.iterations
+    iterations = mission.learning.iterations if args.iterations is None else args.iterations
     run_dir = None
     with contextlib.ExitStack() as stack:
         try:
@@ -78,11 +85,16 @@ def fly(args: argparse.Namespace) -> int:
                 vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind,
                                 "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})
                 progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, speed {args.speed})")
-            run_dir = new_run_directory(Path(args.out), mission)
-            progress.message(f"run directory {run_dir}")
-            session = Session(mission, run_dir, iterations, seeds=seeds, vehicle=vehicle)
+            if args.resume:
+                run_dir = Path(args.resume)
+                session = Session.resume(run_dir, mission, args.iterations)
+                progress.message(f"resuming {run_dir} after {len(session.results)} flights")
+            else:
+                run_dir = new_run_directory(Path(args.out), mission)
+                progress.message(f"run directory {run_dir}")
+                session = Session(mission, run_dir, iterations, seeds=seeds, vehicle=vehicle)
             session.fly(Flight(link, mission, progress, connect_timeout=args.timeout), progress)
-        except (LinkError, FlightError, EmbeddedSitlError, OSError) as problem:
+        except (LinkError, FlightError, EmbeddedSitlError, SessionError, LawError, OSError) as problem:
             print(f"ilc-companion fly: {problem}" + (f" (run kept in {run_dir})" if run_dir else ""),
                   file=sys.stderr)
             return 1
@@ -91,6 +103,11 @@ def fly(args: argparse.Namespace) -> int:
                   (f"; run kept in {run_dir}" if run_dir else ""), file=sys.stderr)
             return 130
     _report(session, run_dir, args)
+    if not args.no_report:
+        try:
+            progress.message(f"report: {write_report(run_dir) / 'report.md'}")
+        except ReportError as problem:
+            print(f"ilc-companion fly: no report: {problem}", file=sys.stderr)
     return 0
 
 
@@ -111,6 +128,16 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
+
+
+def report(args: argparse.Namespace) -> int:
+    try:
+        out = write_report(Path(args.run_dir))
+    except ReportError as problem:
+        print(f"ilc-companion report: {problem}", file=sys.stderr)
+        return 2
+    print(out / "report.md")
+    return 0
 
 
 def missions(args: argparse.Namespace) -> int:

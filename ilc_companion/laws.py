@@ -1,34 +1,200 @@
 """Iterative Learning Control laws: pure numpy, arrays in and arrays out, no I/O.
 
-Tables and errors are (N, 4) arrays over (x, y, z, yaw) in the mission's frame; row j of the error
-is the reference row j minus the position reported at the end of row j's hold interval.
+Tables u and errors e are (N, 4) arrays over (x, y, z, yaw) in the mission's frame; e_k(j) is the
+reference row j minus the position reported at the end of row j's hold. The reference r is u_0.
+
+p-type (the seed's eq. 17)
+    u_{k+1}(j) = u_k(j) + Γ e_k(j)
+    No model, no options. Converges on an axis when |1 - Γ g_0| < 1 for the loop's immediate
+    response g_0 to a held row, and only while the later Markov parameters stay small against g_0,
+    which slow waypoint rates give. The seed's Γ = diag(0.2, 0.2, 0, 0) is cautious: it removes
+    about a fifth of the repeatable error per flight.
+
+p-type-filtered (time shift plus zero-phase Q filter)
+    u_{k+1} = r + Q[(u_k - r) + Γ e_k(· + d)]
+    `lead` d shifts the error d rows earlier (the row that caused an error is the one before it when
+    the loop lags); `q_bandwidth` (cycles per row, 0 < b <= 0.5) low-passes the learned correction
+    forwards and backwards, so no phase is added and noise above b is not learned. Use it at fast
+    waypoint rates, where plain P-type learns the lag and noise along with the disturbance.
+
+norm-optimal (model identified from the flights already flown)
+    Δu = argmin ||e_k - G Δu||² + w ||Δu||²  =  (GᵀG + w I)⁻¹ Gᵀ e_k,   u_{k+1} = u_k + Δu
+    G is the lifted (N x N, lower-triangular Toeplitz) map from table rows to sampled positions,
+    one per learned axis, with `memory` Markov parameters identified by least squares from the
+    differences between flights (Δy_k = G Δu_k: the repeating disturbance and the start state
+    cancel). Until two flights exist there is no model: the first step is p-type-filtered with the
+    mission's gain, whose non-zero entries also choose the axes learned.
+    `weight` w trades speed against noise: 0 inverts the model (fastest, feeds each flight's
+    non-repeatable noise straight into the next table), larger values learn less per flight.
+    Use it when the error must reach the noise floor in a few flights.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+AXES = ("x", "y", "z", "yaw")
+
 
 class LawError(ValueError):
     pass
 
 
-def p_type(table: np.ndarray, error: np.ndarray, gain) -> np.ndarray:
-    """The seed's eq. 17: u_{k+1}(j) = u_k(j) + Γ e_k(j), Γ diagonal over (x, y, z, yaw).
-
-    Use it when the closed loop's response to a row is mostly immediate (slow waypoint rates); it
-    needs no model, and converges monotonically for 0 < Γ < 2/|G| on each axis where G is the loop's
-    steady response to a held row.
-    """
+def _check(table: np.ndarray, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     table = np.asarray(table, dtype=float)
     error = np.asarray(error, dtype=float)
     if table.shape != error.shape or table.ndim != 2 or table.shape[1] != 4:
         raise LawError(f"table {table.shape} and error {error.shape} must both be (N, 4)")
+    return table, error
+
+
+def p_type(table: np.ndarray, error: np.ndarray, gain) -> np.ndarray:
+    """The seed's eq. 17: u_{k+1} = u_k + Γ e_k with Γ diagonal over (x, y, z, yaw)."""
+    table, error = _check(table, error)
     return table + error * np.asarray(gain, dtype=float)
 
 
-def update(law: str, table: np.ndarray, error: np.ndarray, gain, options: dict | None = None) -> np.ndarray:
-    """The next table u_{k+1} from u_k and e_k by the mission's law."""
+def shift_rows(signal: np.ndarray, lead: int) -> np.ndarray:
+    """signal(j + lead), holding the last row past the end."""
+    if lead <= 0:
+        return signal.copy()
+    shifted = np.empty_like(signal)
+    shifted[:-lead] = signal[lead:]
+    shifted[-lead:] = signal[-1]
+    return shifted
+
+
+def zero_phase_lowpass(signal: np.ndarray, bandwidth: float) -> np.ndarray:
+    """Forward-backward first-order low-pass along the rows (no phase shift, -6 dB at `bandwidth`).
+
+    `bandwidth` is in cycles per row; 0.5 (Nyquist) or more returns the signal unchanged."""
+    if bandwidth >= 0.5:
+        return signal.copy()
+    if bandwidth <= 0:
+        raise LawError(f"q_bandwidth must be > 0 cycles per row, got {bandwidth}")
+    # One pass of y = a y + (1 - a) x has |H| = 1/sqrt(2) at omega_c; two passes give 1/2 there.
+    omega = 2 * np.pi * bandwidth
+    a = 2 - np.cos(omega) - np.sqrt((2 - np.cos(omega)) ** 2 - 1)
+    out = np.array(signal, dtype=float)
+    for direction in (1, -1):
+        rows = range(len(out)) if direction == 1 else range(len(out) - 1, -1, -1)
+        state = None
+        for j in rows:
+            state = out[j] if state is None else a * state + (1 - a) * out[j]
+            out[j] = state
+    return out
+
+
+def p_type_filtered(table: np.ndarray, error: np.ndarray, gain, reference: np.ndarray, lead: int = 0,
+                    q_bandwidth: float = 0.5) -> np.ndarray:
+    """u_{k+1} = r + Q[(u_k - r) + Γ e_k(· + lead)]."""
+    table, error = _check(table, error)
+    if lead < 0 or lead >= len(table):
+        raise LawError(f"lead must be 0..{len(table) - 1} rows, got {lead}")
+    correction = (table - reference) + shift_rows(error, lead) * np.asarray(gain, dtype=float)
+    return reference + zero_phase_lowpass(correction, q_bandwidth)
+
+
+def lifted(markov: np.ndarray, n: int) -> np.ndarray:
+    """The N x N lower-triangular Toeplitz matrix of Markov parameters h: y = G u."""
+    g = np.zeros((n, n))
+    for i, h in enumerate(markov[:n]):
+        g += np.diag(np.full(n - i, h), -i)
+    return g
+
+
+def identify_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], memory: int,
+                    ridge: float = 1e-6) -> np.ndarray:
+    """Markov parameters h[0..memory-1] of one axis from flights (u_k, y_k), by least squares on
+    the differences to the first flight: y_k - y_0 = G(h) (u_k - u_0)."""
+    if len(inputs) < 2:
+        raise LawError("identifying a model needs at least two flights with different tables")
+    rows, targets = [], []
+    for u, y in zip(inputs[1:], outputs[1:]):
+        du, dy = u - inputs[0], y - outputs[0]
+        n = len(du)
+        # Column i of the regressor is du delayed by i rows.
+        regressor = np.zeros((n, memory))
+        for i in range(min(memory, n)):
+            regressor[i:, i] = du[: n - i]
+        rows.append(regressor)
+        targets.append(dy)
+    a = np.vstack(rows)
+    b = np.concatenate(targets)
+    scale = max(np.sum(a * a), 1e-12)
+    if np.sum(a * a) < 1e-12:
+        raise LawError("the flights so far have identical tables: nothing to identify a model from")
+    return np.linalg.solve(a.T @ a + ridge * scale * np.eye(memory), a.T @ b)
+
+
+def norm_optimal_step(error: np.ndarray, g: np.ndarray, weight: float) -> np.ndarray:
+    """Δu minimising ||e - G Δu||² + w ||Δu||² for one axis."""
+    n = len(error)
+    return np.linalg.solve(g.T @ g + weight * np.eye(n), g.T @ error)
+
+
+def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], error: np.ndarray, gain,
+                 reference: np.ndarray, weight: float = 0.05, memory: int = 10, lead: int = 1,
+                 q_bandwidth: float = 0.5) -> tuple[np.ndarray, dict]:
+    """The next table from all flights so far: tables[k] flown, positions[k] its sampled (N, 3) output.
+
+    Learns the axes whose gain is non-zero; the gain itself is the first step's (no model yet).
+    Returns (u_{k+1}, information about the model used)."""
+    table, error = _check(tables[-1], error)
+    gain = np.asarray(gain, dtype=float)
+    if len(tables) < 2:
+        first = p_type_filtered(table, error, gain, reference, lead=lead, q_bandwidth=q_bandwidth)
+        return first, {"model": "none yet: first step is p-type-filtered with the mission's gain"}
+    n = len(table)
+    memory = int(min(memory, n))
+    new = table.copy()
+    info: dict = {"model": "identified", "markov": {}}
+    for axis in range(3):
+        if gain[axis] <= 0:
+            continue
+        h = identify_markov([t[:, axis] for t in tables], [p[:, axis] for p in positions], memory)
+        info["markov"][AXES[axis]] = [round(float(v), 5) for v in h]
+        g = lifted(h, n)
+        new[:, axis] += norm_optimal_step(error[:, axis], g, weight * float(np.sum(h * h)))
+    return new, info
+
+
+LAWS = ("p-type", "p-type-filtered", "norm-optimal")
+OPTIONS = {
+    "p-type": {},
+    "p-type-filtered": {"lead": (int, 0, 0, 50), "q_bandwidth": (float, 0.5, 0.01, 0.5)},
+    "norm-optimal": {"weight": (float, 0.05, 0.0, 100.0), "memory": (int, 10, 1, 200), "lead": (int, 1, 0, 50),
+                     "q_bandwidth": (float, 0.5, 0.01, 0.5)},
+}
+
+
+def resolve_options(law: str, options: dict | None) -> dict:
+    """The law's options with defaults filled in; LawError naming an unknown or out-of-range one."""
+    if law not in OPTIONS:
+        raise LawError(f"unknown learning law {law!r}; choose one of {', '.join(LAWS)}")
+    spec = OPTIONS[law]
+    given = dict(options or {})
+    unknown = sorted(set(given) - set(spec))
+    if unknown:
+        raise LawError(f"law {law} has no option {unknown[0]!r} (it takes: {', '.join(spec) or 'none'})")
+    resolved = {}
+    for name, (kind, default, low, high) in spec.items():
+        value = given.get(name, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and value != int(value)):
+            raise LawError(f"law {law} option {name}: expected {'a whole number' if kind is int else 'a number'}, "
+                           f"got {value!r}")
+        if not low <= value <= high:
+            raise LawError(f"law {law} option {name}={value} is outside {low}..{high}")
+        resolved[name] = kind(value)
+    return resolved
+
+
+def next_table(law: str, tables: list[np.ndarray], positions: list[np.ndarray], errors: list[np.ndarray], gain,
+               reference: np.ndarray, options: dict | None = None) -> tuple[np.ndarray, dict]:
+    """u_{k+1} by the mission's law from every flight so far (tables, sampled positions, errors)."""
+    opts = resolve_options(law, options)
     if law == "p-type":
-        return p_type(table, error, gain)
-    raise LawError(f"learning law {law!r} is not implemented yet; use p-type")
+        return p_type(tables[-1], errors[-1], gain), {}
+    if law == "p-type-filtered":
+        return p_type_filtered(tables[-1], errors[-1], gain, reference, **opts), {}
+    return norm_optimal(tables, positions, errors[-1], gain, reference, **opts)

@@ -18,6 +18,8 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
+from .laws import LAWS, LawError, resolve_options
+
 
 class MissionError(ValueError):
     """A mission that cannot be flown, with the file, line and key path of the problem."""
@@ -42,8 +44,9 @@ class Learning:
     law: str
     gain: tuple[float, float, float, float]  # Γ over (x, y, z, yaw)
     stop_mse: float  # m^2
-    iterations: int
+    iterations: int  # learning iterations after the baseline flight
     options: dict[str, Any] = field(default_factory=dict)
+    stop_on_criterion: bool = True  # False: fly every iteration and judge the result against stop_mse
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,8 @@ class Mission:
             "gain": list(self.learning.gain),
             "stop_mse": self.learning.stop_mse,
             "iterations": self.learning.iterations,
+            "stop_on_criterion": self.learning.stop_on_criterion,
+            "options": self.learning.options,
         }
 
 
@@ -174,7 +179,6 @@ GENERATORS: dict[str, tuple[Callable, tuple]] = {
                                            ("z", "number", None), ("z_amplitude", "number", 0.3),
                                            ("yaw_amplitude_deg", "number", 30.0), _CENTER)),
 }
-LAWS = ("p-type", "p-type-filtered", "norm-optimal")
 
 
 # ---- validation with line numbers -------------------------------------------------------------
@@ -456,13 +460,19 @@ def _learning(s: _Section) -> Learning:
     law = s.get("law", "str", choices=LAWS)
     gain = s.get("gain", "gain", low=0.0, high=2.0)
     stop_mse = s.get("stop_mse", "positive", high=10.0)
-    iterations = s.get("iterations", "int", low=1, high=100)
+    iterations = s.get("iterations", "int", low=0, high=100)
+    stop_on_criterion = s.get("stop_on_criterion", "bool", default=True)
     options_value = s.value.get("options") or {}
     s.used.add("options")
     if not isinstance(options_value, dict):
         raise s.doc.error(s.path + ("options",), f"expected a mapping, got {_describe(options_value)}")
+    try:
+        options = resolve_options(law, options_value)
+    except LawError as problem:
+        bad = next((key for key in options_value if key in str(problem)), None)
+        raise s.doc.error(s.path + ("options",) + ((bad,) if bad else ()), str(problem)) from None
     s.finish()
-    return Learning(law, gain, stop_mse, iterations, dict(options_value))
+    return Learning(law, gain, stop_mse, iterations, options, stop_on_criterion)
 
 
 def _safety(s: _Section) -> Safety:

@@ -69,45 +69,84 @@ def new_run_directory(out: Path, mission: Mission) -> Path:
     return run
 
 
+def positions_to_frame(ned: np.ndarray, frame: str) -> np.ndarray:
+    """(N, 3) NED positions or differences to the mission frame (ENU: x east, y north, z up)."""
+    ned = np.asarray(ned, dtype=float)
+    return ned.copy() if frame == "ned" else np.c_[ned[:, 1], ned[:, 0], -ned[:, 2]]
+
+
+def _write_rows(path: Path, positions: np.ndarray, frame: str) -> None:
+    lines = [f"# reported position at the end of each row's hold, frame {frame}", "row,x,y,z"]
+    lines += [f"{j},{x:.6f},{y:.6f},{z:.6f}" for j, (x, y, z) in enumerate(positions)]
+    atomic_write(path, "\n".join(lines) + "\n")
+
+
+class SessionError(RuntimeError):
+    pass
+
+
 @dataclass
 class Session:
+    """Learning iterations over one run directory; `resume` rebuilds one from what it holds."""
+
     mission: Mission
     run_dir: Path
-    iterations: int
+    iterations: int  # learning iterations after the baseline flight: iterations + 1 flights at most
     seeds: dict = field(default_factory=dict)
     vehicle: dict = field(default_factory=dict)
     results: list[dict] = field(default_factory=list)
     stop_reason: str = ""
+    criterion_met_at: int | None = None
+    # Every flight so far, in the mission frame: table flown, positions at row ends, errors.
+    tables: list[np.ndarray] = field(default_factory=list)
+    positions: list[np.ndarray] = field(default_factory=list)
+    errors: list[np.ndarray] = field(default_factory=list)
+    next_table_path: Path | None = None
+    model: dict = field(default_factory=dict)
+
+    @classmethod
+    def resume(cls, run_dir: Path, mission: Mission, iterations: int | None) -> "Session":
+        """Continue a run: its flights so far become the history, and its last table is flown next."""
+        try:
+            summary = json.loads((run_dir / "summary.json").read_text())
+        except (OSError, ValueError) as problem:
+            raise SessionError(f"{run_dir} is not a run directory ({problem}); give the folder 'fly' printed") from None
+        session = cls(mission, run_dir, mission.learning.iterations if iterations is None else iterations,
+                      seeds=summary.get("seeds", {}), vehicle=summary.get("vehicle", {}),
+                      results=summary.get("iterations", []), criterion_met_at=summary.get("criterion_met_at"))
+        for entry in session.results:
+            k = entry["index"]
+            _, table = read_table(run_dir / entry["table"])
+            rows = np.loadtxt(run_dir / "flights" / f"flight_{k:03d}_rows.csv", delimiter=",", comments="#",
+                              skiprows=2, ndmin=2)[:, 1:4]
+            session.tables.append(table)
+            session.positions.append(rows)
+            session.errors.append(np.c_[mission.rows[:, :3] - rows, np.zeros(len(rows))])
+        tables = sorted((run_dir / "tables").glob("u_*.csv"))
+        if len(tables) > len(session.results):
+            session.next_table_path = tables[-1]  # written, not flown yet
+        return session
 
     def fly(self, flight: Flight, progress=lambda info: None) -> None:
         mission = self.mission
-        u = mission.rows.copy()
-        table_path = self.run_dir / "tables" / "u_000.csv"
-        write_table(table_path, mission.times, u, mission.frame)
+        if not self.results:
+            u = mission.rows.copy()
+            self.next_table_path = self.run_dir / "tables" / "u_000.csv"
+            write_table(self.next_table_path, mission.times, u, mission.frame)
+        elif self.next_table_path is not None:
+            _, u = read_table(self.next_table_path)
+        else:
+            u = self._learn()
         self._write_summary()
         try:
             flight.prepare()
-            for k in range(self.iterations):
+            for k in range(len(self.results), self.iterations + 1):
                 result = self._fly_once(flight, k, u)
-                entry = {"index": k, "mse": result.mse, "rms_continuous": result.rms_continuous,
-                         "t0": result.t0, "waypoint_rate": result.rate,
-                         "table": str(table_path.relative_to(self.run_dir)),
-                         "flight": f"flights/flight_{k:03d}.mcap", "tlog": f"flights/flight_{k:03d}.tlog"}
-                self.results.append(entry)
-                progress({"phase": "iteration", "index": k, "mse": result.mse,
-                          "rms_continuous": result.rms_continuous})
-                if result.mse <= mission.learning.stop_mse:
-                    self.stop_reason = (f"criterion: MSE {result.mse:.5f} m^2 <= stop_mse "
-                                        f"{mission.learning.stop_mse} after iteration {k}")
+                if self._record(k, result, u, progress):
                     break
-                if k == self.iterations - 1:
-                    self.stop_reason = f"iteration limit: {self.iterations} flights flown"
+                u = self._learn()
+                if u is None:
                     break
-                error = self._mission_frame_error(result)
-                u = laws.update(mission.learning.law, u, error, mission.learning.gain, mission.learning.options)
-                table_path = self.run_dir / "tables" / f"u_{k + 1:03d}.csv"
-                write_table(table_path, mission.times, u, mission.frame)
-                self._write_summary()
         except BaseException as problem:
             self.stop_reason = self.stop_reason or f"stopped: {problem or type(problem).__name__}"
             flight.abort()
@@ -115,6 +154,60 @@ class Session:
         finally:
             self._write_summary()
         flight.finish()
+
+    def _record(self, k: int, result: FlightResult, table: np.ndarray, progress) -> bool:
+        """Keep flight k; True when the session should stop after it."""
+        mission = self.mission
+        positions = positions_to_frame(result.row_positions, mission.frame)
+        _write_rows(self.run_dir / "flights" / f"flight_{k:03d}_rows.csv", positions, mission.frame)
+        self.tables.append(table)
+        self.positions.append(positions)
+        self.errors.append(np.c_[positions_to_frame(result.errors, mission.frame), np.zeros(len(positions))])
+        self.results.append({
+            "index": k, "mse": result.mse, "rms_continuous": result.rms_continuous, "t0": result.t0,
+            "waypoint_rate": result.rate, "table": str(self.next_table_path.relative_to(self.run_dir)),
+            "flight": f"flights/flight_{k:03d}.mcap", "tlog": f"flights/flight_{k:03d}.tlog",
+            "rows": f"flights/flight_{k:03d}_rows.csv"})
+        self.next_table_path = None
+        progress({"phase": "iteration", "index": k, "mse": result.mse, "rms_continuous": result.rms_continuous})
+        learning = mission.learning
+        if result.mse <= learning.stop_mse and self.criterion_met_at is None:
+            self.criterion_met_at = k
+            if learning.stop_on_criterion:
+                self.stop_reason = f"criterion: MSE {result.mse:.5f} m^2 <= stop_mse {learning.stop_mse} at iteration {k}"
+                return True
+        mse = [r["mse"] for r in self.results]
+        if len(mse) >= 3 and mse[-1] > mse[-2] > mse[-3]:
+            self.stop_reason = (f"diverging: MSE rose two iterations in a row ({mse[-3]:.5f} -> {mse[-2]:.5f} -> "
+                                f"{mse[-1]:.5f}); best table is iteration {self._best()['index']}")
+            return True
+        if k >= self.iterations:
+            met = "" if self.criterion_met_at is None else (
+                f"; criterion {learning.stop_mse} met since iteration {self.criterion_met_at}")
+            self.stop_reason = f"iteration limit: {self.iterations} learning iterations flown{met}"
+            return True
+        return False
+
+    def _learn(self) -> np.ndarray | None:
+        """Write u_{k+1} from every flight so far; None (and the reason) if it would leave the fence."""
+        mission = self.mission
+        u, self.model = laws.next_table(mission.learning.law, self.tables, self.positions, self.errors,
+                                        mission.learning.gain, mission.rows, mission.learning.options)
+        k = len(self.results)
+        lo, hi = np.array(mission.safety.fence_min), np.array(mission.safety.fence_max)
+        outside = np.flatnonzero(np.any((u[:, :3] < lo) | (u[:, :3] > hi), axis=1))
+        if outside.size:
+            j = int(outside[0])
+            self.stop_reason = (f"fence: table u_{k:03d} would put row {j} at {np.round(u[j, :3], 3).tolist()}, "
+                                f"outside the fence; best table is iteration {self._best()['index']}")
+            return None
+        self.next_table_path = self.run_dir / "tables" / f"u_{k:03d}.csv"
+        write_table(self.next_table_path, mission.times, u, mission.frame)
+        self._write_summary()
+        return u
+
+    def _best(self) -> dict:
+        return min(self.results, key=lambda r: r["mse"])
 
     def _fly_once(self, flight: Flight, k: int, u_mission: np.ndarray) -> FlightResult:
         flights = self.run_dir / "flights"
@@ -126,17 +219,8 @@ class Session:
             flight.link.stop_tlog()
             recorder.close(flight.link.clock.now())
 
-    def _mission_frame_error(self, result: FlightResult) -> np.ndarray:
-        """e_k in the mission's frame over (x, y, z, yaw); yaw error is not measured (0)."""
-        error_ned = np.c_[result.errors, np.zeros(len(result.errors))]
-        if self.mission.frame == "ned":
-            return error_ned
-        error = np.empty_like(error_ned)
-        error[:, 0], error[:, 1], error[:, 2], error[:, 3] = error_ned[:, 1], error_ned[:, 0], -error_ned[:, 2], 0.0
-        return error
-
     def _write_summary(self) -> None:
-        best = min(self.results, key=lambda r: r["mse"]) if self.results else None
+        best = self._best() if self.results else None
         summary = {
             "mission": self.mission.name,
             "mission_file": "mission.yaml",
@@ -145,7 +229,10 @@ class Session:
             "stop_mse": self.mission.learning.stop_mse,
             "iterations": self.results,
             "stop_reason": self.stop_reason or "running",
+            "criterion_met_at": self.criterion_met_at,
             "best_iteration": best["index"] if best else None,
+            "best_table": best["table"] if best else None,
+            "model": self.model,
             "seeds": self.seeds,
             "vehicle": self.vehicle,
             "versions": {"ilc-companion": __version__, "python": platform.python_version(),

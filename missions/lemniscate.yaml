@@ -2,7 +2,7 @@ name: lemniscate
 description: >
   The seed paper's experiment: a lemniscate x = sin(0.3 t), y = sin(0.3 t) cos(0.3 t) at 1 m
   altitude, sampled at t = 0, 0.5, ..., 21 and flown at 1 waypoint per second, learned with the
-  P-type law u_{k+1} = u_k + diag(0.2, 0.2, 0, 0) e_k until the MSE is under 0.01 m^2 or 5 iterations.
+  P-type law u_{k+1} = u_k + diag(0.2, 0.2, 0, 0) e_k for 5 iterations, judged against 0.01 m^2.
 frame: enu            # x east, y north, z up (the seed's frame); sent to the vehicle as NED
 reference:
   generator: lemniscate
@@ -17,7 +17,8 @@ learning:
   law: p-type
   gain: [0.2, 0.2, 0.0, 0.0]   # Γ over (x, y, z, yaw), seed eq. 18
   stop_mse: 0.01               # m^2
-  iterations: 5
+  iterations: 5                # learning iterations after the baseline flight (u_1 ... u_5)
+  stop_on_criterion: false     # the seed flew all 5 and judged the result against stop_mse
 safety:
   fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}
   max_correction: 0.5          # m between a learned row and its reference row

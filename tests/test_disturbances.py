@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from sitl.disturbances import PROFILES, Disturbances, get_profile
+from sitl.disturbances import Disturbances
+from sitl.profiles import PROFILES, get_profile
 
 DT = 0.005
 

@@ -1,0 +1,147 @@
+"""`ilc-companion report RUN_DIR`: plots like the seed's Figures 9-11 and a short Markdown report,
+from the run directory alone (tables, sampled rows, MCAP recordings, summary)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .missions import MissionError, parse_mission
+from .session import read_table
+
+_REPORT_DIR = "report"
+
+
+class ReportError(RuntimeError):
+    pass
+
+
+def _load(run_dir: Path):
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+        mission = parse_mission((run_dir / "mission.yaml").read_text(encoding="utf-8"), run_dir / "mission.yaml")
+    except (OSError, ValueError, MissionError) as problem:
+        raise ReportError(f"{run_dir} is not a readable run directory ({problem})") from None
+    if not summary.get("iterations"):
+        raise ReportError(f"{run_dir} has no completed flight to report on")
+    return summary, mission
+
+
+def _flown_path(mcap_path: Path, frame: str) -> tuple[np.ndarray, np.ndarray]:
+    """(times, positions in the mission frame) of the vehicle while the table streamed."""
+    from mcap.reader import make_reader
+
+    times, points = [], []
+    streaming = False
+    with open(mcap_path, "rb") as handle:
+        for _, channel, message in make_reader(handle).iter_messages(topics=["/phase", "/vehicle/pose"]):
+            data = json.loads(message.data)
+            if channel.topic == "/phase":
+                streaming = data["phase"] == "stream"
+            elif streaming:
+                p = data["pose"]["position"]  # recorded in ENU
+                times.append(message.log_time / 1e9)
+                points.append((p["x"], p["y"], p["z"]) if frame == "enu" else (p["y"], p["x"], -p["z"]))
+    return np.array(times), np.array(points).reshape(-1, 3)
+
+
+def write_report(run_dir: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    summary, mission = _load(run_dir)
+    out = run_dir / _REPORT_DIR
+    out.mkdir(exist_ok=True)
+    entries = summary["iterations"]
+    index = [e["index"] for e in entries]
+    mse = np.array([e["mse"] for e in entries])
+    best = summary["best_iteration"]
+    chosen = sorted({index[0], best, index[-1]})
+    reference = mission.rows
+    unit = "m"
+
+    # Figure 9: MSE per iteration.
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.semilogy(index, mse, "o-", label=f"{summary['law']} (this run)")
+    ax.axhline(mission.learning.stop_mse, color="tab:red", ls="--", label=f"stop criterion {mission.learning.stop_mse}")
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel("MSE of row errors [m²]")
+    ax.set_title(f"{mission.name}: MSE per iteration")
+    ax.set_xticks(index)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "mse.png", dpi=120)
+    plt.close(fig)
+
+    # Figures 10-11: top view of reference and flown paths.
+    paths = {}
+    for k in chosen:
+        mcap = run_dir / entries[index.index(k)]["flight"]
+        paths[k] = _flown_path(mcap, mission.frame) if mcap.exists() else (np.zeros(0), np.zeros((0, 3)))
+    fig, ax = plt.subplots(figsize=(7, 5))
+    ax.plot(reference[:, 0], reference[:, 1], "k--", lw=2, label="reference")
+    for k in chosen:
+        names = [n for i, n in [(index[0], "first"), (best, "best"), (index[-1], "last")] if i == k]
+        ax.plot(paths[k][1][:, 0], paths[k][1][:, 1], lw=1.2,
+                label=f"flown, iteration {k} ({'/'.join(names)}, MSE {mse[index.index(k)]:.4f} m²)")
+    ax.set_xlabel(f"x [{unit}] ({mission.frame.upper()})")
+    ax.set_ylabel(f"y [{unit}] ({mission.frame.upper()})")
+    ax.set_title(f"{mission.name}: top view")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "top_view.png", dpi=120)
+    plt.close(fig)
+
+    # Per-axis position and row error over time.
+    rate = mission.timing.waypoint_rate
+    row_time = (np.arange(len(reference)) + 1) / rate
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    for axis, name in enumerate("xyz"):
+        ax = axes[axis, 0]
+        ax.step(np.arange(len(reference)) / rate, reference[:, axis], where="post", color="k", ls="--",
+                label="reference (held rows)")
+        for k in chosen:
+            t, p = paths[k]
+            t0 = entries[index.index(k)].get("t0", t[0] if len(t) else 0.0)
+            ax.plot(t - t0, p[:, axis], lw=1, label=f"iteration {k}")
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.grid(True, alpha=0.3)
+        err = axes[axis, 1]
+        for k in chosen:
+            rows = np.loadtxt(run_dir / "flights" / f"flight_{k:03d}_rows.csv", delimiter=",", comments="#",
+                              skiprows=2, ndmin=2)[:, 1:4]
+            err.plot(row_time, (reference[:, axis] - rows[:, axis]) * 100, "o-", ms=3, lw=1, label=f"iteration {k}")
+        err.set_ylabel(f"e_{name} [cm]")
+        err.grid(True, alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[0, 1].legend(fontsize=8)
+    axes[0, 0].set_title("position over time")
+    axes[0, 1].set_title("row error at the end of each hold")
+    axes[2, 0].set_xlabel("time since row 0 [s]")
+    axes[2, 1].set_xlabel("time since row 0 [s]")
+    fig.suptitle(f"{mission.name}: per-axis position and error")
+    fig.tight_layout()
+    fig.savefig(out / "axes.png", dpi=120)
+    plt.close(fig)
+
+    lines = [
+        f"# {mission.name}: learning report", "",
+        f"Law **{summary['law']}**, Γ = {summary['gain']}, stop criterion {mission.learning.stop_mse} m², "
+        f"{mission.timing.waypoint_rate:g} waypoint/s, {len(reference)} rows.", "",
+        f"Stopped by {summary['stop_reason']}. Best iteration: {best} "
+        f"(table `{summary.get('best_table')}`).", "",
+        "| iteration | MSE [m²] | continuous RMS [m] | table |", "|---:|---:|---:|---|",
+    ]
+    lines += [f"| {e['index']} | {e['mse']:.6f} | {e['rms_continuous']:.4f} | `{e['table']}` |" for e in entries]
+    lines += ["", f"Vehicle: {summary.get('vehicle', {})}; seeds: {summary.get('seeds', {})}.", "",
+              "![MSE per iteration](mse.png)", "", "![Top view](top_view.png)", "", "![Per axis](axes.png)", ""]
+    (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+    return out

@@ -1,0 +1,134 @@
+"""The learning laws on known linear systems, independent of the SITL."""
+
+import numpy as np
+import pytest
+
+from ilc_companion import laws
+
+N = 40
+T = np.arange(N) * 0.5
+REFERENCE = np.c_[np.sin(0.3 * T), np.sin(0.3 * T) * np.cos(0.3 * T), np.ones(N), np.zeros(N)]
+DISTURBANCE = np.c_[0.08 + 0.03 * np.sin(0.7 * T), -0.05 + 0.02 * np.cos(0.4 * T), np.zeros(N)]
+
+
+def second_order_markov(n=N, wn=1.53, zeta=0.32, period=1.0, dt=1e-3):
+    """Markov parameters of a held row through an under-damped loop, sampled at row ends."""
+    x = v = 0.0
+    ends = []
+    per_row = int(round(period / dt))
+    for k in range(n * per_row):
+        a = wn * wn * (1.0 - x) - 2 * zeta * wn * v
+        v += a * dt
+        x += v * dt
+        if (k + 1) % per_row == 0:
+            ends.append(x)
+    return np.diff(np.r_[0.0, ends])
+
+
+class Plant:
+    """y = G u + d (+ noise) on x and y; z follows its row exactly."""
+
+    def __init__(self, markov, noise=0.0, seed=0):
+        self.g = laws.lifted(markov, N)
+        self.noise = noise
+        self.rng = np.random.default_rng(seed)
+
+    def fly(self, u):
+        y = np.empty((N, 3))
+        for axis in range(2):
+            y[:, axis] = self.g @ u[:, axis] + DISTURBANCE[:, axis] + self.rng.normal(0, self.noise, N)
+        y[:, 2] = u[:, 2] + self.rng.normal(0, self.noise, N)
+        return y
+
+
+def session(plant, law, gain, options=None, flights=6):
+    u = REFERENCE.copy()
+    tables, positions, errors, mse = [], [], [], []
+    for _ in range(flights):
+        y = plant.fly(u)
+        e = np.c_[REFERENCE[:, :3] - y, np.zeros(N)]
+        tables.append(u), positions.append(y), errors.append(e)
+        mse.append(float(np.mean(e[:, :3] ** 2)))
+        u, _ = laws.next_table(law, tables, positions, errors, gain, REFERENCE, options)
+    return np.array(mse)
+
+
+def test_p_type_contracts_by_one_minus_gain_times_loop_gain():
+    # A static loop y = 0.8 u + d: each P-type step leaves exactly |1 - 0.2 * 0.8| of the error.
+    plant = Plant(np.r_[0.8, np.zeros(N - 1)])
+    mse = session(plant, "p-type", [0.2, 0.2, 0.0, 0.0])
+    ratios = mse[1:] / mse[:-1]
+    np.testing.assert_allclose(ratios, (1 - 0.2 * 0.8) ** 2, rtol=1e-9)
+
+
+def test_p_type_is_the_published_formula():
+    u = REFERENCE + 0.01
+    e = np.random.default_rng(1).normal(size=(N, 4))
+    np.testing.assert_array_equal(laws.p_type(u, e, [0.2, 0.2, 0, 0]), u + e * [0.2, 0.2, 0, 0])
+
+
+def test_time_shift_lets_p_type_learn_a_delayed_loop():
+    # A loop whose row shows up one row late: without the lead the error does not go away. (With
+    # it, all but row 0, which no table row can reach, is learned.)
+    delayed = Plant(np.r_[0.0, 1.0, np.zeros(N - 2)])
+    plain = session(delayed, "p-type-filtered", [0.5, 0.5, 0, 0], {"lead": 0}, flights=8)
+    shifted = session(delayed, "p-type-filtered", [0.5, 0.5, 0, 0], {"lead": 1}, flights=8)
+    unreachable = np.sum((REFERENCE[0, :2] - DISTURBANCE[0, :2]) ** 2) / (3 * N)  # row 0's error, in the MSE
+    assert shifted[-1] < 0.01 * shifted[0] and shifted[-1] < 2 * unreachable + 1e-6
+    assert plain[-1] > 10 * shifted[-1]
+
+
+def test_norm_optimal_identifies_the_loop_and_reaches_the_noise_floor():
+    noise = 0.003
+    plant = Plant(second_order_markov(), noise=noise, seed=2)
+    mse = session(plant, "norm-optimal", [0.5, 0.5, 0, 0], {"weight": 0.05, "memory": 12})
+    floor = noise ** 2  # per axis, every axis has the same noise
+    assert mse[0] > 100 * floor
+    assert mse[3] < 3 * floor and mse[5] < 2.5 * floor
+    # And it beats the seed's law on the same plant by orders of magnitude.
+    seed = session(Plant(second_order_markov(), noise=noise, seed=2), "p-type", [0.2, 0.2, 0, 0])
+    assert mse[5] < seed[5] / 10
+
+
+def test_converged_error_without_noise_is_zero():
+    plant = Plant(second_order_markov())
+    mse = session(plant, "norm-optimal", [0.5, 0.5, 0, 0], {"weight": 0.001, "memory": 40}, flights=8)
+    assert mse[-1] < 1e-10
+
+
+def test_markov_parameters_are_recovered_from_two_flights():
+    h = second_order_markov()[:10]
+    g = laws.lifted(h, N)
+    u0 = np.random.default_rng(3).normal(size=N)
+    u1 = u0 + np.random.default_rng(4).normal(size=N)
+    found = laws.identify_markov([u0, u1], [g @ u0 + 0.3, g @ u1 + 0.3], memory=10, ridge=0.0)
+    np.testing.assert_allclose(found, h, atol=1e-9)
+    with pytest.raises(laws.LawError, match="identical tables"):
+        laws.identify_markov([u0, u0], [g @ u0, g @ u0], memory=10)
+
+
+def test_zero_phase_filter_keeps_phase_and_cuts_high_frequencies():
+    j = np.arange(400)
+    pulse = np.exp(-0.5 * ((j - 200) / 8.0) ** 2)[:, None]
+    filtered = laws.zero_phase_lowpass(pulse, 0.05)
+    assert filtered.argmax() == 200  # no delay
+    np.testing.assert_allclose(laws.zero_phase_lowpass(np.ones((50, 1)), 0.1), 1.0)
+    slow = np.sin(2 * np.pi * 0.01 * j)[:, None]
+    fast = np.sin(2 * np.pi * 0.25 * j)[:, None]
+    mid = slice(100, 300)
+    assert np.abs(laws.zero_phase_lowpass(slow, 0.1)[mid]).max() > 0.95
+    assert np.abs(laws.zero_phase_lowpass(fast, 0.05)[mid]).max() < 0.05
+    at_cutoff = np.sin(2 * np.pi * 0.1 * j)[:, None]
+    assert np.abs(laws.zero_phase_lowpass(at_cutoff, 0.1)[mid]).max() == pytest.approx(0.5, abs=0.05)
+
+
+def test_options_are_checked():
+    assert laws.resolve_options("norm-optimal", {})["weight"] == 0.05
+    with pytest.raises(laws.LawError, match="no option 'gamma'"):
+        laws.resolve_options("p-type-filtered", {"gamma": 1})
+    with pytest.raises(laws.LawError, match="outside"):
+        laws.resolve_options("p-type-filtered", {"q_bandwidth": 0.9})
+    with pytest.raises(laws.LawError, match="whole number"):
+        laws.resolve_options("p-type-filtered", {"lead": 1.5})
+    with pytest.raises(laws.LawError, match="unknown learning law"):
+        laws.resolve_options("pid", {})
