@@ -32,7 +32,7 @@ PROFILES: dict[str, Profile] = {
         "lab",
         "small indoor lab (the seed's setting): a draught of 0.5 m/s, air-conditioning gusts fixed in the "
         "room, an IMU 1-2 degrees off level, an optical-flow/sonar position bias of a few cm that depends "
-        "on position, mm-level estimator noise and light turbulence",
+        "on position, mm-level estimator noise and faint turbulence",
         steady_wind=(0.4, -0.3, 0.0),
         gust_amplitude=0.4,
         gust_wavelength=1.2,
@@ -40,7 +40,7 @@ PROFILES: dict[str, Profile] = {
         bias_vertical=0.01,
         bias_wavelength=1.5,
         attitude_bias=(0.03, -0.02),
-        turbulence_sigma=0.05,
+        turbulence_sigma=0.02,
         turbulence_time_constant=0.5,
         position_noise_sigma=0.003,
         position_noise_time_constant=0.15,
