@@ -66,7 +66,7 @@ def main() -> int:
         for speed in [float(s) for s in args.speeds.split(",")]:
             before = set(Path(out).iterdir())
             subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", args.mission,
-                            "--iterations", "1", "--speed", f"{speed:g}", "--out", out, "--quiet"], check=True)
+                            "--iterations", "0", "--speed", f"{speed:g}", "--out", out, "--quiet"], check=True)
             run = (set(Path(out).iterdir()) - before).pop()
             r = analyse(run, speed)
             print(f"speed {r['speed']:g}x: {r['switches']} row switches, error |p50| {r['p50_ms']:.1f} ms, "

@@ -41,45 +41,42 @@ class VehicleStatus:
 class VehicleClock:
     """Estimates the vehicle's clock now from the timestamps of its telemetry.
 
-    The vehicle may run at any speed relative to the wall (a SITL at 50x, a real vehicle at 1x);
-    the slope is measured, and the least-delayed recent sample anchors the offset (network delay
-    only ever makes a timestamp look older).
+    The vehicle may run at any speed relative to the wall (a SITL at 50x, a real vehicle at 1x),
+    and that speed may change (a simulator that fell behind re-anchors its pace): the speed is
+    measured over the last `span` seconds of wall time only, and the least-delayed recent sample
+    anchors the offset (network delay only ever makes a timestamp look older).
     """
 
-    def __init__(self, window: int = 50):
-        self._samples: deque[tuple[float, float]] = deque(maxlen=window)  # (wall, vehicle)
+    span = 1.0  # s of wall time the speed is measured over
+    anchor_window = 0.1  # s of wall time whose samples may anchor the offset
+
+    def __init__(self):
+        self._samples: deque[tuple[float, float]] = deque()  # (wall, vehicle)
         self.speed = 1.0
-        self._first: tuple[float, float] | None = None
 
     def observe(self, vehicle_time: float, wall: float | None = None) -> None:
         wall = time.monotonic() if wall is None else wall
-        if self._samples and vehicle_time < self._samples[-1][1] - 1.0:
-            # The vehicle rebooted (or another one took its place): start over.
-            self._samples.clear()
-            self._first = None
-        self._samples.append((wall, vehicle_time))
-        if self._first is None:
-            self._first = (wall, vehicle_time)
-        elif wall - self._first[0] > 0.05:
-            measured = (vehicle_time - self._first[1]) / (wall - self._first[0])
-            if measured > 0:
-                self.speed = measured
+        samples = self._samples
+        if samples and vehicle_time < samples[-1][1] - 1.0:
+            samples.clear()  # the vehicle rebooted (or another one took its place): start over
+        samples.append((wall, vehicle_time))
+        while len(samples) > 2 and wall - samples[0][0] > self.span:
+            samples.popleft()
+        first_wall, first_vehicle = samples[0]
+        if wall - first_wall > 0.05 and vehicle_time > first_vehicle:
+            self.speed = (vehicle_time - first_vehicle) / (wall - first_wall)
 
     @property
     def valid(self) -> bool:
         return bool(self._samples)
 
     def now(self) -> float:
-        if not self._samples:
+        samples = tuple(self._samples)  # one atomic copy: the link's sender thread reads this too
+        if not samples:
             raise LinkError("no timestamped telemetry from the vehicle yet")
         wall = time.monotonic()
-        samples = tuple(self._samples)  # one atomic copy: the link's sender thread reads this too
-        return max(v + (wall - w) * self.speed for w, v in samples)
-
-    def wall_of(self, vehicle_time: float) -> float:
-        """Wall monotonic time at which the vehicle clock will read `vehicle_time`."""
-        return time.monotonic() + (vehicle_time - self.now()) / self.speed
-
+        newest = samples[-1][0]
+        return max(v + (wall - w) * self.speed for w, v in samples if newest - w <= self.anchor_window)
 
 class VehicleLink(abc.ABC):
     """A connected vehicle. Methods raise LinkError with a one-line reason and fix."""

@@ -1,0 +1,59 @@
+"""The vehicle link's pure parts: connection strings and the vehicle clock."""
+
+import pytest
+
+from ilc_companion.link.base import LinkError, VehicleClock
+from ilc_companion.link.connection import ConnectionStringError, parse_connection
+
+
+@pytest.mark.parametrize("text, kind, pymavlink, mavsdk", [
+    ("udpin:0.0.0.0:14540", "udpin", "udpin:0.0.0.0:14540", "udpin://0.0.0.0:14540"),
+    ("udpin://0.0.0.0:14540", "udpin", "udpin:0.0.0.0:14540", "udpin://0.0.0.0:14540"),
+    ("udp://:14540", "udpin", "udpin:0.0.0.0:14540", "udpin://0.0.0.0:14540"),
+    ("tcp:127.0.0.1:5760", "tcpout", "tcp:127.0.0.1:5760", "tcpout://127.0.0.1:5760"),
+    ("tcpout://127.0.0.1:5760", "tcpout", "tcp:127.0.0.1:5760", "tcpout://127.0.0.1:5760"),
+    ("udpout:10.0.0.2:14550", "udpout", "udpout:10.0.0.2:14550", "udpout://10.0.0.2:14550"),
+    ("/dev/ttyACM0,57600", "serial", "/dev/ttyACM0", "serial:///dev/ttyACM0:57600"),
+    ("/dev/ttyUSB1", "serial", "/dev/ttyUSB1", "serial:///dev/ttyUSB1:57600"),
+    ("serial:///dev/ttyACM0:921600", "serial", "/dev/ttyACM0", "serial:///dev/ttyACM0:921600"),
+])
+def test_both_connection_string_forms(text, kind, pymavlink, mavsdk):
+    connection = parse_connection(text)
+    assert connection.kind == kind
+    assert connection.pymavlink()[0] == pymavlink
+    assert connection.mavsdk() == mavsdk
+
+
+@pytest.mark.parametrize("text, why", [
+    ("", "empty"), ("foo", "not understood"), ("http://x:80", "unknown scheme 'http'"),
+    ("udpin:0.0.0.0:99999", "outside 1..65535"), ("tcp:host", "HOST:PORT"), ("udpout::14550", "vehicle's address"),
+    ("serial:///dev/ttyACM0:fast", "baud rate"), ("/dev/ttyACM0,0", "baud rate"),
+])
+def test_bad_connection_strings_name_the_problem_and_the_fix(text, why):
+    with pytest.raises(ConnectionStringError, match=why) as caught:
+        parse_connection(text)
+    assert "udpin:0.0.0.0:14540" in str(caught.value)  # the fix: what to write instead
+
+
+def test_vehicle_clock_measures_speed_and_anchors_on_the_least_delayed_sample():
+    clock = VehicleClock()
+    with pytest.raises(LinkError):
+        clock.now()
+    # A vehicle at 10x: telemetry every 2 ms of wall, one sample in three delayed by 5 ms.
+    for i in range(400):
+        wall = 100.0 + 0.002 * i
+        delay = 0.005 if i % 3 == 0 else 0.0
+        clock.observe(10.0 + 0.02 * i - 10 * delay, wall)
+    assert clock.speed == pytest.approx(10.0, rel=0.01)
+    # A later pace (the SITL re-anchored at 5x) takes over within the measuring span.
+    for i in range(1, 800):
+        clock.observe(18.0 + 0.01 * i, 100.8 + 0.002 * i)
+    assert clock.speed == pytest.approx(5.0, rel=0.01)
+
+
+def test_vehicle_clock_starts_over_when_the_vehicle_reboots():
+    clock = VehicleClock()
+    for i in range(100):
+        clock.observe(50.0 + 0.01 * i, 10.0 + 0.01 * i)
+    clock.observe(0.5, 11.0)
+    assert len(clock._samples) == 1
