@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
-from .laws import LAWS, LawError, resolve_options
+from . import laws
 
 
 class MissionError(ValueError):
@@ -46,7 +46,7 @@ class Learning:
     stop_mse: float  # m^2
     iterations: int  # learning iterations after the baseline flight
     options: dict[str, Any] = field(default_factory=dict)
-    stop_on_criterion: bool = True  # False: fly every iteration and judge the result against stop_mse
+    stop_on_criterion: bool = True  # stop once the MSE is under stop_mse (false: fly all iterations)
 
 
 @dataclass(frozen=True)
@@ -179,6 +179,7 @@ GENERATORS: dict[str, tuple[Callable, tuple]] = {
                                            ("z", "number", None), ("z_amplitude", "number", 0.3),
                                            ("yaw_amplitude_deg", "number", 30.0), _CENTER)),
 }
+LAWS = laws.LAWS  # the laws laws.next_table implements; their options are checked at load time too
 
 
 # ---- validation with line numbers -------------------------------------------------------------
@@ -187,46 +188,88 @@ GENERATORS: dict[str, tuple[Callable, tuple]] = {
 class _Doc:
     """A YAML document as plain data plus the line of every key path, for error messages."""
 
+    MAX_NODES = 100_000  # a mission is a few hundred nodes; aliases must not expand beyond this
+
     def __init__(self, text: str, source: Path):
         self.source = source
         self.lines: dict[tuple, int] = {}
-        loader = yaml.SafeLoader(text)
+        self._nodes = 0
+        self._open: set[int] = set()  # collection nodes being built: an alias to one of them is a cycle
+        loader = None
         try:
+            loader = yaml.SafeLoader(text)  # the reader checks the characters here already
             node = loader.get_single_node()
             self.data = self._build(node, (), loader) if node is not None else None
         except yaml.MarkedYAMLError as problem:
             mark = problem.problem_mark or problem.context_mark
-            line = mark.line + 1 if mark else 0
-            raise MissionError(f"{source}:{line}: not valid YAML: {problem.problem}") from None
+            line = mark.line + 1 if mark else 1
+            context = ""
+            if problem.context and problem.context_mark and problem.context_mark is not mark:
+                context = f" ({problem.context} at line {problem.context_mark.line + 1})"
+            raise MissionError(f"{source}:{line}: not valid YAML: {problem.problem}{context}") from None
+        except yaml.reader.ReaderError as problem:
+            line = text.count("\n", 0, max(problem.position, 0)) + 1 if isinstance(text, str) else 1
+            char = f"U+{problem.character:04X}" if isinstance(problem.character, int) else repr(problem.character)
+            raise MissionError(f"{source}:{line}: not valid YAML: character {char} is not allowed "
+                               f"({problem.reason})") from None
         except yaml.YAMLError as problem:
-            raise MissionError(f"{source}: not valid YAML: {problem}") from None
+            raise MissionError(f"{source}:1: not valid YAML: {problem}") from None
+        except RecursionError:
+            raise MissionError(f"{source}:1: not valid YAML: nested too deeply") from None
         finally:
-            loader.dispose()
+            if loader is not None:
+                loader.dispose()
+
+    def _where(self, path: tuple) -> str:
+        # a key with a line break or control character would break the one-line message: quote it
+        return ".".join(str(p) if str(p).isprintable() else repr(p) for p in path) or "(top level)"
 
     def _build(self, node, path, loader):
-        self.lines[path] = node.start_mark.line + 1
+        self.lines.setdefault(path, node.start_mark.line + 1)
+        self._nodes += 1
+        if self._nodes > self.MAX_NODES:
+            raise MissionError(f"{self.source}:{node.start_mark.line + 1}: {self._where(path)}: "
+                               f"more than {self.MAX_NODES} values (aliases expanding?): write the mission out")
+        if isinstance(node, (yaml.MappingNode, yaml.SequenceNode)):
+            plain = "tag:yaml.org,2002:map" if isinstance(node, yaml.MappingNode) else "tag:yaml.org,2002:seq"
+            if node.tag != plain:
+                raise MissionError(f"{self.source}:{node.start_mark.line + 1}: {self._where(path)}: the tag "
+                                   f"{node.tag} is not allowed (missions are plain data: remove the tag)")
+            if id(node) in self._open:
+                raise MissionError(f"{self.source}:{node.start_mark.line + 1}: {self._where(path)}: "
+                                   f"an alias refers to a value that contains it (write the value out)")
+            self._open.add(id(node))
+            try:
+                return self._build_collection(node, path, loader)
+            finally:
+                self._open.discard(id(node))
+        return loader.construct_object(node)
+
+    def _build_collection(self, node, path, loader):
         if isinstance(node, yaml.MappingNode):
             out = {}
             for key_node, value_node in node.value:
+                line = key_node.start_mark.line + 1
+                if not isinstance(key_node, yaml.ScalarNode):
+                    raise MissionError(f"{self.source}:{line}: {self._where(path)}: keys must be names, "
+                                       f"not a {'list' if isinstance(key_node, yaml.SequenceNode) else 'mapping'}")
                 key = loader.construct_object(key_node)
                 if not isinstance(key, str):
-                    raise MissionError(f"{self.source}:{key_node.start_mark.line + 1}: keys must be names, not {key!r}")
+                    raise MissionError(f"{self.source}:{line}: {self._where(path)}: keys must be names, "
+                                       f"not {key!r}")
                 if key in out:
-                    raise MissionError(f"{self.source}:{key_node.start_mark.line + 1}: "
-                                       f"{'.'.join(path + (key,))}: given twice")
+                    raise MissionError(f"{self.source}:{line}: {self._where(path + (key,))}: given twice")
+                self.lines[path + (key,)] = line  # errors about a key point at the key, not at its value
                 out[key] = self._build(value_node, path + (key,), loader)
             return out
-        if isinstance(node, yaml.SequenceNode):
-            return [self._build(item, path + (i,), loader) for i, item in enumerate(node.value)]
-        return loader.construct_object(node)
+        return [self._build(item, path + (i,), loader) for i, item in enumerate(node.value)]
 
     def error(self, path: tuple, message: str) -> MissionError:
         probe = path
         while probe and probe not in self.lines:
             probe = probe[:-1]
         line = self.lines.get(probe, 1)
-        where = ".".join(str(p) for p in path) or "(top level)"
-        return MissionError(f"{self.source}:{line}: {where}: {message}")
+        return MissionError(f"{self.source}:{line}: {self._where(path)}: {message}")
 
 
 class _Section:
@@ -252,13 +295,16 @@ class _Section:
         self.used.add(key)
         if key not in self.value or self.value[key] is None:
             if default is None:
-                raise self.doc.error(path, f"missing (expected {_KIND_TEXT.get(kind, kind)})")
+                expected = f"one of: {', '.join(choices)}" if choices else _KIND_TEXT.get(kind, kind)
+                raise self.doc.error(path, f"missing (expected {expected})")
             return default
         value = _coerce(self.doc, path, self.value[key], kind, choices)
         for v in value if isinstance(value, tuple) else (value,):
             if isinstance(v, (int, float)) and not isinstance(v, bool):
                 if low is not None and v < low or high is not None and v > high:
-                    raise self.doc.error(path, f"{v} is out of range (expected {low} to {high})")
+                    expected = (f"{low} to {high}" if low is not None and high is not None
+                                else f"at least {low}" if low is not None else f"at most {high}")
+                    raise self.doc.error(path, f"{v} is out of range (expected {expected})")
         return value
 
     def finish(self) -> None:
@@ -288,9 +334,13 @@ def _describe(value: Any) -> str:
 def _number(doc, path, value) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise doc.error(path, f"expected a number, got {_describe(value)}")
-    if not math.isfinite(value):
+    try:
+        number = float(value)
+    except OverflowError:
+        raise doc.error(path, "expected a finite number, got a too large integer") from None
+    if not math.isfinite(number):
         raise doc.error(path, f"expected a finite number, got {value}")
-    return float(value)
+    return number
 
 
 def _coerce(doc, path, value, kind, choices):
@@ -356,8 +406,13 @@ def load_mission(name_or_path: str) -> Mission:
 
 def parse_mission(text: str, source: Path) -> Mission:
     doc = _Doc(text, source)
+    if doc.data is None:
+        raise MissionError(f"{source}:1: (top level): the file is empty (write a mission; see the bundled "
+                           f"lemniscate.yaml)")
     top = _Section(doc, doc.data, ())
     name = top.get("name", "str", default=source.stem)
+    if not name.strip() or name in (".", "..") or any(c in name for c in "/\\") or not name.isprintable():
+        raise doc.error(("name",), f"{name!r} cannot name a run directory (write letters, digits, - or _)")
     description = top.get("description", "str", default="")
     frame = top.get("frame", "str", choices=("enu", "ned"))
     times, rows, generator = _reference(doc, top.section("reference"), source)
@@ -395,19 +450,22 @@ def _sample_times(doc: _Doc, samples: _Section) -> np.ndarray:
     samples.finish()
     if stop <= start:
         raise doc.error(samples.path + ("stop",), f"must be after start ({start}), got {stop}")
-    count = int(math.floor((stop - start) / step + 1e-9)) + 1
-    if count > 100_000:
-        raise doc.error(samples.path + ("step",), f"gives {count} rows; at most 100000")
+    ratio = (stop - start) / step
+    if not math.isfinite(ratio) or ratio >= 100_000:
+        raise doc.error(samples.path + ("step",), f"gives {ratio + 1:.0f} rows; at most 100000")
+    count = int(math.floor(ratio + 1e-9)) + 1
     return start + step * np.arange(count)
 
 
 def _read_csv(doc: _Doc, path: tuple, file: Path):
     """A table of rows: header t,x,y,z[,yaw_deg]; one row per line."""
     try:
-        with open(file, newline="", encoding="utf-8") as handle:
+        with open(file, newline="", encoding="utf-8-sig") as handle:  # -sig: spreadsheets write a BOM
             lines = list(csv.reader(handle))
     except OSError as problem:
-        raise doc.error(path, f"cannot read the table {file}: {problem.strerror}") from None
+        raise doc.error(path, f"cannot read the table {file}: {problem.strerror or problem}") from None
+    except (UnicodeDecodeError, csv.Error, ValueError) as problem:
+        raise doc.error(path, f"cannot read the table {file}: {problem}") from None
     if not lines:
         raise doc.error(path, f"{file} is empty")
     header = [h.strip() for h in lines[0]]
@@ -462,17 +520,20 @@ def _learning(s: _Section) -> Learning:
     stop_mse = s.get("stop_mse", "positive", high=10.0)
     iterations = s.get("iterations", "int", low=0, high=100)
     stop_on_criterion = s.get("stop_on_criterion", "bool", default=True)
-    options_value = s.value.get("options") or {}
+    options_value = s.value.get("options")
     s.used.add("options")
+    if options_value is None:
+        options_value = {}
     if not isinstance(options_value, dict):
         raise s.doc.error(s.path + ("options",), f"expected a mapping, got {_describe(options_value)}")
-    try:
-        options = resolve_options(law, options_value)
-    except LawError as problem:
-        bad = next((key for key in options_value if key in str(problem)), None)
-        raise s.doc.error(s.path + ("options",) + ((bad,) if bad else ()), str(problem)) from None
     s.finish()
-    return Learning(law, gain, stop_mse, iterations, options, stop_on_criterion)
+    try:
+        laws.resolve_options(law, options_value)  # unknown or out-of-range options: refuse before flying
+    except laws.LawError as problem:
+        unknown = sorted(set(options_value) - set(laws.OPTIONS.get(law, {})))
+        bad = unknown[0] if unknown else next((k for k in options_value if f" {k}" in str(problem)), None)
+        raise s.doc.error(s.path + ("options",) + ((bad,) if bad else ()), str(problem)) from None
+    return Learning(law, gain, stop_mse, iterations, dict(options_value), stop_on_criterion)
 
 
 def _safety(s: _Section) -> Safety:

@@ -66,6 +66,12 @@ def new_run_directory(out: Path, mission: Mission) -> Path:
     (run / "tables").mkdir()
     (run / "flights").mkdir()
     shutil.copyfile(mission.source, run / "mission.yaml")
+    if mission.generator.startswith("csv:"):
+        # The copy must fly (resume) and report on its own: bring the table it names along.
+        table = Path(mission.generator[4:])
+        if not table.is_absolute() and ".." not in table.parts:
+            (run / table).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(mission.source.parent / table, run / table)
     return run
 
 

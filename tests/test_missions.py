@@ -1,0 +1,692 @@
+"""Mission files: the bundled missions, validation of bad ones (file, line, key path), YAML safety,
+the `missions` / `check` / `fly` command lines, and a seeded fuzz of the loader.
+
+Fast and in-process: nothing here starts a SITL or opens a socket.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ilc_companion import cli, commands
+from ilc_companion.missions import MissionError, bundled_missions, from_ned, load_mission, parse_mission, to_ned
+
+BUNDLED = bundled_missions()
+LEMNISCATE_TEXT = BUNDLED["lemniscate"].read_text(encoding="utf-8")
+
+
+# ---- helpers ----------------------------------------------------------------------------------
+
+
+def edit(text: str, old: str, new: str) -> str:
+    """Replace `old` by `new` exactly once (a test whose edit silently does nothing would prove nothing)."""
+    assert text.count(old) == 1, f"{old!r} occurs {text.count(old)} times"
+    return text.replace(old, new)
+
+
+def line_of(text: str, fragment: str) -> int:
+    """1-based number of the only line of `text` that contains `fragment`."""
+    hits = [n for n, line in enumerate(text.splitlines(), start=1) if fragment in line]
+    assert len(hits) == 1, f"{fragment!r} is on lines {hits}"
+    return hits[0]
+
+
+def write(tmp_path: Path, text: str | bytes, name: str = "bad.yaml") -> Path:
+    path = tmp_path / name
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text, encoding="utf-8")
+    return path
+
+
+def mission_error(path: Path) -> str:
+    """Load `path`, which must fail with a MissionError itself (not a subclass, not another exception)."""
+    with pytest.raises(Exception) as caught:
+        load_mission(str(path))
+    assert type(caught.value) is MissionError, f"{type(caught.value).__name__}: {caught.value}"
+    message = str(caught.value)
+    assert "\n" not in message, f"not one line: {message!r}"
+    return message
+
+
+def assert_error(path: Path, line: int, key: str, *fragments: str) -> str:
+    """The message is `FILE:LINE: key.path: problem ...` and mentions every fragment."""
+    message = mission_error(path)
+    prefix = f"{path}:{line}: {key}: "
+    assert message.startswith(prefix), f"expected {prefix!r}..., got {message!r}"
+    for fragment in fragments:
+        assert fragment in message, f"{fragment!r} not in {message!r}"
+    return message
+
+
+def csv_mission(file: str = "table.csv") -> str:
+    text = edit(LEMNISCATE_TEXT, "  generator: lemniscate\n", f"  generator: csv\n  file: {file}\n")
+    text = edit(text, "  parameters: {amplitude: 1.0, omega: 0.3, z: 1.0, yaw_deg: 0.0}\n", "")
+    return edit(text, "  samples: {start: 0.0, stop: 21.0, step: 0.5}\n", "")
+
+
+# ---- 1. bundled missions ----------------------------------------------------------------------
+
+
+def test_the_issue_s_missions_are_bundled():
+    assert {"lemniscate", "lemniscate-slow", "circle", "rectangle", "figure-eight-3d"} <= set(BUNDLED)
+    for name, path in BUNDLED.items():
+        assert path.is_file() and path.suffix == ".yaml" and path.stem == name
+
+
+@pytest.mark.parametrize("name", sorted(BUNDLED))
+def test_every_bundled_mission_loads_by_name_and_by_path(name):
+    by_name = load_mission(name)
+    by_path = load_mission(str(BUNDLED[name]))
+    assert by_name.name == name
+    assert by_name.source == BUNDLED[name]
+    assert np.array_equal(by_name.rows, by_path.rows)
+    assert by_name.rows.shape == (len(by_name.times), 4) and len(by_name.rows) >= 2
+    assert np.all(np.isfinite(by_name.rows))
+    assert np.all(np.diff(by_name.times) > 0)
+    lo, hi = np.array(by_name.safety.fence_min), np.array(by_name.safety.fence_max)
+    assert np.all(by_name.rows[:, :3] >= lo) and np.all(by_name.rows[:, :3] <= hi)
+    assert by_name.timing.setpoint_rate >= by_name.timing.waypoint_rate
+    assert by_name.learning.law == "p-type"
+
+
+def test_lemniscate_is_the_seed_s_experiment():
+    m = load_mission("lemniscate")
+    t = np.arange(43) * 0.5
+    assert len(m.rows) == 43
+    assert m.times == pytest.approx(t, abs=1e-12)
+    assert m.times[0] == 0.0 and m.times[-1] == pytest.approx(21.0, abs=1e-12)
+    assert m.frame == "enu"
+    assert m.rows[:, 0] == pytest.approx(np.sin(0.3 * t), abs=1e-12)
+    assert m.rows[:, 1] == pytest.approx(np.sin(0.3 * t) * np.cos(0.3 * t), abs=1e-12)
+    assert m.rows[:, 2] == pytest.approx(np.ones(43), abs=1e-12)
+    assert m.rows[:, 3] == pytest.approx(np.zeros(43), abs=1e-12)
+    assert m.timing.waypoint_rate == 1.0
+    assert m.learning.law == "p-type"
+    assert m.learning.gain == (0.2, 0.2, 0.0, 0.0)
+    assert m.learning.stop_mse == 0.01
+    assert m.learning.iterations == 5 and isinstance(m.learning.iterations, int)
+    assert m.duration == pytest.approx(43.0)
+
+
+def test_stop_on_criterion_and_law_options():
+    # the seed flew all its iterations and judged the result against stop_mse
+    assert load_mission("lemniscate").learning.stop_on_criterion is False
+    assert load_mission("lemniscate-slow").learning.stop_on_criterion is False
+    assert load_mission("circle").learning.stop_on_criterion is True  # the default: stop when good enough
+    assert load_mission("circle").learning.options == {}
+
+
+def test_law_with_options_loads(tmp_path):
+    text = edit(T, "law: p-type", "law: norm-optimal\n  options: {weight: 0.1, memory: 8}")
+    m = load_mission(str(write(tmp_path, text, "norm.yaml")))
+    assert m.learning.law == "norm-optimal"
+    assert m.learning.options == {"weight": 0.1, "memory": 8}
+
+
+def test_lemniscate_slow_differs_only_in_rate_and_stop():
+    fast, slow = load_mission("lemniscate"), load_mission("lemniscate-slow")
+    assert slow.timing.waypoint_rate == 0.5
+    assert slow.learning.stop_mse == 0.02
+    assert np.array_equal(slow.rows, fast.rows) and np.array_equal(slow.times, fast.times)
+    assert slow.learning.gain == fast.learning.gain and slow.learning.iterations == 5
+    assert slow.duration == pytest.approx(86.0)
+
+
+def test_other_generators_have_their_shapes():
+    circle = load_mission("circle")
+    assert np.hypot(circle.rows[:, 0], circle.rows[:, 1]) == pytest.approx(np.full(len(circle.rows), 0.8))
+    assert circle.rows[:, 2] == pytest.approx(np.full(len(circle.rows), 1.2))
+    # nose along the path: yaw is the tangent direction (angle + 90 degrees for an anticlockwise lap)
+    angle = np.arctan2(circle.rows[:, 1], circle.rows[:, 0])
+    assert np.angle(np.exp(1j * (circle.rows[:, 3] - angle - np.pi / 2))) == pytest.approx(
+        np.zeros(len(angle)), abs=1e-9)
+
+    rect = load_mission("rectangle")
+    for corner in ([-1.0, -0.5], [1.0, -0.5], [1.0, 0.5], [-1.0, 0.5]):  # corners included
+        assert np.min(np.hypot(*(rect.rows[:, :2] - corner).T)) < 1e-9, corner
+    assert np.max(np.abs(rect.rows[:, 0])) == pytest.approx(1.0) and np.max(np.abs(rect.rows[:, 1])) == \
+        pytest.approx(0.5)
+
+    eight = load_mission("figure-eight-3d")
+    assert np.ptp(eight.rows[:, 2]) > 0.5  # climbs and sinks 0.3 m
+    assert np.max(np.abs(eight.rows[:, 3])) == pytest.approx(math.radians(30), rel=0.02)
+
+
+def test_rows_ned_of_an_enu_mission():
+    m = load_mission("lemniscate")
+    ned = m.rows_ned()
+    assert ned[:, 0] == pytest.approx(m.rows[:, 1], abs=1e-12)  # north = ENU y
+    assert ned[:, 1] == pytest.approx(m.rows[:, 0], abs=1e-12)  # east = ENU x
+    assert ned[:, 2] == pytest.approx(-m.rows[:, 2], abs=1e-12)  # down = -up: 1 m up is z = -1
+    assert ned[:, 2] == pytest.approx(np.full(43, -1.0))
+    assert ned[:, 3] == pytest.approx(np.full(43, math.pi / 2), abs=1e-12)  # ENU yaw 0 (east) = NED +pi/2
+    assert not np.shares_memory(ned, m.rows)
+
+
+@pytest.mark.parametrize("enu_yaw, ned_yaw", [(0.0, math.pi / 2), (math.pi / 2, 0.0), (math.pi, -math.pi / 2),
+                                              (-math.pi / 2, -math.pi + 0.0), (math.pi / 4, math.pi / 4)])
+def test_enu_yaw_to_ned_yaw(enu_yaw, ned_yaw):
+    got = to_ned(np.array([[0.0, 0.0, 0.0, enu_yaw]]), "enu")[0, 3]
+    assert abs(np.angle(np.exp(1j * (got - ned_yaw)))) < 1e-12
+    assert -math.pi <= got < math.pi
+
+
+def test_to_ned_from_ned_round_trip():
+    rng = np.random.default_rng(0)
+    rows = np.c_[rng.uniform(-5, 5, (200, 3)), rng.uniform(-3.1, 3.1, 200)]
+    for frame in ("enu", "ned"):
+        assert from_ned(to_ned(rows, frame), frame) == pytest.approx(rows, abs=1e-12)
+        assert to_ned(from_ned(rows, frame), frame) == pytest.approx(rows, abs=1e-12)
+    assert to_ned(rows, "ned") == pytest.approx(rows)
+    assert not np.allclose(to_ned(rows, "enu"), rows)
+
+
+def test_a_ned_mission_is_sent_as_written(tmp_path):
+    text = edit(LEMNISCATE_TEXT, "frame: enu", "frame: ned")
+    text = edit(text, "z: 1.0, yaw_deg", "z: -1.0, yaw_deg")
+    text = edit(text, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}",
+                "fence: {min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, -0.3]}")
+    m = load_mission(str(write(tmp_path, text, "ned.yaml")))
+    assert m.frame == "ned"
+    assert np.array_equal(m.rows_ned(), m.rows)
+    assert m.rows[:, 2] == pytest.approx(np.full(43, -1.0))
+
+
+def test_a_copy_of_the_bundled_mission_loads(tmp_path):
+    """The baseline of every bad-mission test below: unedited, the text loads."""
+    m = load_mission(str(write(tmp_path, LEMNISCATE_TEXT, "copy.yaml")))
+    assert np.array_equal(m.rows, load_mission("lemniscate").rows)
+    assert m.name == "lemniscate"
+
+
+# ---- 2. bad missions --------------------------------------------------------------------------
+#
+# Each case: (id, edit of the lemniscate text, the fragment on the line the error must name (or
+# the line number itself), key path, fragments of the message).
+
+T = LEMNISCATE_TEXT
+BAD = [
+    ("unknown-top-level-key", T + "colour: red\n", "colour: red", "colour", ["unknown key"]),
+    ("unknown-nested-key", edit(T, "  setpoint_rate: 20", "  setpoint_rat: 20"), "setpoint_rat:",
+     "timing.setpoint_rat", ["unknown key", "setpoint_rate"]),
+    ("unknown-parameter", edit(T, "omega: 0.3, z: 1.0", "omgea: 0.3, z: 1.0"), "omgea",
+     "reference.parameters.omgea", ["unknown key", "omega"]),
+    ("string-for-number", edit(T, "stop_mse: 0.01 ", 'stop_mse: "small"'), "stop_mse:",
+     "learning.stop_mse", ["expected a number", "small"]),
+    ("bare-word-for-number", edit(T, "waypoint_rate: 1.0", "waypoint_rate: fast"), "waypoint_rate:",
+     "timing.waypoint_rate", ["expected a number", "fast"]),
+    ("float-for-int", edit(T, "iterations: 5", "iterations: 2.5"), "iterations:",
+     "learning.iterations", ["whole number"]),
+    ("mapping-for-section", edit(T, "safety:\n", "safety: 5\nold_safety:\n"), "safety: 5",
+     "safety", ["expected a mapping"]),
+    ("list-for-number", edit(T, "hover_after: 2.0", "hover_after: [2.0]"), "hover_after:",
+     "timing.hover_after", ["expected a number"]),
+    ("iterations-negative", edit(T, "iterations: 5", "iterations: -1"), "iterations:",
+     "learning.iterations", ["out of range", "0 to 100"]),
+    ("iterations-101", edit(T, "iterations: 5", "iterations: 101"), "iterations:",
+     "learning.iterations", ["out of range"]),
+    ("gain-3", edit(T, "gain: [0.2, 0.2, 0.0, 0.0]", "gain: [0.2, 3.0, 0.0, 0.0]"), "gain:",
+     "learning.gain", ["3.0", "out of range"]),
+    ("gain-negative", edit(T, "gain: [0.2, 0.2, 0.0, 0.0]", "gain: [0.2, 0.2, -0.1, 0.0]"), "gain:",
+     "learning.gain", ["out of range"]),
+    ("waypoint-rate-100", edit(T, "waypoint_rate: 1.0", "waypoint_rate: 100"), "waypoint_rate:",
+     "timing.waypoint_rate", ["100", "out of range", "at most 50"]),
+    ("waypoint-rate-0", edit(T, "waypoint_rate: 1.0", "waypoint_rate: 0"), "waypoint_rate:",
+     "timing.waypoint_rate", ["> 0"]),
+    ("setpoint-rate-1000", edit(T, "setpoint_rate: 20", "setpoint_rate: 1000"), "setpoint_rate:",
+     "timing.setpoint_rate", ["out of range"]),
+    ("step-negative", edit(T, "21.0, step: 0.5", "21.0, step: -0.5"), "samples:",
+     "reference.samples.step", ["> 0"]),
+    ("stop-before-start", edit(T, "stop: 21.0", "stop: -1.0"), "samples:",
+     "reference.samples.stop", ["after start"]),
+    ("missing-frame", edit(T, "frame: enu            # x east, y north, z up (the seed's frame); sent to the "
+                              "vehicle as NED\n", ""), 1, "frame", ["missing", "enu", "ned"]),
+    ("missing-generator", edit(T, "  generator: lemniscate\n", ""), "reference:",
+     "reference.generator", ["missing", "lemniscate", "csv"]),
+    ("missing-law", edit(T, "  law: p-type\n", ""), "learning:", "learning.law", ["missing", "p-type"]),
+    ("missing-waypoint-rate", edit(T, "  waypoint_rate: 1.0  # rows per second: each row is held for 1 s\n", ""),
+     "timing:", "timing.waypoint_rate", ["missing", "number"]),
+    ("missing-z", edit(T, "z: 1.0, yaw_deg", "yaw_deg"), "parameters:", "reference.parameters.z",
+     ["missing"]),
+    ("missing-fence", edit(T, "  fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}\n", ""), "safety:",
+     "safety.fence", ["missing"]),
+    ("missing-section", edit(T, "safety:\n", "safety_settings:\n"), 1, "safety", ["missing"]),
+    ("unknown-generator", edit(T, "generator: lemniscate", "generator: spiral"), "generator:",
+     "reference.generator", ["'spiral'", "not one of", "lemniscate", "csv"]),
+    ("unknown-law", edit(T, "law: p-type", "law: q-type"), "law:", "learning.law", ["'q-type'", "p-type"]),
+    # a law's options are checked at load time, not after the first flight
+    ("unknown-law-option", edit(T, "law: p-type", "law: p-type-filtered\n  options: {gamma: 1}"), "options:",
+     "learning.options.gamma", ["no option 'gamma'", "q_bandwidth"]),
+    ("option-for-a-law-without-options", edit(T, "law: p-type", "law: p-type\n  options: {lead: 1}"), "options:",
+     "learning.options.lead", ["no option 'lead'"]),
+    ("law-option-out-of-range", edit(T, "law: p-type", "law: norm-optimal\n  options:\n    q_bandwidth: 0.9"),
+     "q_bandwidth", "learning.options.q_bandwidth", ["outside"]),
+    ("law-option-not-a-number", edit(T, "law: p-type", "law: norm-optimal\n  options: {memory: lots}"),
+     "options:", "learning.options.memory", ["whole number"]),
+    ("options-not-a-mapping", edit(T, "law: p-type", "law: norm-optimal\n  options: [1]"), "options:",
+     "learning.options", ["expected a mapping"]),
+    ("number-for-stop-on-criterion", edit(T, "stop_on_criterion: false", "stop_on_criterion: 0"),
+     "stop_on_criterion", "learning.stop_on_criterion", ["true or false"]),
+    ("unknown-frame", edit(T, "frame: enu", "frame: xyz"), "frame:", "frame", ["'xyz'", "enu", "ned"]),
+    ("unknown-on-violation", edit(T, "on_violation: refuse", "on_violation: ignore"), "on_violation:",
+     "safety.on_violation", ["refuse", "clip"]),
+    ("gain-3-items", edit(T, "gain: [0.2, 0.2, 0.0, 0.0]", "gain: [0.2, 0.2, 0.0]"), "gain:",
+     "learning.gain", ["list of 4 numbers", "3 items"]),
+    ("gain-5-items", edit(T, "gain: [0.2, 0.2, 0.0, 0.0]", "gain: [0.2, 0.2, 0.0, 0.0, 0.0]"), "gain:",
+     "learning.gain", ["list of 4 numbers"]),
+    ("gain-scalar", edit(T, "gain: [0.2, 0.2, 0.0, 0.0]", "gain: 0.2"), "gain:",
+     "learning.gain", ["list of 4 numbers"]),
+    ("fence-2-items", edit(T, "min: [-1.6, -1.6, 0.3]", "min: [-1.6, -1.6]"), "fence:",
+     "safety.fence.min", ["list of 3 numbers"]),
+    ("setpoint-below-waypoint", edit(edit(T, "waypoint_rate: 1.0", "waypoint_rate: 10"),
+                                     "setpoint_rate: 20", "setpoint_rate: 5"), "setpoint_rate:",
+     "timing.setpoint_rate", ["below the waypoint rate"]),
+    ("fence-min-equals-max", edit(T, "max: [1.6, 1.6, 2.0]", "max: [1.6, 1.6, 0.3]"), "fence:",
+     "safety.fence.max", ["exceed"]),
+    ("fence-min-over-max", edit(T, "min: [-1.6, -1.6, 0.3]", "min: [1.7, -1.6, 0.3]"), "fence:",
+     "safety.fence.max", ["exceed"]),
+    ("reference-above-fence", edit(T, "z: 1.0, yaw_deg", "z: 2.5, yaw_deg"), "fence:",
+     "safety.fence", ["row 0", "outside the fence"]),
+    ("reference-beside-fence", edit(T, "amplitude: 1.0,", "amplitude: 1.7,"), "fence:",
+     "safety.fence", ["outside the fence"]),
+    ("speed-over-max", edit(T, "max_speed: 1.5", "max_speed: 0.1"), "max_speed:",
+     "safety.max_speed", ["over max_speed 0.1"]),
+    ("rate-too-fast-for-max-speed", edit(edit(T, "waypoint_rate: 1.0", "waypoint_rate: 20"),
+                                         "setpoint_rate: 20", "setpoint_rate: 40"), "max_speed:",
+     "safety.max_speed", ["at 20.0 waypoints/s", "over max_speed 1.5"]),
+    ("step-over-max-step", edit(T, "max_step: 0.5", "max_step: 0.05"), "max_step:",
+     "safety.max_step", ["over max_step"]),
+    ("nan", edit(T, "stop_mse: 0.01", "stop_mse: .nan"), "stop_mse:", "learning.stop_mse", ["finite"]),
+    ("inf", edit(T, "z: 1.0, yaw_deg", "z: .inf, yaw_deg"), "parameters:", "reference.parameters.z",
+     ["finite"]),
+    ("minus-inf-in-list", edit(T, "min: [-1.6, -1.6, 0.3]", "min: [-.inf, -1.6, 0.3]"), "fence:",
+     "safety.fence.min.0", ["finite"]),
+    ("huge-integer", edit(T, "max_speed: 1.5", "max_speed: 1" + "0" * 400), "max_speed:",
+     "safety.max_speed", ["finite"]),
+    ("yes-for-int", edit(T, "iterations: 5", "iterations: yes"), "iterations:", "learning.iterations",
+     ["boolean"]),
+    ("yes-for-number", edit(T, "waypoint_rate: 1.0", "waypoint_rate: yes"), "waypoint_rate:",
+     "timing.waypoint_rate", ["boolean"]),
+    ("false-in-gain", edit(T, "gain: [0.2, 0.2, 0.0, 0.0]", "gain: [0.2, 0.2, false, 0.0]"), "gain:",
+     "learning.gain.2", ["boolean"]),
+    ("number-for-bool", edit(load_mission("circle").source.read_text(encoding="utf-8"),
+                             "face_along_path: true", "face_along_path: 1"), "face_along_path",
+     "reference.parameters.face_along_path", ["true or false"]),
+    ("duplicate-key", edit(T, "  setpoint_rate: 20 ", "  waypoint_rate: 2.0\n  setpoint_rate: 20 "),
+     "waypoint_rate: 2.0", "timing.waypoint_rate", ["given twice"]),
+    ("duplicate-top-level-section", T + "timing: {waypoint_rate: 2.0}\n", "timing: {", "timing",
+     ["given twice"]),
+    ("too-many-rows", edit(T, "21.0, step: 0.5", "21.0, step: 0.0001"), "samples:", "reference.samples.step",
+     ["at most 100000"]),
+    ("denormal-step", edit(T, "21.0, step: 0.5", "21.0, step: 1.0e-320"), "samples:", "reference.samples.step",
+     ["at most 100000"]),
+    ("number-key", T + "12: twelve\n", "12: twelve", "(top level)", ["keys must be names"]),
+    ("name-with-slash", edit(T, "name: lemniscate", "name: ../../elsewhere"), "name:", "name",
+     ["run directory"]),
+    ("sequence-document", "- frame: enu\n- reference: {}\n", 1, "(top level)", ["expected a mapping"]),
+    ("recursive-alias", edit(T, "  hover_after: 2.0", "  hover_after: &loop [*loop]"), "hover_after",
+     "timing.hover_after.0", ["alias"]),
+]
+
+
+@pytest.mark.parametrize("text, where, key, fragments", [case[1:] for case in BAD], ids=[case[0] for case in BAD])
+def test_bad_mission_names_file_line_and_key(tmp_path, text, where, key, fragments):
+    path = write(tmp_path, text)
+    line = where if isinstance(where, int) else line_of(text, where)
+    assert_error(path, line, key, *fragments)
+
+
+def test_there_are_at_least_ten_kinds_of_bad_mission():
+    assert len({case[0] for case in BAD}) == len(BAD) >= 40
+
+
+def test_alias_bomb_is_refused_quickly(tmp_path):
+    lines = ["a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 9)]
+    start = time.monotonic()
+    message = mission_error(write(tmp_path, "\n".join(lines) + "\n" + T))
+    assert time.monotonic() - start < 5
+    assert "more than" in message
+
+
+def test_deep_nesting_is_a_mission_error(tmp_path):
+    mission_error(write(tmp_path, "x: " + "[" * 5000 + "]" * 5000 + "\n" + T))
+
+
+def test_tab_indentation_is_reported_with_its_line(tmp_path):
+    text = edit(T, "  setpoint_rate: 20", "\tsetpoint_rate: 20")
+    path = write(tmp_path, text)
+    message = mission_error(path)
+    assert message.startswith(f"{path}:{line_of(text, 'setpoint_rate')}: not valid YAML: ")
+    assert "\\t" in message
+
+
+def test_unclosed_bracket_is_reported_with_both_lines(tmp_path):
+    text = edit(T, "max: [1.6, 1.6, 2.0]}", "max: [1.6, 1.6, 2.0]")
+    path = write(tmp_path, text)
+    message = mission_error(path)
+    # the parser notices on the next line; the message also names the line where the brace opened
+    assert message.startswith(f"{path}:{line_of(text, 'max_correction')}: not valid YAML: ")
+    assert f"at line {line_of(text, 'fence:')}" in message
+    assert "'}'" in message
+
+
+def test_unclosed_quote_is_reported(tmp_path):
+    text = edit(T, "on_abort: return", 'on_abort: "return')
+    path = write(tmp_path, text)
+    message = mission_error(path)
+    assert message.startswith(f"{path}:") and ": not valid YAML: " in message
+
+
+@pytest.mark.parametrize("text", ["", "\n\n", "# nothing but a comment\n", "---\n", "~\n"])
+def test_empty_file(tmp_path, text):
+    assert_error(write(tmp_path, text), 1, "(top level)", "empty")
+
+
+def test_control_character_is_reported_with_its_line(tmp_path):
+    text = edit(T, "on_abort: return", "on_abort: ret\x07urn")
+    path = write(tmp_path, text)
+    message = mission_error(path)
+    assert message.startswith(f"{path}:{line_of(text, 'on_abort')}: not valid YAML: ")
+    assert "U+0007" in message
+
+
+def test_not_utf8_is_a_mission_error(tmp_path):
+    path = write(tmp_path, T.encode("utf-8").replace("Γ".encode("utf-8"), b"\xff"))
+    assert mission_error(path).startswith(f"{path}: cannot read")
+
+
+def test_two_documents_are_refused(tmp_path):
+    path = write(tmp_path, T + "---\n" + T)
+    assert "not valid YAML" in mission_error(path)
+
+
+def test_missing_file_and_unknown_name(tmp_path):
+    missing = tmp_path / "nope.yaml"
+    assert mission_error(missing) == f"{missing}: no such mission file"
+    message = mission_error(Path("no-such-mission"))
+    assert "'no-such-mission'" in message and "lemniscate" in message
+
+
+# ---- 2b. CSV reference tables -----------------------------------------------------------------
+
+GOOD_CSV = "t,x,y,z,yaw_deg\n0,0.0,0.0,1.0,0\n1,0.1,0.0,1.0,90\n2,0.2,0.1,1.1,180\n3,0.3,0.1,1.2,-90\n"
+
+
+def test_good_csv_table_loads_relative_to_the_mission_file(tmp_path, monkeypatch):
+    folder = tmp_path / "missions"
+    folder.mkdir()
+    (folder / "table.csv").write_text(GOOD_CSV, encoding="utf-8")
+    path = write(folder, csv_mission(), "csv.yaml")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # the table is found next to the mission, not in the working directory
+    m = load_mission(str(path))
+    assert m.times == pytest.approx([0, 1, 2, 3])
+    assert m.rows[:, :3] == pytest.approx(np.array([[0, 0, 1], [0.1, 0, 1], [0.2, 0.1, 1.1], [0.3, 0.1, 1.2]]))
+    assert m.rows[:, 3] == pytest.approx([0, math.pi / 2, math.pi, -math.pi / 2])
+    assert m.generator == "csv:table.csv"
+    assert m.summary()["rows"] == 4
+
+
+def test_csv_without_yaw_and_with_a_spreadsheet_bom(tmp_path):
+    (tmp_path / "table.csv").write_bytes(b"\xef\xbb\xbft, x ,y,z\r\n0,0,0,1\r\n\r\n1,0.1,0,1\r\n")
+    m = load_mission(str(write(tmp_path, csv_mission(), "csv.yaml")))
+    assert m.rows == pytest.approx(np.array([[0, 0, 1, 0], [0.1, 0, 1, 0]]))
+
+
+CSV_BAD = [
+    ("missing-file", None, ["cannot read the table", "table.csv"]),
+    ("empty-file", "", ["empty"]),
+    ("bad-header", "t,x,y\n0,0,0\n1,0.1,0\n", ["header must be t,x,y,z", "t,x,y"]),
+    ("bad-header-names", "time,x,y,z\n0,0,0,1\n1,0.1,0,1\n", ["table.csv:1: header"]),
+    ("not-a-number", "t,x,y,z\n0,0,0,1\n\n2,0.1,oops,1\n", ["table.csv:4:", "not a number", "oops"]),
+    ("nan-cell", "t,x,y,z\n0,0,0,1\n1,nan,0,1\n", ["table.csv:3:", "finite"]),
+    ("short-row", "t,x,y,z\n0,0,0,1\n1,0.1,0\n", ["table.csv:3:", "expected 4 columns"]),
+    ("one-row", "t,x,y,z\n0,0,0,1\n", ["at least 2 rows"]),
+    ("equal-times", "t,x,y,z\n0,0,0,1\n1,0.1,0,1\n1,0.2,0,1\n", ["must increase"]),
+    ("decreasing-times", "t,x,y,z\n0,0,0,1\n2,0.1,0,1\n1,0.2,0,1\n", ["must increase"]),
+    ("not-utf8", b"t,x,y,z\n0,0,0,1\n1,0.1,0,1\xff\n", ["cannot read the table"]),
+]
+
+
+@pytest.mark.parametrize("content, fragments", [case[1:] for case in CSV_BAD], ids=[case[0] for case in CSV_BAD])
+def test_bad_csv_table(tmp_path, content, fragments):
+    if isinstance(content, bytes):
+        (tmp_path / "table.csv").write_bytes(content)
+    elif content is not None:
+        (tmp_path / "table.csv").write_text(content, encoding="utf-8")
+    text = csv_mission()
+    assert_error(write(tmp_path, text), line_of(text, "file: table.csv"), "reference.file", *fragments)
+
+
+def test_csv_table_outside_the_fence(tmp_path):
+    (tmp_path / "table.csv").write_text("t,x,y,z\n0,0,0,1\n1,0.1,0,5\n", encoding="utf-8")
+    text = csv_mission()
+    assert_error(write(tmp_path, text), line_of(text, "fence:"), "safety.fence", "row 1", "outside")
+
+
+def test_csv_mission_refuses_generator_keys(tmp_path):
+    (tmp_path / "table.csv").write_text(GOOD_CSV, encoding="utf-8")
+    text = edit(csv_mission(), "  file: table.csv\n", "  file: table.csv\n  samples: {stop: 3, step: 1}\n")
+    assert_error(write(tmp_path, text), line_of(text, "samples:"), "reference.samples", "unknown key")
+
+
+def test_csv_file_that_is_a_directory(tmp_path):
+    (tmp_path / "table.csv").mkdir()
+    text = csv_mission()
+    assert_error(write(tmp_path, text), line_of(text, "file:"), "reference.file", "cannot read the table")
+
+
+# ---- 3. YAML safety ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("iterations: 5", "iterations: !!python/object/apply:os.system ['touch {marker}']", "learning.iterations"),
+    ("settle: {", "settle: !!python/object:os.system {", "timing.settle"),
+    ("gain: [0.2, 0.2, 0.0, 0.0]", "gain: !!python/object/apply:os.system [0.2, 0.2, 0.0, 0.0]", "learning.gain"),
+    ("stop_mse: 0.01", "stop_mse: !!python/object/new:float ['0.01']", "learning.stop_mse"),
+    ("law: p-type", "law: !!python/name:os.system", None),
+    ("law: p-type", "law: !!python/object/apply:subprocess.check_output [['touch', '{marker}']]", "learning.law"),
+    ("frame: enu", "frame: !!set {enu: null}", "frame"),
+])
+def test_python_tags_are_refused_and_nothing_runs(tmp_path, old, new, key):
+    marker = tmp_path / "evaluated"
+    text = edit(T, old, new.replace("{marker}", str(marker)))
+    path = write(tmp_path, text)
+    message = mission_error(path)
+    line = line_of(text, new.split(":")[0] + ":")
+    if key is None:
+        assert message.startswith(f"{path}:{line}: not valid YAML: ")
+    else:
+        assert message.startswith(f"{path}:{line}: {key}: ")
+    assert "tag" in message
+    assert not marker.exists()
+
+
+# ---- 4. command line --------------------------------------------------------------------------
+
+
+def test_cli_missions_lists_every_bundled_mission(capsys):
+    assert cli.main(["missions"]) == 0
+    out = capsys.readouterr().out
+    listed = {line.split()[0] for line in out.splitlines() if line.strip()}
+    assert listed == set(BUNDLED)
+    assert "BROKEN" not in out
+    assert re.search(r"^lemniscate\s+43 rows\s+43\.0 s\s+1 wp/s", out, re.M)
+    assert re.search(r"^lemniscate-slow\s+43 rows\s+86\.0 s\s+0\.5 wp/s", out, re.M)
+
+
+def test_cli_check_prints_the_summary(capsys):
+    assert cli.main(["check", "lemniscate"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == ""
+    assert re.search(r"^rows\s+43$", captured.out, re.M)
+    assert re.search(r"^duration_s\s+43\.0$", captured.out, re.M)
+    assert re.search(r"^extent_min\s+\[-0\.99\d*, -0\.49\d*, 1\.0\]$", captured.out, re.M)
+    assert re.search(r"^frame\s+enu$", captured.out, re.M)
+
+
+def test_cli_check_json(capsys):
+    assert cli.main(["check", "lemniscate-slow", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["name"] == "lemniscate-slow"
+    assert summary["rows"] == 43
+    assert summary["duration_s"] == 86.0
+    assert summary["waypoint_rate"] == 0.5 and summary["stop_mse"] == 0.02
+    assert summary["gain"] == [0.2, 0.2, 0.0, 0.0] and summary["iterations"] == 5
+    assert summary["extent_min"] == pytest.approx([-1.0, -0.5, 1.0], abs=0.01)
+    assert summary["extent_max"] == pytest.approx([1.0, 0.5, 1.0], abs=0.01)
+
+
+def test_cli_check_bad_mission(tmp_path, capsys):
+    text = edit(T, "iterations: 5", "iterations: -1")
+    path = write(tmp_path, text)
+    assert cli.main(["check", str(path)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.endswith("\n") and captured.err.count("\n") == 1
+    assert captured.err.startswith(f"ilc-companion check: {path}:{line_of(text, 'iterations:')}: "
+                                   f"learning.iterations: ")
+    assert "Traceback" not in captured.err
+
+
+@pytest.mark.parametrize("content", [b"", b"\xff\xfe", b"a: [", b"!!python/object/apply:os.system ['true']"])
+def test_cli_check_never_tracebacks(tmp_path, capsys, content):
+    path = write(tmp_path, content)
+    assert cli.main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"ilc-companion check: {path}") and err.count("\n") == 1
+
+
+@pytest.fixture
+def no_vehicle(monkeypatch):
+    """Fail the test if fly gets as far as opening a link or starting the bundled SITL."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("fly tried to connect before validating its arguments")
+    monkeypatch.setattr(commands, "open_link", refuse)
+    monkeypatch.setattr(commands, "EmbeddedSitl", refuse)
+
+
+def test_cli_fly_refuses_a_bad_mission_before_connecting(tmp_path, capsys, no_vehicle):
+    text = edit(T, "max_speed: 1.5", "max_speed: 0.1")
+    path = write(tmp_path, text)
+    out = tmp_path / "runs"
+    start = time.monotonic()
+    assert cli.main(["fly", "--mission", str(path), "--out", str(out), "--quiet"]) == 2
+    assert time.monotonic() - start < 5
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"ilc-companion fly: {path}:{line_of(text, 'max_speed')}: safety.max_speed: ")
+    assert not out.exists()  # no run directory for a mission that never flew
+
+
+def test_cli_fly_refuses_an_unknown_mission_name(tmp_path, capsys, no_vehicle):
+    assert cli.main(["fly", "--mission", "no-such-mission", "--out", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ilc-companion fly: no mission named 'no-such-mission'") and err.count("\n") == 1
+
+
+def test_cli_fly_refuses_a_bad_connection_string(tmp_path, capsys, no_vehicle):
+    assert cli.main(["fly", "--connect", "nonsense://x", "--out", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ilc-companion fly: ") and err.count("\n") == 1
+    assert "'nonsense://x'" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_cli_fly_refuses_iterations_out_of_range(tmp_path, capsys, no_vehicle):
+    assert cli.main(["fly", "--iterations", "101", "--out", str(tmp_path / "runs")]) == 2
+    assert "--iterations 101" in capsys.readouterr().err
+
+
+# ---- 5. fuzz ----------------------------------------------------------------------------------
+
+_KEY = re.compile(rb"^(\s*)([A-Za-z_]+):", re.M)
+_VALUES = [b"yes", b"no", b".nan", b"-.inf", b"-1", b"0", b"1e400", b"1.0e+400", b"1" + b"0" * 400, b"[1, 2]",
+           b"[1, 2, 3, 4]", b"{a: 1}", b"'text'", b"~", b"", b"!!python/name:os.system", b"&a [*a]", b"[", b"}",
+           b"\t", b"2001-12-14", b"!!binary aGVsbG8=", b"0x10", b"0o17", b"1_000", b"csv", b"ned", b"norm-optimal",
+           b"*undefined", b"|\n  text", b"- a\n- b", b"\"\\0\"", b"0.3", b"5", b"1.0e-320"]
+_CHARS = b":-[]{},#&*!|>'\"%@`\t\n \x00\x07\xff"
+
+
+def _mutate(data: bytes, rnd: random.Random) -> bytes:
+    for _ in range(rnd.randint(1, 3)):
+        lines = data.split(b"\n")
+        kind = rnd.randrange(7)
+        if kind == 0 and data:  # delete a byte
+            i = rnd.randrange(len(data))
+            data = data[:i] + data[i + 1:]
+        elif kind == 1 and len(lines) > 1:  # delete a line
+            del lines[rnd.randrange(len(lines))]
+            data = b"\n".join(lines)
+        elif kind == 2:  # duplicate or swap lines
+            i, j = rnd.randrange(len(lines)), rnd.randrange(len(lines))
+            if rnd.random() < 0.5:
+                lines.insert(j, lines[i])
+            else:
+                lines[i], lines[j] = lines[j], lines[i]
+            data = b"\n".join(lines)
+        elif kind == 3:  # rename a key: to another key of the file, or a misspelling
+            keys = list(_KEY.finditer(data))
+            if keys:
+                match = rnd.choice(keys)
+                other = rnd.choice(keys).group(2)
+                new = other if rnd.random() < 0.5 else match.group(2)[:-1] + bytes([rnd.choice(b"xyz_")])
+                data = data[:match.start(2)] + new + data[match.end(2):]
+        elif kind == 4:  # swap a value for another
+            candidates = [n for n, line in enumerate(lines) if b": " in line]
+            if candidates:
+                n = rnd.choice(candidates)
+                head, _, tail = lines[n].partition(b": ")
+                comment = b"  #" + tail.split(b"#", 1)[1] if b"#" in tail and rnd.random() < 0.5 else b""
+                lines[n] = head + b": " + rnd.choice(_VALUES) + comment
+                data = b"\n".join(lines)
+        elif kind == 5:  # insert a character
+            i = rnd.randrange(len(data) + 1)
+            data = data[:i] + bytes([rnd.choice(_CHARS)]) + data[i:]
+        else:  # truncate
+            data = data[:rnd.randrange(len(data) + 1)]
+    return data
+
+
+def test_fuzzed_missions_load_or_raise_mission_error(tmp_path):
+    rnd = random.Random(0)
+    base = LEMNISCATE_TEXT.encode("utf-8")
+    path = tmp_path / "fuzz.yaml"
+    loaded = refused = 0
+    failures = []
+    for case in range(300):
+        data = _mutate(base, rnd)
+        path.write_bytes(data)
+        try:
+            m = load_mission(str(path))
+        except MissionError as problem:
+            refused += 1
+            message = str(problem)
+            if not message.startswith(f"{path}") or "\n" in message:
+                failures.append((case, data, f"badly formed message {message!r}"))
+        except Exception as problem:  # noqa: BLE001 - exactly what this test is looking for
+            failures.append((case, data, f"{type(problem).__name__}: {problem}"))
+        else:
+            loaded += 1
+            # what loads is a flyable mission: finite rows inside its fence, summary serialisable
+            lo, hi = np.array(m.safety.fence_min), np.array(m.safety.fence_max)
+            if not (np.all(np.isfinite(m.rows)) and np.all(m.rows[:, :3] >= lo) and np.all(m.rows[:, :3] <= hi)
+                    and m.timing.setpoint_rate >= m.timing.waypoint_rate):
+                failures.append((case, data, "loaded a mission that breaks its own limits"))
+            json.dumps(m.summary())
+    assert not failures, "\n\n".join(f"case {c}: {why}\n{d!r}" for c, d, why in failures[:5])
+    # the mutations must exercise both outcomes, or the fuzz proves nothing
+    assert loaded >= 20 and refused >= 100, (loaded, refused)
