@@ -183,7 +183,8 @@ class Session:
                 self.stop_reason = f"criterion: MSE {result.mse:.5f} m^2 <= stop_mse {learning.stop_mse} at iteration {k}"
                 return True
         mse = [r["mse"] for r in self.results]
-        if len(mse) >= 3 and mse[-1] > mse[-2] > mse[-3]:
+        learning_something = any(g > 0 for g in learning.gain)  # with Γ = 0 the spread is only noise
+        if learning_something and len(mse) >= 3 and mse[-1] > mse[-2] > mse[-3]:
             self.stop_reason = (f"diverging: MSE rose two iterations in a row ({mse[-3]:.5f} -> {mse[-2]:.5f} -> "
                                 f"{mse[-1]:.5f}); best table is iteration {self._best()['index']}")
             return True

@@ -1,0 +1,106 @@
+"""Reproduce the seed paper's experiment on the bundled SITL (`lab` profile) and compare laws.
+
+    python benchmarks/reproduce_seed.py [--laws p-type,p-type-filtered,norm-optimal] [--rates 1,0.5]
+                                        [--floor-flights 4] [--speed 10]
+
+For each waypoint rate and law it runs a whole `ilc-companion fly` session (the seed's lemniscate,
+5 learning iterations, all of them flown) and prints the MSE of the autopilot alone (iteration 0)
+and after each iteration. It also measures the non-repeatable noise floor, by flying the reference
+table several times without learning: the spread between those flights is what no law can remove.
+And it prints the wall time of the seed's whole session at the default speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+LAW_SETTINGS = {
+    # law: (gain, options) -- the seed's law exactly as published, then the better ones.
+    "p-type": ("[0.2, 0.2, 0.0, 0.0]", "{}"),
+    "p-type-filtered": ("[0.6, 0.6, 0.0, 0.0]", "{lead: 1, q_bandwidth: 0.25}"),
+    "norm-optimal": ("[0.6, 0.6, 0.0, 0.0]", "{weight: 0.05, memory: 10, lead: 1, q_bandwidth: 0.25}"),
+}
+
+
+def mission_text(rate: float, law: str, gain: str, options: str, iterations: int) -> str:
+    base = (REPO / "missions" / ("lemniscate.yaml" if rate == 1.0 else "lemniscate-slow.yaml")).read_text()
+    lines = []
+    for line in base.splitlines():
+        stripped = line.strip()
+        if stripped.startswith("law:"):
+            line = f"  law: {law}\n  options: {options}"
+        elif stripped.startswith("gain:"):
+            line = f"  gain: {gain}"
+        elif stripped.startswith("iterations:"):
+            line = f"  iterations: {iterations}"
+        elif stripped.startswith("waypoint_rate:"):
+            line = f"  waypoint_rate: {rate:g}"
+        lines.append(line)
+    return "\n".join(lines) + "\n"
+
+
+def run_session(folder: Path, text: str, speed: str) -> tuple[dict, Path, float]:
+    path = folder / f"mission-{time.monotonic_ns()}.yaml"
+    path.write_text(text)
+    out = folder / "runs"
+    out.mkdir(exist_ok=True)
+    before = set(out.iterdir())
+    started = time.monotonic()
+    subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", str(path), "--out", str(out),
+                    "--speed", speed, "--quiet", "--no-report"], check=True, cwd=REPO, stdout=subprocess.DEVNULL)
+    wall = time.monotonic() - started
+    run = (set(out.iterdir()) - before).pop()
+    return json.loads((run / "summary.json").read_text()), run, wall
+
+
+def noise_floor(run: Path, summary: dict) -> float:
+    """Unbiased mean square deviation of each flight's row positions from their mean (same table)."""
+    rows = np.array([np.loadtxt(run / e["rows"], delimiter=",", comments="#", skiprows=2)[:, 1:4]
+                     for e in summary["iterations"]])
+    deviation = rows - rows.mean(axis=0)
+    return float((deviation ** 2).sum(axis=0).mean() / (len(rows) - 1))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--laws", default=",".join(LAW_SETTINGS))
+    parser.add_argument("--rates", default="1,0.5")
+    parser.add_argument("--floor-flights", type=int, default=4)
+    parser.add_argument("--speed", default="10")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        for rate in [float(r) for r in args.rates.split(",")]:
+            floor = None
+            if args.floor_flights >= 2:
+                text = mission_text(rate, "p-type", "[0.0, 0.0, 0.0, 0.0]", "{}", args.floor_flights - 1)
+                summary, run, _ = run_session(folder, text, args.speed)
+                if len(summary["iterations"]) >= 2:
+                    floor = noise_floor(run, summary)
+                print(f"{rate:g} waypoint/s: noise floor (spread of {len(summary['iterations'])} flights of the "
+                      f"same table) MSE {floor:.2e} m^2" if floor is not None else f"{rate:g} wp/s: floor n/a")
+            for law in args.laws.split(","):
+                gain, options = LAW_SETTINGS[law]
+                summary, run, wall = run_session(folder, mission_text(rate, law, gain, options, 5), args.speed)
+                mse = [e["mse"] for e in summary["iterations"]]
+                within = ""
+                if floor:
+                    hits = [e["index"] for e in summary["iterations"] if e["mse"] <= 2 * floor]
+                    within = f"; within 2x floor from iteration {hits[0]}" if hits else "; never within 2x floor"
+                print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.5f}" for m in mse)
+                      + f"  (after 5: {mse[-1]:.2e} m^2, session {wall:.0f} s wall at {args.speed}x{within}); "
+                        f"stop: {summary['stop_reason']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""The learning session's bookkeeping, with a fake flight (a linear plant) instead of a vehicle."""
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ilc_companion.flight import FlightResult
+from ilc_companion.missions import load_mission, to_ned
+from ilc_companion.session import Session, SessionError, new_run_directory, read_table
+
+
+class FakeFlight:
+    """Flies a table through y = a u + offset (+ drift per flight), in NED, and counts calls."""
+
+    def __init__(self, mission, gain=0.8, offset=(0.1, -0.08, 0.0), drift=0.0):
+        self.mission, self.gain, self.offset, self.drift = mission, gain, np.array(offset), drift
+        self.flown = []
+        self.prepared = self.finished = self.aborted = 0
+        self.link = SimpleNamespace(start_tlog=lambda path: open(path, "wb").close(), stop_tlog=lambda: None,
+                                    clock=SimpleNamespace(now=lambda: 0.0))
+
+    def prepare(self):
+        self.prepared += 1
+
+    def finish(self):
+        self.finished += 1
+
+    def abort(self):
+        self.aborted += 1
+
+    def repetition(self, index, table_ned, recorder):
+        reference = self.mission.rows_ned()
+        offset = self.offset * (1 + self.drift * len(self.flown))
+        positions = reference[:, :3] + self.gain * (table_ned[:, :3] - reference[:, :3]) + offset
+        positions[:, 2] = table_ned[:, 2]
+        self.flown.append(table_ned.copy())
+        n = len(table_ned)
+        return FlightResult(index, table_ned.copy(), reference, 10.0, positions, np.arange(n) + 10.0, positions,
+                            np.arange(n) + 10.0, np.arange(n) + 10.0, rate=1.0)
+
+
+def new_session(tmp_path, mission, iterations=None):
+    run = new_run_directory(tmp_path, mission)
+    return Session(mission, run, mission.learning.iterations if iterations is None else iterations)
+
+
+def test_seed_session_flies_every_iteration_and_never_overwrites_a_table(tmp_path):
+    mission = load_mission("lemniscate")
+    flight = FakeFlight(mission)
+    session = new_session(tmp_path, mission)
+    session.fly(flight)
+    summary = json.loads((session.run_dir / "summary.json").read_text())
+    assert [e["index"] for e in summary["iterations"]] == [0, 1, 2, 3, 4, 5]
+    mse = [e["mse"] for e in summary["iterations"]]
+    # P-type on y = 0.8 u + d leaves (1 - 0.2 * 0.8) of the error per flight: MSE x 0.7056.
+    np.testing.assert_allclose(np.array(mse[1:]) / mse[:-1], 0.84 ** 2, rtol=1e-6)
+    assert summary["stop_reason"].startswith("iteration limit: 5") and summary["criterion_met_at"] is not None
+    assert summary["best_iteration"] == 5 and summary["best_table"] == "tables/u_005.csv"
+    tables = sorted(p.name for p in (session.run_dir / "tables").iterdir())
+    assert tables == [f"u_{k:03d}.csv" for k in range(6)]
+    # Each flight flew the table on disk for it.
+    for k, flown in enumerate(flight.flown):
+        _, rows = read_table(session.run_dir / "tables" / f"u_{k:03d}.csv")
+        np.testing.assert_allclose(to_ned(rows, "enu")[:, :3], flown[:, :3], atol=1e-6)
+    assert flight.prepared == 1 and flight.finished == 1 and flight.aborted == 0
+
+
+def test_criterion_stops_a_mission_that_asks_for_it(tmp_path):
+    mission = load_mission("circle")  # stop_on_criterion defaults to true
+    session = new_session(tmp_path, mission)
+    session.fly(FakeFlight(mission, offset=(0.03, 0.0, 0.0)))
+    assert session.stop_reason.startswith("criterion") and len(session.results) == 1
+
+
+def test_divergence_guard_stops_and_keeps_the_best_table(tmp_path):
+    mission = load_mission("lemniscate")
+    # A disturbance that grows every flight faster than the law removes it: MSE rises.
+    session = new_session(tmp_path, mission)
+    session.fly(FakeFlight(mission, drift=0.6))
+    assert session.stop_reason.startswith("diverging")
+    mse = [r["mse"] for r in session.results]
+    assert mse[-1] > mse[-2] > mse[-3] and len(mse) < 6
+    summary = json.loads((session.run_dir / "summary.json").read_text())
+    assert summary["best_iteration"] == int(np.argmin(mse))
+
+
+def test_fence_guard_refuses_a_table_that_would_leave_it(tmp_path):
+    mission = load_mission("lemniscate")
+    session = new_session(tmp_path, mission)
+    session.fly(FakeFlight(mission, gain=0.8, offset=(3.0, 0.0, 0.0)))  # learning would push rows out
+    # e = -3 m on y each flight: u_1 moves 0.6 m (inside), u_2 another 0.5 m, past the fence at -1.6 m.
+    assert session.stop_reason.startswith("fence: table u_002 would put row")
+    assert len(session.results) == 2 and not (session.run_dir / "tables" / "u_002.csv").exists()
+
+
+def test_an_error_keeps_the_files_and_says_why(tmp_path):
+    mission = load_mission("lemniscate")
+    flight = FakeFlight(mission)
+    flight.repetition = lambda *a: (_ for _ in ()).throw(RuntimeError("link lost"))
+    session = new_session(tmp_path, mission)
+    with pytest.raises(RuntimeError):
+        session.fly(flight)
+    summary = json.loads((session.run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "stopped: link lost" and flight.aborted == 1
+    assert (session.run_dir / "tables" / "u_000.csv").exists()
+
+
+def test_resume_continues_from_the_last_table(tmp_path):
+    mission = load_mission("lemniscate")
+    first = new_session(tmp_path, mission, iterations=2)
+    first.fly(FakeFlight(mission))
+    mse_before = [r["mse"] for r in first.results]
+    resumed = Session.resume(first.run_dir, load_mission(str(first.run_dir / "mission.yaml")), iterations=4)
+    assert len(resumed.tables) == 3 and resumed.next_table_path is None
+    flight = FakeFlight(mission)
+    resumed.fly(flight)
+    mse = [r["mse"] for r in resumed.results]
+    assert mse[:3] == mse_before and len(mse) == 5
+    np.testing.assert_allclose(np.array(mse[3:]) / mse[2:4], 0.84 ** 2, rtol=1e-6)
+    assert sorted(p.name for p in (first.run_dir / "tables").iterdir()) == [f"u_{k:03d}.csv" for k in range(5)]
+    with pytest.raises(SessionError, match="not a run directory"):
+        Session.resume(tmp_path / "nothing", mission, None)
