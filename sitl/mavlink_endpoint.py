@@ -750,7 +750,11 @@ class MavlinkEndpoint:
             self.stats["ignored"] += 1
             return
         try:
-            parameters.set(name, self._decode_param(message.param_value, message.param_type))
+            if self._dialect.params_bytewise and message.param_type != param.param_type:
+                # PX4 reads the value's bytes by the parameter's own type: a mismatch is refused.
+                raise ParameterError(f"{name}: param types mismatch (sent {message.param_type}, "
+                                     f"is {param.param_type})")
+            parameters.set(name, self._decode_param(message.param_value, param.param_type))
         except ParameterError as refusal:
             self._statustext(mavlink.MAV_SEVERITY_WARNING, str(refusal))
         # Success or refusal, the echo tells the client the value now in force.

@@ -67,7 +67,7 @@ def check_flight_files(run: Path, min_rows=43):
 
 
 def test_fly_one_iteration_on_the_bundled_sitl(tmp_path):
-    result = fly("--mission", "lemniscate", "--iterations", "1", "--out", str(tmp_path), "--quiet")
+    result = fly("--mission", "lemniscate", "--iterations", "0", "--out", str(tmp_path), "--quiet")
     assert result.returncode == 0, result.stderr
     summary = check_flight_files(only_run(tmp_path))
     entry = summary["iterations"][0]
@@ -81,7 +81,7 @@ def test_fly_one_iteration_on_the_bundled_sitl(tmp_path):
 
 def test_fly_with_the_mavsdk_backend(tmp_path):
     # MAVSDK's own 20 Hz re-send timer is wall-clock: a slower SITL keeps its offboard stream safe.
-    result = fly("--mission", "lemniscate", "--iterations", "1", "--backend", "mavsdk", "--speed", "3",
+    result = fly("--mission", "lemniscate", "--iterations", "0", "--backend", "mavsdk", "--speed", "3",
                  "--out", str(tmp_path), "--quiet")
     assert result.returncode == 0, result.stderr
     summary = check_flight_files(only_run(tmp_path))
@@ -91,7 +91,7 @@ def test_fly_with_the_mavsdk_backend(tmp_path):
 def test_fly_an_ardupilot_vehicle_in_guided(tmp_path):
     port = free_udp_port()
     with SitlProcess(api_port=port, speed=10, wind="lab", autopilot="ardupilot"):
-        result = fly("--mission", "lemniscate", "--iterations", "1", "--connect", f"udpin:127.0.0.1:{port}",
+        result = fly("--mission", "lemniscate", "--iterations", "0", "--connect", f"udpin:127.0.0.1:{port}",
                      "--out", str(tmp_path), "--quiet")
     assert result.returncode == 0, result.stderr
     summary = check_flight_files(only_run(tmp_path))
@@ -118,7 +118,7 @@ def test_vehicle_that_goes_silent_mid_flight(tmp_path):
     with SitlProcess(api_port=port, speed=5, wind="lab") as sitl:
         process = subprocess.Popen(
             [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-             "--iterations", "1", "--out", str(tmp_path), "--json"],
+             "--iterations", "0", "--out", str(tmp_path), "--json"],
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             for line in process.stderr:

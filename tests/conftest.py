@@ -1,0 +1,33 @@
+"""Shared fixtures. The SITL-process fixtures live here; the in-process tests need none."""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 to the SITL
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def mavlink_sitl(tmp_path):
+    """Factory: start(speed=10, truth_log=False, **SitlProcess options) -> (MavClient, SitlProcess).
+
+    The client binds its UDP port first and the SITL sends there; both are closed at teardown,
+    the SITL with SIGTERM (then SIGKILL), whatever the test did.
+    """
+    from sitl_process import MavClient, SitlProcess
+
+    opened = []
+
+    def start(speed=10, truth_log=False, **options):
+        client = MavClient(speed=100.0 if str(speed) == "max" else float(speed))
+        opened.append(client.close)
+        if truth_log:
+            options["truth_log"] = tmp_path / "truth.csv"
+        sitl = SitlProcess(api_port=client.port, speed=speed, **options)
+        opened.append(sitl.stop)
+        sitl.start()
+        return client, sitl
+
+    yield start
+    for close in reversed(opened):
+        close()
