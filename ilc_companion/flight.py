@@ -35,7 +35,7 @@ class FlightResult:
     samples_position: np.ndarray  # (M, 3)
     send_times: np.ndarray  # vehicle time of every setpoint sent while streaming
     switch_times: np.ndarray  # vehicle time each row was first sent
-    aborted: str = ""
+    skipped_rows: list = field(default_factory=list)  # rows never sent: the companion woke too late
 
     @property
     def errors(self) -> np.ndarray:
@@ -136,7 +136,7 @@ class Flight:
         send_period = 1.0 / timing.setpoint_rate
         next_send = t0
         active = -1
-        send_times, switch_times = [], []
+        send_times, switch_times, skipped = [], [], []
         samples_before = len(self._samples)
         limit = self.mission.safety.max_tracking_error
         while True:
@@ -146,6 +146,7 @@ class Flight:
             row = min(int((now - t0) / period), n - 1) if now >= t0 else 0
             if row != active or now >= next_send:
                 if row != active:
+                    skipped.extend(range(active + 1, row))
                     active = row
                     switch_times.append(now)
                     if recorder:
@@ -172,7 +173,7 @@ class Flight:
         row_positions = np.column_stack([np.interp(row_ends, times, positions[:, i]) for i in range(3)])
         in_stream = (times >= t0) & (times <= end)
         result = FlightResult(index, table_ned.copy(), reference, t0, row_positions, times[in_stream],
-                              positions[in_stream], np.array(send_times), np.array(switch_times),
+                              positions[in_stream], np.array(send_times), np.array(switch_times), skipped,
                               rate=timing.waypoint_rate)
         self._set_phase("return")
         self._stream_for(first, timing.hover_after)

@@ -173,7 +173,7 @@ class Session:
             "index": k, "mse": result.mse, "rms_continuous": result.rms_continuous, "t0": result.t0,
             "waypoint_rate": result.rate, "table": str(self.next_table_path.relative_to(self.run_dir)),
             "flight": f"flights/flight_{k:03d}.mcap", "tlog": f"flights/flight_{k:03d}.tlog",
-            "rows": f"flights/flight_{k:03d}_rows.csv"})
+            "rows": f"flights/flight_{k:03d}_rows.csv", "skipped_rows": result.skipped_rows})
         self.next_table_path = None
         progress({"phase": "iteration", "index": k, "mse": result.mse, "rms_continuous": result.rms_continuous})
         learning = mission.learning

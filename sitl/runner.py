@@ -62,6 +62,7 @@ def main(args: argparse.Namespace) -> int:
     from .simulator import Simulator
     from .truth_log import TruthLog
 
+    Simulator.warm_up()
     try:
         speed = parse_speed(args.speed)
         overrides = _parse_params(args.param)

@@ -70,6 +70,20 @@ class Simulator:
         self.setpoint = None
         self.estimate = self.estimator.update(0.0, self.physics, self.disturbances)
 
+    @staticmethod
+    def warm_up() -> None:
+        """Compile every kernel now, by flying a throwaway vehicle briefly.
+
+        numba compiles (or loads from its cache) on first use; without this the first take-off
+        would stall the simulated vehicle for a second while its controller compiles."""
+        scratch = Simulator(profile="calm")
+        for _ in range(int(1.2 * scratch.rate)):
+            scratch.step()
+        scratch.commander.request_arm(True)
+        scratch.commander.request_takeoff(1.0)
+        for _ in range(10):
+            scratch.step()
+
     @property
     def time(self) -> float:
         return self.time_us * 1e-6

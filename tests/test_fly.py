@@ -55,6 +55,7 @@ def check_flight_files(run: Path, min_rows=43):
     summary = json.loads((run / "summary.json").read_text())
     assert (run / "mission.yaml").is_file() and (run / "tables" / "u_000.csv").is_file()
     entry = summary["iterations"][0]
+    assert entry["skipped_rows"] == []  # every row was sent on time
     topics = mcap_topics(run / entry["flight"])
     # Pose and velocity at full telemetry rate (50 Hz) over at least the 43 s of streaming.
     assert topics["/vehicle/pose"] >= 50 * 43 and topics["/vehicle/velocity"] == topics["/vehicle/pose"]
@@ -90,7 +91,7 @@ def test_fly_with_the_mavsdk_backend(tmp_path):
 
 def test_fly_an_ardupilot_vehicle_in_guided(tmp_path):
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=10, wind="lab", autopilot="ardupilot"):
+    with SitlProcess(api_port=port, speed=6, wind="lab", autopilot="ardupilot"):
         result = fly("--mission", "lemniscate", "--iterations", "0", "--connect", f"udpin:127.0.0.1:{port}",
                      "--out", str(tmp_path), "--quiet")
     assert result.returncode == 0, result.stderr
