@@ -18,6 +18,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -57,11 +58,25 @@ def analyse(run: Path, speed: float) -> dict:
             "max_gap_s": float(gaps.max()), "mse": entry["mse"]}
 
 
+def wakeup_latency(seconds: float = 10.0) -> tuple[float, float]:
+    """p99 and max lateness (ms) of a 1 ms sleep on this machine, with nothing else of ours running:
+    the floor under any scheduling figure (a VM that is paused by its host shows it here)."""
+    late = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        start = time.monotonic()
+        time.sleep(0.001)
+        late.append((time.monotonic() - start - 0.001) * 1000.0)
+    return float(np.percentile(late, 99)), float(max(late))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--speeds", default="1,10", help="SITL speeds to measure (default 1,10)")
     parser.add_argument("--mission", default="lemniscate")
     args = parser.parse_args()
+    p99, worst = wakeup_latency()
+    print(f"this machine: a 1 ms sleep wakes late by p99 {p99:.1f} ms, max {worst:.1f} ms (10 s probe)")
     with tempfile.TemporaryDirectory() as out:
         for speed in [float(s) for s in args.speeds.split(",")]:
             before = set(Path(out).iterdir())

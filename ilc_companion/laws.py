@@ -26,6 +26,7 @@ norm-optimal (model identified from the flights already flown)
     mission's gain, whose non-zero entries also choose the axes learned.
     `weight` w trades speed against noise: 0 inverts the model (fastest, feeds each flight's
     non-repeatable noise straight into the next table), larger values learn less per flight.
+    `shared_xy` (default true) fits one model to x and y together: they are the same loop.
     Use it when the error must reach the noise floor in a few flights.
 """
 
@@ -109,22 +110,25 @@ def identify_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], memory:
     the differences to the first flight: y_k - y_0 = G(h) (u_k - u_0)."""
     if len(inputs) < 2:
         raise LawError("identifying a model needs at least two flights with different tables")
+    return fit_markov([(u - inputs[0], y - outputs[0]) for u, y in zip(inputs[1:], outputs[1:])], memory, ridge)
+
+
+def fit_markov(differences: list[tuple[np.ndarray, np.ndarray]], memory: int, ridge: float = 1e-6) -> np.ndarray:
+    """Least-squares Markov parameters from (Δu, Δy) pairs with Δy = G(h) Δu."""
     rows, targets = [], []
-    for u, y in zip(inputs[1:], outputs[1:]):
-        du, dy = u - inputs[0], y - outputs[0]
+    for du, dy in differences:
         n = len(du)
-        # Column i of the regressor is du delayed by i rows.
-        regressor = np.zeros((n, memory))
+        regressor = np.zeros((n, memory))  # column i: du delayed by i rows
         for i in range(min(memory, n)):
             regressor[i:, i] = du[: n - i]
         rows.append(regressor)
         targets.append(dy)
     a = np.vstack(rows)
     b = np.concatenate(targets)
-    scale = max(np.sum(a * a), 1e-12)
-    if np.sum(a * a) < 1e-12:
+    energy = float(np.sum(a * a))
+    if energy < 1e-12:
         raise LawError("the flights so far have identical tables: nothing to identify a model from")
-    return np.linalg.solve(a.T @ a + ridge * scale * np.eye(memory), a.T @ b)
+    return np.linalg.solve(a.T @ a + ridge * energy * np.eye(memory), a.T @ b)
 
 
 def norm_optimal_step(error: np.ndarray, g: np.ndarray, weight: float) -> np.ndarray:
@@ -135,7 +139,7 @@ def norm_optimal_step(error: np.ndarray, g: np.ndarray, weight: float) -> np.nda
 
 def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], error: np.ndarray, gain,
                  reference: np.ndarray, weight: float = 0.05, memory: int = 10, lead: int = 1,
-                 q_bandwidth: float = 0.5) -> tuple[np.ndarray, dict]:
+                 q_bandwidth: float = 0.5, shared_xy: bool = True) -> tuple[np.ndarray, dict]:
     """The next table from all flights so far: tables[k] flown, positions[k] its sampled (N, 3) output.
 
     Learns the axes whose gain is non-zero; the gain itself is the first step's (no model yet).
@@ -149,10 +153,17 @@ def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], error: n
     memory = int(min(memory, n))
     new = table.copy()
     info: dict = {"model": "identified", "markov": {}}
-    for axis in range(3):
-        if gain[axis] <= 0:
-            continue
-        h = identify_markov([t[:, axis] for t in tables], [p[:, axis] for p in positions], memory)
+    learned = [axis for axis in range(3) if gain[axis] > 0]
+
+    def differences(axes):
+        return [(t[:, a] - tables[0][:, a], p[:, a] - positions[0][:, a])
+                for a in axes for t, p in zip(tables[1:], positions[1:])]
+
+    # x and y are one loop (the autopilot's, yaw-rotated): one model from both has twice the data.
+    shared = fit_markov(differences([a for a in learned if a < 2]), memory) if shared_xy and 0 in learned \
+        and 1 in learned else None
+    for axis in learned:
+        h = shared if shared is not None and axis < 2 else fit_markov(differences([axis]), memory)
         info["markov"][AXES[axis]] = [round(float(v), 5) for v in h]
         g = lifted(h, n)
         new[:, axis] += norm_optimal_step(error[:, axis], g, weight * float(np.sum(h * h)))
@@ -164,7 +175,7 @@ OPTIONS = {
     "p-type": {},
     "p-type-filtered": {"lead": (int, 0, 0, 50), "q_bandwidth": (float, 0.5, 0.01, 0.5)},
     "norm-optimal": {"weight": (float, 0.05, 0.0, 100.0), "memory": (int, 10, 1, 200), "lead": (int, 1, 0, 50),
-                     "q_bandwidth": (float, 0.5, 0.01, 0.5)},
+                     "q_bandwidth": (float, 0.5, 0.01, 0.5), "shared_xy": (bool, True, False, True)},
 }
 
 
@@ -180,6 +191,11 @@ def resolve_options(law: str, options: dict | None) -> dict:
     resolved = {}
     for name, (kind, default, low, high) in spec.items():
         value = given.get(name, default)
+        if kind is bool:
+            if not isinstance(value, bool):
+                raise LawError(f"law {law} option {name}: expected true or false, got {value!r}")
+            resolved[name] = value
+            continue
         if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and value != int(value)):
             raise LawError(f"law {law} option {name}: expected {'a whole number' if kind is int else 'a number'}, "
                            f"got {value!r}")
