@@ -1,20 +1,23 @@
-"""Setpoint timing of `ilc-companion fly` on the bundled SITL: how close each row switch is to its
-schedule t0 + j / waypoint_rate on the vehicle's clock, and the longest gap in the setpoint stream.
+"""Setpoint timing of `ilc-companion fly`, measured where it matters: on the vehicle.
 
-    python benchmarks/fly_timing.py [--speeds 1,10] [--mission lemniscate]
+    python benchmarks/fly_timing.py [--speeds 1,6] [--mission lemniscate]
 
-Method: the flight's tlog stamps every message with the companion's wall clock. The vehicle clock
-is mapped onto that wall clock from the telemetry in the same tlog (each message's time_boot_ms
-against its arrival; the least-delayed arrival anchors the offset, the speed is the SITL's). A row
-switch is the first SET_POSITION_TARGET_LOCAL_NED carrying the new row; its error is its send time
-on the vehicle clock minus the schedule.
+For each speed it runs the bundled SITL with `--setpoint-log` (every setpoint the vehicle accepts,
+stamped with the simulated time it arrived) and flies one table through it with `--connect`.
+A row switch is the first arrival of the next row's setpoint; its error is that arrival time minus
+the schedule t0 + j / waypoint_rate (t0 from the run's summary). The stream gap is the longest
+interval between arrivals while the table streams. The vehicle handles input once per 5 ms
+control period, so 5 ms is the resolution.
+
+It first prints how late a bare 1 ms sleep wakes up on this machine: the floor under any
+wall-clock figure (a VM paused by its host shows it here).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -23,44 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
-
-def analyse(run: Path, speed: float) -> dict:
-    summary = json.loads((run / "summary.json").read_text())
-    entry = summary["iterations"][0]
-    t0, rate = entry["t0"], entry["waypoint_rate"]
-    log = mavutil.mavlink_connection(str(run / entry["tlog"]))
-    offsets, sends = [], []
-    while True:
-        msg = log.recv_match()
-        if msg is None:
-            break
-        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
-            sends.append((msg._timestamp, msg.x, msg.y, msg.z))
-        elif msg.get_type() in ("LOCAL_POSITION_NED", "ATTITUDE"):
-            offsets.append(msg._timestamp - msg.time_boot_ms / 1000.0 / speed)
-    wall_of_vehicle_zero = min(offsets)  # least-delayed telemetry
-    sends = np.array(sends)
-    vehicle = (sends[:, 0] - wall_of_vehicle_zero) * speed
-    streaming = (vehicle >= t0 - 0.5 / rate) & (vehicle <= t0 + 1e9)
-    vehicle, positions = vehicle[streaming], sends[streaming, 1:]
-    changes = np.flatnonzero(np.any(np.abs(np.diff(positions, axis=0)) > 1e-6, axis=1)) + 1
-    switch_times = vehicle[changes]
-    n = len(switch_times)
-    schedule = t0 + np.arange(1, n + 1) / rate
-    errors_ms = (switch_times - schedule) * 1000.0
-    stream_window = (vehicle >= t0) & (vehicle <= schedule[-1] if n else vehicle >= t0)
-    gaps = np.diff(vehicle[stream_window])
-    return {"speed": speed, "switches": n, "p50_ms": float(np.percentile(np.abs(errors_ms), 50)),
-            "p99_ms": float(np.percentile(np.abs(errors_ms), 99)), "max_ms": float(np.abs(errors_ms).max()),
-            "max_gap_s": float(gaps.max()), "mse": entry["mse"]}
+REPO = Path(__file__).resolve().parents[1]
 
 
 def wakeup_latency(seconds: float = 10.0) -> tuple[float, float]:
-    """p99 and max lateness (ms) of a 1 ms sleep on this machine, with nothing else of ours running:
-    the floor under any scheduling figure (a VM that is paused by its host shows it here)."""
     late = []
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -70,23 +39,65 @@ def wakeup_latency(seconds: float = 10.0) -> tuple[float, float]:
     return float(np.percentile(late, 99)), float(max(late))
 
 
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def fly_once(speed: str, mission: str, folder: Path) -> tuple[dict, np.ndarray]:
+    port = free_port()
+    log = folder / f"setpoints-{speed}.csv"
+    loss = max(1.0, float(speed))  # as `fly` sets for its own SITL: 1 s of the companion's time
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--speed", speed, "--api-port", str(port),
+                             "--gcs-port", "0", "--ready-json", "--setpoint-log", str(log),
+                             "--param", f"COM_OF_LOSS_T={loss:g}"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        json.loads(sitl.stdout.readline())
+        out = folder / f"runs-{speed}"
+        subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", mission, "--iterations", "0",
+                        "--connect", f"udpin:127.0.0.1:{port}", "--out", str(out), "--quiet", "--no-report"],
+                       check=True, cwd=REPO, stdout=subprocess.DEVNULL)
+    finally:
+        sitl.terminate()
+        sitl.wait(timeout=10)
+    run = next(out.iterdir())
+    summary = json.loads((run / "summary.json").read_text())
+    return summary["iterations"][0], np.loadtxt(log, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
+
+
+def analyse(entry: dict, arrivals: np.ndarray) -> dict:
+    t0, rate = entry["t0"], entry["waypoint_rate"]
+    t = arrivals[:, 0]
+    positions = arrivals[:, 1:]
+    # The stream starts with row 0 (also the hover row before it); switches are position changes after t0.
+    in_stream = (t >= t0 - 0.5 / rate) & (t <= t0 + 1e6)
+    t, positions = t[in_stream], positions[in_stream]
+    changes = np.flatnonzero(np.any(np.abs(np.diff(positions, axis=0)) > 1e-6, axis=1)) + 1
+    switch_times = t[changes]
+    rows = len(switch_times)
+    schedule = t0 + np.arange(1, rows + 1) / rate
+    errors_ms = np.abs(switch_times - schedule) * 1000.0
+    streaming = (t >= t0) & (t <= schedule[-1])
+    return {"switches": rows, "p50": float(np.percentile(errors_ms, 50)), "p99": float(np.percentile(errors_ms, 99)),
+            "max": float(errors_ms.max()), "gap": float(np.diff(t[streaming]).max()), "mse": entry["mse"],
+            "skipped": entry["skipped_rows"]}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--speeds", default="1,10", help="SITL speeds to measure (default 1,10)")
+    parser.add_argument("--speeds", default="1,6", help="SITL speeds to measure (default 1,6: real time and fly's default)")
     parser.add_argument("--mission", default="lemniscate")
     args = parser.parse_args()
     p99, worst = wakeup_latency()
-    print(f"this machine: a 1 ms sleep wakes late by p99 {p99:.1f} ms, max {worst:.1f} ms (10 s probe)")
-    with tempfile.TemporaryDirectory() as out:
-        for speed in [float(s) for s in args.speeds.split(",")]:
-            before = set(Path(out).iterdir())
-            subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", args.mission,
-                            "--iterations", "0", "--speed", f"{speed:g}", "--out", out, "--quiet"], check=True)
-            run = (set(Path(out).iterdir()) - before).pop()
-            r = analyse(run, speed)
-            print(f"speed {r['speed']:g}x: {r['switches']} row switches, error |p50| {r['p50_ms']:.1f} ms, "
-                  f"p99 {r['p99_ms']:.1f} ms, max {r['max_ms']:.1f} ms (vehicle clock); longest setpoint gap "
-                  f"{r['max_gap_s'] * 1000:.0f} ms; MSE {r['mse']:.5f} m^2")
+    print(f"this machine: a bare 1 ms sleep wakes late by p99 {p99:.1f} ms, max {worst:.1f} ms (10 s probe)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for speed in args.speeds.split(","):
+            r = analyse(*fly_once(speed, args.mission, Path(tmp)))
+            print(f"speed {speed}x: {r['switches']} row switches on the vehicle clock: error p50 {r['p50']:.1f} ms, "
+                  f"p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; longest setpoint gap {r['gap'] * 1000:.0f} ms; "
+                  f"rows skipped {r['skipped'] or 'none'}; MSE {r['mse']:.5f} m^2")
     return 0
 
 

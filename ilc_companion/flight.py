@@ -225,7 +225,9 @@ class Flight:
         """True once the vehicle has hovered still (within the settle tolerances) for the hold time.
 
         Still, not on the reference: before learning, a steady disturbance holds the vehicle off the
-        first row, and every repetition must still start from that same hover state."""
+        first row, and every repetition must still start from that same hover state. The drift test
+        waits out the autopilot's slow integrators (the altitude one takes ~8 s after a take-off),
+        which a spread test alone lets through."""
         timing = self.mission.timing
         window: list[Sample] = []
 
@@ -244,7 +246,13 @@ class Flight:
             if spread > timing.settle_position:
                 window.pop(0)
                 return False
-            return s.time - window[0].time >= 0.95 * timing.settle_hold
+            span = s.time - window[0].time
+            if span < 0.95 * timing.settle_hold:
+                return False
+            # Mean of the first and of the last quarter of the window: the estimator's noise averages out.
+            quarter = max(1, len(positions) // 4)
+            drift = np.linalg.norm(positions[-quarter:].mean(axis=0) - positions[:quarter].mean(axis=0)) / (0.75 * span)
+            return drift <= timing.settle_drift
 
         return check
 

@@ -32,9 +32,10 @@ class MissionError(ValueError):
 class Timing:
     waypoint_rate: float  # rows per second: each row is held 1/waypoint_rate s
     setpoint_rate: float  # Hz at which the active row is re-sent
-    settle_position: float  # m: start of a repetition waits until within this of the first row ...
-    settle_speed: float  # m/s: ... and slower than this ...
-    settle_hold: float  # s: ... continuously for this long
+    settle_position: float  # m: a repetition starts once the hover stays within this spread ...
+    settle_speed: float  # m/s: ... every report slower than this ...
+    settle_drift: float  # m/s: ... its mean drift (first to last report of the window) under this ...
+    settle_hold: float  # s: ... over a window this long
     settle_timeout: float  # s: give up settling after this long
     hover_after: float  # s hovering at the first row after the table ends
 
@@ -502,6 +503,7 @@ def _timing(s: _Section) -> Timing:
         setpoint_rate=setpoint_rate,
         settle_position=settle.get("position_tolerance", "positive", default=0.05, high=1.0),
         settle_speed=settle.get("speed_tolerance", "positive", default=0.05, high=1.0),
+        settle_drift=settle.get("drift_tolerance", "positive", default=0.003, high=1.0),
         settle_hold=settle.get("hold", "number", default=2.0, low=0.0, high=60.0),
         settle_timeout=settle.get("timeout", "positive", default=60.0, high=600.0),
         hover_after=s.get("hover_after", "number", default=2.0, low=0.0, high=60.0),

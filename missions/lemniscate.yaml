@@ -11,7 +11,7 @@ reference:
 timing:
   waypoint_rate: 1.0  # rows per second: each row is held for 1 s
   setpoint_rate: 20   # Hz: the active row is re-sent so the offboard signal never lapses
-  settle: {position_tolerance: 0.05, speed_tolerance: 0.05, hold: 2.0, timeout: 60}
+  settle: {position_tolerance: 0.05, speed_tolerance: 0.05, drift_tolerance: 0.003, hold: 2.0, timeout: 60}
   hover_after: 2.0
 learning:
   law: p-type

@@ -120,6 +120,7 @@ class Commander:
         self.home_yaw = 0.0
         self.messages: list[StatusMessage] = []
         self.offboard = OffboardSignal()
+        self.setpoint_listener = None  # called with (position, yaw) for every accepted setpoint
         self.failsafe_reason = ""
         self._now = 0.0
         self._estimate: Estimate | None = None
@@ -227,6 +228,8 @@ class Commander:
         if yaw is not None and not math.isfinite(yaw):
             yaw = None
         self.offboard = OffboardSignal(p, yaw, self._now)
+        if self.setpoint_listener is not None:
+            self.setpoint_listener(p, yaw)
         if self.mode == FlightMode.GUIDED and not self._guided_takeoff:
             self._target = p.copy()
             if yaw is not None:

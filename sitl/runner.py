@@ -39,6 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="start with a writable parameter changed, e.g. MIS_TAKEOFF_ALT=1.5 (repeatable)")
     parser.add_argument("--truth-log", metavar="CSV", help="write the simulator's ground truth here at 50 Hz")
+    parser.add_argument("--setpoint-log", metavar="CSV",
+                        help="write every accepted setpoint here with the simulated time it arrived")
     parser.add_argument("--ready-json", action="store_true",
                         help="print the start line as JSON (for programs that start the SITL)")
 
@@ -60,7 +62,7 @@ def main(args: argparse.Namespace) -> int:
     # Imported here: they load numba, which `ilc-companion fly` and `--help` need not pay for.
     from .mavlink_endpoint import LinkSpec, MavlinkEndpoint
     from .simulator import Simulator
-    from .truth_log import TruthLog
+    from .truth_log import SetpointLog, TruthLog
 
     Simulator.warm_up()
     try:
@@ -89,6 +91,7 @@ def main(args: argparse.Namespace) -> int:
               f"another SITL may be running: use --instance N", file=sys.stderr)
         return 2
     truth = TruthLog(args.truth_log) if args.truth_log else None
+    setpoints = SetpointLog(args.setpoint_log, sim) if args.setpoint_log else None
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))
@@ -107,8 +110,9 @@ def main(args: argparse.Namespace) -> int:
             pacer.wait(sim.time, sockets, endpoint.service)
     finally:
         endpoint.close()
-        if truth:
-            truth.close()
+        for log in (truth, setpoints):
+            if log:
+                log.close()
     wall = time.monotonic() - wall_start
     print(f"SITL stopped at {sim.time:.1f} s simulated after {wall:.1f} s wall "
           f"({sim.time / max(wall, 1e-9):.1f}x real time)", file=sys.stderr, flush=True)
