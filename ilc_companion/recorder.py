@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
 _VECTOR3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
@@ -59,6 +61,7 @@ CHANNELS = {
     "/error": "ilc.Error",
 }
 FRAME = "world"
+_MAGIC = b"\x89MCAP0\r\n"
 
 
 def _ned_to_enu(p) -> dict:
@@ -158,3 +161,25 @@ class FlightRecorder:
                                          "poses": self._path_points[::step]})
         self._writer.finish()
         self._file.close()
+
+
+def read_messages(path: Path, topics=None):
+    """(topic, log time s, decoded JSON) of every message, also from a file cut short by a kill.
+
+    A finished file (it ends with the MCAP magic) is read through its index; one without a
+    footer is read record by record in the order written, up to the last whole record."""
+    with open(path, "rb") as handle:
+        handle.seek(0, 2)
+        size = handle.tell()
+        handle.seek(max(0, size - len(_MAGIC)))
+        finished = handle.read() == _MAGIC
+        handle.seek(0)
+        if finished:
+            messages = make_reader(handle).iter_messages(topics=topics)
+        else:
+            messages = NonSeekingReader(handle).iter_messages(topics=topics, log_time_order=False)
+        try:
+            for _, channel, message in messages:
+                yield channel.topic, message.log_time / 1e9, json.loads(message.data)
+        except (McapError, EOFError):
+            return  # the kill cut the last record

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .missions import MissionError, parse_mission
+from .recorder import read_messages
 from .session import read_table
 
 _REPORT_DIR = "report"
@@ -31,19 +32,15 @@ def _load(run_dir: Path):
 
 def _flown_path(mcap_path: Path, frame: str) -> tuple[np.ndarray, np.ndarray]:
     """(times, positions in the mission frame) of the vehicle while the table streamed."""
-    from mcap.reader import make_reader
-
     times, points = [], []
     streaming = False
-    with open(mcap_path, "rb") as handle:
-        for _, channel, message in make_reader(handle).iter_messages(topics=["/phase", "/vehicle/pose"]):
-            data = json.loads(message.data)
-            if channel.topic == "/phase":
-                streaming = data["phase"] == "stream"
-            elif streaming:
-                p = data["pose"]["position"]  # recorded in ENU
-                times.append(message.log_time / 1e9)
-                points.append((p["x"], p["y"], p["z"]) if frame == "enu" else (p["y"], p["x"], -p["z"]))
+    for topic, t, data in read_messages(mcap_path, topics=["/phase", "/vehicle/pose"]):
+        if topic == "/phase":
+            streaming = data["phase"] == "stream"
+        elif streaming:
+            p = data["pose"]["position"]  # recorded in ENU
+            times.append(t)
+            points.append((p["x"], p["y"], p["z"]) if frame == "enu" else (p["y"], p["x"], -p["z"]))
     return np.array(times), np.array(points).reshape(-1, 3)
 
 

@@ -141,3 +141,32 @@ def test_vehicle_that_goes_silent_mid_flight(tmp_path):
     topics = mcap_topics(run / "flights" / "flight_000.mcap")
     assert topics["/waypoint"] >= 5 and topics["/vehicle/pose"] > 100
     assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] > 100
+
+
+def test_kill_9_mid_flight_leaves_readable_files(tmp_path):
+    """SIGKILL the companion while it streams: whatever reached the disk reads back."""
+    from ilc_companion.recorder import read_messages
+
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=5, wind="lab"):
+        process = subprocess.Popen(
+            [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+             "--iterations", "0", "--out", str(tmp_path), "--json"],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            for line in process.stderr:
+                event = json.loads(line)
+                if event.get("phase") == "stream" and event.get("row", 0) >= 8:
+                    break
+            time.sleep(0.7)  # past at least one flush of the recording
+            process.send_signal(signal.SIGKILL)
+            process.wait(timeout=10)
+        finally:
+            if process.poll() is None:
+                process.kill()
+    run = only_run(tmp_path)
+    json.loads((run / "summary.json").read_text())  # written atomically: never half a file
+    assert (run / "tables" / "u_000.csv").read_text().count("\n") == 45  # 2 header lines + 43 rows
+    topics = collections.Counter(topic for topic, _, _ in read_messages(run / "flights" / "flight_000.mcap"))
+    assert topics["/waypoint"] >= 8 and topics["/vehicle/pose"] >= 50 * 8 and topics["/reference/path"] == 1
+    assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] >= 50 * 8
