@@ -113,19 +113,25 @@ def test_unreachable_vehicle_is_a_one_line_error(tmp_path):
     assert "heartbeat" in summary["stop_reason"]
 
 
+def fly_until_row(port: int, out: Path, row: int) -> subprocess.Popen:
+    """Start `fly --connect` against the SITL on `port`; return once it streams `row`."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+         "--iterations", "0", "--out", str(out), "--json"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in process.stderr:
+        event = json.loads(line)
+        if event.get("phase") == "stream" and event.get("row", 0) >= row:
+            return process
+    raise AssertionError(f"fly ended before row {row}: exit {process.wait()}")
+
+
 def test_vehicle_that_goes_silent_mid_flight(tmp_path):
     """Freeze the vehicle while the table streams: the companion says so, exits non-zero, keeps the logs."""
     port = free_udp_port()
     with SitlProcess(api_port=port, speed=5, wind="lab") as sitl:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-             "--iterations", "0", "--out", str(tmp_path), "--json"],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        process = fly_until_row(port, tmp_path, 5)
         try:
-            for line in process.stderr:
-                event = json.loads(line)
-                if event.get("phase") == "stream" and event.get("row", 0) >= 5:
-                    break
             sitl.proc.send_signal(signal.SIGSTOP)
             _, stderr = process.communicate(timeout=60)
         finally:
@@ -149,15 +155,8 @@ def test_kill_9_mid_flight_leaves_readable_files(tmp_path):
 
     port = free_udp_port()
     with SitlProcess(api_port=port, speed=5, wind="lab"):
-        process = subprocess.Popen(
-            [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-             "--iterations", "0", "--out", str(tmp_path), "--json"],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        process = fly_until_row(port, tmp_path, 8)
         try:
-            for line in process.stderr:
-                event = json.loads(line)
-                if event.get("phase") == "stream" and event.get("row", 0) >= 8:
-                    break
             time.sleep(0.7)  # past at least one flush of the recording
             process.send_signal(signal.SIGKILL)
             process.wait(timeout=10)
