@@ -80,7 +80,7 @@ def analyse(entry: dict, arrivals: np.ndarray) -> dict:
     schedule = t0 + np.arange(1, rows + 1) / rate
     errors_ms = np.abs(switch_times - schedule) * 1000.0
     streaming = (t >= t0) & (t <= schedule[-1])
-    return {"switches": rows, "p50": float(np.percentile(errors_ms, 50)), "p99": float(np.percentile(errors_ms, 99)),
+    return {"switches": rows, "within10": int(np.sum(errors_ms <= 10.0)), "p50": float(np.percentile(errors_ms, 50)), "p99": float(np.percentile(errors_ms, 99)),
             "max": float(errors_ms.max()), "gap": float(np.diff(t[streaming]).max()), "mse": entry["mse"],
             "skipped": entry["skipped_rows"]}
 
@@ -95,7 +95,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for speed in args.speeds.split(","):
             r = analyse(*fly_once(speed, args.mission, Path(tmp)))
-            print(f"speed {speed}x: {r['switches']} row switches on the vehicle clock: error p50 {r['p50']:.1f} ms, "
+            print(f"speed {speed}x: {r['switches']} row switches on the vehicle clock, {r['within10']} within 10 ms; "
+                  f"error p50 {r['p50']:.1f} ms, "
                   f"p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; longest setpoint gap {r['gap'] * 1000:.0f} ms; "
                   f"rows skipped {r['skipped'] or 'none'}; MSE {r['mse']:.5f} m^2")
     return 0
