@@ -87,7 +87,7 @@ def analyse(entry: dict, arrivals: np.ndarray) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--speeds", default="1,6", help="SITL speeds to measure (default 1,6: real time and fly's default)")
+    parser.add_argument("--speeds", default="1,7", help="SITL speeds to measure (default 1,7: real time and fly's default)")
     parser.add_argument("--mission", default="lemniscate")
     args = parser.parse_args()
     p99, worst = wakeup_latency()
