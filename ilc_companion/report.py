@@ -10,7 +10,6 @@ import numpy as np
 
 from .missions import MissionError, parse_mission
 from .recorder import read_messages
-from .session import read_table
 
 _REPORT_DIR = "report"
 

@@ -12,8 +12,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 from mcap.reader import make_reader  # noqa: E402

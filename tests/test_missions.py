@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ilc_companion import cli, commands
-from ilc_companion.missions import MissionError, bundled_missions, from_ned, load_mission, parse_mission, to_ned
+from ilc_companion.missions import MissionError, bundled_missions, from_ned, load_mission, to_ned
 
 BUNDLED = bundled_missions()
 LEMNISCATE_TEXT = BUNDLED["lemniscate"].read_text(encoding="utf-8")

@@ -134,9 +134,6 @@ class PymavlinkLink(VehicleLink):
         self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
         self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
 
-    def disarm(self) -> None:
-        self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, what="disarming")
-
     def takeoff(self, altitude: float) -> None:
         if self.status.autopilot == "ardupilot":
             self._command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude, what="take-off")
