@@ -10,6 +10,7 @@ from pathlib import Path
 
 from sitl.clock import parse_speed
 from sitl.profiles import PROFILES
+from sitl.signing import load_signing_key
 
 from .embedded import EmbeddedSitl, EmbeddedSitlError
 from .flight import Flight, FlightError
@@ -47,6 +48,9 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"speed of the bundled SITL (default {DEFAULT_SITL_SPEED}; ignored with --connect)")
     parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bundled SITL's noise (default 0)")
+    parser.add_argument("--signing-key", metavar="file:PATH|env:NAME",
+                        help="sign every MAVLink 2 packet with this key and accept only signed ones (the bundled "
+                             "SITL is started with the same key); never printed or logged")
     parser.add_argument("--timeout", type=float, default=60.0, metavar="S",
                         help="seconds to wait for the vehicle and its position estimate (default 60)")
     output = parser.add_mutually_exclusive_group()
@@ -61,6 +65,7 @@ def fly(args: argparse.Namespace) -> int:
         if args.iterations is not None and not 0 <= args.iterations <= 100:
             raise MissionError(f"--iterations {args.iterations} is outside 0..100")
         parse_speed(args.speed)
+        signing_key = load_signing_key(args.signing_key) if args.signing_key else None
         if args.wind not in PROFILES:
             raise MissionError(f"--wind {args.wind!r}: choose one of {', '.join(PROFILES)}")
         connection = parse_connection(args.connect) if args.connect else Connection("udpin", "127.0.0.1", 0)
@@ -74,13 +79,14 @@ def fly(args: argparse.Namespace) -> int:
     run_dir = None
     with contextlib.ExitStack() as stack:
         try:
-            link = open_link(connection, args.backend)
+            link = open_link(connection, args.backend, signing_key)
             stack.callback(link.close)
             seeds = {}
-            vehicle = {"connect": args.connect or "bundled SITL", "backend": args.backend}
+            vehicle = {"connect": args.connect or "bundled SITL", "backend": args.backend,
+                       "signed": signing_key is not None}
             if not args.connect:
                 port = link.local_port() if connection.port == 0 else connection.port
-                sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed))
+                sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed, signing_key=signing_key))
                 seeds = {"sitl_noise": args.seed}
                 vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind,
                                 "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})

@@ -4,6 +4,7 @@ success, on error and on Ctrl-C."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -23,19 +24,27 @@ def offboard_loss_timeout(speed: str) -> float:
     return min(60.0, factor)
 
 
+KEY_VARIABLE = "ILC_COMPANION_SITL_SIGNING_KEY"  # hands the key to the child, never on its command line
+
+
 class EmbeddedSitl:
-    def __init__(self, api_port: int, speed: str, wind: str, seed: int, autopilot: str = "px4"):
+    def __init__(self, api_port: int, speed: str, wind: str, seed: int, autopilot: str = "px4",
+                 signing_key: bytes | None = None):
         self.offboard_loss_timeout = offboard_loss_timeout(speed)
         self.command = [sys.executable, "-m", "sitl", "--api-port", str(api_port), "--gcs-port", "0",
                         "--speed", speed, "--wind", wind, "--seed", str(seed), "--autopilot", autopilot,
                         "--param", f"COM_OF_LOSS_T={self.offboard_loss_timeout:g}", "--ready-json"]
+        self.environment = dict(os.environ)
+        if signing_key is not None:
+            self.environment[KEY_VARIABLE] = signing_key.hex()
+            self.command += ["--signing-key", f"env:{KEY_VARIABLE}"]
         self.process: subprocess.Popen | None = None
         self.info: dict = {}
         self._stderr: list[str] = []
 
     def __enter__(self) -> "EmbeddedSitl":
         self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, text=True)
+                                        stderr=subprocess.PIPE, text=True, env=self.environment)
         threading.Thread(target=self._collect_stderr, daemon=True).start()
         line = self.process.stdout.readline()  # the first start compiles the kernels: allow it its time
         try:

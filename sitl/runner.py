@@ -11,6 +11,7 @@ import time
 from .clock import Pacer, parse_speed
 from .commander import PERSONALITIES
 from .profiles import PROFILES
+from .signing import load_signing_key
 
 API_REMOTE_BASE = 14540  # PX4 SITL: the offboard/API link sends to 14540 + instance
 API_LOCAL_BASE = 14580
@@ -41,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--truth-log", metavar="CSV", help="write the simulator's ground truth here at 50 Hz")
     parser.add_argument("--setpoint-log", metavar="CSV",
                         help="write every accepted setpoint here with the simulated time it arrived")
+    parser.add_argument("--signing-key", metavar="file:PATH|env:NAME",
+                        help="require MAVLink 2 signing with this key: unsigned packets are dropped "
+                             "(except RADIO_STATUS) and everything sent is signed")
     parser.add_argument("--ready-json", action="store_true",
                         help="print the start line as JSON (for programs that start the SITL)")
 
@@ -68,6 +72,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         speed = parse_speed(args.speed)
         overrides = _parse_params(args.param)
+        signing_key = load_signing_key(args.signing_key) if args.signing_key else None
         if args.instance < 0 or args.instance > 100:
             raise ValueError(f"--instance {args.instance} is outside 0..100")
         sim = Simulator(profile=args.wind, seed=args.seed, personality=args.autopilot,
@@ -85,7 +90,7 @@ def main(args: argparse.Namespace) -> int:
         links.append(LinkSpec("gcs", ("127.0.0.1", GCS_LOCAL_BASE + n if args.gcs_port is None else 0),
                               ("127.0.0.1", gcs_port)))
     try:
-        endpoint = MavlinkEndpoint(sim, links)
+        endpoint = MavlinkEndpoint(sim, links, signing_key=signing_key)
     except OSError as problem:
         print(f"ilc-companion sitl: cannot open the MAVLink ports ({problem}); "
               f"another SITL may be running: use --instance N", file=sys.stderr)
@@ -126,6 +131,7 @@ def _announce(args, speed, api_port, gcs_port, ports) -> None:
         "speed": "max" if speed is None else speed,
         "wind": args.wind,
         "seed": args.seed,
+        "signing": bool(args.signing_key),
         "api_port": api_port,
         "gcs_port": gcs_port or None,
         "bound": ports,

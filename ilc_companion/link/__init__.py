@@ -8,12 +8,14 @@ from .connection import Connection, ConnectionStringError, parse_connection
 BACKENDS = ("pymavlink", "mavsdk")
 
 
-def open_link(connection: Connection, backend: str = "pymavlink") -> VehicleLink:
+def open_link(connection: Connection, backend: str = "pymavlink", signing_key: bytes | None = None) -> VehicleLink:
     if backend == "pymavlink":
         from .pymavlink_link import PymavlinkLink
 
-        return PymavlinkLink(connection)
+        return PymavlinkLink(connection, signing_key)
     if backend == "mavsdk":
+        if signing_key is not None:
+            raise LinkError("MAVSDK 4.1 cannot sign MAVLink 2 packets: use --backend pymavlink with --signing-key")
         from .mavsdk_link import MavsdkLink
 
         return MavsdkLink(connection)

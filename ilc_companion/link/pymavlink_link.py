@@ -50,7 +50,7 @@ class PymavlinkLink(VehicleLink):
     command_attempts = 3
     keepalive_period = 0.1  # vehicle s: the longest the setpoint stream may pause (PX4 wants >= 2 Hz)
 
-    def __init__(self, connection: Connection):
+    def __init__(self, connection: Connection, signing_key: bytes | None = None):
         super().__init__()
         self.connection = connection
         device, baud = connection.pymavlink()
@@ -60,6 +60,9 @@ class PymavlinkLink(VehicleLink):
         except Exception as problem:  # pymavlink raises OSError, SerialException or plain Exception
             raise LinkError(f"cannot open {connection}: {problem}; check the address/device and that "
                             f"nothing else holds it") from None
+        if signing_key is not None:
+            # Sign everything sent; accept only signed packets (pymavlink drops the rest).
+            self._conn.setup_signing(signing_key, sign_outgoing=True)
         self._conn.mav.set_send_callback(self._on_send)
         self._target = (1, 1)
         self._acks: dict[int, int] = {}

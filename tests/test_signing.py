@@ -1,0 +1,90 @@
+"""MAVLink 2 signing: keys from files or the environment, and a signed SITL that an unsigned client
+can neither arm nor command."""
+
+import hashlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from sitl.signing import SigningKeyError, load_signing_key  # noqa: E402
+from sitl_process import SitlProcess, free_udp_port  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+mavlink = mavutil.mavlink
+
+
+def test_keys_come_from_a_file_or_the_environment(tmp_path, monkeypatch):
+    key_file = tmp_path / "key"
+    key_file.write_text("correct horse battery staple\n")
+    assert load_signing_key(f"file:{key_file}") == hashlib.sha256(b"correct horse battery staple").digest()
+    monkeypatch.setenv("TEST_KEY", "ab" * 32)
+    assert load_signing_key("env:TEST_KEY") == bytes.fromhex("ab" * 32)
+    for spec, why in [("ab" * 32, "file:PATH or env:NAME"), ("env:NOT_SET_ANYWHERE", "empty or unset"),
+                      (f"file:{tmp_path / 'missing'}", "cannot read")]:
+        with pytest.raises(SigningKeyError, match=why) as caught:
+            load_signing_key(spec)
+        assert "ab" * 32 not in str(caught.value)  # a key is never echoed back
+    key_file.write_text("short")
+    with pytest.raises(SigningKeyError, match="at least 8"):
+        load_signing_key(f"file:{key_file}")
+
+
+def _arm_attempt(client, seconds=2.0) -> tuple[bool, bool]:
+    """Send ARM (and an offboard switch) for `seconds`; (ack seen, armed seen) in that time."""
+    acked = armed = False
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        client.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        client.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x09F8, 0, 0, -1,
+                                                      0, 0, 0, 0, 0, 0, 0, 0)
+        client.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+        msg = client.recv_match(type=["COMMAND_ACK", "HEARTBEAT"], blocking=True, timeout=0.2)
+        if msg is None:
+            continue
+        if msg.get_type() == "COMMAND_ACK":
+            acked = True
+        elif msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+            armed = True
+    return acked, armed
+
+
+def test_unsigned_client_can_neither_arm_nor_command_a_signed_vehicle(tmp_path):
+    key_file = tmp_path / "key"
+    key_file.write_text("correct horse battery staple\n")
+    unsigned = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    port = unsigned.port.getsockname()[1]
+    with SitlProcess(api_port=port, speed=2, extra_args=["--signing-key", f"file:{key_file}"]):
+        assert unsigned.wait_heartbeat(timeout=20) is not None  # it can listen...
+        unsigned.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=10)
+        acked, armed = _arm_attempt(unsigned)
+        assert not acked and not armed  # ...but nothing it says is heard
+        heartbeat = unsigned.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        assert not heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and heartbeat.custom_mode != 393216
+        assert heartbeat.get_header().incompat_flags & mavlink.MAVLINK_IFLAG_SIGNED  # the vehicle signs its packets
+        # The same commands, signed with the key, are obeyed.
+        unsigned.setup_signing(load_signing_key(f"file:{key_file}"), sign_outgoing=True)
+        acked, armed = _arm_attempt(unsigned)
+        assert acked and armed
+    unsigned.close()
+
+
+def test_fly_with_the_wrong_key_hears_no_vehicle(tmp_path):
+    right, wrong = tmp_path / "right", tmp_path / "wrong"
+    right.write_text("the right passphrase")
+    wrong.write_text("the wrong passphrase")
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=5, extra_args=["--signing-key", f"file:{right}"]):
+        result = subprocess.run(
+            [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+             "--signing-key", f"file:{wrong}", "--timeout", "3", "--out", str(tmp_path / "runs")],
+            cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    assert "waiting for a heartbeat" in result.stderr.strip().splitlines()[-1]
+    assert "passphrase" not in result.stderr + result.stdout
