@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, laws
+from . import __version__, guards, laws
 from .flight import Flight, FlightResult
 from .missions import Mission, to_ned
 from .recorder import FlightRecorder
@@ -109,6 +109,7 @@ class Session:
     errors: list[np.ndarray] = field(default_factory=list)
     next_table_path: Path | None = None
     model: dict = field(default_factory=dict)
+    clips: list[dict] = field(default_factory=list)  # every row a guard clipped (on_violation: clip)
 
     @classmethod
     def resume(cls, run_dir: Path, mission: Mission, iterations: int | None) -> "Session":
@@ -196,17 +197,23 @@ class Session:
         return False
 
     def _learn(self) -> np.ndarray | None:
-        """Write u_{k+1} from every flight so far; None (and the reason) if it would leave the fence."""
+        """Write u_{k+1} from every flight so far; None (and the reason) if a guard refuses it."""
         mission = self.mission
         u, self.model = laws.next_table(mission.learning.law, self.tables, self.positions, self.errors,
                                         mission.learning.gain, mission.rows, mission.learning.options)
         k = len(self.results)
-        lo, hi = np.array(mission.safety.fence_min), np.array(mission.safety.fence_max)
-        outside = np.flatnonzero(np.any((u[:, :3] < lo) | (u[:, :3] > hi), axis=1))
-        if outside.size:
-            j = int(outside[0])
-            self.stop_reason = (f"fence: table u_{k:03d} would put row {j} at {np.round(u[j, :3], 3).tolist()}, "
-                                f"outside the fence; best table is iteration {self._best()['index']}")
+        broken = guards.violations(u, mission.rows, mission.safety, mission.timing.waypoint_rate)
+        if broken and mission.safety.on_violation == "clip":
+            try:
+                u, broken = guards.clip(u, mission.rows, mission.safety, mission.timing.waypoint_rate)
+                self.clips += [{"table": f"u_{k:03d}", **v.as_dict()} for v in broken]
+                broken = []
+            except ValueError:
+                pass
+        if broken:
+            first = broken[0]
+            self.stop_reason = (f"{first.limit}: table u_{k:03d} refused, {first.describe()}; "
+                                f"best table is iteration {self._best()['index']}")
             return None
         self.next_table_path = self.run_dir / "tables" / f"u_{k:03d}.csv"
         write_table(self.next_table_path, mission.times, u, mission.frame)
@@ -240,6 +247,7 @@ class Session:
             "best_iteration": best["index"] if best else None,
             "best_table": best["table"] if best else None,
             "model": self.model,
+            "clips": self.clips,
             "seeds": self.seeds,
             "vehicle": self.vehicle,
             "versions": {"ilc-companion": __version__, "python": platform.python_version(),

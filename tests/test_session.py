@@ -1,5 +1,6 @@
 """The learning session's bookkeeping, with a fake flight (a linear plant) instead of a vehicle."""
 
+import dataclasses
 import json
 from types import SimpleNamespace
 
@@ -86,13 +87,45 @@ def test_divergence_guard_stops_and_keeps_the_best_table(tmp_path):
     assert summary["best_iteration"] == int(np.argmin(mse))
 
 
+def with_safety(mission, **changes):
+    return dataclasses.replace(mission, safety=dataclasses.replace(mission.safety, **changes))
+
+
 def test_fence_guard_refuses_a_table_that_would_leave_it(tmp_path):
-    mission = load_mission("lemniscate")
+    mission = with_safety(load_mission("lemniscate"), max_correction=5.0)
     session = new_session(tmp_path, mission)
     session.fly(FakeFlight(mission, gain=0.8, offset=(3.0, 0.0, 0.0)))  # learning would push rows out
     # e = -3 m on y each flight: u_1 moves 0.6 m (inside), u_2 another 0.5 m, past the fence at -1.6 m.
-    assert session.stop_reason.startswith("fence: table u_002 would put row")
+    assert session.stop_reason.startswith("fence: table u_002 refused, row")
     assert len(session.results) == 2 and not (session.run_dir / "tables" / "u_002.csv").exists()
+
+
+def test_correction_guard_refuses_by_default_and_clips_when_asked(tmp_path):
+    mission = load_mission("lemniscate")  # max_correction 0.5 m, on_violation: refuse
+    refused = new_session(tmp_path / "refuse", mission)
+    refused.fly(FakeFlight(mission, gain=0.8, offset=(3.0, 0.0, 0.0)))
+    assert refused.stop_reason.startswith("max_correction: table u_001 refused, row 0 has correction 0.600 m")
+    assert len(refused.results) == 1
+    clipping = with_safety(mission, on_violation="clip", max_correction=5.0, fence_min=(-9.0, -9.0, 0.3),
+                           fence_max=(9.0, 9.0, 2.0), max_step=0.25)  # the reference's own steps reach 0.21 m
+    session = new_session(tmp_path / "clip", clipping, iterations=3)
+    flight = FakeFlight(clipping, gain=0.8, offset=(0.0, 0.0, 0.0))
+    # A law that asks for one wild row: the guard clips it to the step limit and flies on.
+    spike = lambda law, tables, positions, errors, gain, reference, options: (  # noqa: E731
+        reference + np.r_[np.zeros((20, 4)), [[0.0, 3.0, 0.0, 0.0]], np.zeros((len(reference) - 21, 4))], {})
+    import ilc_companion.session as module
+    original, module.laws.next_table = module.laws.next_table, spike
+    try:
+        session.fly(flight)
+    finally:
+        module.laws.next_table = original
+    assert len(session.results) == 4 and session.stop_reason.startswith("iteration limit")
+    summary = json.loads((session.run_dir / "summary.json").read_text())
+    assert {c["limit"] for c in summary["clips"]} == {"max_step"}
+    assert [c["row"] for c in summary["clips"] if c["table"] == "u_001"] == [20, 21]
+    flown = flight.flown[1]
+    steps = np.linalg.norm(np.diff(flown[:, :3], axis=0), axis=1)
+    assert steps.max() <= 0.25 + 1e-9
 
 
 def test_an_error_keeps_the_files_and_says_why(tmp_path):

@@ -1,0 +1,79 @@
+"""Guards on a waypoint table before it flies: pure numpy, no I/O.
+
+A learned table u must keep every row inside the fence, every row within `max_correction` of its
+reference row, and every step between consecutive rows within `max_step` and within what
+`max_speed` allows at the waypoint rate. A table that breaks one is refused (the session stops and
+names the row and the limit) or, if the mission says `on_violation: clip`, clipped back inside,
+with every clip recorded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Violation:
+    row: int
+    limit: str  # fence | max_correction | max_step
+    value: float  # m: how far the row is out (fence) or how long the correction/step is
+    allowed: float  # m
+
+    def describe(self) -> str:
+        if self.limit == "fence":
+            return f"row {self.row} is {self.value:.3f} m outside the fence"
+        return f"row {self.row} has {self.limit.replace('max_', '')} {self.value:.3f} m over {self.limit} {self.allowed:.3f} m"
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def step_limit(safety, waypoint_rate: float) -> float:
+    """The longest allowed step between rows: max_step, and max_speed over one row's hold."""
+    return min(safety.max_step, safety.max_speed / waypoint_rate)
+
+
+def violations(table: np.ndarray, reference: np.ndarray, safety, waypoint_rate: float) -> list[Violation]:
+    """Every broken limit, row by row, in row order (positions x, y, z; mission frame)."""
+    p = np.asarray(table, dtype=float)[:, :3]
+    r = np.asarray(reference, dtype=float)[:, :3]
+    lo, hi = np.array(safety.fence_min), np.array(safety.fence_max)
+    found = []
+    outside = np.linalg.norm(np.maximum(lo - p, 0) + np.maximum(p - hi, 0), axis=1)
+    found += [Violation(int(j), "fence", float(outside[j]), 0.0) for j in np.flatnonzero(outside > 1e-9)]
+    correction = np.linalg.norm(p - r, axis=1)
+    found += [Violation(int(j), "max_correction", float(correction[j]), safety.max_correction)
+              for j in np.flatnonzero(correction > safety.max_correction + 1e-9)]
+    limit = step_limit(safety, waypoint_rate)
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    found += [Violation(int(j) + 1, "max_step", float(steps[j]), limit) for j in np.flatnonzero(steps > limit + 1e-9)]
+    return sorted(found, key=lambda v: (v.row, v.limit))
+
+
+def clip(table: np.ndarray, reference: np.ndarray, safety, waypoint_rate: float) -> tuple[np.ndarray, list[Violation]]:
+    """The table brought back inside every limit, and what was clipped (the violations found first).
+
+    Corrections are shortened to max_correction, rows pulled into the fence, and each step longer
+    than the step limit shortened towards the previous row; shortening a step can lengthen that
+    row's correction, so the passes repeat until nothing is out (the reference itself is inside
+    every limit, so they converge). If they do not within 20 passes, the clip fails: ValueError."""
+    clipped = np.array(table, dtype=float)
+    found = violations(clipped, reference, safety, waypoint_rate)
+    r = np.asarray(reference, dtype=float)[:, :3]
+    limit = step_limit(safety, waypoint_rate)
+    for _ in range(20):
+        correction = clipped[:, :3] - r
+        length = np.linalg.norm(correction, axis=1)
+        too_long = length > safety.max_correction
+        clipped[too_long, :3] = r[too_long] + correction[too_long] * (safety.max_correction / length[too_long])[:, None]
+        clipped[:, :3] = np.clip(clipped[:, :3], safety.fence_min, safety.fence_max)
+        for j in range(1, len(clipped)):
+            step = clipped[j, :3] - clipped[j - 1, :3]
+            distance = float(np.linalg.norm(step))
+            if distance > limit:
+                clipped[j, :3] = clipped[j - 1, :3] + step * (limit / distance)
+        if not violations(clipped, reference, safety, waypoint_rate):
+            return clipped, found
+    raise ValueError("the table could not be clipped inside its limits")

@@ -1,0 +1,45 @@
+"""Table guards: what is refused, and what clipping leaves."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ilc_companion import guards
+from ilc_companion.missions import load_mission
+
+MISSION = load_mission("lemniscate")  # fence ±1.6 m, z 0.3..2 m; corrections 0.5 m; steps 0.5 m; 1.5 m/s
+REFERENCE = MISSION.rows
+
+
+def test_the_reference_itself_passes():
+    assert guards.violations(REFERENCE, REFERENCE, MISSION.safety, 1.0) == []
+
+
+def test_each_limit_is_named_with_its_row():
+    table = REFERENCE.copy()
+    table[5, :3] += (0.3, 0.0, 0.0)  # a 0.3 m correction, steps around it under 0.5 m: allowed
+    table[30, 2] = 2.3  # above the fence's 2.0 m ceiling, and a 1.3 m correction
+    found = guards.violations(table, REFERENCE, MISSION.safety, 1.0)
+    kinds = {(v.row, v.limit) for v in found}
+    assert (30, "fence") in kinds and (30, "max_correction") in kinds
+    assert (30, "max_step") in kinds and (31, "max_step") in kinds
+    assert not any(v.row in (5, 6) for v in found)
+    fence = next(v for v in found if v.limit == "fence")
+    assert fence.value == pytest.approx(0.3) and "outside the fence" in fence.describe()
+
+
+def test_a_slower_speed_limit_tightens_the_step_limit():
+    safety = dataclasses.replace(MISSION.safety, max_speed=0.1)  # 0.1 m/s at 1 row/s: 0.1 m steps
+    found = guards.violations(REFERENCE, REFERENCE, safety, 1.0)
+    assert found and all(v.limit == "max_step" and v.allowed == pytest.approx(0.1) for v in found)
+    assert guards.violations(REFERENCE, REFERENCE, safety, 0.5) != found  # 0.2 m steps at 0.5 row/s
+
+
+def test_clipping_brings_every_row_inside_every_limit():
+    rng = np.random.default_rng(0)
+    table = REFERENCE + np.c_[rng.normal(0, 0.6, (len(REFERENCE), 3)), np.zeros(len(REFERENCE))]
+    assert guards.violations(table, REFERENCE, MISSION.safety, 1.0)
+    clipped, found = guards.clip(table, REFERENCE, MISSION.safety, 1.0)
+    assert found and guards.violations(clipped, REFERENCE, MISSION.safety, 1.0) == []
+    np.testing.assert_array_equal(clipped[:, 3], table[:, 3])  # yaw untouched
