@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -58,7 +59,17 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     output.add_argument("--json", action="store_true", help="progress and result as JSON lines (for scripts)")
 
 
+def _interrupt_on_sigterm() -> None:
+    """SIGTERM (a service manager, `kill`) is handled like Ctrl-C: hold, then land or hold as the mission says."""
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def fly(args: argparse.Namespace) -> int:
+    _interrupt_on_sigterm()
     progress = Progress("quiet" if args.quiet else "json" if args.json else "auto")
     try:
         mission = load_mission(str(Path(args.resume) / "mission.yaml") if args.resume else args.mission)
@@ -105,8 +116,8 @@ def fly(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 1
         except KeyboardInterrupt:
-            print("ilc-companion fly: interrupted; the vehicle was told to hold" +
-                  (f"; run kept in {run_dir}" if run_dir else ""), file=sys.stderr)
+            print(f"ilc-companion fly: interrupted; the vehicle was told to hold, then {mission.safety.on_interrupt}"
+                  + (f"; resume with --resume {run_dir}" if run_dir else ""), file=sys.stderr)
             return 130
     _report(session, run_dir, args)
     if not args.no_report:

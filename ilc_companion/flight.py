@@ -20,8 +20,20 @@ from .missions import Mission
 from .recorder import FlightRecorder
 
 
+def fence_ned(safety, frame: str) -> tuple[np.ndarray, np.ndarray]:
+    """The mission's fence box as NED bounds (ENU: x east, y north, z up)."""
+    lo, hi = np.array(safety.fence_min, dtype=float), np.array(safety.fence_max, dtype=float)
+    if frame == "ned":
+        return lo, hi
+    return np.array([lo[1], lo[0], -hi[2]]), np.array([hi[1], hi[0], -lo[2]])
+
+
 class FlightError(RuntimeError):
     """A repetition could not be flown or was aborted; the message says why and what to do."""
+
+
+class FlightAborted(FlightError):
+    """A safety limit stopped the repetition in flight (fence left, tracking error over the limit)."""
 
 
 @dataclass
@@ -111,6 +123,29 @@ class Flight:
         except LinkError:
             pass
 
+    def land_now(self) -> None:
+        """Command a landing and do not wait for it (after Ctrl-C the user wants the prompt back)."""
+        if not self.link.status.armed:
+            return
+        try:
+            self.link.land()
+        except LinkError:
+            pass
+
+    def after_abort(self, action: str) -> None:
+        """The mission's action once the vehicle holds: `return` flies back to the first row, hovers
+        and lands there; `land` lands where it is. A failure here leaves the vehicle holding."""
+        if not self.link.status.armed:
+            return
+        try:
+            if action == "return":
+                self._set_phase("return")
+                self._stream_until(self.mission.rows_ned()[0], self._settled(), self.mission.timing.settle_timeout,
+                                   start_position_control=True)
+            self.finish()
+        except (LinkError, FlightError):
+            pass
+
     # -- one repetition -------------------------------------------------------------------------
     def repetition(self, index: int, table_ned: np.ndarray, recorder: FlightRecorder | None) -> FlightResult:
         self._recorder = recorder
@@ -138,7 +173,9 @@ class Flight:
         active = -1
         send_times, switch_times, skipped = [], [], []
         samples_before = len(self._samples)
-        limit = self.mission.safety.max_tracking_error
+        safety = self.mission.safety
+        limit = safety.max_tracking_error
+        fence_lo, fence_hi = fence_ned(safety, self.mission.frame)
         while True:
             now = self._now()
             if now >= end:
@@ -160,8 +197,11 @@ class Flight:
                 if recorder:
                     recorder.error(sample.time, error)
                 if np.linalg.norm(error) > limit:
-                    raise FlightError(f"tracking error {np.linalg.norm(error):.2f} m at row {active} is over the "
-                                      f"mission's max_tracking_error {limit} m: aborted, vehicle holding")
+                    raise FlightAborted(f"tracking error {np.linalg.norm(error):.2f} m at row {active} is over the "
+                                        f"mission's max_tracking_error {limit} m")
+                if np.any(sample.position < fence_lo) or np.any(sample.position > fence_hi):
+                    raise FlightAborted(f"the vehicle left the fence at row {active} "
+                                        f"(NED {np.round(sample.position, 2).tolist()})")
                 self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
                                "error": float(np.linalg.norm(error))})
             self._check_in_control()

@@ -59,7 +59,8 @@ class Safety:
     max_speed: float  # m/s: row step times waypoint rate
     max_tracking_error: float  # m: abort the repetition beyond this
     on_violation: str  # refuse | clip
-    on_abort: str  # return | land
+    on_abort: str  # return | land: after an aborted repetition (fence left, error over the limit)
+    on_interrupt: str  # land | hold: after Ctrl-C or SIGTERM
 
 
 @dataclass(frozen=True)
@@ -555,6 +556,7 @@ def _safety(s: _Section) -> Safety:
         max_tracking_error=s.get("max_tracking_error", "positive", default=1.0, high=20.0),
         on_violation=s.get("on_violation", "str", default="refuse", choices=("refuse", "clip")),
         on_abort=s.get("on_abort", "str", default="return", choices=("return", "land")),
+        on_interrupt=s.get("on_interrupt", "str", default="land", choices=("land", "hold")),
     )
     s.finish()
     return safety

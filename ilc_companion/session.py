@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, guards, laws
-from .flight import Flight, FlightResult
+from .flight import Flight, FlightAborted, FlightResult
 from .missions import Mission, to_ned
 from .recorder import FlightRecorder
 
@@ -154,9 +154,21 @@ class Session:
                 u = self._learn()
                 if u is None:
                     break
-        except BaseException as problem:
-            self.stop_reason = self.stop_reason or f"stopped: {problem or type(problem).__name__}"
+        except FlightAborted as problem:
+            self.stop_reason = f"aborted: {problem}; vehicle held, then {mission.safety.on_abort}"
+            self._write_summary()
             flight.abort()
+            flight.after_abort(mission.safety.on_abort)
+            raise
+        except BaseException as problem:
+            interrupted = isinstance(problem, KeyboardInterrupt)
+            reason = "interrupted (Ctrl-C or SIGTERM)" if interrupted else str(problem) or type(problem).__name__
+            then = f"; vehicle held, then {mission.safety.on_interrupt}" if interrupted else ""
+            self.stop_reason = self.stop_reason or f"stopped: {reason}{then}"
+            self._write_summary()
+            flight.abort()
+            if interrupted and mission.safety.on_interrupt == "land":
+                flight.land_now()
             raise
         finally:
             self._write_summary()

@@ -26,4 +26,5 @@ safety:
   max_speed: 1.5               # m/s implied by the row steps at the waypoint rate
   max_tracking_error: 0.8      # m: abort a repetition beyond this
   on_violation: refuse
-  on_abort: return
+  on_abort: return             # after an abort: hold, fly back to the first row, land there
+  on_interrupt: land           # after Ctrl-C/SIGTERM: hold, then land (or: hold)

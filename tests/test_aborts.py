@@ -1,0 +1,87 @@
+"""What the companion does with the vehicle when a repetition is aborted or the run interrupted:
+each test asserts, from the simulator's ground truth, where the vehicle ended up."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sitl_process import SitlProcess, free_udp_port
+from test_fly import REPO, fly, fly_until_row, only_run  # noqa: E402
+
+LEMNISCATE = (REPO / "missions" / "lemniscate.yaml").read_text()
+
+
+def mission(tmp_path: Path, **safety) -> Path:
+    text = LEMNISCATE
+    for key, value in safety.items():
+        text = text.replace("safety:\n", f"safety:\n  {key}: {value}\n", 1)
+    text = text.replace("  max_tracking_error: 0.8      # m: abort a repetition beyond this\n", "") \
+        if "max_tracking_error" in safety else text
+    text = text.replace("  on_abort: return\n", "") if "on_abort" in safety else text
+    path = tmp_path / "mission.yaml"
+    path.write_text(text)
+    return path
+
+
+def mode_sequence(rows: list[dict]) -> list[str]:
+    """The vehicle's modes in order, each run of the same mode once (armed rows only)."""
+    modes = []
+    for row in rows:
+        if row["armed"] == 1 and (not modes or modes[-1] != row["mode"]):
+            modes.append(row["mode"])
+    return modes
+
+
+def settled_end(sitl: SitlProcess, seconds: float = 60.0) -> dict:
+    """The last truth row once the vehicle has disarmed (or after `seconds` of wall time)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        rows = sitl.read_truth()
+        if rows and rows[-1]["armed"] == 0 and len(rows) > 100 and any(r["armed"] == 1 for r in rows):
+            return rows[-1]
+        time.sleep(0.5)
+    return sitl.read_truth()[-1]
+
+
+@pytest.mark.parametrize("action", ["land", "return"])
+def test_tracking_error_over_the_limit_aborts_then_lands_or_returns(tmp_path, action):
+    # Before learning the lab's steady disturbance holds the vehicle ~0.25 m off the path: a
+    # 0.15 m limit must abort the first repetition within its first rows.
+    path = mission(tmp_path, max_tracking_error=0.15, on_abort=action)
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=5, wind="lab", truth_log=tmp_path / "truth.csv") as sitl:
+        result = fly("--connect", f"udpin:127.0.0.1:{port}", "--mission", str(path), "--iterations", "0",
+                     "--out", str(tmp_path / "runs"), "--quiet", timeout=180)
+        final = settled_end(sitl)
+    assert result.returncode == 1
+    assert "over the mission's max_tracking_error 0.15 m" in result.stderr.strip().splitlines()[-1]
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert summary["stop_reason"].startswith("aborted: tracking error") and summary["stop_reason"].endswith(action)
+    assert final["armed"] == 0 and abs(final["true_d"]) < 0.02  # on the ground, disarmed
+    modes = mode_sequence(sitl.read_truth())
+    after_abort = modes[modes.index("offboard") + 1:]
+    # Abort: the companion stops streaming and the vehicle holds; then its action.
+    assert after_abort[:3] == (["hold", "offboard", "land"] if action == "return" else ["hold", "land"])
+
+
+def test_ctrl_c_holds_then_lands(tmp_path):
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=5, wind="lab", truth_log=tmp_path / "truth.csv") as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+        final = settled_end(sitl)
+    assert process.returncode == 130
+    assert "interrupted; the vehicle was told to hold, then land" in stderr and "Traceback" not in stderr
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert summary["stop_reason"].startswith("stopped: interrupted")
+    assert final["armed"] == 0 and abs(final["true_d"]) < 0.02
+    modes = mode_sequence(sitl.read_truth())
+    assert modes[modes.index("offboard") + 1:][:2] == ["hold", "land"]
