@@ -4,6 +4,7 @@ each test asserts, from the simulator's ground truth, where the vehicle ended up
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -19,12 +20,11 @@ LEMNISCATE = (REPO / "missions" / "lemniscate.yaml").read_text()
 
 
 def mission(tmp_path: Path, **safety) -> Path:
+    """The seed's lemniscate with some safety settings replaced."""
     text = LEMNISCATE
     for key, value in safety.items():
+        text = re.sub(rf"^  {key}:.*\n", "", text, flags=re.M)
         text = text.replace("safety:\n", f"safety:\n  {key}: {value}\n", 1)
-    text = text.replace("  max_tracking_error: 0.8      # m: abort a repetition beyond this\n", "") \
-        if "max_tracking_error" in safety else text
-    text = text.replace("  on_abort: return\n", "") if "on_abort" in safety else text
     path = tmp_path / "mission.yaml"
     path.write_text(text)
     return path
