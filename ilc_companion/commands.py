@@ -59,17 +59,20 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     output.add_argument("--json", action="store_true", help="progress and result as JSON lines (for scripts)")
 
 
-def _interrupt_on_sigterm() -> None:
-    """SIGTERM (a service manager, `kill`) is handled like Ctrl-C: hold, then land or hold as the mission says."""
+def _interrupt_on_signals() -> None:
+    """SIGINT (Ctrl-C) and SIGTERM (a service manager, `kill`) stop the run in order: hold, then land
+    or hold as the mission says. Installed explicitly: a process started in the background by a
+    script inherits SIGINT ignored, and a flight must still stop when told to."""
 
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
+    signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
 
 
 def fly(args: argparse.Namespace) -> int:
-    _interrupt_on_sigterm()
+    _interrupt_on_signals()
     progress = Progress("quiet" if args.quiet else "json" if args.json else "auto")
     try:
         mission = load_mission(str(Path(args.resume) / "mission.yaml") if args.resume else args.mission)
