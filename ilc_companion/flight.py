@@ -45,8 +45,7 @@ class FlightResult:
     row_positions: np.ndarray  # (N, 3) reported position at the end of each row's hold
     samples_time: np.ndarray  # (M,) every position report during streaming
     samples_position: np.ndarray  # (M, 3)
-    send_times: np.ndarray  # vehicle time of every setpoint sent while streaming
-    switch_times: np.ndarray  # vehicle time each row was first sent
+    rate: float  # waypoints per second
     skipped_rows: list = field(default_factory=list)  # rows never sent: the companion woke too late
 
     @property
@@ -64,8 +63,6 @@ class FlightResult:
         rows = np.clip(np.floor((self.samples_time - self.t0) * self.rate).astype(int), 0, len(self.reference) - 1)
         e = self.reference[rows, :3] - self.samples_position
         return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
-
-    rate: float = 1.0
 
 
 Progress = Callable[[dict], None]
@@ -171,7 +168,7 @@ class Flight:
         send_period = 1.0 / timing.setpoint_rate
         next_send = t0
         active = -1
-        send_times, switch_times, skipped = [], [], []
+        skipped = []
         samples_before = len(self._samples)
         safety = self.mission.safety
         limit = safety.max_tracking_error
@@ -185,12 +182,10 @@ class Flight:
                 if row != active:
                     skipped.extend(range(active + 1, row))
                     active = row
-                    switch_times.append(now)
                     if recorder:
                         recorder.waypoint(now, row, n)
                         recorder.reference(now, reference[row])
                 self._send(table_ned[row], now)
-                send_times.append(now)
                 next_send = max(next_send + send_period, now + 0.5 * send_period)
             for sample in self._pump_until(min(next_send, t0 + (active + 1) * period, end)):
                 error = reference[active, :3] - sample.position
@@ -213,8 +208,7 @@ class Flight:
         row_positions = np.column_stack([np.interp(row_ends, times, positions[:, i]) for i in range(3)])
         in_stream = (times >= t0) & (times <= end)
         result = FlightResult(index, table_ned.copy(), reference, t0, row_positions, times[in_stream],
-                              positions[in_stream], np.array(send_times), np.array(switch_times), skipped,
-                              rate=timing.waypoint_rate)
+                              positions[in_stream], timing.waypoint_rate, skipped)
         self._set_phase("return")
         self._stream_for(first, timing.hover_after)
         return result

@@ -39,7 +39,7 @@ class FakeFlight:
         self.flown.append(table_ned.copy())
         n = len(table_ned)
         return FlightResult(index, table_ned.copy(), reference, 10.0, positions, np.arange(n) + 10.0, positions,
-                            np.arange(n) + 10.0, np.arange(n) + 10.0, rate=1.0)
+                            rate=1.0)
 
 
 def new_session(tmp_path, mission, iterations=None):
