@@ -76,10 +76,13 @@ class Flight:
     mission: Mission
     progress: Progress = lambda info: None
     connect_timeout: float = 30.0  # s to wait for the vehicle's heartbeat, then for its position
+    telemetry_timeout: float = 1.0  # s of wall time without a position report, once they flow: a stall
     home: np.ndarray | None = None
     _recorder: FlightRecorder | None = None
     _phase: str = ""
     _samples: list[Sample] = field(default_factory=list)
+    _newest: Sample | None = None  # the newest position report seen
+    _last_report: float = 0.0  # wall time it was seen
 
     # -- whole-session steps --------------------------------------------------------------------
     def prepare(self) -> None:
@@ -232,6 +235,16 @@ class Flight:
     def _pump(self, timeout: float) -> list[Sample]:
         new = self.link.pump(timeout)
         self.link.check_alive()
+        now = time.monotonic()
+        # The link's newest report, also one its own waits (ACKs, mode changes) consumed.
+        if self.link.last_sample is not self._newest:
+            self._newest = self.link.last_sample
+            self._last_report = now
+        elif (self._last_report and now - self._last_report > self.telemetry_timeout
+              and self.link.status.last_heartbeat > self._last_report):  # silent altogether: check_alive says so
+            raise FlightError(f"telemetry stalled: no position report for {now - self._last_report:.1f} s while "
+                              f"heartbeats go on; streaming stopped. Check the vehicle's stream rates "
+                              f"(LOCAL_POSITION_NED) and the link's bandwidth")
         if new:
             self._samples.extend(new)
             if self._recorder:

@@ -167,3 +167,29 @@ def test_kill_9_mid_flight_leaves_readable_files(tmp_path):
     topics = collections.Counter(topic for topic, _, _ in read_messages(run / "flights" / "flight_000.mcap"))
     assert topics["/waypoint"] >= 8 and topics["/vehicle/pose"] >= 50 * 8 and topics["/reference/path"] == 1
     assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] >= 50 * 8
+
+
+def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
+    """Heartbeats go on but positions stop (a second client turns LOCAL_POSITION_NED off)."""
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=3, wind="lab", truth_log=tmp_path / "truth.csv") as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3)
+        other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=254)
+        try:
+            for _ in range(3):
+                other.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                            mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, -1, 0, 0, 0, 0, 0)
+                time.sleep(0.05)
+            _, stderr = process.communicate(timeout=60)
+        finally:
+            other.close()
+            if process.poll() is None:
+                process.kill()
+        time.sleep(1.0)
+        modes = [row["mode"] for row in sitl.read_truth()]
+    assert process.returncode == 1
+    assert "telemetry stalled" in stderr.strip().splitlines()[-1] and "Traceback" not in stderr
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert summary["stop_reason"].startswith("stopped: telemetry stalled")
+    assert modes[-1] == "hold"  # the companion stopped streaming and handed over to the autopilot's Hold
+    assert tlog_types(only_run(tmp_path / "runs") / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] > 50
