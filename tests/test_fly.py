@@ -20,6 +20,9 @@ from pymavlink import mavutil  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+# SITLs these tests start themselves get what `fly` gives its own: 1 s of wall time before the
+# offboard-loss failsafe, whatever the speed (the failsafe itself: tests/test_sitl_failsafe.py).
+NO_FAILSAFE_TRIP = {"COM_OF_LOSS_T": 10}
 
 
 def fly(*args, timeout=240) -> subprocess.CompletedProcess:
@@ -117,17 +120,22 @@ def fly_until_row(port: int, out: Path, row: int) -> subprocess.Popen:
         [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
          "--iterations", "0", "--out", str(out), "--json"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    said = []
     for line in process.stderr:
-        event = json.loads(line)
+        try:
+            event = json.loads(line)
+        except ValueError:
+            said.append(line.strip())  # an error line: the flight ended early
+            continue
         if event.get("phase") == "stream" and event.get("row", 0) >= row:
             return process
-    raise AssertionError(f"fly ended before row {row}: exit {process.wait()}")
+    raise AssertionError(f"fly ended before row {row}: exit {process.wait()}: {' / '.join(said)}")
 
 
 def test_vehicle_that_goes_silent_mid_flight(tmp_path):
     """Freeze the vehicle while the table streams: the companion says so, exits non-zero, keeps the logs."""
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=5, wind="lab") as sitl:
+    with SitlProcess(api_port=port, speed=5, wind="lab", params=NO_FAILSAFE_TRIP) as sitl:
         process = fly_until_row(port, tmp_path, 5)
         try:
             sitl.proc.send_signal(signal.SIGSTOP)
@@ -152,7 +160,7 @@ def test_kill_9_mid_flight_leaves_readable_files(tmp_path):
     from ilc_companion.recorder import read_messages
 
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=5, wind="lab"):
+    with SitlProcess(api_port=port, speed=5, wind="lab", params=NO_FAILSAFE_TRIP):
         process = fly_until_row(port, tmp_path, 8)
         try:
             time.sleep(0.7)  # past at least one flush of the recording
@@ -172,7 +180,8 @@ def test_kill_9_mid_flight_leaves_readable_files(tmp_path):
 def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
     """Heartbeats go on but positions stop (a second client turns LOCAL_POSITION_NED off)."""
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=3, wind="lab", truth_log=tmp_path / "truth.csv") as sitl:
+    with SitlProcess(api_port=port, speed=3, wind="lab", truth_log=tmp_path / "truth.csv",
+                     params=NO_FAILSAFE_TRIP) as sitl:
         process = fly_until_row(port, tmp_path / "runs", 3)
         other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=254)
         try:
