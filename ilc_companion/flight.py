@@ -116,21 +116,19 @@ class Flight:
 
     def abort(self) -> None:
         """Stop streaming and let the autopilot hold: never leave a flying vehicle without a mode."""
-        if not self.link.status.armed:
-            return
-        try:
-            self.link.hold()
-        except LinkError:
-            pass
+        self._if_armed(self.link.hold)
 
     def land_now(self) -> None:
         """Command a landing and do not wait for it (after Ctrl-C the user wants the prompt back)."""
-        if not self.link.status.armed:
-            return
-        try:
-            self.link.land()
-        except LinkError:
-            pass
+        self._if_armed(self.link.land)
+
+    def _if_armed(self, command) -> None:
+        """A last-resort command: only to an armed vehicle, and a refusal leaves it as it is."""
+        if self.link.status.armed:
+            try:
+                command()
+            except LinkError:
+                pass
 
     def after_abort(self, action: str) -> None:
         """The mission's action once the vehicle holds: `return` flies back to the first row, hovers
