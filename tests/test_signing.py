@@ -37,7 +37,8 @@ def test_keys_come_from_a_file_or_the_environment(tmp_path, monkeypatch):
 
 
 def _arm_attempt(client, seconds=2.0) -> tuple[bool, bool]:
-    """Send ARM (and an offboard switch) for `seconds`; (ack seen, armed seen) in that time."""
+    """Send ARM (and an offboard switch) every 0.25 s for `seconds`, reading everything that comes
+    back in between; (ack seen, armed seen) in that time."""
     acked = armed = False
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -45,13 +46,15 @@ def _arm_attempt(client, seconds=2.0) -> tuple[bool, bool]:
         client.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x09F8, 0, 0, -1,
                                                       0, 0, 0, 0, 0, 0, 0, 0)
         client.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-        msg = client.recv_match(type=["COMMAND_ACK", "HEARTBEAT"], blocking=True, timeout=0.2)
-        if msg is None:
-            continue
-        if msg.get_type() == "COMMAND_ACK":
-            acked = True
-        elif msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
-            armed = True
+        window = min(time.monotonic() + 0.25, end)
+        while (left := window - time.monotonic()) > 0:
+            msg = client.recv_match(type=["COMMAND_ACK", "HEARTBEAT"], blocking=True, timeout=left)
+            if msg is None:
+                continue
+            if msg.get_type() == "COMMAND_ACK":
+                acked = True
+            elif msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+                armed = True
     return acked, armed
 
 

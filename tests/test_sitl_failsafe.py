@@ -7,6 +7,7 @@ All durations are simulated seconds.
 """
 
 import math
+from pathlib import Path
 
 from sitl_process import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_OFFBOARD, mavlink
 
@@ -25,8 +26,17 @@ def first_time(samples, predicate, after=-math.inf):
     return None
 
 
-def test_offboard_loss_holds_then_lands(mavlink_sitl):
-    client, sitl = mavlink_sitl(speed=SPEED, truth_log=True)
+def last_setpoint_time(setpoint_log) -> float:
+    """Vehicle time at which the SITL received the last setpoint (the client's own clock can be
+    stale when it falls behind on a loaded machine)."""
+    lines = Path(setpoint_log).read_text().splitlines()
+    assert len(lines) > 1, "no setpoints in the SITL's log"
+    return float(lines[-1].split(",")[0])
+
+
+def test_offboard_loss_holds_then_lands(mavlink_sitl, tmp_path):
+    setpoint_log = tmp_path / "setpoints.csv"
+    client, sitl = mavlink_sitl(speed=SPEED, truth_log=True, extra_args=["--setpoint-log", str(setpoint_log)])
     client.wait_heartbeat()
     client.wait_position_estimate()
     # Heartbeats at 10 Hz simulated time the mode changes better than the 1 Hz default.
@@ -57,7 +67,6 @@ def test_offboard_loss_holds_then_lands(mavlink_sitl):
 
     client.listeners.append(record)
     client.stop_streaming()
-    t_last = client.last_setpoint_ms / 1000.0
 
     client.wait_mode(PX4_AUTO_LOITER, timeout=10, sim_timeout=LOSS_T + hb_period + 1.0)
     t_hold = client.sim_time
@@ -69,6 +78,9 @@ def test_offboard_loss_holds_then_lands(mavlink_sitl):
     t_ground = client.sim_time
     client.wait_disarmed(timeout=20, sim_timeout=4)
     t_disarmed = client.sim_time
+    assert sitl.alive()
+    sitl.stop()
+    t_last = last_setpoint_time(setpoint_log)
 
     # Mode changes as the heartbeats saw them (each seen within one heartbeat period + a tick).
     assert LOSS_T - 0.05 <= t_hold - t_last <= LOSS_T + hb_period + 0.15, (t_last, t_hold, modes)
@@ -95,8 +107,6 @@ def test_offboard_loss_holds_then_lands(mavlink_sitl):
     assert abs(landing[-1][2]) < 0.05
 
     # The ground truth tells the same story, timed exactly.
-    assert sitl.alive()
-    sitl.stop()
     rows = sitl.read_truth()
     assert rows, "empty truth log"
     ground_d = rows[0]["true_d"]
