@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ilc_companion.missions import load_mission
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -67,22 +69,28 @@ def fly_once(speed: str, mission: str, folder: Path) -> tuple[dict, np.ndarray]:
     return summary["iterations"][0], np.loadtxt(log, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
 
 
-def analyse(entry: dict, arrivals: np.ndarray) -> dict:
+def analyse(entry: dict, arrivals: np.ndarray, rows: int) -> dict:
+    """Row switches 1..rows-1 of the table against their schedule, the return to the first row at
+    the end time, and the longest gap between arrivals from t0 to the end."""
     t0, rate = entry["t0"], entry["waypoint_rate"]
+    end = t0 + rows / rate
     t = arrivals[:, 0]
     positions = arrivals[:, 1:]
     # The stream starts with row 0 (also the hover row before it); switches are position changes after t0.
-    in_stream = (t >= t0 - 0.5 / rate) & (t <= t0 + 1e6)
+    in_stream = t >= t0 - 0.5 / rate
     t, positions = t[in_stream], positions[in_stream]
-    changes = np.flatnonzero(np.any(np.abs(np.diff(positions, axis=0)) > 1e-6, axis=1)) + 1
-    switch_times = t[changes]
-    rows = len(switch_times)
-    schedule = t0 + np.arange(1, rows + 1) / rate
-    errors_ms = np.abs(switch_times - schedule) * 1000.0
-    streaming = (t >= t0) & (t <= schedule[-1])
-    return {"switches": rows, "within10": int(np.sum(errors_ms <= 10.0)), "p50": float(np.percentile(errors_ms, 50)), "p99": float(np.percentile(errors_ms, 99)),
-            "max": float(errors_ms.max()), "gap": float(np.diff(t[streaming]).max()), "mse": entry["mse"],
-            "skipped": entry["skipped_rows"]}
+    changes = t[np.flatnonzero(np.any(np.abs(np.diff(positions, axis=0)) > 1e-6, axis=1)) + 1]
+    schedule = t0 + np.arange(1, rows + 1) / rate  # rows-1 switches, then the return at `end`
+    arrived = changes[:rows]
+    if len(arrived) < rows:
+        raise SystemExit(f"only {len(arrived)} of {rows} row changes reached the vehicle")
+    errors_ms = np.abs(arrived - schedule) * 1000.0
+    switch_errors, return_error = errors_ms[:-1], errors_ms[-1]
+    streaming = (t >= t0) & (t <= end)
+    return {"switches": len(switch_errors), "within10": int(np.sum(switch_errors <= 10.0)),
+            "p50": float(np.percentile(switch_errors, 50)), "p99": float(np.percentile(switch_errors, 99)),
+            "max": float(switch_errors.max()), "return": float(return_error),
+            "gap": float(np.diff(t[streaming]).max()), "mse": entry["mse"], "skipped": entry["skipped_rows"]}
 
 
 def main() -> int:
@@ -90,14 +98,15 @@ def main() -> int:
     parser.add_argument("--speeds", default="1,7", help="SITL speeds to measure (default 1,7: real time and fly's default)")
     parser.add_argument("--mission", default="lemniscate")
     args = parser.parse_args()
+    mission = load_mission(args.mission)
     p99, worst = wakeup_latency()
     print(f"this machine: a bare 1 ms sleep wakes late by p99 {p99:.1f} ms, max {worst:.1f} ms (10 s probe)")
     with tempfile.TemporaryDirectory() as tmp:
         for speed in args.speeds.split(","):
-            r = analyse(*fly_once(speed, args.mission, Path(tmp)))
+            r = analyse(*fly_once(speed, args.mission, Path(tmp)), rows=len(mission.rows_ned()))
             print(f"speed {speed}x: {r['switches']} row switches on the vehicle clock, {r['within10']} within 10 ms; "
                   f"error p50 {r['p50']:.1f} ms, "
-                  f"p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; longest setpoint gap {r['gap'] * 1000:.0f} ms; "
+                  f"p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; return to row 0 {r['return']:.1f} ms late; longest setpoint gap {r['gap'] * 1000:.0f} ms; "
                   f"rows skipped {r['skipped'] or 'none'}; MSE {r['mse']:.5f} m^2")
     return 0
 

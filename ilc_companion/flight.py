@@ -36,6 +36,10 @@ class FlightAborted(FlightError):
     """A safety limit stopped the repetition in flight (fence left, tracking error over the limit)."""
 
 
+class ControlTaken(FlightError):
+    """The vehicle left the companion's mode: the pilot or a failsafe flies it now."""
+
+
 @dataclass
 class FlightResult:
     index: int
@@ -117,6 +121,10 @@ class Flight:
     def abort(self) -> None:
         """Stop streaming and let the autopilot hold: never leave a flying vehicle without a mode."""
         self._if_armed(self.link.hold)
+
+    def release(self) -> None:
+        """Stop streaming and command nothing: whoever took over keeps the vehicle."""
+        self.link.release()
 
     def land_now(self) -> None:
         """Command a landing and do not wait for it (after Ctrl-C the user wants the prompt back)."""
@@ -201,8 +209,10 @@ class Flight:
                 self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
                                "error": float(np.linalg.norm(error))})
             self._check_in_control()
-        # The report just after the end time is needed to interpolate the last row.
-        self._pump_until(end + 0.1)
+        # Back to the first row on schedule; the reports just after `end`, needed to interpolate the
+        # last row, come in while the vehicle returns.
+        self._set_phase("return")
+        self._stream_for(first, max(timing.hover_after, 0.1))
         times = np.array([s.time for s in self._samples[samples_before:]])
         positions = np.array([s.position for s in self._samples[samples_before:]])
         row_ends = t0 + period * np.arange(1, n + 1)
@@ -210,8 +220,6 @@ class Flight:
         in_stream = (times >= t0) & (times <= end)
         result = FlightResult(index, table_ned.copy(), reference, t0, row_positions, times[in_stream],
                               positions[in_stream], timing.waypoint_rate, skipped)
-        self._set_phase("return")
-        self._stream_for(first, timing.hover_after)
         return result
 
     # -- internals ------------------------------------------------------------------------------
@@ -329,7 +337,7 @@ class Flight:
         mode = self.link.status.mode
         if mode != self.link.position_control_mode():
             said = self.link.status.messages[-1] if self.link.status.messages else ""
-            raise FlightError(f"the vehicle left {self.link.position_control_mode()} mode (now {mode}"
+            raise ControlTaken(f"the vehicle left {self.link.position_control_mode()} mode (now {mode}"
                               + (f", it said '{said}'" if said else "") + "): someone or a failsafe took over; "
                               "the companion stopped streaming and does not fight it")
 

@@ -5,6 +5,8 @@ mission's MSE criterion or iteration limit. Everything it produces goes into one
     tables/u_000.csv ...     every waypoint table, never overwritten (mission frame, yaw in degrees)
     flights/flight_000.mcap  one MCAP recording per flight
     flights/flight_000.tlog  one MAVLink log per flight
+    flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
+    flights/*.unfinished.*   recordings of a flight that did not finish, set aside when it is flown again
     summary.json             per-iteration MSE, stop reason, seeds, versions (rewritten atomically)
 """
 
@@ -21,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, guards, laws
-from .flight import Flight, FlightAborted, FlightResult
+from .flight import ControlTaken, Flight, FlightAborted, FlightResult
 from .missions import Mission, to_ned
 from .recorder import FlightRecorder
 
@@ -45,6 +47,15 @@ def write_table(path: Path, times: np.ndarray, rows: np.ndarray, frame: str) -> 
     if path.exists():
         raise FileExistsError(f"{path} exists: tables are never overwritten")
     atomic_write(path, "\n".join(lines) + "\n")
+
+
+def unused_path(path: Path) -> Path:
+    """`path`, or the first of name.2.ext, name.3.ext, ... that does not exist yet."""
+    candidate, n = path, 1
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}.{n}{path.suffix}")
+    return candidate
 
 
 def read_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -145,6 +156,16 @@ class Session:
         else:
             u = self._learn()
         self._write_summary()
+        # Everything on the link from here to the landing, take-off and aborts included.
+        link_log = unused_path(self.run_dir / "flights" / f"link_from_{len(self.results):03d}.tlog")
+        flight.link.start_tlog(link_log)
+        try:
+            self._fly_and_land(flight, u, progress)
+        finally:
+            flight.link.stop_tlog(link_log)
+
+    def _fly_and_land(self, flight: Flight, u: np.ndarray, progress) -> None:
+        mission = self.mission
         try:
             flight.prepare()
             for k in range(len(self.results), self.iterations + 1):
@@ -159,6 +180,11 @@ class Session:
             self._write_summary()
             flight.abort()
             flight.after_abort(mission.safety.on_abort)
+            raise
+        except ControlTaken as problem:
+            self.stop_reason = f"stopped: {problem}"
+            self._write_summary()
+            flight.release()
             raise
         except BaseException as problem:
             interrupted = isinstance(problem, KeyboardInterrupt)
@@ -236,13 +262,16 @@ class Session:
         return min(self.results, key=lambda r: r["mse"])
 
     def _fly_once(self, flight: Flight, k: int, u_mission: np.ndarray) -> FlightResult:
-        flights = self.run_dir / "flights"
-        recorder = FlightRecorder(flights / f"flight_{k:03d}.mcap")
-        flight.link.start_tlog(flights / f"flight_{k:03d}.tlog")
+        mcap, tlog = (self.run_dir / "flights" / f"flight_{k:03d}{ext}" for ext in (".mcap", ".tlog"))
+        for left in (mcap, tlog):  # by an attempt at flight k that never finished: kept, set aside
+            if left.exists():
+                left.rename(unused_path(left.with_name(f"{left.stem}.unfinished{left.suffix}")))
+        recorder = FlightRecorder(mcap)
+        flight.link.start_tlog(tlog)
         try:
             return flight.repetition(k, to_ned(u_mission, self.mission.frame), recorder)
         finally:
-            flight.link.stop_tlog()
+            flight.link.stop_tlog(tlog)
             recorder.close(flight.link.clock.now())
 
     def _write_summary(self) -> None:

@@ -6,18 +6,24 @@ Fast and in-process: nothing here starts a SITL or opens a socket.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import random
 import re
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from ilc_companion import cli, commands
-from ilc_companion.missions import MissionError, bundled_missions, from_ned, load_mission, to_ned
+from ilc_companion import cli, commands, laws
+from ilc_companion.missions import (GENERATORS, Mission, MissionError, bundled_missions, from_ned, load_mission,
+                                    to_ned)
 
 BUNDLED = bundled_missions()
 LEMNISCATE_TEXT = BUNDLED["lemniscate"].read_text(encoding="utf-8")
@@ -690,3 +696,322 @@ def test_fuzzed_missions_load_or_raise_mission_error(tmp_path):
     assert not failures, "\n\n".join(f"case {c}: {why}\n{d!r}" for c, d, why in failures[:5])
     # the mutations must exercise both outcomes, or the fuzz proves nothing
     assert loaded >= 20 and refused >= 100, (loaded, refused)
+
+
+# ---- 5b. property-based fuzz (hypothesis) -----------------------------------------------------
+#
+# Two properties, each over a fixed (derandomized) set of examples so CI is reproducible:
+#   structure-aware: a shipped mission parsed with yaml, its tree mutated (keys deleted, added,
+#     renamed; values swapped for other types, numbers pushed out of range, lists shrunk or grown),
+#     dumped back and loaded: a mission whose invariants hold, or a one-line MissionError naming
+#     the file, a line of the file and the key path of the problem;
+#   text-level: arbitrary bytes and hostile YAML (tags, alias bombs, deep nesting, tabs, huge
+#     numbers, bad UTF-8): a MissionError naming the file, and nothing in the file ever runs.
+
+_SCHEMA_KEYS = sorted(
+    {"name", "description", "frame", "reference", "generator", "file", "parameters", "samples", "start", "stop",
+     "step", "timing", "waypoint_rate", "setpoint_rate", "settle", "position_tolerance", "speed_tolerance",
+     "drift_tolerance", "hold", "timeout", "hover_after", "learning", "law", "gain", "stop_mse", "iterations",
+     "stop_on_criterion", "options", "safety", "fence", "min", "max", "max_correction", "max_step", "max_speed",
+     "max_tracking_error", "on_violation", "on_abort", "on_interrupt"}
+    | {key for _, spec in GENERATORS.values() for key, _, _ in spec}
+    | {key for spec in laws.OPTIONS.values() for key in spec})
+_WORDS = ["enu", "ned", "csv", *GENERATORS, *laws.LAWS, "refuse", "clip", "return", "land", "hold", "table.csv",
+          "missing.csv", "", " ", ".", "..", "a/b", "x\ny", "tab\there", "nul\x00", "2001-13-45", "1e400", "~",
+          "!!python/object/apply:os.system", "*alias", "Γ"]
+_SPECIAL_NUMBERS = [0, -0.0, -1, 1, 2, 5e-324, 1e-320, 0.01, 0.5, 1.0, 10, 20, 50, 50.0001, 60, 100, 101, 600, 601,
+                    2 ** 53 + 1, 2 ** 63, -2 ** 63, 10 ** 400, -10 ** 400, 1e300, 1e308, -1e308,
+                    1.7976931348623157e308, math.inf, -math.inf, math.nan]
+_numbers = st.one_of(st.sampled_from(_SPECIAL_NUMBERS), st.floats(), st.integers(-10 ** 30, 10 ** 30))
+_scalars = st.one_of(st.none(), st.booleans(), _numbers, st.sampled_from(_WORDS), st.text(max_size=12))
+_keys = st.one_of(st.sampled_from(_SCHEMA_KEYS), st.text(max_size=8))
+_values = st.recursive(
+    _scalars,
+    lambda inner: st.one_of(st.lists(inner, max_size=5), st.dictionaries(_keys, inner, max_size=3)),
+    max_leaves=8)
+
+
+def _tree_paths(tree, prefix=()):
+    """Every node of a plain yaml tree as (path, node), parents before children, in file order."""
+    yield prefix, tree
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            yield from _tree_paths(value, prefix + (key,))
+    elif isinstance(tree, list):
+        for i, value in enumerate(tree):
+            yield from _tree_paths(value, prefix + (i,))
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _times(value, factor):
+    """value * factor, or the value itself when an integer is too large for a float."""
+    try:
+        return value * factor
+    except OverflowError:
+        return value
+
+
+def _set(tree, path, value):
+    """`tree` with the node at `path` replaced (the root replaced when the path is empty)."""
+    if not path:
+        return value
+    parent = tree
+    for part in path[:-1]:
+        parent = parent[part]
+    parent[path[-1]] = value
+    return tree
+
+
+def _parent(tree, path):
+    for part in path[:-1]:
+        tree = tree[part]
+    return tree
+
+
+@st.composite
+def _mutated_mission(draw):
+    """(name of the shipped mission or 'csv', its mutated tree, the mutations as text for the report)."""
+    name = draw(st.sampled_from(sorted(BUNDLED) + ["csv"]))
+    tree = yaml.safe_load(csv_mission() if name == "csv" else BUNDLED[name].read_text(encoding="utf-8"))
+    done = []
+    for _ in range(draw(st.integers(1, 4))):
+        nodes = list(_tree_paths(tree))
+        kind = draw(st.sampled_from(["delete", "add", "rename", "replace", "number", "scale", "list", "copy"]))
+        if kind == "delete":
+            candidates = [p for p, _ in nodes if p]
+        elif kind in ("add", "rename"):
+            candidates = [p for p, n in nodes if isinstance(n, dict)]
+        elif kind == "number":
+            candidates = [p for p, n in nodes if _is_number(n)]
+        elif kind == "list":
+            candidates = [p for p, n in nodes if isinstance(n, list)]
+        else:
+            candidates = [p for p, _ in nodes]
+        if not candidates:
+            continue
+        path = draw(st.sampled_from(candidates))
+        node = dict(nodes)[path]
+        if kind == "delete":
+            del _parent(tree, path)[path[-1]]
+        elif kind == "add":  # a key the schema knows, in the wrong place, or an unknown one
+            key = draw(st.one_of(_keys, st.none(), st.integers(), st.booleans()))
+            node[key] = draw(_values)
+            path += (key,)
+        elif kind == "rename":
+            if not node:
+                continue
+            old = draw(st.sampled_from(list(node)))
+            new = draw(st.one_of(_keys, st.just(str(old)[:-1] + "_"), st.just(str(old).upper())))
+            node[new] = node.pop(old)
+            path += (f"{old}->{new}",)
+        elif kind == "replace":  # any other type: None, bool, number, text, list, mapping
+            tree = _set(tree, path, draw(_values))
+        elif kind == "number":  # out of range, non-finite, huge, negative, just over a limit
+            tree = _set(tree, path, draw(st.one_of(
+                _numbers, st.sampled_from([-node, _times(node, 1e6), _times(node, 1e-6), _times(node, 1 + 1e-9),
+                                           _times(node, 1 - 1e-9)]))))
+        elif kind == "scale":  # every number of a section scaled together: amplitude, omega and z at once
+            factor = draw(st.sampled_from([-1, 0, 1e-300, 1e3, 1e150, 1e300, 1e308]))
+            for sub, value in list(_tree_paths(node)):
+                if _is_number(value):
+                    node = _set(node, sub, _times(value, factor))
+            tree = _set(tree, path, node)
+        elif kind == "list":
+            change = draw(st.sampled_from(["empty", "drop", "extend", "double"]))
+            if change == "empty":
+                node.clear()
+            elif change == "drop" and node:
+                del node[draw(st.integers(0, len(node) - 1))]
+            elif change == "extend":
+                node.extend(draw(st.lists(_values, min_size=1, max_size=3)))
+            else:
+                node.extend(list(node))
+        else:  # a real value of the mission moved to another place (a mapping where a list goes, ...)
+            source = draw(st.sampled_from([p for p, _ in nodes]))
+            tree = _set(tree, path, copy.deepcopy(dict(nodes)[source]))
+            path += (f"<-{'.'.join(map(str, source))}",)
+        done.append(f"{kind} {'.'.join(map(str, path))}")
+    return name, tree, done
+
+
+def _rendered(path) -> str:
+    """A key path as missions.py writes it in messages."""
+    return ".".join(str(p) if str(p).isprintable() else repr(p) for p in path) or "(top level)"
+
+
+def _check_invariants(m: Mission) -> None:
+    """What a mission that loads guarantees to the flight code."""
+    assert isinstance(m, Mission)
+    assert m.frame in ("enu", "ned")
+    assert m.name.strip() and m.name.isprintable() and not any(c in m.name for c in "/\\") and m.name not in (".", "..")
+    rows, times = m.rows, m.times
+    assert rows.ndim == 2 and rows.shape[1] == 4 and len(rows) >= 1 and times.shape == (len(rows),)
+    assert np.all(np.isfinite(rows)), f"non-finite reference rows: {rows[~np.isfinite(rows).all(axis=1)][:3]}"
+    assert np.all(np.isfinite(times)) and np.all(np.diff(times) > 0), "sample times must increase"
+    assert np.all(np.isfinite(m.rows_ned()))
+    s = m.safety
+    lo, hi = np.array(s.fence_min), np.array(s.fence_max)
+    assert np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)
+    assert np.all(rows[:, :3] >= lo) and np.all(rows[:, :3] <= hi), "a row outside the fence"
+    t = m.timing
+    assert 0 < t.waypoint_rate <= 50 and 2 <= t.setpoint_rate <= 100 and t.setpoint_rate >= t.waypoint_rate
+    assert 0 < t.settle_position <= 1 and 0 < t.settle_speed <= 1 and 0 < t.settle_drift <= 1
+    assert 0 <= t.settle_hold <= 60 and 0 < t.settle_timeout <= 600 and 0 <= t.hover_after <= 60
+    assert math.isfinite(m.duration) and m.duration > 0
+    steps = np.linalg.norm(np.diff(rows[:, :3], axis=0), axis=1)
+    assert steps.size == 0 or (steps.max() <= s.max_step and steps.max() * t.waypoint_rate <= s.max_speed)
+    assert 0 < s.max_correction <= 10 and 0 < s.max_step <= 10 and 0 < s.max_speed <= 20
+    assert 0 < s.max_tracking_error <= 20
+    assert (s.on_violation, s.on_abort, s.on_interrupt) in [(v, a, i) for v in ("refuse", "clip")
+                                                            for a in ("return", "land") for i in ("land", "hold")]
+    learning = m.learning
+    assert learning.law in laws.LAWS and len(learning.gain) == 4 and all(0 <= g <= 2 for g in learning.gain)
+    assert 0 < learning.stop_mse <= 10 and type(learning.iterations) is int and 0 <= learning.iterations <= 100
+    assert isinstance(learning.stop_on_criterion, bool)
+    laws.resolve_options(learning.law, learning.options)  # the options the flight will use resolve
+    json.dumps(m.summary(), allow_nan=False)
+
+
+def _refusal(path: Path, problem: BaseException) -> str:
+    """The message of a refusal, which must be a MissionError itself, on one line, without a traceback."""
+    assert type(problem) is MissionError, f"{type(problem).__name__} escaped the loader: {problem!r}"
+    message = str(problem)
+    assert "\n" not in message and "\r" not in message, f"not one line: {message!r}"
+    assert "Traceback" not in message and 'File "' not in message, message
+    assert message.startswith(f"{path}"), f"does not name the file: {message!r}"
+    return message
+
+
+@pytest.fixture(scope="module")
+def fuzz_dir(tmp_path_factory):
+    """A folder shared by the examples of one test (hypothesis refuses function-scoped tmp_path)."""
+    folder = tmp_path_factory.mktemp("hypothesis")
+    (folder / "table.csv").write_text(GOOD_CSV, encoding="utf-8")
+    return folder
+
+
+@settings(max_examples=500, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(case=_mutated_mission())
+def test_mutated_mission_trees_load_or_name_the_key(fuzz_dir, case):
+    name, tree, mutations = case
+    text = yaml.safe_dump(tree, sort_keys=False)
+    path = fuzz_dir / "fuzz.yaml"
+    path.write_text(text, encoding="utf-8")
+    try:
+        with warnings.catch_warnings():  # a numpy overflow or any other warning while loading is a bug too
+            warnings.simplefilter("error")
+            m = load_mission(str(path))
+    except Exception as problem:  # noqa: BLE001 - which exception is exactly what is tested
+        message = _refusal(path, problem)
+        # FILE:LINE: key.path: problem -- the line is one of the file's, the key path one of the tree's
+        # (or a key the schema wanted under one of its mappings)
+        found = re.match(re.escape(f"{path}:") + r"(\d+): ", message)
+        assert found, f"no line number: {message!r} after {mutations}"
+        assert 1 <= int(found.group(1)) <= max(1, text.count("\n")), message
+        rest = message[found.end():]
+        assert not rest.startswith("not valid YAML"), f"yaml.safe_dump wrote what the loader cannot read: {message!r}"
+        nodes = dict(_tree_paths(tree))
+        wanted = {p + (k,) for p, n in nodes.items() if isinstance(n, dict) for k in _SCHEMA_KEYS}
+        wanted |= {p + (i,) for p, n in nodes.items() if isinstance(n, list) for i in range(4)}
+        keys = {_rendered(p) for p in set(nodes) | wanted}
+        assert any(rest.startswith(f"{key}: ") for key in keys), \
+            f"no key path of the mission in {message!r} after {mutations}"
+    else:
+        _check_invariants(m)
+
+
+_HOSTILE = [  # YAML that must be refused as data, never constructed as objects; the test fills in {marker}
+    "!!python/object/apply:os.system ['touch {marker}']",
+    "!!python/object/apply:subprocess.check_output [['touch', '{marker}']]",
+    "!!python/object/new:os.system ['touch {marker}']",
+    "!!python/object/apply:os.system\n  args: ['touch {marker}']",
+    "!!python/name:os.system", "!!python/module:os", "!!python/object:builtins.dict {a: 1}",
+    "!<tag:yaml.org,2002:python/object/apply:os.system> ['touch {marker}']",
+    "!os.system ['touch {marker}']", "!!binary aGVsbG8=", "!!binary '@@@'", "!!timestamp 2001-12-14",
+    "!!timestamp not-a-date", "2001-13-45", "2001-02-30 25:61:61", "!!int foo", "!!int 0x", "!!float x",
+    "!!bool maybe", "!!set {a: null}", "!!omap [a: 1]", "!!pairs [a: 1]", "!!str 1", "!!null x", "!!merge x",
+    "!!value x", "!local 1", "&a [*a]", "&a {b: *a}", "*undefined", "[", "{", "}", "]", "'", '"', "|", ">", "? [a]",
+    "? {a: 1}", "- a", "--- x", "...", "%YAML 1.1", "0x_", "0o9", "1_000", ".nan", "-.inf", "1.0e+400", "-1.0e+400",
+    "0.0e-400", "1" + "0" * 400, "1" * 4301, "0b" + "1" * 5000, "\t", "\x00", "\x07", "\x85", "\u2028", "\ufeff",
+    "\ud7ff", "\U0001f681",
+]
+_MISSION_LINES = LEMNISCATE_TEXT.splitlines()
+
+
+@st.composite
+def _hostile_text(draw):
+    """The bytes of a mission file: random, or the bundled lemniscate with hostile pieces in it."""
+    kind = draw(st.sampled_from(["bytes", "text", "splice", "bomb", "deep", "number", "byte"]))
+    hostile = st.sampled_from(_HOSTILE)
+    if kind == "bytes":
+        return draw(st.binary(max_size=300))
+    if kind == "text":
+        return draw(st.text(max_size=300)).encode("utf-8", "surrogatepass")
+    if kind == "splice":  # a line of the mission replaced by, or completed with, a hostile piece
+        lines = list(_MISSION_LINES)
+        for _ in range(draw(st.integers(1, 3))):
+            n = draw(st.integers(0, len(lines) - 1))
+            piece = draw(st.one_of(hostile, st.text(max_size=20)))
+            head, colon, _ = lines[n].partition(": ")
+            how = draw(st.sampled_from(["value", "line", "key", "indent"]))
+            if how == "value" and colon:
+                lines[n] = f"{head}: {piece}"
+            elif how == "key":
+                lines[n] = f"{piece}: {lines[n].strip()}"
+            elif how == "indent":
+                lines[n] = draw(st.sampled_from(["\t", " ", "   ", "\t  "])) + lines[n]
+            else:
+                lines.insert(n, piece)
+        return "\n".join(lines).encode("utf-8", "surrogatepass")
+    if kind == "bomb":  # billion laughs, of a modest size: refused or loaded fast, never expanded
+        width, levels = draw(st.integers(2, 8)), draw(st.integers(1, 7))
+        refs = ["a0: &a0 [lol]"] + [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * width) + "]"
+                                    for i in range(1, levels + 1)]
+        where = draw(st.sampled_from(["top", "value"]))
+        if where == "top":
+            return ("\n".join(refs) + "\n" + LEMNISCATE_TEXT).encode()
+        return (LEMNISCATE_TEXT.replace("  stop_mse: 0.01 ", "  stop_mse: [" + ", ".join(
+            r.split(": ", 1)[1] for r in refs) + "]\n  #") + "\n").encode()
+    if kind == "deep":
+        depth = draw(st.sampled_from([10, 100, 300, 1000, 3000]))
+        style = draw(st.sampled_from(["[", "{a: ", "block", "- "]))
+        if style == "[":
+            nested = "[" * depth + "]" * depth
+        elif style == "{a: ":
+            nested = "{a: " * depth + "1" + "}" * depth
+        elif style == "block":
+            nested = "\n" + "".join(" " * i + "a:\n" for i in range(1, depth)) + " " * depth + "a: 1"
+        else:
+            nested = "\n" + "".join(" " * i + "-\n" for i in range(1, depth)) + " " * depth + "- 1"
+        return LEMNISCATE_TEXT.replace("  hover_after: 2.0", "  hover_after: " + nested).encode()
+    if kind == "number":
+        digits = draw(st.sampled_from([20, 310, 400, 4300, 4301, 10_000]))
+        sign = draw(st.sampled_from(["", "-", "+", "0.", "1.", "1e", "0x"]))
+        key = draw(st.sampled_from(["waypoint_rate", "iterations", "stop_mse", "hover_after", "max_speed"]))
+        line = next(line for line in _MISSION_LINES if f"{key}:" in line)
+        return LEMNISCATE_TEXT.replace(line, f"{line.split(':')[0]}: {sign}{'9' * digits}").encode()
+    data = LEMNISCATE_TEXT.encode("utf-8")  # a raw byte that is not UTF-8 or not allowed in YAML
+    i = draw(st.integers(0, len(data)))
+    return data[:i] + draw(st.sampled_from([b"\xff", b"\xfe", b"\x80", b"\xc3", b"\xed\xa0\x80", b"\x00",
+                                            b"\x1b", b"\r", b"\t"])) + data[i:]
+
+
+@settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(data=_hostile_text())
+def test_hostile_mission_text_is_only_ever_a_mission_error(fuzz_dir, data):
+    marker = fuzz_dir / "evaluated"
+    path = fuzz_dir / "hostile.yaml"
+    path.write_bytes(data.replace(b"{marker}", str(marker).encode()))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            m = load_mission(str(path))
+    except Exception as problem:  # noqa: BLE001 - which exception is exactly what is tested
+        message = _refusal(path, problem)
+        assert re.match(re.escape(f"{path}") + r"(:\d+)?: ", message), message
+    else:
+        _check_invariants(m)
+    assert not marker.exists(), f"loading the mission ran code: {data[:200]!r}"

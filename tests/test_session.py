@@ -2,14 +2,30 @@
 
 import dataclasses
 import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from ilc_companion.flight import FlightResult
+from ilc_companion.flight import ControlTaken, FlightResult
 from ilc_companion.missions import load_mission, to_ned
 from ilc_companion.session import Session, SessionError, new_run_directory, read_table
+
+
+class FakeLink:
+    """The link's recording calls: each .tlog written says which file it is."""
+
+    def __init__(self):
+        self.open_tlogs = set()
+        self.clock = SimpleNamespace(now=lambda: 0.0)
+
+    def start_tlog(self, path):
+        Path(path).write_text(f"log {Path(path).name}")
+        self.open_tlogs.add(str(path))
+
+    def stop_tlog(self, path=None):
+        self.open_tlogs.discard(str(path))
 
 
 class FakeFlight:
@@ -18,9 +34,9 @@ class FakeFlight:
     def __init__(self, mission, gain=0.8, offset=(0.1, -0.08, 0.0), drift=0.0):
         self.mission, self.gain, self.offset, self.drift = mission, gain, np.array(offset), drift
         self.flown = []
-        self.prepared = self.finished = self.aborted = 0
-        self.link = SimpleNamespace(start_tlog=lambda path: open(path, "wb").close(), stop_tlog=lambda: None,
-                                    clock=SimpleNamespace(now=lambda: 0.0))
+        self.prepared = self.finished = self.aborted = self.released = 0
+        self.link = FakeLink()
+        self.fail_at = None  # (flight index, exception) to raise instead of flying it
 
     def prepare(self):
         self.prepared += 1
@@ -31,7 +47,13 @@ class FakeFlight:
     def abort(self):
         self.aborted += 1
 
+    def release(self):
+        self.released += 1
+
     def repetition(self, index, table_ned, recorder):
+        recorder.phase(0.0, "stream")
+        if self.fail_at and self.fail_at[0] == index:
+            raise self.fail_at[1]
         reference = self.mission.rows_ned()
         offset = self.offset * (1 + self.drift * len(self.flown))
         positions = reference[:, :3] + self.gain * (table_ned[:, :3] - reference[:, :3]) + offset
@@ -131,13 +153,56 @@ def test_correction_guard_refuses_by_default_and_clips_when_asked(tmp_path):
 def test_an_error_keeps_the_files_and_says_why(tmp_path):
     mission = load_mission("lemniscate")
     flight = FakeFlight(mission)
-    flight.repetition = lambda *a: (_ for _ in ()).throw(RuntimeError("link lost"))
+    flight.fail_at = (0, RuntimeError("link lost"))
     session = new_session(tmp_path, mission)
     with pytest.raises(RuntimeError):
         session.fly(flight)
     summary = json.loads((session.run_dir / "summary.json").read_text())
-    assert summary["stop_reason"] == "stopped: link lost" and flight.aborted == 1
+    assert summary["stop_reason"] == "stopped: link lost" and flight.aborted == 1 and flight.released == 0
     assert (session.run_dir / "tables" / "u_000.csv").exists()
+    assert (session.run_dir / "flights" / "link_from_000.tlog").exists() and not flight.link.open_tlogs
+
+
+def test_a_pilot_who_takes_over_is_left_alone(tmp_path):
+    mission = load_mission("lemniscate")
+    flight = FakeFlight(mission)
+    flight.fail_at = (1, ControlTaken("the vehicle left offboard mode (now position)"))
+    session = new_session(tmp_path, mission)
+    with pytest.raises(ControlTaken):
+        session.fly(flight)
+    # No hold, no landing: only the stream stopped.
+    assert (flight.released, flight.aborted, flight.finished) == (1, 0, 0)
+    summary = json.loads((session.run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "stopped: the vehicle left offboard mode (now position)"
+    assert len(summary["iterations"]) == 1
+
+
+def test_resume_after_an_unfinished_flight_sets_its_files_aside(tmp_path):
+    mission = load_mission("lemniscate")
+    flight = FakeFlight(mission)
+    flight.fail_at = (1, RuntimeError("battery low"))
+    session = new_session(tmp_path, mission, iterations=2)
+    with pytest.raises(RuntimeError):
+        session.fly(flight)
+    flights = session.run_dir / "flights"
+    unfinished_mcap = (flights / "flight_001.mcap").read_bytes()
+    assert (flights / "flight_001.tlog").read_text() == "log flight_001.tlog"
+    for attempt in (2, 3):  # fails at flight 1 again, then flies it
+        resumed = Session.resume(session.run_dir, mission, iterations=2)
+        retry = FakeFlight(mission)
+        if attempt == 2:
+            retry.fail_at = (1, RuntimeError("battery low again"))
+        try:
+            resumed.fly(retry)
+        except RuntimeError:
+            pass
+    assert [r["index"] for r in resumed.results] == [0, 1, 2]
+    names = sorted(p.name for p in flights.iterdir())
+    # Every attempt's recording is kept; the canonical names hold the flights that finished.
+    assert "flight_001.unfinished.mcap" in names and "flight_001.unfinished.2.mcap" in names
+    assert (flights / "flight_001.unfinished.mcap").read_bytes() == unfinished_mcap
+    assert [n for n in names if n.startswith("link_from")] == ["link_from_000.tlog", "link_from_001.2.tlog",
+                                                             "link_from_001.tlog"]
 
 
 def test_resume_continues_from_the_last_table(tmp_path):

@@ -5,9 +5,12 @@ the vehicle's clock in seconds."""
 from __future__ import annotations
 
 import abc
+import struct
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import BinaryIO
 
 import numpy as np
 
@@ -85,6 +88,8 @@ class VehicleLink(abc.ABC):
     heartbeat_timeout = 3.5  # s of wall time without a heartbeat before the vehicle counts as lost
 
     def __init__(self):
+        self._tlogs: dict[str, BinaryIO] = {}
+        self._tlog_lock = threading.Lock()  # the receiving and the sending threads both write
         self.status = VehicleStatus()
         self.clock = VehicleClock()
         self.last_sample: Sample | None = None
@@ -132,12 +137,33 @@ class VehicleLink(abc.ABC):
     def land(self) -> None:
         ...
 
+    @abc.abstractmethod
+    def release(self) -> None:
+        """Stop streaming and command nothing: someone else (the pilot, a failsafe) flies now."""
+
     # -- recording ------------------------------------------------------------------------------
     def start_tlog(self, path) -> None:
-        """Record every MAVLink message in and out to a .tlog file at `path`."""
+        """Record every MAVLink message in and out to a .tlog file at `path`; several can be open."""
+        handle = open(path, "wb")
+        with self._tlog_lock:
+            self._tlogs[str(path)] = handle
 
-    def stop_tlog(self) -> None:
-        ...
+    def stop_tlog(self, path=None) -> None:
+        """Close the .tlog at `path`, or every open one."""
+        with self._tlog_lock:
+            for key in list(self._tlogs) if path is None else [str(path)]:
+                handle = self._tlogs.pop(key, None)
+                if handle is not None:
+                    handle.close()
+
+    def _tlog_write(self, message: bytes) -> None:
+        if not self._tlogs:
+            return
+        # .tlog: each message preceded by its wall time, big-endian microseconds since 1970.
+        record = struct.pack(">Q", int(time.time() * 1e6)) + bytes(message)
+        with self._tlog_lock:
+            for handle in self._tlogs.values():
+                handle.write(record)
 
     # -- shared helpers -------------------------------------------------------------------------
     def check_alive(self) -> None:

@@ -13,7 +13,6 @@ import logging
 import math
 import os
 import queue
-import struct
 import threading
 import time
 
@@ -53,18 +52,17 @@ _LANDED = {LandedState.ON_GROUND: "on_ground", LandedState.IN_AIR: "in_air", Lan
            LandedState.LANDING: "landing"}
 
 
-class _TlogFramer:
-    """Splits a byte stream into MAVLink messages and writes them to a .tlog."""
+class _Framer:
+    """Splits a byte stream into MAVLink messages (for the .tlog)."""
 
     def __init__(self):
         self.parser = common.MAVLink(None)
         self.parser.robust_parsing = True
 
-    def write(self, handle, data: bytes) -> None:
-        stamp = struct.pack(">Q", int(time.time() * 1e6))
+    def messages(self, data: bytes):
         for message in self.parser.parse_buffer(data) or ():
             if message.get_type() != "BAD_DATA":
-                handle.write(stamp + message.get_msgbuf())
+                yield message.get_msgbuf()
 
 
 class MavsdkLink(VehicleLink):
@@ -82,8 +80,7 @@ class MavsdkLink(VehicleLink):
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         self._mavsdk.add_any_connection("raw://")
         self._write_lock = threading.Lock()
-        self._tlog = None
-        self._in_framer, self._out_framer = _TlogFramer(), _TlogFramer()
+        self._in_framer, self._out_framer = _Framer(), _Framer()
         self._mavsdk.subscribe_raw_bytes_to_be_sent(self._outgoing)
         self._stopping = threading.Event()
         self._reader = threading.Thread(target=self._read, name="mavsdk-transport", daemon=True)
@@ -105,29 +102,20 @@ class MavsdkLink(VehicleLink):
                 continue
             if not data:
                 continue
-            with self._write_lock:
-                if self._tlog is not None:
-                    self._in_framer.write(self._tlog, bytes(data))
+            if self._tlogs:
+                for message in self._in_framer.messages(bytes(data)):
+                    self._tlog_write(message)
             self._mavsdk.pass_received_raw_bytes(bytes(data))
 
     def _outgoing(self, data: bytes) -> None:
         with self._write_lock:
-            if self._tlog is not None:
-                self._out_framer.write(self._tlog, data)
+            if self._tlogs:
+                for message in self._out_framer.messages(data):
+                    self._tlog_write(message)
             try:
                 self._transport.write(data)
             except OSError:
                 pass  # no peer yet (udpin before the vehicle spoke); MAVSDK sends again
-
-    def start_tlog(self, path) -> None:
-        with self._write_lock:
-            self._tlog = open(path, "wb")
-
-    def stop_tlog(self) -> None:
-        with self._write_lock:
-            if self._tlog is not None:
-                self._tlog.close()
-                self._tlog = None
 
     # -- connection -----------------------------------------------------------------------------
     def connect(self, timeout: float) -> None:
@@ -247,6 +235,11 @@ class MavsdkLink(VehicleLink):
     def land(self) -> None:
         self._stop_offboard()
         self._call("landing", self._action.land)
+
+    def release(self) -> None:
+        # Not Offboard.stop(): that switches the vehicle to Hold, out of the pilot's hands. MAVSDK
+        # stops its own setpoint re-sends once the vehicle reports it left offboard.
+        self._offboard_active = False
 
     def _stop_offboard(self) -> None:
         if self._offboard_active:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import struct
 import threading
 import time
 
@@ -66,11 +65,10 @@ class PymavlinkLink(VehicleLink):
         self._conn.mav.set_send_callback(self._on_send)
         self._target = (1, 1)
         self._acks: dict[int, int] = {}
-        self._tlog = None
         self._last_heartbeat_sent = 0.0
         self._setpoint: tuple[float, float, float, float] | None = None
         self._setpoint_sent = 0.0
-        self._send_lock = threading.RLock()  # pymavlink's sequence numbers and the tlog are not thread-safe
+        self._send_lock = threading.RLock()  # pymavlink's sequence numbers are not thread-safe
         self._stopping = threading.Event()
         self._sender = threading.Thread(target=self._keep_alive, name="mavlink-keepalive", daemon=True)
         self._sender.start()
@@ -163,11 +161,11 @@ class PymavlinkLink(VehicleLink):
         self.set_mode(self.position_control_mode())
 
     def hold(self) -> None:
-        self.stop_setpoints()
+        self.release()
         self.set_mode("hold")
 
     def land(self) -> None:
-        self.stop_setpoints()
+        self.release()
         self.set_mode("land")
 
     def send_setpoint(self, position_ned: np.ndarray, yaw: float) -> None:
@@ -176,7 +174,7 @@ class PymavlinkLink(VehicleLink):
             self._setpoint = (n, e, d, float(yaw))
             self._transmit_setpoint(self.clock.now() if self.clock.valid else 0.0)
 
-    def stop_setpoints(self) -> None:
+    def release(self) -> None:
         with self._send_lock:
             self._setpoint = None
 
@@ -188,32 +186,15 @@ class PymavlinkLink(VehicleLink):
             POSITION_AND_YAW, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0)
 
     # -- recording ------------------------------------------------------------------------------
-    def start_tlog(self, path) -> None:
-        self.stop_tlog()
-        with self._send_lock:
-            self._tlog = open(path, "wb")
-
-    def stop_tlog(self) -> None:
-        with self._send_lock:
-            if self._tlog is not None:
-                self._tlog.close()
-                self._tlog = None
-
-    def _log(self, buffer: bytes) -> None:
-        with self._send_lock:
-            if self._tlog is not None:
-                # .tlog: each message preceded by its wall time, big-endian microseconds since 1970.
-                self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + buffer)
-
     def _on_send(self, msg, *args) -> None:
-        self._log(msg.get_msgbuf())
+        self._tlog_write(msg.get_msgbuf())
 
     # -- internals ------------------------------------------------------------------------------
     def _handle(self, msg) -> Sample | None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             return None
-        self._log(msg.get_msgbuf())
+        self._tlog_write(msg.get_msgbuf())
         if msg.get_srcSystem() != self._target[0] and self.status.last_heartbeat:
             return None
         if kind == "HEARTBEAT":
