@@ -90,7 +90,7 @@ def fly(args: argparse.Namespace) -> int:
         print(f"ilc-companion fly: {problem}", file=sys.stderr)
         return 2
     iterations = mission.learning.iterations if args.iterations is None else args.iterations
-    run_dir = None
+    run_dir = flight = None
     with contextlib.ExitStack() as stack:
         try:
             link = open_link(connection, args.backend, signing_key)
@@ -113,9 +113,11 @@ def fly(args: argparse.Namespace) -> int:
                 run_dir = new_run_directory(Path(args.out), mission)
                 progress.message(f"run directory {run_dir}")
                 session = Session(mission, run_dir, iterations, seeds=seeds, vehicle=vehicle)
-            session.fly(Flight(link, mission, progress, connect_timeout=args.timeout), progress)
+            flight = Flight(link, mission, progress, connect_timeout=args.timeout)
+            session.fly(flight, progress)
         except (LinkError, FlightError, EmbeddedSitlError, SessionError, LawError, OSError) as problem:
-            print(f"ilc-companion fly: {problem}" + (f" (run kept in {run_dir})" if run_dir else ""),
+            then = f"; {flight.left_vehicle}" if flight and flight.left_vehicle and args.connect else ""
+            print(f"ilc-companion fly: {problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""),
                   file=sys.stderr)
             return 1
         except KeyboardInterrupt:

@@ -82,6 +82,7 @@ class Flight:
     connect_timeout: float = 30.0  # s to wait for the vehicle's heartbeat, then for its position
     telemetry_timeout: float = 1.0  # s of wall time without a position report, once they flow: a stall
     home: np.ndarray | None = None
+    left_vehicle: str = ""  # what the companion last did with the vehicle when it stopped early
     _recorder: FlightRecorder | None = None
     _phase: str = ""
     _samples: list[Sample] = field(default_factory=list)
@@ -120,23 +121,25 @@ class Flight:
 
     def abort(self) -> None:
         """Stop streaming and let the autopilot hold: never leave a flying vehicle without a mode."""
-        self._if_armed(self.link.hold)
+        self._if_armed(self.link.hold, "the vehicle was told to hold: land it")
 
     def release(self) -> None:
         """Stop streaming and command nothing: whoever took over keeps the vehicle."""
         self.link.release()
+        self.left_vehicle = "the vehicle was left to whoever took over"
 
     def land_now(self) -> None:
         """Command a landing and do not wait for it (after Ctrl-C the user wants the prompt back)."""
-        self._if_armed(self.link.land)
+        self._if_armed(self.link.land, "the vehicle was told to land")
 
-    def _if_armed(self, command) -> None:
+    def _if_armed(self, command, outcome: str) -> None:
         """A last-resort command: only to an armed vehicle, and a refusal leaves it as it is."""
         if self.link.status.armed:
             try:
                 command()
+                self.left_vehicle = outcome
             except LinkError:
-                pass
+                self.left_vehicle = "the vehicle did not take the companion's last command: watch it"
 
     def after_abort(self, action: str) -> None:
         """The mission's action once the vehicle holds: `return` flies back to the first row, hovers
@@ -149,6 +152,7 @@ class Flight:
                 self._stream_until(self.mission.rows_ned()[0], self._settled(), self.mission.timing.settle_timeout,
                                    start_position_control=True)
             self.finish()
+            self.left_vehicle = "the vehicle landed"
         except (LinkError, FlightError):
             pass
 

@@ -155,13 +155,17 @@ def test_vehicle_that_goes_silent_mid_flight(tmp_path):
     assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] > 100
 
 
-def test_kill_9_mid_flight_leaves_readable_files(tmp_path):
-    """SIGKILL the companion while it streams: whatever reached the disk reads back."""
+def test_kill_9_mid_flight_the_vehicle_fails_safe_and_the_files_read_back(tmp_path):
+    """SIGKILL the companion while it streams: the vehicle's own failsafe holds, then lands it
+    (COM_OF_LOSS_T = 1 s of wall time, as `fly` sets for its own SITL), and whatever reached the
+    disk reads back."""
     from ilc_companion.recorder import read_messages
+    from test_aborts import mode_sequence, settled_end
 
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=5, wind="lab", params=NO_FAILSAFE_TRIP):
-        process = fly_until_row(port, tmp_path, 8)
+    with SitlProcess(api_port=port, speed=5, wind="lab", truth_log=tmp_path / "truth.csv",
+                     params={"COM_OF_LOSS_T": 5}) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 8)
         try:
             time.sleep(0.7)  # past at least one flush of the recording
             process.send_signal(signal.SIGKILL)
@@ -169,7 +173,11 @@ def test_kill_9_mid_flight_leaves_readable_files(tmp_path):
         finally:
             if process.poll() is None:
                 process.kill()
-    run = only_run(tmp_path)
+        final = settled_end(sitl)
+        modes = mode_sequence(sitl.read_truth())
+    assert modes[modes.index("offboard"):] == ["offboard", "hold", "land"], modes
+    assert final["armed"] == 0 and abs(final["true_d"]) < 0.02
+    run = only_run(tmp_path / "runs")
     json.loads((run / "summary.json").read_text())  # written atomically: never half a file
     assert (run / "tables" / "u_000.csv").read_text().count("\n") == 45  # 2 header lines + 43 rows
     topics = collections.Counter(topic for topic, _, _ in read_messages(run / "flights" / "flight_000.mcap"))

@@ -1,0 +1,69 @@
+"""A UDP relay between a SITL's API link and a companion, for link faults: cut it both ways, or
+drop chosen messages on the way up (a command the vehicle never hears, so never acknowledges).
+
+    SITL --api-port P  ->  proxy.vehicle_port (P)  ->  proxy  ->  companion on 127.0.0.1:companion_port
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import threading
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+
+class LinkProxy:
+    def __init__(self, companion_port: int):
+        self.companion = ("127.0.0.1", companion_port)
+        self._vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._vehicle_side.bind(("127.0.0.1", 0))
+        self._companion_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._companion_side.bind(("127.0.0.1", 0))
+        self.vehicle_port = self._vehicle_side.getsockname()[1]
+        self._vehicle_address = None
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.cut = threading.Event()  # set: nothing passes either way
+        self.dropped_commands: set[int] = set()  # MAV_CMD ids not passed up (COMMAND_LONG/INT)
+        self.dropped_types: set[str] = set()  # message types not passed up
+        self.dropped: list[str] = []  # what was held back, by message type
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._relay, name="link-proxy", daemon=True)
+
+    def __enter__(self) -> "LinkProxy":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._vehicle_side.close()
+        self._companion_side.close()
+
+    def _passes_up(self, data: bytes) -> bool:
+        for message in self._parser.parse_buffer(data) or ():
+            kind = message.get_type()
+            if kind in self.dropped_types:
+                self.dropped.append(kind)
+                return False
+            if kind in ("COMMAND_LONG", "COMMAND_INT") and message.command in self.dropped_commands:
+                self.dropped.append(f"{kind} {message.command}")
+                return False
+        return True
+
+    def _relay(self) -> None:
+        sockets = [self._vehicle_side, self._companion_side]
+        while not self._stop.is_set():
+            readable, _, _ = select.select(sockets, [], [], 0.05)
+            for sock in readable:
+                data, address = sock.recvfrom(65536)
+                if self.cut.is_set():
+                    continue
+                if sock is self._vehicle_side:
+                    self._vehicle_address = address
+                    self._companion_side.sendto(data, self.companion)
+                elif self._vehicle_address is not None and self._passes_up(data):
+                    self._vehicle_side.sendto(data, self._vehicle_address)

@@ -1,0 +1,139 @@
+"""Link and vehicle faults met by `fly`, each checked on both sides: what the vehicle did (the
+SITL's ground truth and setpoint logs) and what the run directory holds afterwards.
+
+A relay between the SITL and the companion (tests/link_proxy.py) makes the faults: a command the
+vehicle never hears, a setpoint stream it never gets (so it denies offboard), a link cut both ways.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+
+from link_proxy import LinkProxy
+from sitl_process import SitlProcess, free_udp_port
+from test_aborts import mode_sequence, settled_end
+from test_fly import fly, fly_until_row, mcap_topics, only_run, tlog_types
+
+mavlink = mavutil.mavlink
+SPEED = 5
+# 1 s of wall time before the offboard-loss failsafe, as `fly` gives its own SITL; then
+# COM_FAIL_ACT_T (5 s) of hold before landing.
+FAILSAFE_AT_SPEED = {"COM_OF_LOSS_T": SPEED}
+
+
+def last_line(stderr: str) -> str:
+    assert "Traceback" not in stderr, stderr
+    return stderr.strip().splitlines()[-1]
+
+
+def setpoint_times(path: Path) -> list[float]:
+    return [float(line.split(",")[0]) for line in path.read_text().splitlines()[1:]]
+
+
+def test_arming_never_acknowledged(tmp_path):
+    companion_port = free_udp_port()
+    with LinkProxy(companion_port) as proxy, \
+            SitlProcess(api_port=proxy.vehicle_port, speed=SPEED, truth_log=tmp_path / "truth.csv") as sitl:
+        proxy.dropped_commands = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM}
+        result = fly("--connect", f"udpin:127.0.0.1:{companion_port}", "--iterations", "0",
+                     "--out", str(tmp_path / "runs"), "--quiet", timeout=120)
+        truth = sitl.read_truth()
+    assert result.returncode == 1
+    assert "no answer to arming after 3 tries" in last_line(result.stderr)
+    assert proxy.dropped == ["COMMAND_LONG 400"] * 3  # asked three times, then gave up
+    assert truth and all(row["armed"] == 0 for row in truth)  # the vehicle never armed
+    run = only_run(tmp_path / "runs")
+    summary = json.loads((run / "summary.json").read_text())
+    assert "no answer to arming" in summary["stop_reason"] and summary["iterations"] == []
+    assert (run / "tables" / "u_000.csv").read_text().count("\n") == 45
+    # The whole-link log holds the vehicle's side and the three unanswered commands.
+    log = tlog_types(run / "flights" / "link_from_000.tlog")
+    assert log["HEARTBEAT"] > 2 and log["COMMAND_LONG"] >= 3 and log["COMMAND_ACK"] == 0
+
+
+def test_offboard_denied_leaves_the_vehicle_holding(tmp_path):
+    """No setpoint reaches the vehicle, so it denies offboard: the companion stops, the vehicle
+    holds where its take-off left it."""
+    companion_port = free_udp_port()
+    with LinkProxy(companion_port) as proxy, \
+            SitlProcess(api_port=proxy.vehicle_port, speed=SPEED, truth_log=tmp_path / "truth.csv") as sitl:
+        proxy.dropped_types = {"SET_POSITION_TARGET_LOCAL_NED"}
+        result = fly("--connect", f"udpin:127.0.0.1:{companion_port}", "--iterations", "0",
+                     "--out", str(tmp_path / "runs"), "--quiet", timeout=120)
+        time.sleep(1.0)  # 5 s of vehicle time: nothing more happens
+        truth = sitl.read_truth()
+    assert result.returncode == 1
+    error = last_line(result.stderr)
+    assert "the vehicle refused mode offboard (denied)" in error and "the vehicle was told to hold: land it" in error
+    final = truth[-1]
+    assert final["armed"] == 1 and final["mode"] == "hold" and abs(final["true_d"] + 1.0) < 0.15
+    assert "offboard" not in mode_sequence(truth)
+    run = only_run(tmp_path / "runs")
+    summary = json.loads((run / "summary.json").read_text())
+    assert "refused mode offboard" in summary["stop_reason"]
+    log = tlog_types(run / "flights" / "link_from_000.tlog")
+    assert log["COMMAND_ACK"] >= 3 and log["SET_POSITION_TARGET_LOCAL_NED"] >= 3  # sent, never delivered
+
+
+def test_link_cut_mid_flight_the_vehicle_fails_safe(tmp_path):
+    companion_port = free_udp_port()
+    with LinkProxy(companion_port) as proxy, \
+            SitlProcess(api_port=proxy.vehicle_port, speed=SPEED, wind="lab", truth_log=tmp_path / "truth.csv",
+                        params=FAILSAFE_AT_SPEED) as sitl:
+        process = fly_until_row(companion_port, tmp_path / "runs", 4)
+        try:
+            proxy.cut.set()
+            _, stderr = process.communicate(timeout=60)
+        finally:
+            if process.poll() is None:
+                process.kill()
+        final = settled_end(sitl)
+        truth = sitl.read_truth()
+    assert process.returncode == 1
+    assert "stopped sending heartbeats" in last_line(stderr)
+    # The vehicle, on its own: offboard lost -> hold -> land -> disarmed on the ground.
+    modes = mode_sequence(truth)
+    assert modes[modes.index("offboard"):] == ["offboard", "hold", "land"], modes
+    assert final["armed"] == 0 and abs(final["true_d"]) < 0.02
+    run = only_run(tmp_path / "runs")
+    summary = json.loads((run / "summary.json").read_text())
+    assert "heartbeats" in summary["stop_reason"] and summary["iterations"] == []
+    assert mcap_topics(run / "flights" / "flight_000.mcap")["/waypoint"] >= 5
+    assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] > 100
+    assert tlog_types(run / "flights" / "link_from_000.tlog")["COMMAND_ACK"] >= 2  # arm, take-off, offboard
+
+
+def test_pilot_takes_over_and_the_companion_lets_go(tmp_path):
+    """Someone switches to Position mode mid-table (an RC switch; here a second ground station):
+    the companion stops streaming, commands nothing more, and says so."""
+    setpoint_log = tmp_path / "setpoints.csv"
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=SPEED, wind="lab", truth_log=tmp_path / "truth.csv",
+                     params=FAILSAFE_AT_SPEED, extra_args=["--setpoint-log", str(setpoint_log)]) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3)
+        pilot = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=240)
+        try:
+            pilot.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0, 0, 0, 0, 0)  # POSCTL
+            _, stderr = process.communicate(timeout=60)
+        finally:
+            pilot.close()
+            if process.poll() is None:
+                process.kill()
+        time.sleep(2.0)  # 10 s of vehicle time after the companion exits: it must not act later
+        sitl.stop()
+        truth = sitl.read_truth()
+    assert process.returncode == 1
+    assert "left offboard mode (now position" in last_line(stderr) and "does not fight it" in stderr
+    modes = mode_sequence(truth)
+    assert modes[modes.index("offboard"):] == ["offboard", "position"], modes  # no hold, no land
+    assert truth[-1]["armed"] == 1
+    took_over = next(row["time_s"] for row in truth if row["mode"] == "position")
+    # The stream stopped within a heartbeat (1 s) of the switch and did not start again.
+    assert setpoint_times(setpoint_log)[-1] - took_over < 1.2
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert "left offboard mode" in summary["stop_reason"]
