@@ -32,6 +32,8 @@ norm-optimal (model identified from the flights already flown)
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 AXES = ("x", "y", "z", "yaw")
@@ -196,6 +198,8 @@ def resolve_options(law: str, options: dict | None) -> dict:
                 raise LawError(f"law {law} option {name}: expected true or false, got {value!r}")
             resolved[name] = value
             continue
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isfinite(value):
+            raise LawError(f"law {law} option {name}: expected a finite number, got {value!r}")
         if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and value != int(value)):
             raise LawError(f"law {law} option {name}: expected {'a whole number' if kind is int else 'a number'}, "
                            f"got {value!r}")

@@ -245,7 +245,22 @@ class _Doc:
                 return self._build_collection(node, path, loader)
             finally:
                 self._open.discard(id(node))
-        return loader.construct_object(node)
+        return self._scalar(node, path, loader)
+
+    def _scalar(self, node, path, loader):
+        """A scalar's value: text its type cannot read (2001-13-45, !!int foo) is the mission's error."""
+        line = node.start_mark.line + 1
+        text = node.value
+        shown = repr(text) if len(text) <= 40 else f"{text[:40]!r}... ({len(text)} characters)"
+        try:
+            value = loader.construct_object(node)
+        except (ValueError, TypeError, AttributeError, KeyError, OverflowError):  # PyYAML's own, unwrapped
+            raise MissionError(f"{self.source}:{line}: {self._where(path)}: {shown} is not a valid "
+                               f"{node.tag.rsplit(':', 1)[-1]} (quote it if it is text)") from None
+        if isinstance(value, int) and value.bit_length() > 1024:  # beyond any float; str() of it may fail
+            raise MissionError(f"{self.source}:{line}: {self._where(path)}: expected a finite number, "
+                               f"got a too large integer {shown}")
+        return value
 
     def _build_collection(self, node, path, loader):
         if isinstance(node, yaml.MappingNode):
@@ -255,7 +270,7 @@ class _Doc:
                 if not isinstance(key_node, yaml.ScalarNode):
                     raise MissionError(f"{self.source}:{line}: {self._where(path)}: keys must be names, "
                                        f"not a {'list' if isinstance(key_node, yaml.SequenceNode) else 'mapping'}")
-                key = loader.construct_object(key_node)
+                key = self._scalar(key_node, path, loader)
                 if not isinstance(key, str):
                     raise MissionError(f"{self.source}:{line}: {self._where(path)}: keys must be names, "
                                        f"not {key!r}")
@@ -442,7 +457,13 @@ def _reference(doc: _Doc, ref: _Section, source: Path):
         params[key] = params_section.get(key, kind, default=default)
     params_section.finish()
     ref.finish()
-    return times, function(times, params), generator
+    with np.errstate(all="ignore"):  # huge parameters overflow: refused just below, not warned about
+        rows = function(times, params)
+    bad = np.flatnonzero(~np.all(np.isfinite(rows), axis=1))
+    if bad.size:
+        raise doc.error(ref.path + ("parameters",), f"reference row {int(bad[0])} is not finite (at t = "
+                                                    f"{times[bad[0]]}): the parameters are too large")
+    return times, rows, generator
 
 
 def _sample_times(doc: _Doc, samples: _Section) -> np.ndarray:
@@ -456,41 +477,51 @@ def _sample_times(doc: _Doc, samples: _Section) -> np.ndarray:
     if not math.isfinite(ratio) or ratio >= 100_000:
         raise doc.error(samples.path + ("step",), f"gives {ratio + 1:.0f} rows; at most 100000")
     count = int(math.floor(ratio + 1e-9)) + 1
-    return start + step * np.arange(count)
+    times = start + step * np.arange(count)
+    if np.any(np.diff(times) <= 0):  # a step below the float resolution at start: t repeats (as for csv)
+        raise doc.error(samples.path + ("step",), f"{step} is too small a step from {start}: the sample times "
+                                                  f"do not increase")
+    return times
+
+
+def _one_line(text: str) -> str:
+    return text if text.isprintable() else repr(text)
 
 
 def _read_csv(doc: _Doc, path: tuple, file: Path):
     """A table of rows: header t,x,y,z[,yaw_deg]; one row per line."""
+    shown = _one_line(str(file))  # a name with a line break must not break the message
     try:
         with open(file, newline="", encoding="utf-8-sig") as handle:  # -sig: spreadsheets write a BOM
             lines = list(csv.reader(handle))
     except OSError as problem:
-        raise doc.error(path, f"cannot read the table {file}: {problem.strerror or problem}") from None
+        raise doc.error(path, f"cannot read the table {shown}: {problem.strerror or problem}") from None
     except (UnicodeDecodeError, csv.Error, ValueError) as problem:
-        raise doc.error(path, f"cannot read the table {file}: {problem}") from None
+        raise doc.error(path, f"cannot read the table {shown}: {problem}") from None
     if not lines:
-        raise doc.error(path, f"{file} is empty")
+        raise doc.error(path, f"{shown} is empty")
     header = [h.strip() for h in lines[0]]
     if header[:4] != ["t", "x", "y", "z"] or header[4:] not in ([], ["yaw_deg"]):
-        raise doc.error(path, f"{file}:1: header must be t,x,y,z or t,x,y,z,yaw_deg, got {','.join(header)}")
+        raise doc.error(path, f"{shown}:1: header must be t,x,y,z or t,x,y,z,yaw_deg, "
+                              f"got {_one_line(','.join(header))}")
     values = []
     for number, line in enumerate(lines[1:], start=2):
         if not line or all(not cell.strip() for cell in line):
             continue
         if len(line) != len(header):
-            raise doc.error(path, f"{file}:{number}: expected {len(header)} columns, got {len(line)}")
+            raise doc.error(path, f"{shown}:{number}: expected {len(header)} columns, got {len(line)}")
         try:
             row = [float(cell) for cell in line]
         except ValueError:
-            raise doc.error(path, f"{file}:{number}: not a number in {','.join(line)}") from None
+            raise doc.error(path, f"{shown}:{number}: not a number in {_one_line(','.join(line))}") from None
         if not all(math.isfinite(v) for v in row):
-            raise doc.error(path, f"{file}:{number}: values must be finite")
+            raise doc.error(path, f"{shown}:{number}: values must be finite")
         values.append(row if len(row) == 5 else row + [0.0])
     if len(values) < 2:
-        raise doc.error(path, f"{file}: needs at least 2 rows")
+        raise doc.error(path, f"{shown}: needs at least 2 rows")
     table = np.array(values)
     if np.any(np.diff(table[:, 0]) <= 0):
-        raise doc.error(path, f"{file}: times in column t must increase")
+        raise doc.error(path, f"{shown}: times in column t must increase")
     table[:, 4] = np.radians(table[:, 4])
     return table[:, 0], table[:, 1:]
 
@@ -569,7 +600,8 @@ def _check_mission(doc: _Doc, m: Mission) -> None:
         j = int(outside[0])
         raise doc.error(("safety", "fence"), f"reference row {j} at {np.round(m.rows[j, :3], 3).tolist()} is outside "
                                              f"the fence; widen the fence or move the path")
-    steps = np.linalg.norm(np.diff(m.rows[:, :3], axis=0), axis=1)
+    with np.errstate(over="ignore"):  # rows 1e200 apart inside a fence of 1e300: inf, refused below
+        steps = np.linalg.norm(np.diff(m.rows[:, :3], axis=0), axis=1)
     if steps.size and steps.max() * m.timing.waypoint_rate > m.safety.max_speed:
         j = int(steps.argmax())
         raise doc.error(("safety", "max_speed"), f"rows {j}->{j + 1} need {steps[j] * m.timing.waypoint_rate:.2f} m/s "

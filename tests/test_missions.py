@@ -18,12 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from ilc_companion import cli, commands, laws
-from ilc_companion.missions import (GENERATORS, Mission, MissionError, bundled_missions, from_ned, load_mission,
-                                    to_ned)
+from ilc_companion.missions import GENERATORS, Mission, MissionError, bundled_missions, from_ned, load_mission, to_ned
 
 BUNDLED = bundled_missions()
 LEMNISCATE_TEXT = BUNDLED["lemniscate"].read_text(encoding="utf-8")
@@ -722,7 +721,8 @@ _WORDS = ["enu", "ned", "csv", *GENERATORS, *laws.LAWS, "refuse", "clip", "retur
 _SPECIAL_NUMBERS = [0, -0.0, -1, 1, 2, 5e-324, 1e-320, 0.01, 0.5, 1.0, 10, 20, 50, 50.0001, 60, 100, 101, 600, 601,
                     2 ** 53 + 1, 2 ** 63, -2 ** 63, 10 ** 400, -10 ** 400, 1e300, 1e308, -1e308,
                     1.7976931348623157e308, math.inf, -math.inf, math.nan]
-_numbers = st.one_of(st.sampled_from(_SPECIAL_NUMBERS), st.floats(), st.integers(-10 ** 30, 10 ** 30))
+_numbers = st.one_of(st.sampled_from(_SPECIAL_NUMBERS), st.sampled_from(_SPECIAL_NUMBERS), st.floats(),
+                     st.integers(-10 ** 30, 10 ** 30))
 _scalars = st.one_of(st.none(), st.booleans(), _numbers, st.sampled_from(_WORDS), st.text(max_size=12))
 _keys = st.one_of(st.sampled_from(_SCHEMA_KEYS), st.text(max_size=8))
 _values = st.recursive(
@@ -779,13 +779,18 @@ def _mutated_mission(draw):
     done = []
     for _ in range(draw(st.integers(1, 4))):
         nodes = list(_tree_paths(tree))
-        kind = draw(st.sampled_from(["delete", "add", "rename", "replace", "number", "scale", "list", "copy"]))
+        kind = draw(st.sampled_from(["delete", "add", "rename", "replace", "replace", "word", "number", "number",
+                                     "scale", "list", "copy"]))
         if kind == "delete":
             candidates = [p for p, _ in nodes if p]
         elif kind in ("add", "rename"):
             candidates = [p for p, n in nodes if isinstance(n, dict)]
         elif kind == "number":
             candidates = [p for p, n in nodes if _is_number(n)]
+        elif kind == "word":
+            candidates = [p for p, n in nodes if isinstance(n, str)]
+        elif kind == "scale":
+            candidates = [p for p, n in nodes if isinstance(n, (dict, list))]
         elif kind == "list":
             candidates = [p for p, n in nodes if isinstance(n, list)]
         else:
@@ -809,6 +814,8 @@ def _mutated_mission(draw):
             path += (f"{old}->{new}",)
         elif kind == "replace":  # any other type: None, bool, number, text, list, mapping
             tree = _set(tree, path, draw(_values))
+        elif kind == "word":  # another word the schema knows: law norm-optimal, generator csv, frame ned, ...
+            tree = _set(tree, path, draw(st.sampled_from(_WORDS)))
         elif kind == "number":  # out of range, non-finite, huge, negative, just over a limit
             tree = _set(tree, path, draw(st.one_of(
                 _numbers, st.sampled_from([-node, _times(node, 1e6), _times(node, 1e-6), _times(node, 1 + 1e-9),
@@ -893,10 +900,11 @@ def fuzz_dir(tmp_path_factory):
     return folder
 
 
-@settings(max_examples=500, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=500, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(case=_mutated_mission())
 def test_mutated_mission_trees_load_or_name_the_key(fuzz_dir, case):
-    name, tree, mutations = case
+    _, tree, mutations = case
     text = yaml.safe_dump(tree, sort_keys=False)
     path = fuzz_dir / "fuzz.yaml"
     path.write_text(text, encoding="utf-8")
@@ -906,6 +914,7 @@ def test_mutated_mission_trees_load_or_name_the_key(fuzz_dir, case):
             m = load_mission(str(path))
     except Exception as problem:  # noqa: BLE001 - which exception is exactly what is tested
         message = _refusal(path, problem)
+        event("refused")
         # FILE:LINE: key.path: problem -- the line is one of the file's, the key path one of the tree's
         # (or a key the schema wanted under one of its mappings)
         found = re.match(re.escape(f"{path}:") + r"(\d+): ", message)
@@ -914,12 +923,14 @@ def test_mutated_mission_trees_load_or_name_the_key(fuzz_dir, case):
         rest = message[found.end():]
         assert not rest.startswith("not valid YAML"), f"yaml.safe_dump wrote what the loader cannot read: {message!r}"
         nodes = dict(_tree_paths(tree))
-        wanted = {p + (k,) for p, n in nodes.items() if isinstance(n, dict) for k in _SCHEMA_KEYS}
+        # a section written as null reads as an empty one, so a key can be missing under it too
+        wanted = {p + (k,) for p, n in nodes.items() if isinstance(n, dict) or n is None for k in _SCHEMA_KEYS}
         wanted |= {p + (i,) for p, n in nodes.items() if isinstance(n, list) for i in range(4)}
         keys = {_rendered(p) for p in set(nodes) | wanted}
         assert any(rest.startswith(f"{key}: ") for key in keys), \
             f"no key path of the mission in {message!r} after {mutations}"
     else:
+        event("loaded")
         _check_invariants(m)
 
 
@@ -944,7 +955,7 @@ _MISSION_LINES = LEMNISCATE_TEXT.splitlines()
 @st.composite
 def _hostile_text(draw):
     """The bytes of a mission file: random, or the bundled lemniscate with hostile pieces in it."""
-    kind = draw(st.sampled_from(["bytes", "text", "splice", "bomb", "deep", "number", "byte"]))
+    kind = draw(st.sampled_from(["bytes", "text", "splice", "splice", "splice", "bomb", "deep", "number", "byte"]))
     hostile = st.sampled_from(_HOSTILE)
     if kind == "bytes":
         return draw(st.binary(max_size=300))
@@ -954,7 +965,7 @@ def _hostile_text(draw):
         lines = list(_MISSION_LINES)
         for _ in range(draw(st.integers(1, 3))):
             n = draw(st.integers(0, len(lines) - 1))
-            piece = draw(st.one_of(hostile, st.text(max_size=20)))
+            piece = draw(st.one_of(hostile, hostile, hostile, st.text(max_size=20)))
             head, colon, _ = lines[n].partition(": ")
             how = draw(st.sampled_from(["value", "line", "key", "indent"]))
             if how == "value" and colon:
@@ -999,11 +1010,14 @@ def _hostile_text(draw):
                                             b"\x1b", b"\r", b"\t"])) + data[i:]
 
 
-@settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=400, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(data=_hostile_text())
 def test_hostile_mission_text_is_only_ever_a_mission_error(fuzz_dir, data):
     marker = fuzz_dir / "evaluated"
     path = fuzz_dir / "hostile.yaml"
+    if b"{marker}" in data:
+        event("carries a tag that would run code")
     path.write_bytes(data.replace(b"{marker}", str(marker).encode()))
     try:
         with warnings.catch_warnings():
@@ -1012,6 +1026,61 @@ def test_hostile_mission_text_is_only_ever_a_mission_error(fuzz_dir, data):
     except Exception as problem:  # noqa: BLE001 - which exception is exactly what is tested
         message = _refusal(path, problem)
         assert re.match(re.escape(f"{path}") + r"(:\d+)?: ", message), message
+        event("refused")
     else:
+        event("loaded")
         _check_invariants(m)
     assert not marker.exists(), f"loading the mission ran code: {data[:200]!r}"
+
+
+# What the two properties found in missions.py (and review next to them), kept as fixed examples:
+# each used to escape the loader as another exception, load NaN rows, warn, or break the message's line.
+_TIMES_REPEAT = ("{start: 0.0, stop: 21.0, step: 0.5}", "{start: 1.0e+16, stop: 1.0000000000000004e+16, step: 0.5}")
+
+
+@pytest.mark.parametrize("edits, where, key, fragment", [
+    # PyYAML's scalar constructors raise plain Python errors, not YAMLError
+    pytest.param([("hover_after: 2.0", "hover_after: 2001-13-45")], "hover_after", "timing.hover_after",
+                 "not a valid timestamp", id="bad-date"),
+    pytest.param([("hover_after: 2.0", "hover_after: !!timestamp not-a-date")], "hover_after", "timing.hover_after",
+                 "not a valid timestamp", id="bad-timestamp-tag"),
+    pytest.param([("hover_after: 2.0", "hover_after: !!int foo")], "hover_after", "timing.hover_after",
+                 "not a valid int", id="int-tag-on-text"),
+    pytest.param([("hover_after: 2.0", "hover_after: !!float x")], "hover_after", "timing.hover_after",
+                 "not a valid float", id="float-tag-on-text"),
+    pytest.param([("hover_after: 2.0", "hover_after: !!bool maybe")], "hover_after", "timing.hover_after",
+                 "not a valid bool", id="bool-tag-on-text"),
+    pytest.param([("hover_after: 2.0", "!!int foo: 2.0")], "foo", "timing", "not a valid int", id="int-tag-on-key"),
+    # Python's 4300-digit limit on int(text) and on str(int)
+    pytest.param([("iterations: 5", "iterations: " + "9" * 4301)], "iterations:", "learning.iterations",
+                 "4301 characters", id="int-over-4300-digits"),
+    pytest.param([("iterations: 5", "iterations: 0x" + "9" * 4000)], "iterations:", "learning.iterations",
+                 "too large", id="hex-int-over-4300-digits"),
+    pytest.param([("frame: enu", "frame: 0b" + "1" * 15000)], "frame", "frame", "too large",
+                 id="binary-int-over-4300-digits"),
+    # laws.resolve_options did int(value) before its range check: int(nan), int(inf) raised
+    pytest.param([("law: p-type", "law: norm-optimal\n  options: {lead: .nan}")], "options",
+                 "learning.options.lead", "finite", id="nan-int-option"),
+    pytest.param([("law: p-type", "law: norm-optimal\n  options: {memory: -.inf}")], "options",
+                 "learning.options.memory", "finite", id="infinite-int-option"),
+    # omega * t overflows, sin(inf) is NaN, and NaN is never outside the fence: this mission used to load
+    pytest.param([("omega: 0.3", "omega: 1.0e+308")], "parameters", "reference.parameters", "not finite",
+                 id="omega-overflows-to-nan-rows"),
+    # a step below the float resolution at start: t repeats; the rows barely move, so this used to load
+    pytest.param([("omega: 0.3", "omega: 1.0e-20"), _TIMES_REPEAT], "samples", "reference.samples.step",
+                 "do not increase", id="sample-times-repeat"),
+])
+def test_fuzz_findings_are_mission_errors(tmp_path, edits, where, key, fragment):
+    text = T
+    for old, new in edits:
+        text = edit(text, old, new)
+    path = write(tmp_path, text)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning from numpy on the way either
+        assert_error(path, line_of(text, where), key, fragment)
+
+
+def test_a_table_name_with_a_line_break_keeps_the_message_on_one_line(tmp_path):
+    text = csv_mission('"table\\n.csv"')
+    assert_error(write(tmp_path, text), line_of(text, "file:"), "reference.file", "cannot read the table",
+                 "table\\n.csv")
