@@ -1,9 +1,10 @@
 """Setpoint timing of `ilc-companion fly`, measured where it matters: on the vehicle.
 
-    python benchmarks/fly_timing.py [--speeds 1,6] [--mission lemniscate]
+    python benchmarks/fly_timing.py [--speeds 1,7] [--clocks free,lockstep] [--mission lemniscate]
 
-For each speed it runs the bundled SITL with `--setpoint-log` (every setpoint the vehicle accepts,
-stamped with the simulated time it arrived) and flies one table through it with `--connect`.
+For each speed (and clock: free-running like a real vehicle, or --lockstep as `fly` runs its own
+SITL) it runs the bundled SITL with `--setpoint-log` (every setpoint the vehicle accepts, stamped
+with the simulated time it arrived) and flies one table through it with `--connect`.
 A row switch is the first arrival of the next row's setpoint; its error is that arrival time minus
 the schedule t0 + j / waypoint_rate (t0 from the run's summary). The stream gap is the longest
 interval between arrivals while the table streams. The vehicle handles input once per 5 ms
@@ -47,17 +48,18 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
-def fly_once(speed: str, mission: str, folder: Path) -> tuple[dict, np.ndarray]:
+def fly_once(speed: str, lockstep: bool, mission: str, folder: Path) -> tuple[dict, np.ndarray]:
     port = free_port()
-    log = folder / f"setpoints-{speed}.csv"
+    name = f"{speed}{'-lockstep' if lockstep else ''}"
+    log = folder / f"setpoints-{name}.csv"
     loss = max(1.0, float(speed))  # as `fly` sets for its own SITL: 1 s of the companion's time
     sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--speed", speed, "--api-port", str(port),
                              "--gcs-port", "0", "--ready-json", "--setpoint-log", str(log),
-                             "--param", f"COM_OF_LOSS_T={loss:g}"],
+                             "--param", f"COM_OF_LOSS_T={loss:g}"] + (["--lockstep"] if lockstep else []),
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         json.loads(sitl.stdout.readline())
-        out = folder / f"runs-{speed}"
+        out = folder / f"runs-{name}"
         subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", mission, "--iterations", "0",
                         "--connect", f"udpin:127.0.0.1:{port}", "--out", str(out), "--quiet", "--no-report"],
                        check=True, cwd=REPO, stdout=subprocess.DEVNULL)
@@ -96,6 +98,9 @@ def analyse(entry: dict, arrivals: np.ndarray, rows: int) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--speeds", default="1,7", help="SITL speeds to measure (default 1,7: real time and fly's default)")
+    parser.add_argument("--clocks", default="free,lockstep",
+                        help="free: the SITL keeps its pace whatever the companion does (a real vehicle); "
+                             "lockstep: --lockstep, as `fly` runs its own SITL (default both)")
     parser.add_argument("--mission", default="lemniscate")
     args = parser.parse_args()
     mission = load_mission(args.mission)
@@ -103,11 +108,12 @@ def main() -> int:
     print(f"this machine: a bare 1 ms sleep wakes late by p99 {p99:.1f} ms, max {worst:.1f} ms (10 s probe)")
     with tempfile.TemporaryDirectory() as tmp:
         for speed in args.speeds.split(","):
-            r = analyse(*fly_once(speed, args.mission, Path(tmp)), rows=len(mission.rows_ned()))
-            print(f"speed {speed}x: {r['switches']} row switches on the vehicle clock, {r['within10']} within 10 ms; "
-                  f"error p50 {r['p50']:.1f} ms, "
-                  f"p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; return to row 0 {r['return']:.1f} ms late; longest setpoint gap {r['gap'] * 1000:.0f} ms; "
-                  f"rows skipped {r['skipped'] or 'none'}; MSE {r['mse']:.5f} m^2")
+            for clock in args.clocks.split(","):
+                r = analyse(*fly_once(speed, clock == "lockstep", args.mission, Path(tmp)), rows=len(mission.rows_ned()))
+                print(f"speed {speed}x {clock}: {r['switches']} row switches on the vehicle clock, {r['within10']} "
+                      f"within 10 ms; error p50 {r['p50']:.1f} ms, p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; "
+                      f"return to row 0 {r['return']:.1f} ms late; longest setpoint gap {r['gap'] * 1000:.0f} ms; "
+                      f"rows skipped {r['skipped'] or 'none'}; MSE {r['mse']:.5f} m^2", flush=True)
     return 0
 
 

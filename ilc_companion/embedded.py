@@ -29,11 +29,13 @@ KEY_VARIABLE = "ILC_COMPANION_SITL_SIGNING_KEY"  # hands the key to the child, n
 
 class EmbeddedSitl:
     def __init__(self, api_port: int, speed: str, wind: str, seed: int, autopilot: str = "px4",
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, lockstep: bool = False):
         self.offboard_loss_timeout = offboard_loss_timeout(speed)
         self.command = [sys.executable, "-m", "sitl", "--api-port", str(api_port), "--gcs-port", "0",
                         "--speed", speed, "--wind", wind, "--seed", str(seed), "--autopilot", autopilot,
                         "--param", f"COM_OF_LOSS_T={self.offboard_loss_timeout:g}", "--ready-json"]
+        if lockstep:  # the companion stamps its setpoints with vehicle time (MAVSDK does not)
+            self.command.append("--lockstep")
         self.environment = dict(os.environ)
         if signing_key is not None:
             self.environment[KEY_VARIABLE] = signing_key.hex()

@@ -265,6 +265,7 @@ class MavlinkEndpoint:
             raise ValueError("a MAVLink 2 signing key is 32 bytes")
         self._sim = sim
         self._commander = sim.commander
+        self.setpoint_stamp_listener = None  # called with time_boot_ms of every accepted local setpoint
         self._parameters = sim.parameters
         self._dialect = _DIALECTS[sim.personality]
         self._ardupilot = sim.personality == "ardupilot"
@@ -826,6 +827,8 @@ class MavlinkEndpoint:
         yaw = None if mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE else message.yaw
         if not self._commander.offboard_setpoint((message.x, message.y, message.z), yaw):
             self.stats["ignored"] += 1
+        elif self.setpoint_stamp_listener is not None:
+            self.setpoint_stamp_listener(message.time_boot_ms)
 
     def _on_position_target_global(self, link, message, address) -> None:
         self.stats["ignored"] += 1

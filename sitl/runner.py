@@ -9,7 +9,8 @@ import sys
 import time
 
 from .clock import Pacer, parse_speed
-from .commander import PERSONALITIES
+from .commander import PERSONALITIES, FlightMode
+from .lockstep import Lockstep
 from .profiles import PROFILES
 from .signing import load_signing_key
 
@@ -45,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--signing-key", metavar="file:PATH|env:NAME",
                         help="require MAVLink 2 signing with this key: unsigned packets are dropped "
                              "(except RADIO_STATUS) and everything sent is signed")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="hold simulated time for a streaming companion that fell behind (see sitl/lockstep.py)")
     parser.add_argument("--ready-json", action="store_true",
                         help="print the start line as JSON (for programs that start the SITL)")
 
@@ -60,6 +63,9 @@ def _parse_params(items: list[str]) -> dict[str, float]:
         except ValueError:
             raise ValueError(f"--param {item!r}: write NAME=VALUE with a number, e.g. MIS_TAKEOFF_ALT=1.5") from None
     return overrides
+
+
+STREAMED_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -104,6 +110,9 @@ def main(args: argparse.Namespace) -> int:
     _announce(args, speed, api_port, gcs_port, ports)
     pacer = Pacer(speed)
     sockets = endpoint.sockets()
+    lockstep = Lockstep() if args.lockstep else None
+    if lockstep:
+        endpoint.setpoint_stamp_listener = lambda stamp_ms: lockstep.setpoint(stamp_ms, sim.time)
     end_us = None if args.duration is None else int(args.duration * 1e6)
     wall_start = time.monotonic()
     try:
@@ -112,6 +121,8 @@ def main(args: argparse.Namespace) -> int:
             endpoint.service()
             if truth:
                 truth.record(sim)
+            if lockstep and lockstep.wait(sim.time, sim.commander.mode in STREAMED_MODES, sockets, endpoint.service):
+                pacer.restart(sim.time)  # held for the companion: no sprint to catch up
             pacer.wait(sim.time, sockets, endpoint.service)
     finally:
         endpoint.close()
@@ -119,8 +130,9 @@ def main(args: argparse.Namespace) -> int:
             if log:
                 log.close()
     wall = time.monotonic() - wall_start
+    held = f"; held {lockstep.holds} times, {lockstep.held_wall:.1f} s, for the companion" if lockstep else ""
     print(f"SITL stopped at {sim.time:.1f} s simulated after {wall:.1f} s wall "
-          f"({sim.time / max(wall, 1e-9):.1f}x real time)", file=sys.stderr, flush=True)
+          f"({sim.time / max(wall, 1e-9):.1f}x real time){held}", file=sys.stderr, flush=True)
     return 0
 
 

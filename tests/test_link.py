@@ -51,6 +51,19 @@ def test_vehicle_clock_measures_speed_and_anchors_on_the_least_delayed_sample():
     assert clock.speed == pytest.approx(5.0, rel=0.01)
 
 
+def test_vehicle_clock_stops_a_few_report_intervals_after_the_vehicle_went_quiet():
+    clock = VehicleClock()
+    for i in range(50):  # 50 Hz telemetry at 2x: a report every 10 ms of wall
+        clock.observe(20.0 + 0.02 * i, 5.0 + 0.01 * i)
+    newest = 20.0 + 0.02 * 49
+    assert clock.now(wall=5.49 + 0.005) == pytest.approx(newest + 0.01, abs=1e-9)
+    # The vehicle paused (a simulator held, a VM stalled): 0.5 s of wall later the clock reads
+    # 3 report intervals (60 ms) past the newest report, not the 1 s of extrapolation.
+    assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.06, abs=1e-9)
+    clock.min_lead = 0.2
+    assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.2, abs=1e-9)
+
+
 def test_vehicle_clock_starts_over_when_the_vehicle_reboots():
     clock = VehicleClock()
     for i in range(100):

@@ -47,11 +47,14 @@ class VehicleClock:
     The vehicle may run at any speed relative to the wall (a SITL at 50x, a real vehicle at 1x),
     and that speed may change (a simulator that fell behind re-anchors its pace): the speed is
     measured over the last `span` seconds of wall time only, and the least-delayed recent sample
-    anchors the offset (network delay only ever makes a timestamp look older).
+    anchors the offset (network delay only ever makes a timestamp look older). Without telemetry
+    the clock stops a few report intervals after the newest one: what the vehicle's time is then
+    nobody knows, and the schedule waits rather than run blind.
     """
 
     span = 1.0  # s of wall time the speed is measured over
     anchor_window = 0.1  # s of wall time whose samples may anchor the offset
+    min_lead, lead_intervals = 0.05, 3.0  # the estimate stays within max(these) of the newest stamp
 
     def __init__(self):
         self._samples: deque[tuple[float, float]] = deque()  # (wall, vehicle)
@@ -73,13 +76,17 @@ class VehicleClock:
     def valid(self) -> bool:
         return bool(self._samples)
 
-    def now(self) -> float:
+    def now(self, wall: float | None = None) -> float:
         samples = tuple(self._samples)  # one atomic copy: the link's sender thread reads this too
         if not samples:
             raise LinkError("no timestamped telemetry from the vehicle yet")
-        wall = time.monotonic()
-        newest = samples[-1][0]
-        return max(v + (wall - w) * self.speed for w, v in samples if newest - w <= self.anchor_window)
+        wall = time.monotonic() if wall is None else wall
+        newest_wall, newest = samples[-1]
+        estimate = max(v + (wall - w) * self.speed for w, v in samples if newest_wall - w <= self.anchor_window)
+        # Never run far ahead of what the vehicle said: a simulator that paused (or was held for
+        # a companion that fell behind) must not find its rows sent early once it goes on.
+        interval = (newest - samples[0][1]) / (len(samples) - 1) if len(samples) > 1 else 0.0
+        return min(estimate, newest + max(self.min_lead, self.lead_intervals * interval))
 
 class VehicleLink(abc.ABC):
     """A connected vehicle. Methods raise LinkError with a one-line reason and fix."""

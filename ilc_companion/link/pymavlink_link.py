@@ -67,7 +67,7 @@ class PymavlinkLink(VehicleLink):
         self._acks: dict[int, int] = {}
         self._last_heartbeat_sent = 0.0
         self._setpoint: tuple[float, float, float, float] | None = None
-        self._setpoint_sent = 0.0
+        self._setpoint_sent = 0.0  # wall s
         self._send_lock = threading.RLock()  # pymavlink's sequence numbers are not thread-safe
         self._stopping = threading.Event()
         self._sender = threading.Thread(target=self._keep_alive, name="mavlink-keepalive", daemon=True)
@@ -122,10 +122,11 @@ class PymavlinkLink(VehicleLink):
                     self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                   mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
                 if self._setpoint is not None and self.clock.valid:
-                    now = self.clock.now()
-                    if now - self._setpoint_sent >= self.keepalive_period:
-                        self._transmit_setpoint(now)
-                    wait = (self._setpoint_sent + self.keepalive_period - now) / self.clock.speed
+                    # On the wall clock: the vehicle clock stops when telemetry does, the uplink may not.
+                    period = self.keepalive_period / self.clock.speed
+                    if now_wall - self._setpoint_sent >= period:
+                        self._transmit_setpoint()
+                    wait = self._setpoint_sent + period - now_wall
             self._stopping.wait(min(max(wait, 0.0005), 0.01))
 
     # -- commands -------------------------------------------------------------------------------
@@ -172,17 +173,18 @@ class PymavlinkLink(VehicleLink):
         n, e, d = (float(v) for v in position_ned)
         with self._send_lock:
             self._setpoint = (n, e, d, float(yaw))
-            self._transmit_setpoint(self.clock.now() if self.clock.valid else 0.0)
+            self._transmit_setpoint()
 
     def release(self) -> None:
         with self._send_lock:
             self._setpoint = None
 
-    def _transmit_setpoint(self, now: float) -> None:
+    def _transmit_setpoint(self) -> None:
         n, e, d, yaw = self._setpoint
-        self._setpoint_sent = now
+        self._setpoint_sent = time.monotonic()
+        stamp = self.clock.now() if self.clock.valid else 0.0  # vehicle time: what --lockstep reads
         self._conn.mav.set_position_target_local_ned_send(
-            int(now * 1000) & 0xFFFFFFFF, self._target[0], self._target[1], mavlink.MAV_FRAME_LOCAL_NED,
+            int(stamp * 1000) & 0xFFFFFFFF, self._target[0], self._target[1], mavlink.MAV_FRAME_LOCAL_NED,
             POSITION_AND_YAW, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0)
 
     # -- recording ------------------------------------------------------------------------------

@@ -1,0 +1,58 @@
+"""Lockstep with an offboard companion (`--lockstep`): simulated time does not run ahead of a
+companion that fell behind.
+
+A SITL at 7x turns every 100 ms the companion's process is descheduled into 0.7 s of vehicle time
+flown on a stale row: a trajectory no real-time flight would give. With lockstep, while the vehicle
+flies a setpoint stream, simulated time stops `lead` seconds past the vehicle time the companion
+stamped on its newest setpoint (SET_POSITION_TARGET_LOCAL_NED.time_boot_ms) until the next one
+comes. The wait is bounded: after `patience` wall seconds without a setpoint time runs on, so a
+companion that died meets the offboard-loss failsafe as on a real vehicle. Stamps that are not on
+the vehicle's clock (MAVSDK stamps its own) never engage it.
+
+Off by default: a real vehicle waits for nobody. `ilc-companion fly` turns it on for its own SITL.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import time
+
+# A stamp further than this from simulated time is not on the vehicle's clock.
+_STAMP_WINDOW_S = 0.5
+
+
+class Lockstep:
+    def __init__(self, lead: float = 0.06, patience: float = 0.5):
+        self.lead = lead  # simulated s past the newest stamp that time may run (> the setpoint period)
+        self.patience = patience  # wall s to wait for a setpoint before time runs on
+        self._stamp = -math.inf  # simulated s: the newest setpoint's stamp
+        self._arrived = -math.inf  # wall s it arrived
+        self.holds = 0  # times time was held for the companion
+        self.held_wall = 0.0  # wall s spent holding
+
+    def setpoint(self, stamp_ms: int, sim_time: float) -> None:
+        """A setpoint the vehicle accepted, stamped `stamp_ms` by its sender."""
+        stamp = stamp_ms / 1000.0
+        if abs(stamp - sim_time) <= _STAMP_WINDOW_S:
+            self._stamp = max(self._stamp, min(stamp, sim_time))  # a sender ahead of the vehicle is on time
+            self._arrived = time.monotonic()
+
+    def wait(self, sim_time: float, streaming: bool, sockets, on_input) -> bool:
+        """Hold simulated time at `sim_time` while the stream is late; True if it held."""
+        if not streaming or sim_time <= self._stamp + self.lead:
+            return False
+        give_up = self._arrived + self.patience
+        started = time.monotonic()
+        if started >= give_up:
+            return False
+        self.holds += 1
+        while sim_time > self._stamp + self.lead:
+            remaining = give_up - time.monotonic()
+            if remaining <= 0:
+                break
+            readable, _, _ = select.select(sockets, [], [], remaining)
+            if readable:
+                on_input()
+        self.held_wall += time.monotonic() - started
+        return True
