@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .commander import FlightMode, Result
 from .parameters import ParameterError
+from .signing import verify_signature_before_timestamp
 
 try:
     from fastcrc.crc16 import mcrf4xx as _crc16  # the backend pymavlink itself uses
@@ -382,6 +383,7 @@ class MavlinkEndpoint:
             # Signing timestamps must be near wall time (10 us units since 2015) for receivers
             # to accept a new stream, so unlike telemetry they do not follow simulated time.
             signing.timestamp = int((time.time() - 1_420_070_400) * 100_000)
+            verify_signature_before_timestamp(mav)
         streams = [
             _Stream(msgid, self._crc_extras[msgid], self._builders[msgid], interval)
             for msgid, interval in DEFAULT_STREAM_INTERVALS_US.items()

@@ -8,6 +8,7 @@ itself) or a passphrase, whose SHA-256 is the key (as MAVProxy's `signing setup 
 from __future__ import annotations
 
 import hashlib
+import hmac
 import os
 import re
 
@@ -39,3 +40,31 @@ def load_signing_key(spec: str) -> bytes:
     if len(secret) < 8:
         raise SigningKeyError("--signing-key: a passphrase needs at least 8 characters (or give 64 hex digits)")
     return hashlib.sha256(secret.encode("utf-8")).digest()
+
+
+def verify_signature_before_timestamp(mav) -> None:
+    """Make a pymavlink MAVLink object check a packet's signature before its timestamp counts.
+
+    pymavlink (2.4.x) records a stream's timestamp before it checks the signature, so one packet
+    signed with a wrong key, claiming another sender's link, system and component ids (all in the
+    clear in its header) and a far-future timestamp, makes every genuine packet of that sender look
+    like a replay: a forger without the key locks the real ground station out. Found by
+    tests/test_fuzz_sitl.py."""
+
+    def check_signature(msgbuf, src_system: int, src_component: int) -> bool:
+        signing = mav.signing
+        expected = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
+            return False  # forged: it must not touch any stream's timestamp
+        timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+        stream = (msgbuf[-13], src_system, src_component)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return False  # a replay
+        if last is None and timestamp + 6_000_000 < signing.timestamp:
+            return False  # a new stream over a minute old
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+    mav.check_signature = check_signature

@@ -91,3 +91,31 @@ def test_fly_with_the_wrong_key_hears_no_vehicle(tmp_path):
     assert result.returncode == 1
     assert "waiting for a heartbeat" in result.stderr.strip().splitlines()[-1]
     assert "passphrase" not in result.stderr + result.stdout
+
+
+def test_a_packet_signed_with_a_wrong_key_cannot_lock_the_real_sender_out():
+    """pymavlink alone records the forged packet's timestamp before it checks the signature; with
+    verify_signature_before_timestamp (the SITL's endpoint and the companion's link) it cannot."""
+    from sitl.signing import verify_signature_before_timestamp
+
+    key, wrong = bytes(range(32)), bytes(32)
+
+    def sender(secret, timestamp):
+        mav = mavlink.MAVLink(None, 245, 190)
+        mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = secret, True, timestamp
+        return mav
+
+    def receiver(fixed):
+        mav = mavlink.MAVLink(None, 1, 1)
+        mav.signing.secret_key, mav.signing.timestamp = key, 1
+        if fixed:
+            verify_signature_before_timestamp(mav)
+        return mav
+
+    forged = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(sender(wrong, 2 ** 48 - 2))
+    genuine = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(sender(key, 1_000_000))
+    for fixed, heard in ((False, []), (True, ["HEARTBEAT"])):
+        vehicle = receiver(fixed)
+        vehicle.robust_parsing = True
+        assert [m.get_type() for m in vehicle.parse_buffer(forged) or []] == ["BAD_DATA"]
+        assert [m.get_type() for m in vehicle.parse_buffer(genuine) or [] if m.get_type() != "BAD_DATA"] == heard

@@ -14,6 +14,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from .base import LinkError, Sample, VehicleLink  # noqa: E402
 from .connection import Connection  # noqa: E402
+from sitl.signing import verify_signature_before_timestamp  # noqa: E402  (shared with the SITL)
 
 mavlink = mavutil.mavlink
 
@@ -62,6 +63,7 @@ class PymavlinkLink(VehicleLink):
         if signing_key is not None:
             # Sign everything sent; accept only signed packets (pymavlink drops the rest).
             self._conn.setup_signing(signing_key, sign_outgoing=True)
+            verify_signature_before_timestamp(self._conn.mav)
         self._conn.mav.set_send_callback(self._on_send)
         self._target = (1, 1)
         self._acks: dict[int, int] = {}
