@@ -23,11 +23,15 @@ _STAMP_WINDOW_S = 0.5
 
 
 class Lockstep:
-    def __init__(self, lead: float = 0.06, patience: float = 0.5):
-        self.lead = lead  # simulated s past the newest stamp that time may run (> the setpoint period)
+    def __init__(self, min_lead: float = 0.075, patience: float = 0.5):
+        # Simulated s past the newest stamp that time may run: well over the stream's period, so
+        # that only a companion that fell behind is waited for (a 20 Hz stream leaves 25 ms).
+        self.min_lead = min_lead
+        self.lead = min_lead
         self.patience = patience  # wall s to wait for a setpoint before time runs on
         self._stamp = -math.inf  # simulated s: the newest setpoint's stamp
         self._arrived = -math.inf  # wall s it arrived
+        self._period = 0.0  # the stream's period, smoothed
         self.holds = 0  # times time was held for the companion
         self.held_wall = 0.0  # wall s spent holding
 
@@ -35,7 +39,11 @@ class Lockstep:
         """A setpoint the vehicle accepted, stamped `stamp_ms` by its sender."""
         stamp = stamp_ms / 1000.0
         if abs(stamp - sim_time) <= _STAMP_WINDOW_S:
-            self._stamp = max(self._stamp, min(stamp, sim_time))  # a sender ahead of the vehicle is on time
+            stamp = min(stamp, sim_time)  # a sender ahead of the vehicle is on time
+            if 0.0 < stamp - self._stamp < 1.0:
+                self._period += 0.1 * (stamp - self._stamp - self._period)
+                self.lead = max(self.min_lead, 1.5 * self._period)
+            self._stamp = max(self._stamp, stamp)
             self._arrived = time.monotonic()
 
     def wait(self, sim_time: float, streaming: bool, sockets, on_input) -> bool:

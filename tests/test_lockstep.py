@@ -17,7 +17,7 @@ from test_fly import fly_until_row, only_run
 
 
 def test_time_waits_for_a_late_setpoint_and_goes_on_when_it_comes():
-    lockstep = Lockstep(lead=0.06, patience=2.0)
+    lockstep = Lockstep(min_lead=0.06, patience=2.0)
     lockstep.setpoint(10_000, sim_time=10.0)
     receiver, sender = socket.socketpair()
     with receiver, sender:
@@ -35,7 +35,7 @@ def test_time_waits_for_a_late_setpoint_and_goes_on_when_it_comes():
 
 
 def test_a_companion_that_is_gone_lets_time_run_on():
-    lockstep = Lockstep(lead=0.06, patience=0.1)
+    lockstep = Lockstep(min_lead=0.06, patience=0.1)
     lockstep.setpoint(5_000, sim_time=5.0)
     receiver, sender = socket.socketpair()
     with receiver, sender:
@@ -50,7 +50,7 @@ def test_a_companion_that_is_gone_lets_time_run_on():
 
 
 def test_stamps_off_the_vehicle_clock_never_engage_it():
-    lockstep = Lockstep(lead=0.06, patience=5.0)
+    lockstep = Lockstep(min_lead=0.06, patience=5.0)
     lockstep.setpoint(123_456, sim_time=20.0)  # a sender stamping its own uptime (MAVSDK does)
     lockstep.setpoint(0, sim_time=20.0)
     assert not lockstep.wait(20.5, True, [], lambda: None)
@@ -80,4 +80,4 @@ def test_a_stopped_companion_costs_the_vehicle_no_time(tmp_path):
     assert entry["skipped_rows"] == []
     arrivals = np.loadtxt(setpoints, delimiter=",", skiprows=1, usecols=0)
     streaming = arrivals[(arrivals >= entry["t0"]) & (arrivals <= entry["t0"] + 43)]
-    assert np.diff(streaming).max() <= 0.075  # the 60 ms lead and a control period
+    assert np.diff(streaming).max() <= 0.1  # the 75 ms lead, a control period, the stamp behind the arrival

@@ -53,7 +53,9 @@ class VehicleClock:
     """
 
     span = 1.0  # s of wall time the speed is measured over
-    anchor_window = 0.1  # s of wall time whose samples may anchor the offset
+    # s of vehicle time whose samples may anchor the offset: long enough to find a report that came
+    # without delay, short enough to follow a simulator whose time was held.
+    anchor_window = 0.05
     min_lead, lead_intervals = 0.05, 3.0  # the estimate stays within max(these) of the newest stamp
 
     def __init__(self):
@@ -82,7 +84,7 @@ class VehicleClock:
             raise LinkError("no timestamped telemetry from the vehicle yet")
         wall = time.monotonic() if wall is None else wall
         newest_wall, newest = samples[-1]
-        estimate = max(v + (wall - w) * self.speed for w, v in samples if newest_wall - w <= self.anchor_window)
+        estimate = max(v + (wall - w) * self.speed for w, v in samples if newest - v <= self.anchor_window)
         # Never run far ahead of what the vehicle said: a simulator that paused (or was held for
         # a companion that fell behind) must not find its rows sent early once it goes on.
         interval = (newest - samples[0][1]) / (len(samples) - 1) if len(samples) > 1 else 0.0
