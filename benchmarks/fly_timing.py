@@ -4,7 +4,7 @@
 
 For each speed (and clock: free-running like a real vehicle, or --lockstep as `fly` runs its own
 SITL) it runs the bundled SITL with `--setpoint-log` (every setpoint the vehicle accepts, stamped
-with the simulated time it arrived) and flies one table through it with `--connect`.
+with the simulated time it arrived) and flies the mission through it with `--connect` (`--flights` times, learning between them).
 A row switch is the first arrival of the next row's setpoint; its error is that arrival time minus
 the schedule t0 + j / waypoint_rate (t0 from the run's summary). The stream gap is the longest
 interval between arrivals while the table streams. The vehicle handles input once per 5 ms
@@ -48,7 +48,7 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
-def fly_once(speed: str, lockstep: bool, mission: str, folder: Path) -> tuple[dict, np.ndarray]:
+def fly(speed: str, lockstep: bool, mission: str, flights: int, folder: Path) -> tuple[list[dict], np.ndarray]:
     port = free_port()
     name = f"{speed}{'-lockstep' if lockstep else ''}"
     log = folder / f"setpoints-{name}.csv"
@@ -60,7 +60,8 @@ def fly_once(speed: str, lockstep: bool, mission: str, folder: Path) -> tuple[di
     try:
         json.loads(sitl.stdout.readline())
         out = folder / f"runs-{name}"
-        subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", mission, "--iterations", "0",
+        subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", mission,
+                        "--iterations", str(flights - 1),
                         "--connect", f"udpin:127.0.0.1:{port}", "--out", str(out), "--quiet", "--no-report"],
                        check=True, cwd=REPO, stdout=subprocess.DEVNULL)
     finally:
@@ -68,31 +69,32 @@ def fly_once(speed: str, lockstep: bool, mission: str, folder: Path) -> tuple[di
         sitl.wait(timeout=10)
     run = next(out.iterdir())
     summary = json.loads((run / "summary.json").read_text())
-    return summary["iterations"][0], np.loadtxt(log, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
+    return summary["iterations"], np.loadtxt(log, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
 
 
-def analyse(entry: dict, arrivals: np.ndarray, rows: int) -> dict:
-    """Row switches 1..rows-1 of the table against their schedule, the return to the first row at
-    the end time, and the longest gap between arrivals from t0 to the end."""
-    t0, rate = entry["t0"], entry["waypoint_rate"]
-    end = t0 + rows / rate
-    t = arrivals[:, 0]
-    positions = arrivals[:, 1:]
-    # The stream starts with row 0 (also the hover row before it); switches are position changes after t0.
-    in_stream = t >= t0 - 0.5 / rate
-    t, positions = t[in_stream], positions[in_stream]
-    changes = t[np.flatnonzero(np.any(np.abs(np.diff(positions, axis=0)) > 1e-6, axis=1)) + 1]
-    schedule = t0 + np.arange(1, rows + 1) / rate  # rows-1 switches, then the return at `end`
-    arrived = changes[:rows]
-    if len(arrived) < rows:
-        raise SystemExit(f"only {len(arrived)} of {rows} row changes reached the vehicle")
-    errors_ms = np.abs(arrived - schedule) * 1000.0
-    switch_errors, return_error = errors_ms[:-1], errors_ms[-1]
-    streaming = (t >= t0) & (t <= end)
-    return {"switches": len(switch_errors), "within10": int(np.sum(switch_errors <= 10.0)),
-            "p50": float(np.percentile(switch_errors, 50)), "p99": float(np.percentile(switch_errors, 99)),
-            "max": float(switch_errors.max()), "return": float(return_error),
-            "gap": float(np.diff(t[streaming]).max()), "mse": entry["mse"], "skipped": entry["skipped_rows"]}
+def analyse(entries: list[dict], arrivals: np.ndarray, rows: int) -> dict:
+    """Per flight: row switches 1..rows-1 of the table against their schedule, the return to the
+    first row at the end time, and the longest gap between arrivals from t0 to the end; pooled."""
+    switch_errors, return_errors, gaps = [], [], []
+    for entry in entries:
+        t0, rate = entry["t0"], entry["waypoint_rate"]
+        end = t0 + rows / rate
+        # The stream starts with row 0 (the hover row before it too); switches are position changes.
+        mine = (arrivals[:, 0] >= t0 - 0.5 / rate) & (arrivals[:, 0] <= end + 0.5 / rate)
+        t, positions = arrivals[mine, 0], arrivals[mine, 1:]
+        changes = t[np.flatnonzero(np.any(np.abs(np.diff(positions, axis=0)) > 1e-6, axis=1)) + 1]
+        if len(changes) < rows:
+            raise SystemExit(f"flight {entry['index']}: only {len(changes)} of {rows} row changes reached the vehicle")
+        errors_ms = np.abs(changes[:rows] - (t0 + np.arange(1, rows + 1) / rate)) * 1000.0
+        switch_errors.extend(errors_ms[:-1])  # rows-1 switches, then the return at `end`
+        return_errors.append(errors_ms[-1])
+        streaming = (t >= t0) & (t <= end)
+        gaps.append(np.diff(t[streaming]).max())
+    errors = np.array(switch_errors)
+    return {"flights": len(entries), "switches": len(errors), "within10": int(np.sum(errors <= 10.0)),
+            "p50": float(np.percentile(errors, 50)), "p99": float(np.percentile(errors, 99)),
+            "max": float(errors.max()), "return": float(max(return_errors)), "gap": float(max(gaps)),
+            "mse": entries[0]["mse"], "skipped": [e["skipped_rows"] for e in entries if e["skipped_rows"]]}
 
 
 def main() -> int:
@@ -102,6 +104,7 @@ def main() -> int:
                         help="free: the SITL keeps its pace whatever the companion does (a real vehicle); "
                              "lockstep: --lockstep, as `fly` runs its own SITL (default both)")
     parser.add_argument("--mission", default="lemniscate")
+    parser.add_argument("--flights", type=int, default=3, help="flights per speed and clock (default 3)")
     args = parser.parse_args()
     mission = load_mission(args.mission)
     p99, worst = wakeup_latency()
@@ -109,11 +112,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for speed in args.speeds.split(","):
             for clock in args.clocks.split(","):
-                r = analyse(*fly_once(speed, clock == "lockstep", args.mission, Path(tmp)), rows=len(mission.rows_ned()))
-                print(f"speed {speed}x {clock}: {r['switches']} row switches on the vehicle clock, {r['within10']} "
-                      f"within 10 ms; error p50 {r['p50']:.1f} ms, p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; "
-                      f"return to row 0 {r['return']:.1f} ms late; longest setpoint gap {r['gap'] * 1000:.0f} ms; "
-                      f"rows skipped {r['skipped'] or 'none'}; MSE {r['mse']:.5f} m^2", flush=True)
+                r = analyse(*fly(speed, clock == "lockstep", args.mission, args.flights, Path(tmp)),
+                            rows=len(mission.rows_ned()))
+                print(f"speed {speed}x {clock}: {r['switches']} row switches in {r['flights']} flights, {r['within10']} "
+                      f"within 10 ms of schedule; error p50 {r['p50']:.1f} ms, p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; "
+                      f"return to row 0 at most {r['return']:.1f} ms late; longest setpoint gap {r['gap'] * 1000:.0f} ms; "
+                      f"rows skipped {r['skipped'] or 'none'}; MSE of the first flight {r['mse']:.5f} m^2", flush=True)
     return 0
 
 

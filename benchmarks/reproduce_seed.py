@@ -1,7 +1,7 @@
 """Reproduce the seed paper's experiment on the bundled SITL (`lab` profile) and compare laws.
 
     python benchmarks/reproduce_seed.py [--laws p-type,p-type-filtered,norm-optimal] [--rates 1,0.5]
-                                        [--floor-flights 4] [--speed 10]
+                                        [--floor-flights 4] [--speed 7]
 
 For each waypoint rate and law it runs a whole `ilc-companion fly` session (the seed's lemniscate,
 5 learning iterations, all of them flown) and prints the MSE of the autopilot alone (iteration 0)
@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from ilc_companion.commands import DEFAULT_SITL_SPEED
 
 REPO = Path(__file__).resolve().parents[1]
 LAW_SETTINGS = {
@@ -75,7 +77,7 @@ def main() -> int:
     parser.add_argument("--laws", default=",".join(LAW_SETTINGS))
     parser.add_argument("--rates", default="1,0.5")
     parser.add_argument("--floor-flights", type=int, default=4)
-    parser.add_argument("--speed", default="10")
+    parser.add_argument("--speed", default=DEFAULT_SITL_SPEED, help=f"SITL speed (default {DEFAULT_SITL_SPEED}, fly's)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)

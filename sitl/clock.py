@@ -23,8 +23,11 @@ def parse_speed(text: str) -> float | None:
 class Pacer:
     """Holds simulated time back to `speed` times the wall clock, waking early for input."""
 
-    def __init__(self, speed: float | None):
+    def __init__(self, speed: float | None, max_lag: float = 0.5):
         self.speed = speed
+        # Wall s behind schedule after which simulated time slips instead of sprinting to catch up
+        # (a debugger, a suspended laptop; with --lockstep, any pause of the machine).
+        self.max_lag = max_lag
         self._wall_start = time.monotonic()
         self._sim_start = 0.0
 
@@ -40,8 +43,7 @@ class Pacer:
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
-                # A stall (debugger, suspended laptop) must not make the vehicle sprint to catch up.
-                if remaining < -0.5:
+                if remaining < -self.max_lag:
                     self.restart(sim_time)
                 return
             readable, _, _ = select.select(sockets, [], [], remaining)

@@ -108,7 +108,9 @@ def main(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.append(True))
     ports = endpoint.bound_ports()
     _announce(args, speed, api_port, gcs_port, ports)
-    pacer = Pacer(speed)
+    # In lockstep a pause of the whole machine (a VM's host pausing it) pauses both ends: simulated
+    # time slips with it, so the vehicle does not fly on while its companion cannot.
+    pacer = Pacer(speed, max_lag=0.01 if args.lockstep else 0.5)
     sockets = endpoint.sockets()
     lockstep = Lockstep() if args.lockstep else None
     if lockstep:

@@ -58,8 +58,8 @@ def test_vehicle_clock_stops_a_few_report_intervals_after_the_vehicle_went_quiet
     newest = 20.0 + 0.02 * 49
     assert clock.now(wall=5.49 + 0.005) == pytest.approx(newest + 0.01, abs=1e-9)
     # The vehicle paused (a simulator held, a VM stalled): 0.5 s of wall later the clock reads
-    # 3 report intervals (60 ms) past the newest report, not the 1 s of extrapolation.
-    assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.06, abs=1e-9)
+    # 1.5 report intervals (30 ms) past the newest report, not the 1 s of extrapolation.
+    assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.03, abs=1e-9)
     clock.min_lead = 0.2
     assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.2, abs=1e-9)
 

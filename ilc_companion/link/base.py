@@ -56,7 +56,7 @@ class VehicleClock:
     # s of vehicle time whose samples may anchor the offset: long enough to find a report that came
     # without delay, short enough to follow a simulator whose time was held.
     anchor_window = 0.05
-    min_lead, lead_intervals = 0.05, 3.0  # the estimate stays within max(these) of the newest stamp
+    min_lead, lead_intervals = 0.03, 1.5  # the estimate stays within max(these) of the newest stamp
 
     def __init__(self):
         self._samples: deque[tuple[float, float]] = deque()  # (wall, vehicle)
