@@ -4,7 +4,8 @@
 
 For each speed (and clock: free-running like a real vehicle, or --lockstep as `fly` runs its own
 SITL) it runs the bundled SITL with `--setpoint-log` (every setpoint the vehicle accepts, stamped
-with the simulated time it arrived) and flies the mission through it with `--connect` (`--flights` times, learning between them).
+with the simulated time it arrived) and flies the mission through it with `--connect`, `--flights`
+times (learning between them).
 A row switch is the first arrival of the next row's setpoint; its error is that arrival time minus
 the schedule t0 + j / waypoint_rate (t0 from the run's summary). The stream gap is the longest
 interval between arrivals while the table streams. The vehicle handles input once per 5 ms
@@ -84,7 +85,8 @@ def analyse(entries: list[dict], arrivals: np.ndarray, rows: int) -> dict:
         t, positions = arrivals[mine, 0], arrivals[mine, 1:]
         changes = t[np.flatnonzero(np.any(np.abs(np.diff(positions, axis=0)) > 1e-6, axis=1)) + 1]
         if len(changes) < rows:
-            raise SystemExit(f"flight {entry['index']}: only {len(changes)} of {rows} row changes reached the vehicle")
+            raise SystemExit(f"flight {entry['index']}: only {len(changes)} of {rows} row changes "
+                             f"reached the vehicle")
         errors_ms = np.abs(changes[:rows] - (t0 + np.arange(1, rows + 1) / rate)) * 1000.0
         switch_errors.extend(errors_ms[:-1])  # rows-1 switches, then the return at `end`
         return_errors.append(errors_ms[-1])
@@ -114,10 +116,11 @@ def main() -> int:
             for clock in args.clocks.split(","):
                 r = analyse(*fly(speed, clock == "lockstep", args.mission, args.flights, Path(tmp)),
                             rows=len(mission.rows_ned()))
-                print(f"speed {speed}x {clock}: {r['switches']} row switches in {r['flights']} flights, {r['within10']} "
-                      f"within 10 ms of schedule; error p50 {r['p50']:.1f} ms, p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; "
-                      f"return to row 0 at most {r['return']:.1f} ms late; longest setpoint gap {r['gap'] * 1000:.0f} ms; "
-                      f"rows skipped {r['skipped'] or 'none'}; MSE of the first flight {r['mse']:.5f} m^2", flush=True)
+                print(f"speed {speed}x {clock}: {r['switches']} row switches in {r['flights']} flights, "
+                      f"{r['within10']} within 10 ms of schedule; error p50 {r['p50']:.1f} ms, "
+                      f"p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; return to row 0 at most {r['return']:.1f} ms "
+                      f"late; longest setpoint gap {r['gap'] * 1000:.0f} ms; rows skipped {r['skipped'] or 'none'}; "
+                      f"MSE of the first flight {r['mse']:.5f} m^2", flush=True)
     return 0
 
 

@@ -100,10 +100,11 @@ def fly(args: argparse.Namespace) -> int:
                        "signed": signing_key is not None}
             if not args.connect:
                 port = link.local_port() if connection.port == 0 else connection.port
-                sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed, signing_key=signing_key,
-                                                        lockstep=args.backend == "pymavlink"))
+                lockstep = args.backend == "pymavlink"  # MAVSDK stamps setpoints with its own clock
+                sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed,
+                                                        signing_key=signing_key, lockstep=lockstep))
                 seeds = {"sitl_noise": args.seed}
-                vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind, "sitl_lockstep": args.backend == "pymavlink",
+                vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
                                 "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})
                 progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, speed {args.speed})")
             if args.resume:

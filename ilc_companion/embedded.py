@@ -34,7 +34,7 @@ class EmbeddedSitl:
         self.command = [sys.executable, "-m", "sitl", "--api-port", str(api_port), "--gcs-port", "0",
                         "--speed", speed, "--wind", wind, "--seed", str(seed), "--autopilot", autopilot,
                         "--param", f"COM_OF_LOSS_T={self.offboard_loss_timeout:g}", "--ready-json"]
-        if lockstep:  # the companion stamps its setpoints with vehicle time (MAVSDK does not)
+        if lockstep:
             self.command.append("--lockstep")
         self.environment = dict(os.environ)
         if signing_key is not None:
