@@ -28,8 +28,8 @@ REPO = Path(__file__).resolve().parents[1]
 LAW_SETTINGS = {
     # law: (gain, options) -- the seed's law exactly as published, then the better ones.
     "p-type": ("[0.2, 0.2, 0.0, 0.0]", "{}"),
-    "p-type-filtered": ("[0.6, 0.6, 0.0, 0.0]", "{lead: 1, q_bandwidth: 0.25}"),
-    "norm-optimal": ("[0.6, 0.6, 0.0, 0.0]", "{weight: 0.05, memory: 10, lead: 1, q_bandwidth: 0.25}"),
+    "p-type-filtered": ("[0.8, 0.8, 0.0, 0.0]", "{lead: 0, q_bandwidth: 0.3}"),
+    "norm-optimal": ("[0.8, 0.8, 0.0, 0.0]", "{weight: 0.01, memory: 12, lead: 0, q_bandwidth: 0.3}"),
 }
 
 

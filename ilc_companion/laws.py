@@ -21,8 +21,9 @@ norm-optimal (model identified from the flights already flown)
     Δu = argmin ||e_k - G Δu||² + w ||Δu||²  =  (GᵀG + w I)⁻¹ Gᵀ e_k,   u_{k+1} = u_k + Δu
     G is the lifted (N x N, lower-triangular Toeplitz) map from table rows to sampled positions,
     one per learned axis, with `memory` Markov parameters identified by least squares from the
-    differences between flights (Δy_k = G Δu_k: the repeating disturbance and the start state
-    cancel). Until two flights exist there is no model: the first step is p-type-filtered with the
+    differences between flights (Δy_k = G Δu_k: the repeating disturbance cancels). Each flight
+    starts from a hover at its row 0, so G's first column is the step response's remainder: a
+    change of row 0 has acted since before the start. Until two flights exist there is no model: the first step is p-type-filtered with the
     mission's gain, whose non-zero entries also choose the axes learned.
     `weight` w trades speed against noise: 0 inverts the model (fastest, feeds each flight's
     non-repeatable noise straight into the next table), larger values learn less per flight.
@@ -99,10 +100,19 @@ def p_type_filtered(table: np.ndarray, error: np.ndarray, gain, reference: np.nd
 
 
 def lifted(markov: np.ndarray, n: int) -> np.ndarray:
-    """The N x N lower-triangular Toeplitz matrix of Markov parameters h: y = G u."""
+    """The N x N map G from table rows to sampled positions, y = G u, for a flight that starts
+    from a hover at row 0 (as `fly` flies it).
+
+    A change of row j > 0 acts from row j on through the Markov parameters h (lower-triangular
+    Toeplitz). Row 0 is different: the vehicle hovered still at it before the table started, so a
+    change of row 0 has acted since long before, and its column holds what is left of the step
+    response: G[j, 0] = h[j] + h[j+1] + ... (the whole static gain at row 0)."""
     g = np.zeros((n, n))
     for i, h in enumerate(markov[:n]):
         g += np.diag(np.full(n - i, h), -i)
+    remainder = np.cumsum(markov[::-1])[::-1]
+    g[:, 0] = 0.0
+    g[: min(n, len(markov)), 0] = remainder[:n]
     return g
 
 
@@ -116,13 +126,12 @@ def identify_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], memory:
 
 
 def fit_markov(differences: list[tuple[np.ndarray, np.ndarray]], memory: int, ridge: float = 1e-6) -> np.ndarray:
-    """Least-squares Markov parameters from (Δu, Δy) pairs with Δy = G(h) Δu."""
+    """Least-squares Markov parameters from (Δu, Δy) pairs with Δy = G(h) Δu (G as `lifted`)."""
     rows, targets = [], []
     for du, dy in differences:
         n = len(du)
-        regressor = np.zeros((n, memory))  # column i: du delayed by i rows
-        for i in range(min(memory, n)):
-            regressor[i:, i] = du[: n - i]
+        # Column i: Δu delayed by i rows, with Δu[0] before the start (the hover at row 0).
+        regressor = np.column_stack([du[np.clip(np.arange(n) - i, 0, None)] for i in range(memory)])
         rows.append(regressor)
         targets.append(dy)
     a = np.vstack(rows)
@@ -134,9 +143,9 @@ def fit_markov(differences: list[tuple[np.ndarray, np.ndarray]], memory: int, ri
 
 
 def norm_optimal_step(error: np.ndarray, g: np.ndarray, weight: float) -> np.ndarray:
-    """Δu minimising ||e - G Δu||² + w ||Δu||² for one axis."""
+    """Δu minimising ||e - G Δu||² + w ||Δu||² for one axis (least norm where G is singular)."""
     n = len(error)
-    return np.linalg.solve(g.T @ g + weight * np.eye(n), g.T @ error)
+    return np.linalg.lstsq(g.T @ g + weight * np.eye(n), g.T @ error, rcond=None)[0]
 
 
 def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], error: np.ndarray, gain,

@@ -68,14 +68,16 @@ def test_p_type_is_the_published_formula():
 
 
 def test_time_shift_lets_p_type_learn_a_delayed_loop():
-    # A loop whose row shows up one row late: without the lead the error does not go away. (With
-    # it, all but row 0, which no table row can reach, is learned.)
+    # A loop whose row shows up one row late: without the lead the learning diverges. With it,
+    # every row but row 0 is learned; row 0 is the hover before the start, and the table's row 0
+    # also has to put the vehicle where row 1 wants it, so row 0 keeps r0 - r1 + d1 - d0.
     delayed = Plant(np.r_[0.0, 1.0, np.zeros(N - 2)])
     plain = session(delayed, "p-type-filtered", [0.5, 0.5, 0, 0], {"lead": 0}, flights=8)
     shifted = session(delayed, "p-type-filtered", [0.5, 0.5, 0, 0], {"lead": 1}, flights=8)
-    unreachable = np.sum((REFERENCE[0, :2] - DISTURBANCE[0, :2]) ** 2) / (3 * N)  # row 0's error, in the MSE
-    assert shifted[-1] < 0.01 * shifted[0] and shifted[-1] < 2 * unreachable + 1e-6
-    assert plain[-1] > 10 * shifted[-1]
+    left = REFERENCE[0, :2] - REFERENCE[1, :2] + DISTURBANCE[1, :2] - DISTURBANCE[0, :2]
+    unreachable = np.sum(left ** 2) / (3 * N)  # row 0's error, in the MSE
+    assert shifted[-1] == pytest.approx(unreachable, rel=0.02) and shifted[-1] < 0.05 * shifted[0]
+    assert plain[-1] > 10 * shifted[-1] and plain[-1] > plain[3]  # diverging
 
 
 def test_norm_optimal_identifies_the_loop_and_reaches_the_noise_floor():
