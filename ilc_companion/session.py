@@ -49,6 +49,9 @@ def write_table(path: Path, times: np.ndarray, rows: np.ndarray, frame: str) -> 
     atomic_write(path, "\n".join(lines) + "\n")
 
 
+DIVERGENCE_RISE = 1.1  # MSE over 1.1 x the previous flight's, twice in a row: the law diverges
+
+
 def unused_path(path: Path) -> Path:
     """`path`, or the first of name.2.ext, name.3.ext, ... that does not exist yet."""
     candidate, n = path, 1
@@ -223,9 +226,12 @@ class Session:
                 return True
         mse = [r["mse"] for r in self.results]
         learning_something = any(g > 0 for g in learning.gain)  # with Γ = 0 the spread is only noise
-        if learning_something and len(mse) >= 3 and mse[-1] > mse[-2] > mse[-3]:
-            self.stop_reason = (f"diverging: MSE rose two iterations in a row ({mse[-3]:.5f} -> {mse[-2]:.5f} -> "
-                                f"{mse[-1]:.5f}); best table is iteration {self._best()['index']}")
+        # A rise counts when it is more than one flight's noise could make it: at the noise floor
+        # the MSE of 43 rows wanders by about 10 % from flight to flight.
+        rose = [later > DIVERGENCE_RISE * earlier for earlier, later in zip(mse[-3:-1], mse[-2:])]
+        if learning_something and len(mse) >= 3 and all(rose):
+            self.stop_reason = (f"diverging: MSE rose two iterations in a row ({mse[-3]:.2e} -> {mse[-2]:.2e} -> "
+                                f"{mse[-1]:.2e} m^2); best table is iteration {self._best()['index']}")
             return True
         if k >= self.iterations:
             met = "" if self.criterion_met_at is None else (

@@ -113,6 +113,25 @@ def with_safety(mission, **changes):
     return dataclasses.replace(mission, safety=dataclasses.replace(mission.safety, **changes))
 
 
+def test_noise_sized_rises_at_the_floor_are_not_divergence(tmp_path):
+    mission = load_mission("lemniscate")
+    wanted = [4e-5, 4.2e-5, 4.5e-5, 4.4e-5, 4.7e-5, 5.0e-5]  # +5 %, +7 %: what noise does at the floor
+    flight = FakeFlight(mission)
+
+    def repetition(index, table_ned, recorder):
+        reference = mission.rows_ned()
+        positions = reference[:, :3].copy()
+        positions[:, 0] += np.sqrt(3 * wanted[index])  # MSE over the three axes = wanted
+        n = len(reference)
+        return FlightResult(index, table_ned.copy(), reference, 10.0, positions, np.arange(n) + 10.0, positions, 1.0)
+
+    flight.repetition = repetition
+    session = new_session(tmp_path, mission)
+    session.fly(flight)
+    assert session.stop_reason.startswith("iteration limit") and len(session.results) == 6
+    np.testing.assert_allclose([r["mse"] for r in session.results], wanted, rtol=1e-9)
+
+
 def test_fence_guard_refuses_a_table_that_would_leave_it(tmp_path):
     mission = with_safety(load_mission("lemniscate"), max_correction=5.0)
     session = new_session(tmp_path, mission)
