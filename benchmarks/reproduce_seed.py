@@ -64,6 +64,14 @@ def run_session(folder: Path, text: str, speed: str) -> tuple[dict, Path, float]
     return json.loads((run / "summary.json").read_text()), run, wall
 
 
+TARGET_MSE = 1e-4  # m^2: the best law's target, within 5 iterations
+
+
+def first_at(summary: dict, level: float):
+    """The first iteration whose MSE is at or below `level` (None if none is)."""
+    return next((e["index"] for e in summary["iterations"] if e["mse"] <= level), None)
+
+
 def noise_floor(run: Path, summary: dict) -> float:
     """Unbiased mean square deviation of each flight's row positions from their mean (same table)."""
     rows = np.array([np.loadtxt(run / e["rows"], delimiter=",", comments="#", skiprows=2)[:, 1:4]
@@ -89,18 +97,17 @@ def main() -> int:
                 if len(summary["iterations"]) >= 2:
                     floor = noise_floor(run, summary)
                 print(f"{rate:g} waypoint/s: noise floor (spread of {len(summary['iterations'])} flights of the "
-                      f"same table) MSE {floor:.2e} m^2" if floor is not None else f"{rate:g} wp/s: floor n/a")
+                      f"same table) MSE {floor:.2e} m^2" if floor is not None else f"{rate:g} wp/s: floor n/a",
+                      flush=True)
             for law in args.laws.split(","):
                 gain, options = LAW_SETTINGS[law]
                 summary, run, wall = run_session(folder, mission_text(rate, law, gain, options, 5), args.speed)
                 mse = [e["mse"] for e in summary["iterations"]]
-                within = ""
-                if floor:
-                    hits = [e["index"] for e in summary["iterations"] if e["mse"] <= 2 * floor]
-                    within = f"; within 2x floor from iteration {hits[0]}" if hits else "; never within 2x floor"
-                print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.5f}" for m in mse)
-                      + f"  (after 5: {mse[-1]:.2e} m^2, session {wall:.0f} s wall at {args.speed}x{within}); "
-                        f"stop: {summary['stop_reason']}")
+                target = first_at(summary, TARGET_MSE)
+                within = f"; 2x floor first at iteration {first_at(summary, 2 * floor)}" if floor else ""
+                print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.2e}" for m in mse)
+                      + f"  (last {mse[-1]:.2e} m^2; {TARGET_MSE:g} first at iteration {target}{within}; "
+                        f"session {wall:.0f} s wall at {args.speed}x); stop: {summary['stop_reason']}", flush=True)
     return 0
 
 
