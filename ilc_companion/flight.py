@@ -28,6 +28,9 @@ def fence_ned(safety, frame: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array([lo[1], lo[0], -hi[2]]), np.array([hi[1], hi[0], -lo[2]])
 
 
+FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a fresh report when one is overdue
+
+
 class FlightError(RuntimeError):
     """A repetition could not be flown or was aborted; the message says why and what to do."""
 
@@ -265,13 +268,27 @@ class Flight:
         return new
 
     def _pump_until(self, vehicle_time: float) -> list[Sample]:
-        """Handle telemetry until the vehicle clock reads `vehicle_time`; the samples that came in."""
+        """Handle telemetry until the vehicle clock reads `vehicle_time`; the samples that came in.
+
+        If the time seems up but the newest report is overdue, the clock is extrapolating past a
+        pause (of this machine, or of the link): a fresh report, waited for briefly, says whether
+        the vehicle's time really came."""
+        clock = self.link.clock
         new: list[Sample] = []
+        patience = None
         while True:
-            remaining = (vehicle_time - self._now()) / self.link.clock.speed
-            if remaining <= 0:
+            remaining = (vehicle_time - self._now()) / clock.speed
+            if remaining > 0:
+                new.extend(self._pump(min(remaining, 0.05)))
+                continue
+            if not clock.overdue():
                 return new
-            new.extend(self._pump(min(remaining, 0.05)))
+            now = time.monotonic()
+            # A few report intervals, and never long: the link may really have gone quiet.
+            patience = patience or now + min(FRESH_REPORT_WAIT, 3 * clock.report_interval() / clock.speed)
+            if now >= patience:
+                return new
+            new.extend(self._pump(0.002))
 
     def _send(self, row: np.ndarray, now: float) -> None:
         self.link.send_setpoint(row[:3], row[3])

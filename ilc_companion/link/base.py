@@ -57,10 +57,18 @@ class VehicleClock:
     # without delay, short enough to follow a simulator whose time was held.
     anchor_window = 0.05
     min_lead, lead_intervals = 0.03, 1.5  # the estimate stays within max(these) of the newest stamp
+    overdue_intervals = 2.5  # the newest report is overdue after this many mean report intervals
 
     def __init__(self):
         self._samples: deque[tuple[float, float]] = deque()  # (wall, vehicle)
         self.speed = 1.0
+        self._resumed = -float("inf")  # wall time this process last came back from a pause
+
+    def paused(self, resumed: float) -> None:
+        """This process did not run until wall time `resumed` (the machine or the process was
+        paused): reports from before it say nothing about the offset now, whether the vehicle
+        went on meanwhile (a real one) or paused too (a simulator on the same machine)."""
+        self._resumed = resumed
 
     def observe(self, vehicle_time: float, wall: float | None = None) -> None:
         wall = time.monotonic() if wall is None else wall
@@ -84,11 +92,30 @@ class VehicleClock:
             raise LinkError("no timestamped telemetry from the vehicle yet")
         wall = time.monotonic() if wall is None else wall
         newest_wall, newest = samples[-1]
-        estimate = max(v + (wall - w) * self.speed for w, v in samples if newest - v <= self.anchor_window)
+        anchors = [(w, v) for w, v in samples if w >= self._resumed] or samples[-1:]
+        estimate = max(v + (wall - w) * self.speed for w, v in anchors if newest - v <= self.anchor_window)
         # Never run far ahead of what the vehicle said: a simulator that paused (or was held for
         # a companion that fell behind) must not find its rows sent early once it goes on.
-        interval = (newest - samples[0][1]) / (len(samples) - 1) if len(samples) > 1 else 0.0
-        return min(estimate, newest + max(self.min_lead, self.lead_intervals * interval))
+        return min(estimate, newest + max(self.min_lead, self.lead_intervals * _mean_interval(samples)))
+
+    def overdue(self, wall: float | None = None) -> bool:
+        """True when the newest report is older than a few report intervals: the clock is guessing
+        (the machine paused, or the link is late), and a fresh report is worth a short wait."""
+        samples = tuple(self._samples)
+        if len(samples) < 2:
+            return False
+        wall = time.monotonic() if wall is None else wall
+        newest_wall = samples[-1][0]
+        return (newest_wall < self._resumed
+                or (wall - newest_wall) * self.speed > self.overdue_intervals * _mean_interval(samples))
+
+    def report_interval(self) -> float:
+        """Mean vehicle time between reports over the last `span` of wall time."""
+        return _mean_interval(tuple(self._samples))
+
+
+def _mean_interval(samples) -> float:
+    return (samples[-1][1] - samples[0][1]) / (len(samples) - 1) if len(samples) > 1 else 0.0
 
 class VehicleLink(abc.ABC):
     """A connected vehicle. Methods raise LinkError with a one-line reason and fix."""

@@ -18,6 +18,7 @@ from sitl.signing import verify_signature_before_timestamp  # noqa: E402  (share
 
 mavlink = mavutil.mavlink
 
+PAUSE_DETECTED = 0.008  # s a select() may overshoot before this process counts as having been paused
 COMPANION_SYSID = 255  # as a ground station; the autopilot is addressed by what its heartbeat says
 COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 POSITION_AND_YAW = 0x09F8  # type_mask: use x, y, z and yaw; ignore velocity, acceleration, yaw rate
@@ -102,7 +103,12 @@ class PymavlinkLink(VehicleLink):
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return samples
-                self._conn.select(min(remaining, 0.01))
+                wait = min(remaining, 0.01)
+                before = time.monotonic()
+                self._conn.select(wait)
+                after = time.monotonic()
+                if after - before > wait + PAUSE_DETECTED:
+                    self.clock.paused(after)
                 continue
             sample = self._handle(msg)
             if sample is not None:
