@@ -28,7 +28,7 @@ def fence_ned(safety, frame: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array([lo[1], lo[0], -hi[2]]), np.array([hi[1], hi[0], -lo[2]])
 
 
-FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a fresh report when one is overdue
+FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a report after a pause
 
 
 class FlightError(RuntimeError):
@@ -270,9 +270,9 @@ class Flight:
     def _pump_until(self, vehicle_time: float) -> list[Sample]:
         """Handle telemetry until the vehicle clock reads `vehicle_time`; the samples that came in.
 
-        If the time seems up but the newest report is overdue, the clock is extrapolating past a
-        pause (of this machine, or of the link): a fresh report, waited for briefly, says whether
-        the vehicle's time really came."""
+        If the time seems up just after this process was paused, the clock is extrapolating past
+        the pause: a fresh report, waited for briefly, says whether the vehicle's time really came
+        (a simulator on the same machine paused too)."""
         clock = self.link.clock
         new: list[Sample] = []
         patience = None
@@ -281,7 +281,7 @@ class Flight:
             if remaining > 0:
                 new.extend(self._pump(min(remaining, 0.05)))
                 continue
-            if not clock.overdue():
+            if not clock.stale():
                 return new
             now = time.monotonic()
             # A few report intervals, and never long: the link may really have gone quiet.

@@ -62,9 +62,7 @@ def test_vehicle_clock_stops_a_few_report_intervals_after_the_vehicle_went_quiet
     assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.03, abs=1e-9)
     clock.min_lead = 0.2
     assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.2, abs=1e-9)
-    # Overdue once the newest report is 2.5 report intervals (50 ms of vehicle time, 25 ms of wall) old.
     assert clock.report_interval() == pytest.approx(0.02)
-    assert not clock.overdue(wall=5.49 + 0.024) and clock.overdue(wall=5.49 + 0.026)
 
 
 def test_vehicle_clock_anchors_after_a_pause_on_reports_from_after_it():
@@ -75,9 +73,9 @@ def test_vehicle_clock_anchors_after_a_pause_on_reports_from_after_it():
     # from before would put the clock 30 ms (the lead cap) ahead of a vehicle that barely moved.
     assert clock.now(wall=2.49 + 0.1) == pytest.approx(30.49 + 0.03, abs=1e-9)
     clock.paused(2.59)
-    assert clock.overdue(wall=2.59)  # nothing from after the pause yet: wait for a report
+    assert clock.stale()  # nothing from after the pause yet: worth waiting for a report
     clock.observe(30.50, 2.592)
-    assert not clock.overdue(wall=2.593)
+    assert not clock.stale()
     assert clock.now(wall=2.593) == pytest.approx(30.501, abs=3e-4)  # 1 ms on from the fresh report
 
 

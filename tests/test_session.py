@@ -169,29 +169,28 @@ def test_correction_guard_refuses_by_default_and_clips_when_asked(tmp_path):
     assert steps.max() <= 0.25 + 1e-9
 
 
-def test_an_error_keeps_the_files_and_says_why(tmp_path):
+def fly_until_it_fails(tmp_path, at: int, problem: Exception):
+    """A session whose flight `at` raises `problem`: (session, flight, summary.json)."""
     mission = load_mission("lemniscate")
     flight = FakeFlight(mission)
-    flight.fail_at = (0, RuntimeError("link lost"))
+    flight.fail_at = (at, problem)
     session = new_session(tmp_path, mission)
-    with pytest.raises(RuntimeError):
+    with pytest.raises(type(problem)):
         session.fly(flight)
-    summary = json.loads((session.run_dir / "summary.json").read_text())
+    return session, flight, json.loads((session.run_dir / "summary.json").read_text())
+
+
+def test_an_error_keeps_the_files_and_says_why(tmp_path):
+    session, flight, summary = fly_until_it_fails(tmp_path, 0, RuntimeError("link lost"))
     assert summary["stop_reason"] == "stopped: link lost" and flight.aborted == 1 and flight.released == 0
     assert (session.run_dir / "tables" / "u_000.csv").exists()
     assert (session.run_dir / "flights" / "link_from_000.tlog").exists() and not flight.link.open_tlogs
 
 
 def test_a_pilot_who_takes_over_is_left_alone(tmp_path):
-    mission = load_mission("lemniscate")
-    flight = FakeFlight(mission)
-    flight.fail_at = (1, ControlTaken("the vehicle left offboard mode (now position)"))
-    session = new_session(tmp_path, mission)
-    with pytest.raises(ControlTaken):
-        session.fly(flight)
+    _, flight, summary = fly_until_it_fails(tmp_path, 1, ControlTaken("the vehicle left offboard mode (now position)"))
     # No hold, no landing: only the stream stopped.
     assert (flight.released, flight.aborted, flight.finished) == (1, 0, 0)
-    summary = json.loads((session.run_dir / "summary.json").read_text())
     assert summary["stop_reason"] == "stopped: the vehicle left offboard mode (now position)"
     assert len(summary["iterations"]) == 1
 

@@ -57,7 +57,6 @@ class VehicleClock:
     # without delay, short enough to follow a simulator whose time was held.
     anchor_window = 0.05
     min_lead, lead_intervals = 0.03, 1.5  # the estimate stays within max(these) of the newest stamp
-    overdue_intervals = 2.5  # the newest report is overdue after this many mean report intervals
 
     def __init__(self):
         self._samples: deque[tuple[float, float]] = deque()  # (wall, vehicle)
@@ -98,16 +97,11 @@ class VehicleClock:
         # a companion that fell behind) must not find its rows sent early once it goes on.
         return min(estimate, newest + max(self.min_lead, self.lead_intervals * _mean_interval(samples)))
 
-    def overdue(self, wall: float | None = None) -> bool:
-        """True when the newest report is older than a few report intervals: the clock is guessing
-        (the machine paused, or the link is late), and a fresh report is worth a short wait."""
+    def stale(self) -> bool:
+        """True after a pause of this process until a report from after it came: until then the
+        clock can only guess, and a short wait for that report is worth it."""
         samples = tuple(self._samples)
-        if len(samples) < 2:
-            return False
-        wall = time.monotonic() if wall is None else wall
-        newest_wall = samples[-1][0]
-        return (newest_wall < self._resumed
-                or (wall - newest_wall) * self.speed > self.overdue_intervals * _mean_interval(samples))
+        return bool(samples) and samples[-1][0] < self._resumed
 
     def report_interval(self) -> float:
         """Mean vehicle time between reports over the last `span` of wall time."""
