@@ -25,6 +25,7 @@ import pytest
 from sitl_process import PX4_AUTO_LOITER, PX4_OFFBOARD, TYPE_MASK_POSITION_YAW, mavlink
 
 SPEED = 5
+LOSS_T = float(SPEED)
 HOVER = (0.2, 0.1, -1.0)
 FAR = (3.0, -4.0, -2.5)  # where a hostile frame would take the vehicle if it were obeyed
 NAN, INF = math.nan, math.inf
@@ -228,7 +229,9 @@ def test_hostile_input_neither_crashes_nor_moves_the_vehicle(mavlink_sitl):
     # Forge everything first: building it mid-flight would pause the setpoint stream.
     rng = random.Random(20240601)
     flood = categories(Forger(rng), rng)
-    client, sitl = mavlink_sitl(speed=SPEED, truth_log=True)
+    # 1 s of wall time before the offboard-loss failsafe, as `fly` gives its own SITL: a pause of
+    # this VM must not be what drops the vehicle out of OFFBOARD (the failsafe is tested elsewhere).
+    client, sitl = mavlink_sitl(speed=SPEED, truth_log=True, params={"COM_OF_LOSS_T": LOSS_T})
     client.wait_heartbeat()
     client.wait_position_estimate()
     ack = client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 200_000)
@@ -330,7 +333,7 @@ def test_hostile_input_neither_crashes_nor_moves_the_vehicle(mavlink_sitl):
 
     # Parameters unchanged (COM_OBL_RC_ACT is an INT32: PX4 sends its bytes in the float).
     client.stop_streaming()  # (the reads below take a moment; offboard loss no longer matters)
-    expected = {"COM_OF_LOSS_T": 1.0, "COM_FAIL_ACT_T": 5.0, "MIS_TAKEOFF_ALT": 1.0, "MPC_LAND_SPEED": 0.4,
+    expected = {"COM_OF_LOSS_T": LOSS_T, "COM_FAIL_ACT_T": 5.0, "MIS_TAKEOFF_ALT": 1.0, "MPC_LAND_SPEED": 0.4,
                 "AP_POS_P": 0.24, "AP_ALT_P": 0.8}
     for name, value in expected.items():
         assert client.param_read(name).param_value == pytest.approx(value, rel=1e-6), name
