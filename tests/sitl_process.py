@@ -193,6 +193,11 @@ class SitlProcess:
         return read_truth_log(self.truth_log)
 
 
+def read_setpoint_times(path) -> list[float]:
+    """Vehicle times at which the SITL accepted each setpoint (its --setpoint-log)."""
+    return [float(line.split(",")[0]) for line in Path(path).read_text().splitlines()[1:]]
+
+
 def read_truth_log(path) -> list[dict]:
     rows = []
     with open(path, encoding="utf-8") as f:

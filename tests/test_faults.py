@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 
 from pymavlink import mavutil
 
 from link_proxy import LinkProxy
-from sitl_process import SitlProcess, free_udp_port
+from sitl_process import SitlProcess, free_udp_port, read_setpoint_times
 from test_aborts import mode_sequence, settled_end
 from test_fly import fly, fly_until_row, mcap_topics, only_run, tlog_types
 
@@ -28,10 +27,6 @@ FAILSAFE_AT_SPEED = {"COM_OF_LOSS_T": SPEED}
 def last_line(stderr: str) -> str:
     assert "Traceback" not in stderr, stderr
     return stderr.strip().splitlines()[-1]
-
-
-def setpoint_times(path: Path) -> list[float]:
-    return [float(line.split(",")[0]) for line in path.read_text().splitlines()[1:]]
 
 
 def test_arming_never_acknowledged(tmp_path):
@@ -134,6 +129,6 @@ def test_pilot_takes_over_and_the_companion_lets_go(tmp_path):
     assert truth[-1]["armed"] == 1
     took_over = next(row["time_s"] for row in truth if row["mode"] == "position")
     # The stream stopped within a heartbeat (1 s) of the switch and did not start again.
-    assert setpoint_times(setpoint_log)[-1] - took_over < 1.2
+    assert read_setpoint_times(setpoint_log)[-1] - took_over < 1.2
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
     assert "left offboard mode" in summary["stop_reason"]

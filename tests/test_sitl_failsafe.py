@@ -7,9 +7,8 @@ All durations are simulated seconds.
 """
 
 import math
-from pathlib import Path
 
-from sitl_process import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_OFFBOARD, mavlink
+from sitl_process import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_OFFBOARD, mavlink, read_setpoint_times
 
 SPEED = 5
 NAN = math.nan
@@ -24,14 +23,6 @@ def first_time(samples, predicate, after=-math.inf):
         if t > after and predicate(value):
             return t
     return None
-
-
-def last_setpoint_time(setpoint_log) -> float:
-    """Vehicle time at which the SITL received the last setpoint (the client's own clock can be
-    stale when it falls behind on a loaded machine)."""
-    lines = Path(setpoint_log).read_text().splitlines()
-    assert len(lines) > 1, "no setpoints in the SITL's log"
-    return float(lines[-1].split(",")[0])
 
 
 def test_offboard_loss_holds_then_lands(mavlink_sitl, tmp_path):
@@ -80,7 +71,9 @@ def test_offboard_loss_holds_then_lands(mavlink_sitl, tmp_path):
     t_disarmed = client.sim_time
     assert sitl.alive()
     sitl.stop()
-    t_last = last_setpoint_time(setpoint_log)
+    # When the SITL got the last setpoint: the client's own clock can be stale when it falls
+    # behind on a loaded machine.
+    t_last = read_setpoint_times(setpoint_log)[-1]
 
     # Mode changes as the heartbeats saw them (each seen within one heartbeat period + a tick).
     assert LOSS_T - 0.05 <= t_hold - t_last <= LOSS_T + hb_period + 0.15, (t_last, t_hold, modes)
