@@ -1,0 +1,118 @@
+"""The seed's learning session flown in-process (no MAVLink, no companion process): a whole
+session in about a second, for tuning laws and for the figures the README gives on what limits
+them.
+
+    python benchmarks/learning_in_process.py [--flights 6]
+
+Each flight hovers still at its table's row 0 (as `fly` does), streams the rows (nose east, as the
+ENU mission asks) and samples the estimated position at the end of each row's hold; the laws are
+those of ilc_companion/laws.py, with the options of benchmarks/reproduce_seed.py. It prints:
+- the noise floor in-process (spread of 4 flights of the same table, as reproduce_seed measures it);
+- MSE per iteration for each law, and the share of iteration 3's MSE that sits in rows 0-2;
+- the loop's Markov parameters measured directly in `calm` (a 5 cm change of one row).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import yaml
+from profile_calibration import run
+from reproduce_seed import LAW_SETTINGS
+
+from ilc_companion import laws
+from ilc_companion.missions import from_ned, load_mission, to_ned
+from sitl.commander import FlightMode
+from sitl.simulator import Simulator
+
+SETTLE_S = 8.0
+
+
+class Vehicle:
+    """One simulated vehicle in OFFBOARD, flying tables of a mission one after another."""
+
+    def __init__(self, mission, profile: str, seed: int = 0):
+        self.mission = mission
+        self.sim = Simulator(profile=profile, seed=seed)
+        run(self.sim, 1.5)
+        self.sim.commander.request_arm(True)
+        self.sim.commander.request_takeoff(1.0)
+        run(self.sim, 6.0)
+        self.offboard = False
+
+    def fly(self, table: np.ndarray) -> np.ndarray:
+        """Sampled positions (mission frame) at the end of each row of `table` (mission frame)."""
+        sim, frame = self.sim, self.mission.frame
+        rows = to_ned(table, frame)
+        if not self.offboard:
+            sim.commander.offboard_setpoint(rows[0, :3], rows[0, 3])
+            sim.commander.request_mode(FlightMode.OFFBOARD)
+            self.offboard = True
+        for _ in range(int(SETTLE_S * sim.rate)):
+            sim.commander.offboard_setpoint(rows[0, :3], rows[0, 3])
+            sim.step()
+        sampled = []
+        for row in rows:
+            for _ in range(int(round(sim.rate / self.mission.timing.waypoint_rate))):
+                sim.commander.offboard_setpoint(row[:3], row[3])
+                sim.step()
+            sampled.append(sim.estimate.position.copy())
+        return from_ned(np.c_[np.array(sampled), np.zeros(len(rows))], frame)[:, :3]
+
+
+def session(mission, law: str, gain, options: dict, flights: int) -> tuple[list[float], np.ndarray]:
+    """MSE of each flight, and the per-row squared error of each flight (flights x rows)."""
+    reference = mission.rows
+    vehicle = Vehicle(mission, "lab")
+    tables, positions, errors, mse, per_row = [reference.copy()], [], [], [], []
+    for k in range(flights):
+        y = vehicle.fly(tables[-1])
+        e = np.c_[reference[:, :3] - y, np.zeros(len(y))]
+        positions.append(y)
+        errors.append(e)
+        mse.append(float(np.mean(e[:, :3] ** 2)))
+        per_row.append(np.sum(e[:, :3] ** 2, axis=1))
+        if k < flights - 1:
+            tables.append(laws.next_table(law, tables, positions, errors, gain, reference, options)[0])
+    return mse, np.array(per_row)
+
+
+def floor(mission, flights: int = 4) -> float:
+    vehicle = Vehicle(mission, "lab")
+    rows = np.array([vehicle.fly(mission.rows) for _ in range(flights)])
+    deviation = rows - rows.mean(axis=0)
+    return float((deviation ** 2).sum(axis=0).mean() / (flights - 1))
+
+
+def markov_parameters(mission, count: int = 8) -> np.ndarray:
+    """The x loop's response at row ends to a 5 cm change of one row, in `calm`, per metre."""
+    row = 10
+    changed = mission.rows.copy()
+    changed[row, 0] += 0.05
+    base = Vehicle(mission, "calm").fly(mission.rows)
+    moved = Vehicle(mission, "calm").fly(changed)
+    return (moved - base)[row:row + count, 0] / 0.05
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--flights", type=int, default=6, help="flights per session (default 6)")
+    args = parser.parse_args()
+    for name in ("lemniscate", "lemniscate-slow"):
+        mission = load_mission(name)
+        rate = mission.timing.waypoint_rate
+        print(f"{rate:g} waypoint/s: noise floor in-process {floor(mission):.2e} m^2; Markov parameters (calm) "
+              + " ".join(f"{h:.2f}" for h in markov_parameters(mission)), flush=True)
+        for law, (gain, options) in LAW_SETTINGS.items():
+            # The settings are the mission-file text reproduce_seed writes.
+            mse, per_row = session(mission, law, yaml.safe_load(gain), yaml.safe_load(options), args.flights)
+            third = per_row[min(3, len(per_row) - 1)]
+            print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.1e}" for m in mse)
+                  + f"; rows 0-2 hold {third[:3].sum() / third.sum():.0%} of iteration 3's", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
