@@ -91,8 +91,11 @@ class VehicleClock:
             raise LinkError("no timestamped telemetry from the vehicle yet")
         wall = time.monotonic() if wall is None else wall
         newest_wall, newest = samples[-1]
-        anchors = [(w, v) for w, v in samples if w >= self._resumed] or samples[-1:]
-        estimate = max(v + (wall - w) * self.speed for w, v in anchors if newest - v <= self.anchor_window)
+        estimate = newest + (wall - newest_wall) * self.speed
+        for w, v in reversed(samples):  # newest first: the window is a few reports, not the deque
+            if newest - v > self.anchor_window or w < self._resumed:
+                break
+            estimate = max(estimate, v + (wall - w) * self.speed)
         # Never run far ahead of what the vehicle said: a simulator that paused (or was held for
         # a companion that fell behind) must not find its rows sent early once it goes on.
         return min(estimate, newest + max(self.min_lead, self.lead_intervals * _mean_interval(samples)))
