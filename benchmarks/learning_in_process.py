@@ -4,7 +4,7 @@ them.
 
     python benchmarks/learning_in_process.py [--flights 6]
 
-Each flight hovers still at its table's row 0 (as `fly` does), streams the rows (nose east, as the
+Each flight hovers still at its table's start (as `fly` does), streams the rows (nose east, as the
 ENU mission asks) and samples the estimated position at the end of each row's hold; the laws are
 those of ilc_companion/laws.py, with the options of benchmarks/reproduce_seed.py. It prints:
 - the noise floor in-process (spread of 4 flights of the same table, as reproduce_seed measures it);
@@ -43,7 +43,8 @@ class Vehicle:
         self.offboard = False
 
     def fly(self, table: np.ndarray) -> np.ndarray:
-        """Sampled positions (mission frame) at the end of each row of `table` (mission frame)."""
+        """Sampled positions (mission frame) at the end of each row of `table` (mission frame, its
+        start first)."""
         sim, frame = self.sim, self.mission.frame
         rows = to_ned(table, frame)
         if not self.offboard:
@@ -54,19 +55,19 @@ class Vehicle:
             sim.commander.offboard_setpoint(rows[0, :3], rows[0, 3])
             sim.step()
         sampled = []
-        for row in rows:
+        for row in rows[1:]:
             for _ in range(int(round(sim.rate / self.mission.timing.waypoint_rate))):
                 sim.commander.offboard_setpoint(row[:3], row[3])
                 sim.step()
             sampled.append(sim.estimate.position.copy())
-        return from_ned(np.c_[np.array(sampled), np.zeros(len(rows))], frame)[:, :3]
+        return from_ned(np.c_[np.array(sampled), np.zeros(len(sampled))], frame)[:, :3]
 
 
 def session(mission, law: str, gain, options: dict, flights: int) -> tuple[list[float], np.ndarray]:
     """MSE of each flight, and the per-row squared error of each flight (flights x rows)."""
     reference = mission.rows
     vehicle = Vehicle(mission, "lab")
-    tables, positions, errors, mse, per_row = [reference.copy()], [], [], [], []
+    tables, positions, errors, mse, per_row = [laws.initial_table(reference)], [], [], [], []
     for k in range(flights):
         y = vehicle.fly(tables[-1])
         e = np.c_[reference[:, :3] - y, np.zeros(len(y))]
@@ -81,7 +82,7 @@ def session(mission, law: str, gain, options: dict, flights: int) -> tuple[list[
 
 def floor(mission, flights: int = 4) -> float:
     vehicle = Vehicle(mission, "lab")
-    rows = np.array([vehicle.fly(mission.rows) for _ in range(flights)])
+    rows = np.array([vehicle.fly(laws.initial_table(mission.rows)) for _ in range(flights)])
     deviation = rows - rows.mean(axis=0)
     return float((deviation ** 2).sum(axis=0).mean() / (flights - 1))
 
@@ -89,9 +90,10 @@ def floor(mission, flights: int = 4) -> float:
 def markov_parameters(mission, count: int = 8) -> np.ndarray:
     """The x loop's response at row ends to a 5 cm change of one row, in `calm`, per metre."""
     row = 10
-    changed = mission.rows.copy()
-    changed[row, 0] += 0.05
-    base = Vehicle(mission, "calm").fly(mission.rows)
+    table = laws.initial_table(mission.rows)
+    changed = table.copy()
+    changed[1 + row, 0] += 0.05
+    base = Vehicle(mission, "calm").fly(table)
     moved = Vehicle(mission, "calm").fly(changed)
     return (moved - base)[row:row + count, 0] / 0.05
 

@@ -1,5 +1,6 @@
-"""One repetition of a mission: go to the first row, settle, stream the table, return.
+"""One repetition of a mission: go to the table's start, settle, stream its rows, return.
 
+A table is the start (the point to hover still at) and then N timed rows (ilc_companion/laws.py).
 Every time here is the vehicle's clock (seconds): row j becomes active at t0 + j / waypoint_rate and
 the active row is re-sent at the setpoint rate, so a SITL running 50x faster than real time is flown
 50x faster by the same code. The error of row j is the reference row minus the reported position at
@@ -46,7 +47,7 @@ class ControlTaken(FlightError):
 @dataclass
 class FlightResult:
     index: int
-    table: np.ndarray  # (N, 4) NED rows flown
+    table: np.ndarray  # (N + 1, 4) NED: the start, then the rows flown
     reference: np.ndarray  # (N, 4) NED reference rows
     t0: float  # vehicle time row 0 became active
     row_positions: np.ndarray  # (N, 3) reported position at the end of each row's hold
@@ -172,14 +173,14 @@ class Flight:
         reference = self.mission.rows_ned()
         if recorder:
             recorder.reference_path(self._now(), reference)
-        first = table_ned[0]
+        start, rows = table_ned[0], table_ned[1:]
         self._set_phase("go-to-start")
-        self._stream_until(first, self._settled(), timing.settle_timeout,
+        self._stream_until(start, self._settled(), timing.settle_timeout,
                            start_position_control=True)
         t0 = math.ceil(self._now() * 10) / 10  # a round start time makes logs easier to read
         self._set_phase("stream")
         period = 1.0 / timing.waypoint_rate
-        n = len(table_ned)
+        n = len(rows)
         end = t0 + n * period
         send_period = 1.0 / timing.setpoint_rate
         next_send = t0
@@ -201,7 +202,7 @@ class Flight:
                     if recorder:
                         recorder.waypoint(now, row, n)
                         recorder.reference(now, reference[row])
-                self._send(table_ned[row], now)
+                self._send(rows[row], now)
                 next_send = max(next_send + send_period, now + 0.5 * send_period)
             for sample in self._pump_until(min(next_send, t0 + (active + 1) * period, end)):
                 error = reference[active, :3] - sample.position
@@ -216,10 +217,10 @@ class Flight:
                 self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
                                "error": float(np.linalg.norm(error))})
             self._check_in_control()
-        # Back to the first row on schedule; the reports just after `end`, needed to interpolate the
+        # Back to the start on schedule; the reports just after `end`, needed to interpolate the
         # last row, come in while the vehicle returns.
         self._set_phase("return")
-        self._stream_for(first, max(timing.hover_after, 0.1))
+        self._stream_for(start, max(timing.hover_after, 0.1))
         times = np.array([s.time for s in self._samples[samples_before:]])
         positions = np.array([s.position for s in self._samples[samples_before:]])
         row_ends = t0 + period * np.arange(1, n + 1)
@@ -299,7 +300,7 @@ class Flight:
         """True once the vehicle has hovered still (within the settle tolerances) for the hold time.
 
         Still, not on the reference: before learning, a steady disturbance holds the vehicle off the
-        first row, and every repetition must still start from that same hover state. The drift test
+        start, and every repetition must still start from that same hover state. The drift test
         waits out the autopilot's slow integrators (the altitude one takes ~8 s after a take-off),
         which a spread test alone lets through."""
         timing = self.mission.timing
@@ -343,7 +344,7 @@ class Flight:
         while not done():
             now = self._now()
             if now - start > timeout:
-                raise FlightError(f"the vehicle did not hover still at the first row within {timeout:.0f} s "
+                raise FlightError(f"the vehicle did not hover still at the start within {timeout:.0f} s "
                                   f"(position steady within {self.mission.timing.settle_position} m, speed under "
                                   f"{self.mission.timing.settle_speed} m/s): loosen timing.settle or check the wind")
             self._send(row, now)

@@ -1,7 +1,8 @@
 """Guards on a waypoint table before it flies: pure numpy, no I/O.
 
-A learned table u must keep every row inside the fence, every row within `max_correction` of its
-reference row, and every step between consecutive rows within `max_step` and within what
+A learned table u (its start, then the timed rows) must keep every row inside the fence, every row
+within `max_correction` of its reference row (the start's is the first reference row), and every
+step between consecutive rows, the start to row 0 included, within `max_step` and within what
 `max_speed` allows at the waypoint rate. A table that breaks one is refused (the session stops and
 names the row and the limit) or, if the mission says `on_violation: clip`, clipped back inside,
 with every clip recorded.
@@ -16,15 +17,19 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Violation:
-    row: int
+    row: int | str  # the timed row, or "start"
     limit: str  # fence | max_correction | max_step
     value: float  # m: how far the row is out (fence) or how long the correction/step is
     allowed: float  # m
 
     def describe(self) -> str:
         if self.limit == "fence":
-            return f"row {self.row} is {self.value:.3f} m outside the fence"
-        return f"row {self.row} has {self.limit.replace('max_', '')} {self.value:.3f} m over {self.limit} {self.allowed:.3f} m"
+            return f"{self.where} is {self.value:.3f} m outside the fence"
+        return f"{self.where} has {self.limit.replace('max_', '')} {self.value:.3f} m over {self.limit} {self.allowed:.3f} m"
+
+    @property
+    def where(self) -> str:
+        return "the start" if self.row == "start" else f"row {self.row}"
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -35,21 +40,27 @@ def step_limit(safety, waypoint_rate: float) -> float:
     return min(safety.max_step, safety.max_speed / waypoint_rate)
 
 
+def _row(index: int) -> int | str:
+    """A table index as the row it names: the start, or timed row index - 1."""
+    return "start" if index == 0 else int(index) - 1
+
+
 def violations(table: np.ndarray, reference: np.ndarray, safety, waypoint_rate: float) -> list[Violation]:
-    """Every broken limit, row by row, in row order (positions x, y, z; mission frame)."""
+    """Every broken limit, row by row, in row order (positions x, y, z; mission frame); `table` and
+    `reference` both with their start row."""
     p = np.asarray(table, dtype=float)[:, :3]
     r = np.asarray(reference, dtype=float)[:, :3]
     lo, hi = np.array(safety.fence_min), np.array(safety.fence_max)
     found = []
     outside = np.linalg.norm(np.maximum(lo - p, 0) + np.maximum(p - hi, 0), axis=1)
-    found += [Violation(int(j), "fence", float(outside[j]), 0.0) for j in np.flatnonzero(outside > 1e-9)]
+    found += [Violation(_row(j), "fence", float(outside[j]), 0.0) for j in np.flatnonzero(outside > 1e-9)]
     correction = np.linalg.norm(p - r, axis=1)
-    found += [Violation(int(j), "max_correction", float(correction[j]), safety.max_correction)
+    found += [Violation(_row(j), "max_correction", float(correction[j]), safety.max_correction)
               for j in np.flatnonzero(correction > safety.max_correction + 1e-9)]
     limit = step_limit(safety, waypoint_rate)
     steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    found += [Violation(int(j) + 1, "max_step", float(steps[j]), limit) for j in np.flatnonzero(steps > limit + 1e-9)]
-    return sorted(found, key=lambda v: (v.row, v.limit))
+    found += [Violation(_row(j + 1), "max_step", float(steps[j]), limit) for j in np.flatnonzero(steps > limit + 1e-9)]
+    return sorted(found, key=lambda v: (-1 if v.row == "start" else v.row, v.limit))
 
 
 def clip(table: np.ndarray, reference: np.ndarray, safety, waypoint_rate: float) -> tuple[np.ndarray, list[Violation]]:

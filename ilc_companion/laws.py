@@ -1,17 +1,19 @@
 """Iterative Learning Control laws: pure numpy, arrays in and arrays out, no I/O.
 
-Tables u and errors e are (N, 4) arrays over (x, y, z, yaw) in the mission's frame; e_k(j) is the
-reference row j minus the position reported at the end of row j's hold. The reference r is u_0.
+A table u is N + 1 rows over (x, y, z, yaw) in the mission frame: row 0 is the start, the point the
+vehicle hovers still at before the stream, and rows 1..N are the timed rows. The reference r is the
+N timed rows; the first table is u_0 = [r(0); r] (`initial_table`). An error e_k is (N, 4): e_k(j)
+is r(j) minus the position reported at the end of timed row j's hold.
 
 p-type (the seed's eq. 17)
-    u_{k+1}(j) = u_k(j) + Γ e_k(j)
-    No model, no options. Converges on an axis when |1 - Γ g_0| < 1 for the loop's immediate
-    response g_0 to a held row, and only while the later Markov parameters stay small against g_0,
-    which slow waypoint rates give. The seed's Γ = diag(0.2, 0.2, 0, 0) is cautious: it removes
-    about a fifth of the repeatable error per flight.
+    u_{k+1}(j) = u_k(j) + Γ e_k(j), and the start follows timed row 0 (the seed's drone waits at
+    its first waypoint). No model, no options. Converges on an axis when |1 - Γ g_0| < 1 for the
+    loop's immediate response g_0 to a held row, and only while the later Markov parameters stay
+    small against g_0, which slow waypoint rates give. The seed's Γ = diag(0.2, 0.2, 0, 0) is
+    cautious: it removes about a fifth of the repeatable error per flight.
 
 p-type-filtered (time shift plus zero-phase Q filter)
-    u_{k+1} = r + Q[(u_k - r) + Γ e_k(· + d)]
+    u_{k+1} = r + Q[(u_k - r) + Γ e_k(· + d)], the start following timed row 0.
     `lead` d shifts the error d rows earlier (the row that caused an error is the one before it when
     the loop lags); `q_bandwidth` (cycles per row, 0 < b <= 0.5) low-passes the learned correction
     forwards and backwards, so no phase is added and noise above b is not learned. Use it at fast
@@ -19,12 +21,16 @@ p-type-filtered (time shift plus zero-phase Q filter)
 
 norm-optimal (model identified from the flights already flown)
     Δu = argmin ||e_k - G Δu||² + w ||Δu||²  =  (GᵀG + w I)⁻¹ Gᵀ e_k,   u_{k+1} = u_k + Δu
-    G is the lifted (N x N, lower-triangular Toeplitz) map from table rows to sampled positions,
-    one per learned axis, with `memory` Markov parameters identified by least squares from the
-    differences between flights (Δy_k = G Δu_k: the repeating disturbance cancels). Each flight
-    starts from a hover at its row 0, so G's first column is the step response's remainder: a
-    change of row 0 has acted since before the start. Until two flights exist there is no model: the first step is p-type-filtered with the
-    mission's gain, whose non-zero entries also choose the axes learned.
+    G is the lifted N x (N + 1) map from a table to the sampled positions, one per learned axis,
+    built from `memory` Markov parameters identified by least squares from the differences between
+    flights (Δy_k = G Δu_k: the repeating disturbance cancels). The start has acted since long
+    before the stream, so its column is the step response's remainder; each timed row acts from its
+    own row on (lower-triangular Toeplitz). The start is learned as a row of its own: with the start
+    tied to timed row 0, G is square and, at fast waypoint rates, nearly singular (the sampling zero
+    of the loop, near -1.4 at 1 waypoint/s, leaves an alternating error at the first rows that no
+    bounded table removes); the free start removes that direction. Until two flights exist there
+    is no model: the first step is p-type-filtered with the mission's gain, whose non-zero entries
+    also choose the axes learned.
     `weight` w trades speed against noise: 0 inverts the model (fastest, feeds each flight's
     non-repeatable noise straight into the next table), larger values learn less per flight.
     `shared_xy` (default true) fits one model to x and y together: they are the same loop.
@@ -44,18 +50,28 @@ class LawError(ValueError):
     pass
 
 
+def initial_table(reference: np.ndarray) -> np.ndarray:
+    """u_0: start at the reference's first row, then the reference."""
+    reference = np.asarray(reference, dtype=float)
+    return np.r_[reference[:1], reference]
+
+
+def _start_at_first_row(timed: np.ndarray) -> np.ndarray:
+    return np.r_[timed[:1], timed]
+
+
 def _check(table: np.ndarray, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     table = np.asarray(table, dtype=float)
     error = np.asarray(error, dtype=float)
-    if table.shape != error.shape or table.ndim != 2 or table.shape[1] != 4:
-        raise LawError(f"table {table.shape} and error {error.shape} must both be (N, 4)")
+    if table.ndim != 2 or error.ndim != 2 or table.shape[1] != 4 or table.shape != (len(error) + 1, 4):
+        raise LawError(f"table {table.shape} must be (N + 1, 4): the start and the rows of error {error.shape}")
     return table, error
 
 
 def p_type(table: np.ndarray, error: np.ndarray, gain) -> np.ndarray:
     """The seed's eq. 17: u_{k+1} = u_k + Γ e_k with Γ diagonal over (x, y, z, yaw)."""
     table, error = _check(table, error)
-    return table + error * np.asarray(gain, dtype=float)
+    return _start_at_first_row(table[1:] + error * np.asarray(gain, dtype=float))
 
 
 def shift_rows(signal: np.ndarray, lead: int) -> np.ndarray:
@@ -93,33 +109,33 @@ def p_type_filtered(table: np.ndarray, error: np.ndarray, gain, reference: np.nd
                     q_bandwidth: float = 0.5) -> np.ndarray:
     """u_{k+1} = r + Q[(u_k - r) + Γ e_k(· + lead)]."""
     table, error = _check(table, error)
-    if lead < 0 or lead >= len(table):
-        raise LawError(f"lead must be 0..{len(table) - 1} rows, got {lead}")
-    correction = (table - reference) + shift_rows(error, lead) * np.asarray(gain, dtype=float)
-    return reference + zero_phase_lowpass(correction, q_bandwidth)
+    if lead < 0 or lead >= len(error):
+        raise LawError(f"lead must be 0..{len(error) - 1} rows, got {lead}")
+    correction = (table[1:] - reference) + shift_rows(error, lead) * np.asarray(gain, dtype=float)
+    return _start_at_first_row(reference + zero_phase_lowpass(correction, q_bandwidth))
 
 
 def lifted(markov: np.ndarray, n: int) -> np.ndarray:
-    """The N x N map G from table rows to sampled positions, y = G u, for a flight that starts
-    from a hover at row 0 (as `fly` flies it).
+    """The n x (n + 1) map G from a table (start, then n timed rows) to the positions sampled at
+    the ends of the timed rows, y = G u, for a flight that hovers still at the start first.
 
-    A change of row j > 0 acts from row j on through the Markov parameters h (lower-triangular
-    Toeplitz). Row 0 is different: the vehicle hovered still at it before the table started, so a
-    change of row 0 has acted since long before, and its column holds what is left of the step
-    response: G[j, 0] = h[j] + h[j+1] + ... (the whole static gain at row 0)."""
-    g = np.zeros((n, n))
-    for i, h in enumerate(markov[:n]):
-        g += np.diag(np.full(n - i, h), -i)
+    Column i >= 1 (timed row i - 1) acts from its own row on through the Markov parameters h
+    (lower-triangular Toeplitz). The start has acted since long before, so its column holds what is
+    left of the step response: G[j, 0] = h[j+1] + h[j+2] + ... (the whole static gain less what
+    the timed rows up to j took over)."""
+    full = np.zeros((n + 1, n + 1))
+    for i, h in enumerate(markov[:n + 1]):
+        full += np.diag(np.full(n + 1 - i, h), -i)
     remainder = np.cumsum(markov[::-1])[::-1]
-    g[:, 0] = 0.0
-    g[: min(n, len(markov)), 0] = remainder[:n]
-    return g
+    full[:, 0] = 0.0
+    full[: min(n + 1, len(markov)), 0] = remainder[:n + 1]
+    return full[1:]
 
 
 def identify_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], memory: int,
                     ridge: float = 1e-6) -> np.ndarray:
-    """Markov parameters h[0..memory-1] of one axis from flights (u_k, y_k), by least squares on
-    the differences to the first flight: y_k - y_0 = G(h) (u_k - u_0)."""
+    """Markov parameters h[0..memory-1] of one axis from flights (u_k with its start, y_k), by least
+    squares on the differences to the first flight: y_k - y_0 = G(h) (u_k - u_0)."""
     if len(inputs) < 2:
         raise LawError("identifying a model needs at least two flights with different tables")
     return fit_markov([(u - inputs[0], y - outputs[0]) for u, y in zip(inputs[1:], outputs[1:])], memory, ridge)
@@ -130,9 +146,10 @@ def fit_markov(differences: list[tuple[np.ndarray, np.ndarray]], memory: int, ri
     rows, targets = [], []
     for du, dy in differences:
         n = len(du)
-        # Column i: Δu delayed by i rows, with Δu[0] before the start (the hover at row 0).
+        # Column i: Δu delayed by i rows, the start's Δu[0] standing since before the stream; the
+        # sample of the start itself is not taken (row 0).
         regressor = np.column_stack([du[np.clip(np.arange(n) - i, 0, None)] for i in range(memory)])
-        rows.append(regressor)
+        rows.append(regressor[1:])
         targets.append(dy)
     a = np.vstack(rows)
     b = np.concatenate(targets)
@@ -144,14 +161,14 @@ def fit_markov(differences: list[tuple[np.ndarray, np.ndarray]], memory: int, ri
 
 def norm_optimal_step(error: np.ndarray, g: np.ndarray, weight: float) -> np.ndarray:
     """Δu minimising ||e - G Δu||² + w ||Δu||² for one axis (least norm where G is singular)."""
-    n = len(error)
-    return np.linalg.lstsq(g.T @ g + weight * np.eye(n), g.T @ error, rcond=None)[0]
+    columns = g.shape[1]
+    return np.linalg.lstsq(g.T @ g + weight * np.eye(columns), g.T @ error, rcond=None)[0]
 
 
 def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], error: np.ndarray, gain,
                  reference: np.ndarray, weight: float = 0.05, memory: int = 10, lead: int = 1,
                  q_bandwidth: float = 0.5, shared_xy: bool = True) -> tuple[np.ndarray, dict]:
-    """The next table from all flights so far: tables[k] flown, positions[k] its sampled (N, 3) output.
+    """The next table from all flights so far: tables[k] (N + 1, 4) flown, positions[k] its (N, 3) samples.
 
     Learns the axes whose gain is non-zero; the gain itself is the first step's (no model yet).
     Returns (u_{k+1}, information about the model used)."""
@@ -160,7 +177,7 @@ def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], error: n
     if len(tables) < 2:
         first = p_type_filtered(table, error, gain, reference, lead=lead, q_bandwidth=q_bandwidth)
         return first, {"model": "none yet: first step is p-type-filtered with the mission's gain"}
-    n = len(table)
+    n = len(error)
     memory = int(min(memory, n))
     new = table.copy()
     info: dict = {"model": "identified", "markov": {}}
@@ -170,7 +187,8 @@ def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], error: n
         return [(t[:, a] - tables[0][:, a], p[:, a] - positions[0][:, a])
                 for a in axes for t, p in zip(tables[1:], positions[1:])]
 
-    # x and y are one loop (the autopilot's, yaw-rotated): one model from both has twice the data.
+    # x and y are flown by the same loop gains: one model from both has twice the data, and from two
+    # or three flights separate models come out noisier than the axes really differ.
     shared = fit_markov(differences([a for a in learned if a < 2]), memory) if shared_xy and 0 in learned \
         and 1 in learned else None
     for axis in learned:

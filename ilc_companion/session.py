@@ -2,7 +2,8 @@
 mission's MSE criterion or iteration limit. Everything it produces goes into one run directory:
 
     mission.yaml             copy of the mission flown
-    tables/u_000.csv ...     every waypoint table, never overwritten (mission frame, yaw in degrees)
+    tables/u_000.csv ...     every waypoint table, never overwritten (mission frame, yaw in degrees):
+                             a `start` row (where the vehicle hovers still first), then the timed rows
     flights/flight_000.mcap  one MCAP recording per flight
     flights/flight_000.tlog  one MAVLink log per flight
     flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
@@ -40,10 +41,11 @@ def atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_table(path: Path, times: np.ndarray, rows: np.ndarray, frame: str) -> None:
+def write_table(path: Path, times: np.ndarray, table: np.ndarray, frame: str) -> None:
+    """A table (the start, then one row per sample time) as CSV; the start's time reads `start`."""
     lines = [f"# waypoint table, frame {frame}, yaw in degrees", TABLE_HEADER]
-    for t, (x, y, z, yaw) in zip(times, rows):
-        lines.append(f"{t:.6g},{x:.6f},{y:.6f},{z:.6f},{np.degrees(yaw):.4f}")
+    for t, (x, y, z, yaw) in zip(["start"] + [f"{t:.6g}" for t in times], table):
+        lines.append(f"{t},{x:.6f},{y:.6f},{z:.6f},{np.degrees(yaw):.4f}")
     if path.exists():
         raise FileExistsError(f"{path} exists: tables are never overwritten")
     atomic_write(path, "\n".join(lines) + "\n")
@@ -62,10 +64,15 @@ def unused_path(path: Path) -> Path:
 
 
 def read_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    data = np.loadtxt(path, delimiter=",", comments="#", skiprows=2, ndmin=2)
-    rows = data[:, 1:5].copy()
-    rows[:, 3] = np.radians(rows[:, 3])
-    return data[:, 0], rows
+    """(sample times, table with its start row) of a table file. Tables of earlier releases have
+    no start row: their vehicle hovered at the first timed row, which becomes the start."""
+    lines = [line for line in path.read_text(encoding="utf-8").splitlines()[2:] if line and not line.startswith("#")]
+    has_start = bool(lines) and lines[0].startswith("start,")
+    data = np.loadtxt([line.replace("start,", "nan,", 1) for line in lines], delimiter=",", ndmin=2)
+    table = data[:, 1:5].copy()
+    table[:, 3] = np.radians(table[:, 3])
+    times = data[1:, 0] if has_start else data[:, 0]
+    return times, table if has_start else laws.initial_table(table)
 
 
 def new_run_directory(out: Path, mission: Mission) -> Path:
@@ -151,7 +158,7 @@ class Session:
     def fly(self, flight: Flight, progress=lambda info: None) -> None:
         mission = self.mission
         if not self.results:
-            u = mission.rows.copy()
+            u = laws.initial_table(mission.rows)
             self.next_table_path = self.run_dir / "tables" / "u_000.csv"
             write_table(self.next_table_path, mission.times, u, mission.frame)
         elif self.next_table_path is not None:
@@ -246,10 +253,11 @@ class Session:
         u, self.model = laws.next_table(mission.learning.law, self.tables, self.positions, self.errors,
                                         mission.learning.gain, mission.rows, mission.learning.options)
         k = len(self.results)
-        broken = guards.violations(u, mission.rows, mission.safety, mission.timing.waypoint_rate)
+        reference = laws.initial_table(mission.rows)  # the start's own reference is the first row
+        broken = guards.violations(u, reference, mission.safety, mission.timing.waypoint_rate)
         if broken and mission.safety.on_violation == "clip":
             try:
-                u, broken = guards.clip(u, mission.rows, mission.safety, mission.timing.waypoint_rate)
+                u, broken = guards.clip(u, reference, mission.safety, mission.timing.waypoint_rate)
                 self.clips += [{"table": f"u_{k:03d}", **v.as_dict()} for v in broken]
                 broken = []
             except ValueError:

@@ -5,11 +5,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ilc_companion import guards
+from ilc_companion import guards, laws
 from ilc_companion.missions import load_mission
 
 MISSION = load_mission("lemniscate")  # fence ±1.6 m, z 0.3..2 m; corrections 0.5 m; steps 0.5 m; 1.5 m/s
-REFERENCE = MISSION.rows
+REFERENCE = laws.initial_table(MISSION.rows)  # index 0 is the start, index j + 1 is row j
 
 
 def test_the_reference_itself_passes():
@@ -18,15 +18,26 @@ def test_the_reference_itself_passes():
 
 def test_each_limit_is_named_with_its_row():
     table = REFERENCE.copy()
-    table[5, :3] += (0.3, 0.0, 0.0)  # a 0.3 m correction, steps around it under 0.5 m: allowed
-    table[30, 2] = 2.3  # above the fence's 2.0 m ceiling, and a 1.3 m correction
+    table[1 + 5, :3] += (0.3, 0.0, 0.0)  # a 0.3 m correction, steps around it under 0.5 m: allowed
+    table[1 + 30, 2] = 2.3  # above the fence's 2.0 m ceiling, and a 1.3 m correction
     found = guards.violations(table, REFERENCE, MISSION.safety, 1.0)
     kinds = {(v.row, v.limit) for v in found}
     assert (30, "fence") in kinds and (30, "max_correction") in kinds
     assert (30, "max_step") in kinds and (31, "max_step") in kinds
     assert not any(v.row in (5, 6) for v in found)
     fence = next(v for v in found if v.limit == "fence")
-    assert fence.value == pytest.approx(0.3) and "outside the fence" in fence.describe()
+    assert fence.value == pytest.approx(0.3) and "row 30 is 0.300 m outside the fence" in fence.describe()
+
+
+def test_the_start_is_guarded_as_a_row_of_its_own():
+    table = REFERENCE.copy()
+    table[0, 0] = 1.7  # the start 0.1 m past the fence's +1.6 m, 1.7 m from where row 0 begins
+    found = guards.violations(table, REFERENCE, MISSION.safety, 1.0)
+    kinds = {(v.row, v.limit) for v in found}
+    assert kinds == {("start", "fence"), ("start", "max_correction"), (0, "max_step")}
+    assert next(v for v in found if v.limit == "fence").describe() == "the start is 0.100 m outside the fence"
+    clipped, _ = guards.clip(table, REFERENCE, MISSION.safety, 1.0)
+    assert guards.violations(clipped, REFERENCE, MISSION.safety, 1.0) == []
 
 
 def test_a_slower_speed_limit_tightens_the_step_limit():

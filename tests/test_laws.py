@@ -25,8 +25,24 @@ def second_order_markov(n=N, wn=1.53, zeta=0.32, period=1.0, dt=1e-3):
     return np.diff(np.r_[0.0, ends])
 
 
+def lagged_markov(n=N, wn=1.53, zeta=0.32, lag=0.3, period=1.0, dt=1e-3):
+    """The same loop behind a first-order lag (the attitude loop): sampled at 1 row/s it has a
+    zero outside the unit circle, near -1.4, as the SITL's loop has."""
+    x = v = command = 0.0
+    ends = []
+    per_row = int(round(period / dt))
+    for k in range(n * per_row):
+        command += (1.0 - command) * dt / lag
+        a = wn * wn * (command - x) - 2 * zeta * wn * v
+        v += a * dt
+        x += v * dt
+        if (k + 1) % per_row == 0:
+            ends.append(x)
+    return np.diff(np.r_[0.0, ends])
+
+
 class Plant:
-    """y = G u + d (+ noise) on x and y; z follows its row exactly."""
+    """y = G u + d (+ noise) on x and y; z follows its row exactly. u has its start row."""
 
     def __init__(self, markov, noise=0.0, seed=0):
         self.g = laws.lifted(markov, N)
@@ -37,12 +53,12 @@ class Plant:
         y = np.empty((N, 3))
         for axis in range(2):
             y[:, axis] = self.g @ u[:, axis] + DISTURBANCE[:, axis] + self.rng.normal(0, self.noise, N)
-        y[:, 2] = u[:, 2] + self.rng.normal(0, self.noise, N)
+        y[:, 2] = u[1:, 2] + self.rng.normal(0, self.noise, N)
         return y
 
 
 def session(plant, law, gain, options=None, flights=6):
-    u = REFERENCE.copy()
+    u = laws.initial_table(REFERENCE)
     tables, positions, errors, mse = [], [], [], []
     for _ in range(flights):
         y = plant.fly(u)
@@ -62,9 +78,11 @@ def test_p_type_contracts_by_one_minus_gain_times_loop_gain():
 
 
 def test_p_type_is_the_published_formula():
-    u = REFERENCE + 0.01
+    u = laws.initial_table(REFERENCE) + 0.01
     e = np.random.default_rng(1).normal(size=(N, 4))
-    np.testing.assert_array_equal(laws.p_type(u, e, [0.2, 0.2, 0, 0]), u + e * [0.2, 0.2, 0, 0])
+    learned = laws.p_type(u, e, [0.2, 0.2, 0, 0])
+    np.testing.assert_array_equal(learned[1:], u[1:] + e * [0.2, 0.2, 0, 0])
+    np.testing.assert_array_equal(learned[0], learned[1])  # the drone waits at its first waypoint
 
 
 def test_time_shift_lets_p_type_learn_a_delayed_loop():
@@ -98,11 +116,25 @@ def test_converged_error_without_noise_is_zero():
     assert mse[-1] < 1e-10
 
 
+def test_a_start_of_its_own_removes_the_sampling_zero():
+    # With the start tied to row 0 the lagged loop's lifted map is square and nearly singular: an
+    # alternating error at the first rows needs a table that grows without bound to remove. With
+    # the start learned as a row of its own, no direction is out of reach.
+    h = lagged_markov()
+    assert np.min(np.abs(np.roots(h[:12]))) < 1 < np.max(np.abs(np.roots(h[:12])))
+    g = laws.lifted(h, N)
+    tied = g[:, 1:].copy()
+    tied[:, 0] += g[:, 0]  # the same flights with the start always at row 0
+    assert np.linalg.svd(tied, compute_uv=False)[-1] < 0.005 < 0.02 < np.linalg.svd(g, compute_uv=False)[-1]
+    mse = session(Plant(h), "norm-optimal", [0.5, 0.5, 0, 0], {"weight": 0.001, "memory": 40}, flights=8)
+    assert mse[-1] < 1e-8
+
+
 def test_markov_parameters_are_recovered_from_two_flights():
     h = second_order_markov()[:10]
     g = laws.lifted(h, N)
-    u0 = np.random.default_rng(3).normal(size=N)
-    u1 = u0 + np.random.default_rng(4).normal(size=N)
+    u0 = np.random.default_rng(3).normal(size=N + 1)
+    u1 = u0 + np.random.default_rng(4).normal(size=N + 1)
     found = laws.identify_markov([u0, u1], [g @ u0 + 0.3, g @ u1 + 0.3], memory=10, ridge=0.0)
     np.testing.assert_allclose(found, h, atol=1e-9)
     with pytest.raises(laws.LawError, match="identical tables"):

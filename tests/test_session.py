@@ -8,9 +8,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from ilc_companion import laws
 from ilc_companion.flight import ControlTaken, FlightResult
 from ilc_companion.missions import load_mission, to_ned
-from ilc_companion.session import Session, SessionError, new_run_directory, read_table
+from ilc_companion.session import Session, SessionError, new_run_directory, read_table, write_table
 
 
 class FakeLink:
@@ -56,10 +57,11 @@ class FakeFlight:
             raise self.fail_at[1]
         reference = self.mission.rows_ned()
         offset = self.offset * (1 + self.drift * len(self.flown))
-        positions = reference[:, :3] + self.gain * (table_ned[:, :3] - reference[:, :3]) + offset
-        positions[:, 2] = table_ned[:, 2]
+        rows = table_ned[1:]  # after the start
+        positions = reference[:, :3] + self.gain * (rows[:, :3] - reference[:, :3]) + offset
+        positions[:, 2] = rows[:, 2]
         self.flown.append(table_ned.copy())
-        n = len(table_ned)
+        n = len(rows)
         return FlightResult(index, table_ned.copy(), reference, 10.0, positions, np.arange(n) + 10.0, positions,
                             rate=1.0)
 
@@ -145,7 +147,7 @@ def test_correction_guard_refuses_by_default_and_clips_when_asked(tmp_path):
     mission = load_mission("lemniscate")  # max_correction 0.5 m, on_violation: refuse
     refused = new_session(tmp_path / "refuse", mission)
     refused.fly(FakeFlight(mission, gain=0.8, offset=(3.0, 0.0, 0.0)))
-    assert refused.stop_reason.startswith("max_correction: table u_001 refused, row 0 has correction 0.600 m")
+    assert refused.stop_reason.startswith("max_correction: table u_001 refused, the start has correction 0.600 m")
     assert len(refused.results) == 1
     clipping = with_safety(mission, on_violation="clip", max_correction=5.0, fence_min=(-9.0, -9.0, 0.3),
                            fence_max=(9.0, 9.0, 2.0), max_step=0.25)  # the reference's own steps reach 0.21 m
@@ -153,7 +155,8 @@ def test_correction_guard_refuses_by_default_and_clips_when_asked(tmp_path):
     flight = FakeFlight(clipping, gain=0.8, offset=(0.0, 0.0, 0.0))
     # A law that asks for one wild row: the guard clips it to the step limit and flies on.
     spike = lambda law, tables, positions, errors, gain, reference, options: (  # noqa: E731
-        reference + np.r_[np.zeros((20, 4)), [[0.0, 3.0, 0.0, 0.0]], np.zeros((len(reference) - 21, 4))], {})
+        laws.initial_table(reference) + np.r_[np.zeros((21, 4)), [[0.0, 3.0, 0.0, 0.0]],
+                                              np.zeros((len(reference) - 21, 4))], {})
     import ilc_companion.session as module
     original, module.laws.next_table = module.laws.next_table, spike
     try:
@@ -238,3 +241,20 @@ def test_resume_continues_from_the_last_table(tmp_path):
     assert sorted(p.name for p in (first.run_dir / "tables").iterdir()) == [f"u_{k:03d}.csv" for k in range(5)]
     with pytest.raises(SessionError, match="not a run directory"):
         Session.resume(tmp_path / "nothing", mission, None)
+
+
+def test_tables_keep_their_start_and_older_tables_start_at_their_first_row(tmp_path):
+    mission = load_mission("lemniscate")
+    table = laws.initial_table(mission.rows)
+    table[0, :2] = (0.12, -0.34)
+    write_table(tmp_path / "u_001.csv", mission.times, table, "enu")
+    times, back = read_table(tmp_path / "u_001.csv")
+    np.testing.assert_allclose(back, table, atol=1e-6)
+    np.testing.assert_allclose(times, mission.times)
+    assert (tmp_path / "u_001.csv").read_text().splitlines()[2].startswith("start,0.120000,-0.340000,")
+    # A table of the previous release: no start row, the vehicle hovered at its row 0.
+    older = tmp_path / "u_000.csv"
+    older.write_text("# waypoint table, frame enu, yaw in degrees\nt,x,y,z,yaw_deg\n0,0.1,0.2,1,0\n0.5,0.3,0.4,1,0\n")
+    times, back = read_table(older)
+    np.testing.assert_allclose(times, [0.0, 0.5])
+    np.testing.assert_allclose(back[:, :3], [[0.1, 0.2, 1], [0.1, 0.2, 1], [0.3, 0.4, 1]])
