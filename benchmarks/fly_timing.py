@@ -8,8 +8,9 @@ with the simulated time it arrived) and flies the mission through it with `--con
 times (learning between them).
 A row switch is the first arrival of the next row's setpoint; its error is that arrival time minus
 the schedule t0 + j / waypoint_rate (t0 from the run's summary). The stream gap is the longest
-interval between arrivals while the table streams. The vehicle handles input once per 5 ms
-control period, so 5 ms is the resolution.
+interval between arrivals while the table streams. The SITL stamps each arrival with its clock at
+that moment (between two 5 ms control ticks, as a real autopilot stamps what it receives); its
+controller acts on the setpoint at the next tick.
 
 It first prints how late a bare 1 ms sleep wakes up on this machine: the floor under any
 wall-clock figure (a VM paused by its host shows it here).

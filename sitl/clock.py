@@ -35,6 +35,14 @@ class Pacer:
         self._wall_start = time.monotonic()
         self._sim_start = sim_time
 
+    def vehicle_time(self, sim_time: float, tick: float) -> float:
+        """The vehicle's clock now, within the tick that ends at `sim_time` (simulated ahead of the
+        wall, then waited for): what a real autopilot stamps an arriving message with."""
+        if self.speed is None:
+            return sim_time
+        paced = self._sim_start + (time.monotonic() - self._wall_start) * self.speed
+        return min(sim_time, max(sim_time - tick, paced))
+
     def wait(self, sim_time: float, sockets, on_input) -> None:
         """Return once the wall clock has caught up with sim_time; call on_input() when a socket is readable."""
         if self.speed is None:

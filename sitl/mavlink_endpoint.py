@@ -339,14 +339,20 @@ class MavlinkEndpoint:
 
     def service(self) -> None:
         """Handle every pending datagram, then send whatever is due at the simulated time."""
+        self.receive()
+        if self._now >= self._next_due:
+            self._send_due(self._now)
+
+    def receive(self) -> None:
+        """Handle every pending datagram (and answer it), sending no telemetry: while the runner
+        waits for the wall clock to reach a tick already simulated, telemetry stamped with that
+        tick would leave before its time."""
         now = self._now = self._sim.time_us
         readable = select.select(self._sockets, (), (), 0)[0]
         if readable:
             self._receive(readable, now)
         if self._commander.messages:
             self._drain_status_messages()
-        if now >= self._next_due:
-            self._send_due(now)
 
     def sockets(self) -> list[socket.socket]:
         return list(self._sockets)

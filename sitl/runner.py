@@ -102,7 +102,6 @@ def main(args: argparse.Namespace) -> int:
               f"another SITL may be running: use --instance N", file=sys.stderr)
         return 2
     truth = TruthLog(args.truth_log) if args.truth_log else None
-    setpoints = SetpointLog(args.setpoint_log, sim) if args.setpoint_log else None
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))
@@ -111,6 +110,8 @@ def main(args: argparse.Namespace) -> int:
     # In lockstep a pause of the whole machine (a VM's host pausing it) pauses both ends: simulated
     # time slips with it, so the vehicle does not fly on while its companion cannot.
     pacer = Pacer(speed, max_lag=0.01 if args.lockstep else 0.5)
+    setpoints = SetpointLog(args.setpoint_log, sim, clock=lambda: pacer.vehicle_time(sim.time, sim.dt)) \
+        if args.setpoint_log else None
     sockets = endpoint.sockets()
     lockstep = Lockstep() if args.lockstep else None
     if lockstep:
@@ -120,12 +121,13 @@ def main(args: argparse.Namespace) -> int:
     try:
         while not stop and (end_us is None or sim.time_us < end_us):
             sim.step()
-            endpoint.service()
             if truth:
                 truth.record(sim)
             if lockstep and lockstep.wait(sim.time, sim.commander.mode in STREAMED_MODES, sockets, endpoint.service):
                 pacer.restart(sim.time)  # held for the companion: no sprint to catch up
-            pacer.wait(sim.time, sockets, endpoint.service)
+            # Input is handled as it arrives; the tick's telemetry leaves once its time has come.
+            pacer.wait(sim.time, sockets, endpoint.receive)
+            endpoint.service()
     finally:
         endpoint.close()
         for log in (truth, setpoints):

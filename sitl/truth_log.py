@@ -43,15 +43,15 @@ class SetpointLog:
     """Every accepted offboard/guided setpoint with the simulated time it arrived: what the vehicle
     was actually told, and when, on its own clock (for timing measurements)."""
 
-    def __init__(self, path: str, sim):
+    def __init__(self, path: str, sim, clock=None):
         self._file = open(path, "w", encoding="utf-8", buffering=1 << 16)
         self._file.write("time_s,north,east,down,yaw\n")
-        self._sim = sim
+        self._clock = clock or (lambda: sim.time)  # the vehicle's time at arrival
         sim.commander.setpoint_listener = self.record
 
     def record(self, position, yaw) -> None:
         yaw = "" if yaw is None else f"{yaw:.6g}"
-        self._file.write(f"{self._sim.time:.6f},{position[0]:.6f},{position[1]:.6f},{position[2]:.6f},{yaw}\n")
+        self._file.write(f"{self._clock():.6f},{position[0]:.6f},{position[1]:.6f},{position[2]:.6f},{yaw}\n")
 
     def close(self) -> None:
         self._file.close()
