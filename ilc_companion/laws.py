@@ -121,8 +121,8 @@ def lifted(markov: np.ndarray, n: int) -> np.ndarray:
 
     Column i >= 1 (timed row i - 1) acts from its own row on through the Markov parameters h
     (lower-triangular Toeplitz). The start has acted since long before, so its column holds what is
-    left of the step response: G[j, 0] = h[j+1] + h[j+2] + ... (the whole static gain less what
-    the timed rows up to j took over)."""
+    left of the step response, G[j, 0] = h[j+1] + h[j+2] + ...: a table moved as a whole moves
+    every sample by the static gain."""
     full = np.zeros((n + 1, n + 1))
     for i, h in enumerate(markov[:n + 1]):
         full += np.diag(np.full(n + 1 - i, h), -i)
