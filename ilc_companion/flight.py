@@ -30,6 +30,10 @@ def fence_ned(safety, frame: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a report after a pause
+# Wall s: waits towards a due time end in steps this short, each on the clock's newest estimate.
+# The vehicle's speed against the wall is measured over a second, and a simulator that slipped or
+# was held in that second reads slow: one long sleep computed from it oversleeps by the error.
+FINAL_APPROACH = 0.002
 
 
 class FlightError(RuntimeError):
@@ -280,7 +284,7 @@ class Flight:
         while True:
             remaining = (vehicle_time - self._now()) / clock.speed
             if remaining > 0:
-                new.extend(self._pump(min(remaining, 0.05)))
+                new.extend(self._pump(min(max(remaining / 2, FINAL_APPROACH), remaining, 0.05)))
                 continue
             if not clock.stale():
                 return new
