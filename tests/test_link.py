@@ -51,6 +51,18 @@ def test_vehicle_clock_measures_speed_and_anchors_on_the_least_delayed_sample():
     assert clock.speed == pytest.approx(5.0, rel=0.01)
 
 
+def test_vehicle_clock_speed_ignores_a_moment_the_vehicle_was_held():
+    clock = VehicleClock()
+    vehicle = 40.0
+    for i in range(100):  # 1x, a report every 10 ms; 100 ms of it the simulator held its time
+        wall = 3.0 + 0.01 * i
+        if not 40 <= i < 50:
+            vehicle += 0.01
+        clock.observe(vehicle, wall)
+    # Over the second, vehicle time ran 0.9 s: a slope over it would schedule 10 % late.
+    assert clock.speed == pytest.approx(1.0, abs=1e-9)
+
+
 def test_vehicle_clock_stops_a_few_report_intervals_after_the_vehicle_went_quiet():
     clock = VehicleClock()
     for i in range(50):  # 50 Hz telemetry at 2x: a report every 10 ms of wall

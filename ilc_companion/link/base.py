@@ -46,13 +46,16 @@ class VehicleClock:
 
     The vehicle may run at any speed relative to the wall (a SITL at 50x, a real vehicle at 1x),
     and that speed may change (a simulator that fell behind re-anchors its pace): the speed is
-    measured over the last `span` seconds of wall time only, and the least-delayed recent sample
+    the median of the rates over `slope_gap` steps of wall time within the last `span` seconds,
+    so a simulator that slipped or was held for a moment does not read slow for a second after,
+    and the least-delayed recent sample
     anchors the offset (network delay only ever makes a timestamp look older). Without telemetry
     the clock stops a few report intervals after the newest one: what the vehicle's time is then
     nobody knows, and the schedule waits rather than run blind.
     """
 
     span = 1.0  # s of wall time the speed is measured over
+    slope_gap = 0.05  # wall s between the two reports of each rate the median is taken of
     # s of vehicle time whose samples may anchor the offset: long enough to find a report that came
     # without delay, short enough to follow a simulator whose time was held.
     anchor_window = 0.05
@@ -61,6 +64,7 @@ class VehicleClock:
     def __init__(self):
         self._samples: deque[tuple[float, float]] = deque()  # (wall, vehicle)
         self.speed = 1.0
+        self._speed_measured = -float("inf")  # wall time of the last measurement
         self._resumed = -float("inf")  # wall time this process last came back from a pause
 
     def paused(self, resumed: float) -> None:
@@ -77,9 +81,20 @@ class VehicleClock:
         samples.append((wall, vehicle_time))
         while len(samples) > 2 and wall - samples[0][0] > self.span:
             samples.popleft()
-        first_wall, first_vehicle = samples[0]
-        if wall - first_wall > 0.05 and vehicle_time > first_vehicle:
-            self.speed = (vehicle_time - first_vehicle) / (wall - first_wall)
+        if wall - self._speed_measured >= 0.2 * self.slope_gap:
+            self._measure_speed(wall)
+
+    def _measure_speed(self, wall: float) -> None:
+        walls, times = np.array(self._samples).T
+        if walls[-1] - walls[0] <= self.slope_gap:
+            return
+        earlier = np.searchsorted(walls, walls - self.slope_gap, side="right") - 1
+        later = np.flatnonzero(earlier >= 0)
+        rates = (times[later] - times[earlier[later]]) / (walls[later] - walls[earlier[later]])
+        speed = float(np.median(rates))
+        if speed > 0:
+            self.speed = speed
+            self._speed_measured = wall
 
     @property
     def valid(self) -> bool:
