@@ -81,20 +81,24 @@ def analyse(entries: list[dict], arrivals: np.ndarray, rows: int) -> dict:
     for entry in entries:
         t0, rate = entry["t0"], entry["waypoint_rate"]
         end = t0 + rows / rate
-        # The stream starts with row 0 (the hover row before it too); switches are position changes.
-        mine = (arrivals[:, 0] >= t0 - 0.5 / rate) & (arrivals[:, 0] <= end + 0.5 / rate)
-        t, positions = arrivals[mine, 0], arrivals[mine, 1:]
-        changes = t[np.flatnonzero(np.any(np.abs(np.diff(positions, axis=0)) > 1e-6, axis=1)) + 1]
+        # Switches are position changes after row 0 became active (the start, hovered at before,
+        # may differ from row 0): each arrival against the one before it.
+        mine = np.flatnonzero((arrivals[:, 0] > t0 + 0.5 / rate) & (arrivals[:, 0] <= end + 0.5 / rate))
+        t = arrivals[mine, 0]
+        moved = np.any(np.abs(arrivals[mine, 1:] - arrivals[mine - 1, 1:]) > 1e-6, axis=1)
+        changes = t[moved]
         if len(changes) < rows:
             raise SystemExit(f"flight {entry['index']}: only {len(changes)} of {rows} row changes "
                              f"reached the vehicle")
-        errors_ms = np.abs(changes[:rows] - (t0 + np.arange(1, rows + 1) / rate)) * 1000.0
-        switch_errors.extend(errors_ms[:-1])  # rows-1 switches, then the return at `end`
-        return_errors.append(errors_ms[-1])
+        signed_ms = (changes[:rows] - (t0 + np.arange(1, rows + 1) / rate)) * 1000.0
+        switch_errors.extend(signed_ms[:-1])  # rows-1 switches, then the return at `end`
+        return_errors.append(abs(signed_ms[-1]))
         streaming = (t >= t0) & (t <= end)
         gaps.append(np.diff(t[streaming]).max())
-    errors = np.array(switch_errors)
+    signed = np.array(switch_errors)
+    errors = np.abs(signed)
     return {"flights": len(entries), "switches": len(errors), "within10": int(np.sum(errors <= 10.0)),
+            "median": float(np.median(signed)), "early": int(np.sum(signed < -10.0)),
             "p50": float(np.percentile(errors, 50)), "p99": float(np.percentile(errors, 99)),
             "max": float(errors.max()), "return": float(max(return_errors)), "gap": float(max(gaps)),
             "mse": entries[0]["mse"], "skipped": [e["skipped_rows"] for e in entries if e["skipped_rows"]]}
@@ -118,7 +122,8 @@ def main() -> int:
                 r = analyse(*fly(speed, clock == "lockstep", args.mission, args.flights, Path(tmp)),
                             rows=len(mission.rows_ned()))
                 print(f"speed {speed}x {clock}: {r['switches']} row switches in {r['flights']} flights, "
-                      f"{r['within10']} within 10 ms of schedule; error p50 {r['p50']:.1f} ms, "
+                      f"{r['within10']} within 10 ms of schedule ({r['early']} of the rest early); median "
+                      f"{r['median']:+.1f} ms (+ late); |error| p50 {r['p50']:.1f} ms, "
                       f"p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; return to row 0 at most {r['return']:.1f} ms "
                       f"late; longest setpoint gap {r['gap'] * 1000:.0f} ms; rows skipped {r['skipped'] or 'none'}; "
                       f"MSE of the first flight {r['mse']:.5f} m^2", flush=True)
