@@ -43,8 +43,8 @@ class Vehicle:
         self.offboard = False
 
     def fly(self, table: np.ndarray) -> np.ndarray:
-        """Sampled positions (mission frame) at the end of each row of `table` (mission frame, its
-        start first)."""
+        """Positions (mission frame) sampled at the end of the hover and of each row of `table`
+        (mission frame, its start first)."""
         sim, frame = self.sim, self.mission.frame
         rows = to_ned(table, frame)
         if not self.offboard:
@@ -54,7 +54,7 @@ class Vehicle:
         for _ in range(int(SETTLE_S * sim.rate)):
             sim.commander.offboard_setpoint(rows[0, :3], rows[0, 3])
             sim.step()
-        sampled = []
+        sampled = [sim.estimate.position.copy()]
         for row in rows[1:]:
             for _ in range(int(round(sim.rate / self.mission.timing.waypoint_rate))):
                 sim.commander.offboard_setpoint(row[:3], row[3])
@@ -70,7 +70,7 @@ def session(mission, law: str, gain, options: dict, flights: int) -> tuple[list[
     tables, positions, errors, mse, per_row = [laws.initial_table(reference)], [], [], [], []
     for k in range(flights):
         y = vehicle.fly(tables[-1])
-        e = np.c_[reference[:, :3] - y, np.zeros(len(y))]
+        e = np.c_[reference[:, :3] - y[1:], np.zeros(len(reference))]
         positions.append(y)
         errors.append(e)
         mse.append(float(np.mean(e[:, :3] ** 2)))
@@ -82,7 +82,7 @@ def session(mission, law: str, gain, options: dict, flights: int) -> tuple[list[
 
 def floor(mission, flights: int = 4) -> float:
     vehicle = Vehicle(mission, "lab")
-    rows = np.array([vehicle.fly(laws.initial_table(mission.rows)) for _ in range(flights)])
+    rows = np.array([vehicle.fly(laws.initial_table(mission.rows))[1:] for _ in range(flights)])
     deviation = rows - rows.mean(axis=0)
     return float((deviation ** 2).sum(axis=0).mean() / (flights - 1))
 
@@ -95,7 +95,7 @@ def markov_parameters(mission, count: int = 8) -> np.ndarray:
     changed[1 + row, 0] += 0.05
     base = Vehicle(mission, "calm").fly(table)
     moved = Vehicle(mission, "calm").fly(changed)
-    return (moved - base)[row:row + count, 0] / 0.05
+    return (moved - base)[1 + row:1 + row + count, 0] / 0.05
 
 
 def main() -> int:

@@ -23,13 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from ilc_companion.commands import DEFAULT_SITL_SPEED
+from ilc_companion.session import read_rows
 
 REPO = Path(__file__).resolve().parents[1]
 LAW_SETTINGS = {
     # law: (gain, options) -- the seed's law exactly as published, then the better ones.
     "p-type": ("[0.2, 0.2, 0.0, 0.0]", "{}"),
     "p-type-filtered": ("[0.8, 0.8, 0.0, 0.0]", "{lead: 0, q_bandwidth: 0.3}"),
-    "norm-optimal": ("[0.8, 0.8, 0.0, 0.0]", "{weight: 0.01, memory: 12, lead: 0, q_bandwidth: 0.3}"),
+    "norm-optimal": ("[0.8, 0.8, 0.0, 0.0]",
+                     "{weight: 0.01, memory: 8, lead: 0, q_bandwidth: 0.3, path_gain: true, average: 3}"),
 }
 
 
@@ -74,8 +76,7 @@ def first_at(summary: dict, level: float):
 
 def noise_floor(run: Path, summary: dict) -> float:
     """Unbiased mean square deviation of each flight's row positions from their mean (same table)."""
-    rows = np.array([np.loadtxt(run / e["rows"], delimiter=",", comments="#", skiprows=2)[:, 1:4]
-                     for e in summary["iterations"]])
+    rows = np.array([read_rows(run / e["rows"])[1:] for e in summary["iterations"]])
     deviation = rows - rows.mean(axis=0)
     return float((deviation ** 2).sum(axis=0).mean() / (len(rows) - 1))
 

@@ -59,6 +59,7 @@ class FlightResult:
     samples_position: np.ndarray  # (M, 3)
     rate: float  # waypoints per second
     skipped_rows: list = field(default_factory=list)  # rows never sent: the companion woke too late
+    start_position: np.ndarray | None = None  # (3,) reported position at t0, the end of the hover
 
     @property
     def errors(self) -> np.ndarray:
@@ -225,14 +226,14 @@ class Flight:
         # last row, come in while the vehicle returns.
         self._set_phase("return")
         self._stream_for(start, max(timing.hover_after, 0.1))
-        times = np.array([s.time for s in self._samples[samples_before:]])
-        positions = np.array([s.position for s in self._samples[samples_before:]])
-        row_ends = t0 + period * np.arange(1, n + 1)
-        row_positions = np.column_stack([np.interp(row_ends, times, positions[:, i]) for i in range(3)])
+        flown = self._samples[max(samples_before - 1, 0):]  # from the last report of the hover on
+        times = np.array([s.time for s in flown])
+        positions = np.array([s.position for s in flown])
+        sample_times = t0 + period * np.arange(0, n + 1)  # the hover's end, then each row's
+        sampled = np.column_stack([np.interp(sample_times, times, positions[:, i]) for i in range(3)])
         in_stream = (times >= t0) & (times <= end)
-        result = FlightResult(index, table_ned.copy(), reference, t0, row_positions, times[in_stream],
-                              positions[in_stream], timing.waypoint_rate, skipped)
-        return result
+        return FlightResult(index, table_ned.copy(), reference, t0, sampled[1:], times[in_stream],
+                            positions[in_stream], timing.waypoint_rate, skipped, start_position=sampled[0])
 
     # -- internals ------------------------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:

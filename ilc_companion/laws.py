@@ -2,8 +2,9 @@
 
 A table u is N + 1 rows over (x, y, z, yaw) in the mission frame: row 0 is the start, the point the
 vehicle hovers still at before the stream, and rows 1..N are the timed rows. The reference r is the
-N timed rows; the first table is u_0 = [r(0); r] (`initial_table`). An error e_k is (N, 4): e_k(j)
-is r(j) minus the position reported at the end of timed row j's hold.
+N timed rows; the first table is u_0 = [r(0); r] (`initial_table`). A flight's positions y are
+N + 1 samples too: y(0) at the end of the hover, y(j + 1) at the end of timed row j's hold. An error
+e_k is (N, 4): e_k(j) = r(j) - y(j + 1).
 
 p-type (the seed's eq. 17)
     u_{k+1}(j) = u_k(j) + Γ e_k(j), and the start follows timed row 0 (the seed's drone waits at
@@ -20,20 +21,31 @@ p-type-filtered (time shift plus zero-phase Q filter)
     waypoint rates, where plain P-type learns the lag and noise along with the disturbance.
 
 norm-optimal (model identified from the flights already flown)
-    Δu = argmin ||e_k - G Δu||² + w ||Δu||²  =  (GᵀG + w I)⁻¹ Gᵀ e_k,   u_{k+1} = u_k + Δu
-    G is the lifted N x (N + 1) map from a table to the sampled positions, one per learned axis,
-    built from `memory` Markov parameters identified by least squares from the differences between
-    flights (Δy_k = G Δu_k: the repeating disturbance cancels). The start has acted since long
-    before the stream, so its column is the step response's remainder; each timed row acts from its
-    own row on (lower-triangular Toeplitz). The start is learned as a row of its own: with the start
-    tied to timed row 0, G is square and, at fast waypoint rates, nearly singular (the sampling zero
-    of the loop, near -1.4 at 1 waypoint/s, leaves an alternating error at the first rows that no
-    bounded table removes); the free start removes that direction. Until two flights exist there
-    is no model: the first step is p-type-filtered with the mission's gain, whose non-zero entries
-    also choose the axes learned.
+    Δu = argmin ||ê_k - G Δu||² + w ||Δu||²  =  (GᵀG + w I)⁻¹ Gᵀ ê_k,   u_{k+1} = u_k + Δu
+    G is the lifted map from a table to the samples, one per learned axis, built from `memory`
+    Markov parameters identified by least squares from the differences between consecutive flights
+    (Δy = G Δu: the repeating disturbance cancels). The start has acted since long before the
+    stream, so its column is the step response's remainder; each timed row acts from its own row on
+    (lower-triangular Toeplitz). The start is learned as a row of its own: tied to timed row 0, G is
+    square and, at fast waypoint rates, nearly singular (the loop's sampling zero, near -1.4 at 1
+    waypoint/s, leaves an alternating error at the first rows that no bounded table removes).
+    Until two flights exist there is no model: the first step is p-type-filtered with the
+    mission's gain, whose non-zero entries also choose the axes learned.
+    `path_gain` (default false) adds what a disturbance that depends on position does: moving the
+    path moves the disturbance felt, which acts like a spring along the path,
+        Δy = G (Δu - κ ∘ m(Δy)),   m(Δy)(i) = where table row i was flown (the mean of its two ends),
+    with one κ per table row and axis, identified with the Markov parameters (alternating least
+    squares, κ kept small and smooth along the rows), so the step uses (I + G diag(κ) M)⁻¹ G.
+    In the bundled SITL's `lab` room the loop's static gain runs from 0.6 to 1.6 along the
+    lemniscate, and a model without it mispredicts each step by 10-20 %.
+    `average` (default 1) is how many of the latest flights (the first, far-off one never) estimate
+    the error the current table would give: ê_k = Σ 2^-(k-j) (e_j - G (u_k - u_j)) / Σ 2^-(k-j),
+    which halves the noise one flight passes on to the next table.
     `weight` w trades speed against noise: 0 inverts the model (fastest, feeds each flight's
     non-repeatable noise straight into the next table), larger values learn less per flight.
-    `shared_xy` (default true) fits one model to x and y together: they are the same loop.
+    `shared_xy` (default true) fits one set of Markov parameters to x and y together: they are flown
+    by the same loop gains, and from two or three flights separate models come out noisier than the
+    axes really differ.
     Use it when the error must reach the noise floor in a few flights.
 """
 
@@ -116,47 +128,86 @@ def p_type_filtered(table: np.ndarray, error: np.ndarray, gain, reference: np.nd
 
 
 def lifted(markov: np.ndarray, n: int) -> np.ndarray:
-    """The n x (n + 1) map G from a table (start, then n timed rows) to the positions sampled at
-    the ends of the timed rows, y = G u, for a flight that hovers still at the start first.
+    """The (n + 1) x (n + 1) map G from a table (start, then n timed rows) to its samples (the end
+    of the hover, then the end of each row), y = G u, for a flight that hovers still at the start.
 
     Column i >= 1 (timed row i - 1) acts from its own row on through the Markov parameters h
     (lower-triangular Toeplitz). The start has acted since long before, so its column holds what is
-    left of the step response, G[j, 0] = h[j+1] + h[j+2] + ...: a table moved as a whole moves
-    every sample by the static gain."""
-    full = np.zeros((n + 1, n + 1))
+    left of the step response, G[j, 0] = h[j] + h[j+1] + ...: a table moved as a whole moves every
+    sample by the static gain."""
+    g = np.zeros((n + 1, n + 1))
     for i, h in enumerate(markov[:n + 1]):
-        full += np.diag(np.full(n + 1 - i, h), -i)
+        g += np.diag(np.full(n + 1 - i, h), -i)
     remainder = np.cumsum(markov[::-1])[::-1]
-    full[:, 0] = 0.0
-    full[: min(n + 1, len(markov)), 0] = remainder[:n + 1]
-    return full[1:]
+    g[:, 0] = 0.0
+    g[: min(n + 1, len(markov)), 0] = remainder[:n + 1]
+    return g
+
+
+def _delayed(signal: np.ndarray, memory: int) -> np.ndarray:
+    """Column i: the signal i rows earlier, its row 0 (the start) standing since before the stream."""
+    n = len(signal)
+    return np.column_stack([signal[np.clip(np.arange(n) - i, 0, None)] for i in range(memory)])
 
 
 def identify_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], memory: int,
                     ridge: float = 1e-6) -> np.ndarray:
-    """Markov parameters h[0..memory-1] of one axis from flights (u_k with its start, y_k), by least
-    squares on the differences to the first flight: y_k - y_0 = G(h) (u_k - u_0)."""
+    """Markov parameters h[0..memory-1] of one axis from flights (u_k, y_k, both with their start),
+    by least squares on the differences between consecutive flights: Δy = G(h) Δu."""
     if len(inputs) < 2:
         raise LawError("identifying a model needs at least two flights with different tables")
-    return fit_markov([(u - inputs[0], y - outputs[0]) for u, y in zip(inputs[1:], outputs[1:])], memory, ridge)
+    return fit_markov(_consecutive(inputs, outputs), memory, ridge)
+
+
+def _consecutive(inputs, outputs) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [(inputs[k] - inputs[k - 1], outputs[k] - outputs[k - 1]) for k in range(1, len(inputs))]
 
 
 def fit_markov(differences: list[tuple[np.ndarray, np.ndarray]], memory: int, ridge: float = 1e-6) -> np.ndarray:
     """Least-squares Markov parameters from (Δu, Δy) pairs with Δy = G(h) Δu (G as `lifted`)."""
-    rows, targets = [], []
-    for du, dy in differences:
-        n = len(du)
-        # Column i: Δu delayed by i rows, the start's Δu[0] standing since before the stream; the
-        # sample of the start itself is not taken (row 0).
-        regressor = np.column_stack([du[np.clip(np.arange(n) - i, 0, None)] for i in range(memory)])
-        rows.append(regressor[1:])
-        targets.append(dy)
-    a = np.vstack(rows)
-    b = np.concatenate(targets)
+    a = np.vstack([_delayed(du, memory) for du, _ in differences])
+    b = np.concatenate([dy for _, dy in differences])
     energy = float(np.sum(a * a))
     if energy < 1e-12:
         raise LawError("the flights so far have identical tables: nothing to identify a model from")
     return np.linalg.solve(a.T @ a + ridge * energy * np.eye(memory), a.T @ b)
+
+
+def where_flown(n: int) -> np.ndarray:
+    """M, with (M y)(i) where table row i was flown: the hover sample for the start, the mean of
+    the row's two ends for a timed row."""
+    m = np.zeros((n + 1, n + 1))
+    m[0, 0] = 1.0
+    rows = np.arange(1, n + 1)
+    m[rows, rows] = m[rows, rows - 1] = 0.5
+    return m
+
+
+PATH_ROUNDS = 10  # alternating least-squares rounds of the path model
+PATH_SIZE, PATH_ROUGHNESS = 1e-3, 0.1  # penalties on κ and on its second difference along the rows
+
+
+def fit_path_model(differences: dict[int, list[tuple[np.ndarray, np.ndarray]]], memory: int,
+                   ridge: float = 1e-6) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """Markov parameters shared by the axes given, and each axis's spring κ along the table, from
+    (Δu, Δy) pairs per axis with Δy = G(h) (Δu - κ ∘ M Δy)."""
+    n = len(next(iter(differences.values()))[0][0]) - 1
+    m = where_flown(n)
+    second = np.diff(np.eye(n + 1), 2, axis=0)
+    penalty = PATH_SIZE * np.eye(n + 1) + PATH_ROUGHNESS * second.T @ second
+    kappa = {axis: np.zeros(n + 1) for axis in differences}
+    h = np.zeros(memory)
+    for _ in range(PATH_ROUNDS):
+        # h given κ: the loop sees the table less what the spring pulls back.
+        h = fit_markov([(du - kappa[axis] * (m @ dy), dy) for axis, pairs in differences.items()
+                        for du, dy in pairs], memory, ridge)
+        g = lifted(h, n)
+        for axis, pairs in differences.items():  # κ given h: Δy - G Δu = -G diag(M Δy) κ
+            a = np.vstack([-g * (m @ dy)[None, :] for _, dy in pairs])
+            b = np.concatenate([dy - g @ du for du, dy in pairs])
+            scale = float(np.sum(a * a)) / (n + 1)
+            kappa[axis] = np.linalg.solve(a.T @ a + scale * penalty, a.T @ b)
+    return h, kappa
 
 
 def norm_optimal_step(error: np.ndarray, g: np.ndarray, weight: float) -> np.ndarray:
@@ -165,37 +216,53 @@ def norm_optimal_step(error: np.ndarray, g: np.ndarray, weight: float) -> np.nda
     return np.linalg.lstsq(g.T @ g + weight * np.eye(columns), g.T @ error, rcond=None)[0]
 
 
-def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], error: np.ndarray, gain,
+def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], errors: list[np.ndarray], gain,
                  reference: np.ndarray, weight: float = 0.05, memory: int = 10, lead: int = 1,
-                 q_bandwidth: float = 0.5, shared_xy: bool = True) -> tuple[np.ndarray, dict]:
-    """The next table from all flights so far: tables[k] (N + 1, 4) flown, positions[k] its (N, 3) samples.
+                 q_bandwidth: float = 0.5, shared_xy: bool = True, path_gain: bool = False,
+                 average: int = 1) -> tuple[np.ndarray, dict]:
+    """The next table from all flights so far: tables[k] and positions[k] (N + 1 rows each, the
+    start first), errors[k] (N rows).
 
     Learns the axes whose gain is non-zero; the gain itself is the first step's (no model yet).
     Returns (u_{k+1}, information about the model used)."""
-    table, error = _check(tables[-1], error)
+    table, error = _check(tables[-1], errors[-1])
     gain = np.asarray(gain, dtype=float)
     if len(tables) < 2:
         first = p_type_filtered(table, error, gain, reference, lead=lead, q_bandwidth=q_bandwidth)
         return first, {"model": "none yet: first step is p-type-filtered with the mission's gain"}
     n = len(error)
     memory = int(min(memory, n))
+    k = len(tables) - 1
     new = table.copy()
-    info: dict = {"model": "identified", "markov": {}}
+    info: dict = {"model": "identified" + (" with path gain" if path_gain else ""), "markov": {}}
     learned = [axis for axis in range(3) if gain[axis] > 0]
-
-    def differences(axes):
-        return [(t[:, a] - tables[0][:, a], p[:, a] - positions[0][:, a])
-                for a in axes for t, p in zip(tables[1:], positions[1:])]
-
-    # x and y are flown by the same loop gains: one model from both has twice the data, and from two
-    # or three flights separate models come out noisier than the axes really differ.
-    shared = fit_markov(differences([a for a in learned if a < 2]), memory) if shared_xy and 0 in learned \
-        and 1 in learned else None
-    for axis in learned:
-        h = shared if shared is not None and axis < 2 else fit_markov(differences([axis]), memory)
-        info["markov"][AXES[axis]] = [round(float(v), 5) for v in h]
+    # x and y are flown by the same loop gains: one model from both has twice the data.
+    groups = [[a for a in learned if a < 2]] + [[a] for a in learned if a == 2] if shared_xy \
+        else [[a] for a in learned]
+    maps = {}
+    for axes in [group for group in groups if group]:
+        differences = {a: _consecutive([t[:, a] for t in tables], [p[:, a] for p in positions]) for a in axes}
+        if path_gain:
+            h, kappa = fit_path_model(differences, memory)
+        else:
+            h, kappa = fit_markov([pair for pairs in differences.values() for pair in pairs], memory), {}
         g = lifted(h, n)
-        new[:, axis] += norm_optimal_step(error[:, axis], g, weight * float(np.sum(h * h)))
+        for a in axes:
+            info["markov"][AXES[a]] = [round(float(v), 5) for v in h]
+            if a in kappa:
+                effective = np.linalg.solve(np.eye(n + 1) + g @ (kappa[a][:, None] * where_flown(n)), g)
+                gains = 1.0 / (1.0 + kappa[a])
+                info.setdefault("path_gain", {})[AXES[a]] = [round(float(gains.min()), 3),
+                                                            round(float(gains.max()), 3)]
+            else:
+                effective = g
+            maps[a] = (effective[1:], float(np.sum(h * h)))
+    recent = range(max(1, k - average + 1), k + 1)  # flight 0 flew a table far from the current one
+    weights = np.array([0.5 ** (k - j) for j in recent])
+    for a, (g, energy) in maps.items():
+        estimate = sum(w * (errors[j][:, a] - g @ (table[:, a] - tables[j][:, a]))
+                       for w, j in zip(weights, recent)) / weights.sum()
+        new[:, a] += norm_optimal_step(estimate, g, weight * energy)
     return new, info
 
 
@@ -204,7 +271,8 @@ OPTIONS = {
     "p-type": {},
     "p-type-filtered": {"lead": (int, 0, 0, 50), "q_bandwidth": (float, 0.5, 0.01, 0.5)},
     "norm-optimal": {"weight": (float, 0.05, 0.0, 100.0), "memory": (int, 10, 1, 200), "lead": (int, 1, 0, 50),
-                     "q_bandwidth": (float, 0.5, 0.01, 0.5), "shared_xy": (bool, True, False, True)},
+                     "q_bandwidth": (float, 0.5, 0.01, 0.5), "shared_xy": (bool, True, False, True),
+                     "path_gain": (bool, False, False, True), "average": (int, 1, 1, 10)},
 }
 
 
@@ -244,4 +312,4 @@ def next_table(law: str, tables: list[np.ndarray], positions: list[np.ndarray], 
         return p_type(tables[-1], errors[-1], gain), {}
     if law == "p-type-filtered":
         return p_type_filtered(tables[-1], errors[-1], gain, reference, **opts), {}
-    return norm_optimal(tables, positions, errors[-1], gain, reference, **opts)
+    return norm_optimal(tables, positions, errors, gain, reference, **opts)

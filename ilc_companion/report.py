@@ -10,6 +10,7 @@ import numpy as np
 
 from .missions import MissionError, parse_mission
 from .recorder import read_messages
+from .session import read_rows
 
 _REPORT_DIR = "report"
 
@@ -112,8 +113,7 @@ def write_report(run_dir: Path) -> Path:
         ax.grid(True, alpha=0.3)
         err = axes[axis, 1]
         for k in chosen:
-            rows = np.loadtxt(run_dir / "flights" / f"flight_{k:03d}_rows.csv", delimiter=",", comments="#",
-                              skiprows=2, ndmin=2)[:, 1:4]
+            rows = read_rows(run_dir / "flights" / f"flight_{k:03d}_rows.csv")[1:]
             err.plot(row_time, (reference[:, axis] - rows[:, axis]) * 100, "o-", ms=3, lw=1, label=f"iteration {k}")
         err.set_ylabel(f"e_{name} [cm]")
         err.grid(True, alpha=0.3)

@@ -103,9 +103,20 @@ def positions_to_frame(ned: np.ndarray, frame: str) -> np.ndarray:
 
 
 def _write_rows(path: Path, positions: np.ndarray, frame: str) -> None:
-    lines = [f"# reported position at the end of each row's hold, frame {frame}", "row,x,y,z"]
-    lines += [f"{j},{x:.6f},{y:.6f},{z:.6f}" for j, (x, y, z) in enumerate(positions)]
+    """Positions sampled in a flight: at the end of the hover (`start`), then of each row's hold."""
+    lines = [f"# reported position at the end of the hover and of each row's hold, frame {frame}", "row,x,y,z"]
+    labels = ["start"] + [str(j) for j in range(len(positions) - 1)]
+    lines += [f"{label},{x:.6f},{y:.6f},{z:.6f}" for label, (x, y, z) in zip(labels, positions)]
     atomic_write(path, "\n".join(lines) + "\n")
+
+
+def read_rows(path: Path) -> np.ndarray:
+    """The positions `_write_rows` wrote. Files of earlier releases have no start sample: their
+    row 0 stands in for it (the vehicle had hovered at row 0)."""
+    lines = [line for line in path.read_text(encoding="utf-8").splitlines()[2:] if line and not line.startswith("#")]
+    has_start = bool(lines) and lines[0].startswith("start,")
+    data = np.loadtxt([line.replace("start,", "nan,", 1) for line in lines], delimiter=",", ndmin=2)[:, 1:4]
+    return data if has_start else np.r_[data[:1], data]
 
 
 class SessionError(RuntimeError):
@@ -124,7 +135,8 @@ class Session:
     results: list[dict] = field(default_factory=list)
     stop_reason: str = ""
     criterion_met_at: int | None = None
-    # Every flight so far, in the mission frame: table flown, positions at row ends, errors.
+    # Every flight so far, in the mission frame: table flown, positions sampled (the hover's end,
+    # then each row's end), errors.
     tables: list[np.ndarray] = field(default_factory=list)
     positions: list[np.ndarray] = field(default_factory=list)
     errors: list[np.ndarray] = field(default_factory=list)
@@ -145,11 +157,10 @@ class Session:
         for entry in session.results:
             k = entry["index"]
             _, table = read_table(run_dir / entry["table"])
-            rows = np.loadtxt(run_dir / "flights" / f"flight_{k:03d}_rows.csv", delimiter=",", comments="#",
-                              skiprows=2, ndmin=2)[:, 1:4]
+            positions = read_rows(run_dir / "flights" / f"flight_{k:03d}_rows.csv")
             session.tables.append(table)
-            session.positions.append(rows)
-            session.errors.append(np.c_[mission.rows[:, :3] - rows, np.zeros(len(rows))])
+            session.positions.append(positions)
+            session.errors.append(np.c_[mission.rows[:, :3] - positions[1:], np.zeros(len(positions) - 1)])
         tables = sorted((run_dir / "tables").glob("u_*.csv"))
         if len(tables) > len(session.results):
             session.next_table_path = tables[-1]  # written, not flown yet
@@ -213,11 +224,12 @@ class Session:
     def _record(self, k: int, result: FlightResult, table: np.ndarray, progress) -> bool:
         """Keep flight k; True when the session should stop after it."""
         mission = self.mission
-        positions = positions_to_frame(result.row_positions, mission.frame)
+        start = result.row_positions[:1] if result.start_position is None else result.start_position[None, :]
+        positions = positions_to_frame(np.r_[start, result.row_positions], mission.frame)
         _write_rows(self.run_dir / "flights" / f"flight_{k:03d}_rows.csv", positions, mission.frame)
         self.tables.append(table)
         self.positions.append(positions)
-        self.errors.append(np.c_[positions_to_frame(result.errors, mission.frame), np.zeros(len(positions))])
+        self.errors.append(np.c_[positions_to_frame(result.errors, mission.frame), np.zeros(len(positions) - 1)])
         self.results.append({
             "index": k, "mse": result.mse, "rms_continuous": result.rms_continuous, "t0": result.t0,
             "waypoint_rate": result.rate, "table": str(self.next_table_path.relative_to(self.run_dir)),

@@ -42,18 +42,21 @@ def lagged_markov(n=N, wn=1.53, zeta=0.32, lag=0.3, period=1.0, dt=1e-3):
 
 
 class Plant:
-    """y = G u + d (+ noise) on x and y; z follows its row exactly. u has its start row."""
+    """y = G u + d (+ noise) on x and y; z follows its row exactly. u and y have their start row
+    (the hover and its sample), d is felt at the rows."""
 
-    def __init__(self, markov, noise=0.0, seed=0):
+    def __init__(self, markov, noise=0.0, seed=0, spring=None):
         self.g = laws.lifted(markov, N)
+        if spring is not None:  # a disturbance that depends on position: Δy = G (Δu - κ M Δy)
+            self.g = np.linalg.solve(np.eye(N + 1) + self.g @ (spring[:, None] * laws.where_flown(N)), self.g)
         self.noise = noise
         self.rng = np.random.default_rng(seed)
 
     def fly(self, u):
-        y = np.empty((N, 3))
+        y = np.empty((N + 1, 3))
         for axis in range(2):
-            y[:, axis] = self.g @ u[:, axis] + DISTURBANCE[:, axis] + self.rng.normal(0, self.noise, N)
-        y[:, 2] = u[1:, 2] + self.rng.normal(0, self.noise, N)
+            y[:, axis] = self.g @ u[:, axis] + np.r_[0.0, DISTURBANCE[:, axis]] + self.rng.normal(0, self.noise, N + 1)
+        y[:, 2] = u[:, 2] + self.rng.normal(0, self.noise, N + 1)
         return y
 
 
@@ -62,7 +65,7 @@ def session(plant, law, gain, options=None, flights=6):
     tables, positions, errors, mse = [], [], [], []
     for _ in range(flights):
         y = plant.fly(u)
-        e = np.c_[REFERENCE[:, :3] - y, np.zeros(N)]
+        e = np.c_[REFERENCE[:, :3] - y[1:], np.zeros(N)]
         tables.append(u), positions.append(y), errors.append(e)
         mse.append(float(np.mean(e[:, :3] ** 2)))
         u, _ = laws.next_table(law, tables, positions, errors, gain, REFERENCE, options)
@@ -122,12 +125,38 @@ def test_a_start_of_its_own_removes_the_sampling_zero():
     # the start learned as a row of its own, no direction is out of reach.
     h = lagged_markov()
     assert np.min(np.abs(np.roots(h[:12]))) < 1 < np.max(np.abs(np.roots(h[:12])))
-    g = laws.lifted(h, N)
+    g = laws.lifted(h, N)[1:]  # the samples at the ends of the rows
     tied = g[:, 1:].copy()
     tied[:, 0] += g[:, 0]  # the same flights with the start always at row 0
     assert np.linalg.svd(tied, compute_uv=False)[-1] < 0.005 < 0.02 < np.linalg.svd(g, compute_uv=False)[-1]
     mse = session(Plant(h), "norm-optimal", [0.5, 0.5, 0, 0], {"weight": 0.001, "memory": 40}, flights=8)
     assert mse[-1] < 1e-8
+
+
+# A disturbance that depends on position: the loop's static gain 1/(1 + κ) runs from 0.7 to 1.7
+# along the path, as in the SITL's `lab` room.
+SPRING = 0.4 * np.sin(np.linspace(0, 3 * np.pi, N + 1))
+
+
+def test_path_gain_learns_a_loop_whose_gain_changes_along_the_path():
+    plant = lambda: Plant(lagged_markov(), spring=SPRING)  # noqa: E731
+    options = {"weight": 0.01, "memory": 12}
+    time_invariant = session(plant(), "norm-optimal", [0.8, 0.8, 0, 0], options, flights=6)
+    along_the_path = session(plant(), "norm-optimal", [0.8, 0.8, 0, 0], {**options, "path_gain": True}, flights=6)
+    assert along_the_path[5] < 1e-8 < 1e-6 < time_invariant[5]
+    assert along_the_path[3] < time_invariant[3] / 100
+
+
+def test_averaging_flights_halves_the_noise_carried_into_the_next_table():
+    noise = 0.002
+    def settled(average):  # MSE over flights 4-9, 8 noise draws
+        options = {"weight": 0.01, "memory": 12, "path_gain": True, "average": average}
+        return np.mean([session(Plant(lagged_markov(), noise=noise, seed=seed, spring=SPRING), "norm-optimal",
+                                [0.8, 0.8, 0, 0], options, flights=10)[4:] for seed in range(8)])
+    one, three = settled(1), settled(3)
+    # Each table passes on the noise of the flights it learned from: the latest one's, or a
+    # weighted mean of three, whose variance is 0.42 of one flight's.
+    assert noise ** 2 < three < 0.9 * one < 1.8 * noise ** 2
 
 
 def test_markov_parameters_are_recovered_from_two_flights():

@@ -11,7 +11,7 @@ import pytest
 from ilc_companion import laws
 from ilc_companion.flight import ControlTaken, FlightResult
 from ilc_companion.missions import load_mission, to_ned
-from ilc_companion.session import Session, SessionError, new_run_directory, read_table, write_table
+from ilc_companion.session import Session, SessionError, new_run_directory, read_rows, read_table, write_table
 
 
 class FakeLink:
@@ -258,3 +258,15 @@ def test_tables_keep_their_start_and_older_tables_start_at_their_first_row(tmp_p
     times, back = read_table(older)
     np.testing.assert_allclose(times, [0.0, 0.5])
     np.testing.assert_allclose(back[:, :3], [[0.1, 0.2, 1], [0.1, 0.2, 1], [0.3, 0.4, 1]])
+
+
+def test_row_samples_keep_the_hover_and_older_files_read_back(tmp_path):
+    session = new_session(tmp_path, load_mission("lemniscate"), iterations=0)
+    flight = FakeFlight(session.mission)
+    session.fly(flight)
+    rows = (session.run_dir / "flights" / "flight_000_rows.csv").read_text().splitlines()
+    assert rows[2].startswith("start,") and rows[3].startswith("0,") and len(rows) == 2 + 1 + 43
+    assert read_rows(session.run_dir / "flights" / "flight_000_rows.csv").shape == (44, 3)
+    older = tmp_path / "flight_000_rows.csv"  # the previous release: row samples only
+    older.write_text("# reported position at the end of each row's hold, frame enu\nrow,x,y,z\n0,1,2,3\n1,4,5,6\n")
+    np.testing.assert_allclose(read_rows(older), [[1, 2, 3], [1, 2, 3], [4, 5, 6]])
