@@ -2,14 +2,15 @@
 session in about a second, for tuning laws and for the figures the README gives on what limits
 them.
 
-    python benchmarks/learning_in_process.py [--flights 6]
+    python benchmarks/learning_in_process.py [--flights 6] [--seeds 1]
 
 Each flight hovers still at its table's start (as `fly` does), streams the rows (nose east, as the
 ENU mission asks) and samples the estimated position at the end of each row's hold; the laws are
 those of ilc_companion/laws.py, with the options of benchmarks/reproduce_seed.py. It prints:
 - the noise floor in-process (spread of 4 flights of the same table, as reproduce_seed measures it);
 - MSE per iteration for each law, and the share of iteration 3's MSE that sits in rows 0-2;
-- the loop's Markov parameters measured directly in `calm` (a 5 cm change of one row).
+- the loop's Markov parameters measured directly in `calm` (a 5 cm change of one row);
+- with --seeds K > 1, each law's iteration 3 over K noise seeds, as a multiple of the floor.
 """
 
 from __future__ import annotations
@@ -63,10 +64,10 @@ class Vehicle:
         return from_ned(np.c_[np.array(sampled), np.zeros(len(sampled))], frame)[:, :3]
 
 
-def session(mission, law: str, gain, options: dict, flights: int) -> tuple[list[float], np.ndarray]:
+def session(mission, law: str, gain, options: dict, flights: int, seed: int = 0) -> tuple[list[float], np.ndarray]:
     """MSE of each flight, and the per-row squared error of each flight (flights x rows)."""
     reference = mission.rows
-    vehicle = Vehicle(mission, "lab")
+    vehicle = Vehicle(mission, "lab", seed)
     tables, positions, errors, mse, per_row = [laws.initial_table(reference)], [], [], [], []
     for k in range(flights):
         y = vehicle.fly(tables[-1])
@@ -101,11 +102,13 @@ def markov_parameters(mission, count: int = 8) -> np.ndarray:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", type=int, default=6, help="flights per session (default 6)")
+    parser.add_argument("--seeds", type=int, default=1, help="noise seeds per law (default 1)")
     args = parser.parse_args()
     for name in ("lemniscate", "lemniscate-slow"):
         mission = load_mission(name)
         rate = mission.timing.waypoint_rate
-        print(f"{rate:g} waypoint/s: noise floor in-process {floor(mission):.2e} m^2; Markov parameters (calm) "
+        noise = floor(mission)
+        print(f"{rate:g} waypoint/s: noise floor in-process {noise:.2e} m^2; Markov parameters (calm) "
               + " ".join(f"{h:.2f}" for h in markov_parameters(mission)), flush=True)
         for law, (gain, options) in LAW_SETTINGS.items():
             # The settings are the mission-file text reproduce_seed writes.
@@ -113,6 +116,11 @@ def main() -> int:
             third = per_row[min(3, len(per_row) - 1)]
             print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.1e}" for m in mse)
                   + f"; rows 0-2 hold {third[:3].sum() / third.sum():.0%} of iteration 3's", flush=True)
+            if args.seeds > 1:
+                ratios = [session(mission, law, yaml.safe_load(gain), yaml.safe_load(options), 4, seed)[0][3] / noise
+                          for seed in range(args.seeds)]
+                print(f"{rate:g} waypoint/s {law:16s} iteration 3 over {args.seeds} seeds: mean {np.mean(ratios):.2f}x "
+                      f"the floor, {min(ratios):.2f}x to {max(ratios):.2f}x", flush=True)
     return 0
 
 

@@ -251,7 +251,7 @@ def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], errors: 
             info["markov"][AXES[a]] = [round(float(v), 5) for v in h]
             if a in kappa:
                 effective = np.linalg.solve(np.eye(n + 1) + g @ (kappa[a][:, None] * where_flown(n)), g)
-                gains = 1.0 / (1.0 + kappa[a])
+                gains = 1.0 / np.maximum(1.0 + kappa[a], 1e-3)  # the loop's static gain along the path
                 info.setdefault("path_gain", {})[AXES[a]] = [round(float(gains.min()), 3),
                                                             round(float(gains.max()), 3)]
             else:

@@ -3,10 +3,11 @@ companion that fell behind.
 
 A SITL at 7x turns every 100 ms the companion's process is descheduled into 0.7 s of vehicle time
 flown on a stale row: a trajectory no real-time flight would give. With lockstep, while the vehicle
-flies a setpoint stream, simulated time stops `lead` seconds past the vehicle time the companion
-stamped on its newest setpoint (SET_POSITION_TARGET_LOCAL_NED.time_boot_ms) until the next one
-comes. The wait is bounded: after `patience` wall seconds without a setpoint time runs on, so a
-companion that died meets the offboard-loss failsafe as on a real vehicle. Stamps that are not on
+flies a setpoint stream, simulated time stops `lead` seconds (the stream's period and a few ms)
+past the vehicle time the companion stamped on its newest setpoint
+(SET_POSITION_TARGET_LOCAL_NED.time_boot_ms) until the next one comes. The wait is bounded: after
+`patience` wall seconds without a setpoint time runs on, so a companion that died meets the
+offboard-loss failsafe as on a real vehicle. Stamps that are not on
 the vehicle's clock (MAVSDK stamps its own) never engage it.
 
 Off by default: a real vehicle waits for nobody. `ilc-companion fly` turns it on for its own SITL.
@@ -16,22 +17,28 @@ from __future__ import annotations
 
 import math
 import select
+import statistics
 import time
+from collections import deque
 
 # A stamp further than this from simulated time is not on the vehicle's clock.
 _STAMP_WINDOW_S = 0.5
 
 
 class Lockstep:
-    def __init__(self, min_lead: float = 0.075, patience: float = 0.5):
-        # Simulated s past the newest stamp that time may run: well over the stream's period, so
-        # that only a companion that fell behind is waited for (a 20 Hz stream leaves 25 ms).
-        self.min_lead = min_lead
-        self.lead = min_lead
+    def __init__(self, speed: float = 1.0, margin: float = 0.005, wall_margin: float = 0.003,
+                 first_lead: float = 0.075, patience: float = 0.5):
+        # Simulated s past the newest stamp that time may run: the stream's period and a margin.
+        # A sender that keeps its period is never waited for; one that falls behind costs the
+        # vehicle at most the margin (a row switch due just then arrives at most that late). The
+        # margin is a few wall ms at high speeds, where a few vehicle ms are less than the sender's
+        # jitter. Until the period is known (its median over the last intervals), `first_lead`.
+        self.margin = max(margin, wall_margin * speed)
+        self.lead = first_lead
         self.patience = patience  # wall s to wait for a setpoint before time runs on
         self._stamp = -math.inf  # simulated s: the newest setpoint's stamp
         self._arrived = -math.inf  # wall s it arrived
-        self._period = 0.0  # the stream's period, smoothed
+        self._intervals: deque[float] = deque(maxlen=40)  # simulated s between stamps
         self.holds = 0  # times time was held for the companion
         self.held_wall = 0.0  # wall s spent holding
 
@@ -41,8 +48,9 @@ class Lockstep:
         if abs(stamp - sim_time) <= _STAMP_WINDOW_S:
             stamp = min(stamp, sim_time)  # a sender ahead of the vehicle is on time
             if 0.0 < stamp - self._stamp < 1.0:
-                self._period += 0.1 * (stamp - self._stamp - self._period)
-                self.lead = max(self.min_lead, 1.5 * self._period)
+                self._intervals.append(stamp - self._stamp)
+                if len(self._intervals) >= 10:
+                    self.lead = statistics.median(self._intervals) + self.margin
             self._stamp = max(self._stamp, stamp)
             self._arrived = time.monotonic()
 

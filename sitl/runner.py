@@ -113,7 +113,7 @@ def main(args: argparse.Namespace) -> int:
     setpoints = SetpointLog(args.setpoint_log, sim, clock=lambda: pacer.vehicle_time(sim.time, sim.dt)) \
         if args.setpoint_log else None
     sockets = endpoint.sockets()
-    lockstep = Lockstep() if args.lockstep else None
+    lockstep = Lockstep(speed=speed or 1.0) if args.lockstep else None
     if lockstep:
         endpoint.setpoint_stamp_listener = lambda stamp_ms: lockstep.setpoint(stamp_ms, sim.time)
     end_us = None if args.duration is None else int(args.duration * 1e6)
@@ -123,11 +123,13 @@ def main(args: argparse.Namespace) -> int:
             sim.step()
             if truth:
                 truth.record(sim)
-            if lockstep and lockstep.wait(sim.time, sim.commander.mode in STREAMED_MODES, sockets, endpoint.service):
-                pacer.restart(sim.time)  # held for the companion: no sprint to catch up
             # Input is handled as it arrives; the tick's telemetry leaves once its time has come.
             pacer.wait(sim.time, sockets, endpoint.receive)
             endpoint.service()
+            # Held before the next tick would carry the vehicle past the lead, not after it did.
+            if lockstep and lockstep.wait(sim.time + sim.dt, sim.commander.mode in STREAMED_MODES, sockets,
+                                          endpoint.service):
+                pacer.restart(sim.time)  # held for the companion: no sprint to catch up
     finally:
         endpoint.close()
         for log in (truth, setpoints):

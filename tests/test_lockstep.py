@@ -17,7 +17,7 @@ from test_fly import fly_until_row, only_run
 
 
 def test_time_waits_for_a_late_setpoint_and_goes_on_when_it_comes():
-    lockstep = Lockstep(min_lead=0.06, patience=2.0)
+    lockstep = Lockstep(first_lead=0.06, patience=2.0)
     lockstep.setpoint(10_000, sim_time=10.0)
     receiver, sender = socket.socketpair()
     with receiver, sender:
@@ -34,8 +34,22 @@ def test_time_waits_for_a_late_setpoint_and_goes_on_when_it_comes():
         assert lockstep.holds == 1
 
 
+def test_a_regular_stream_is_never_waited_for_and_a_late_one_costs_at_most_the_margin():
+    lockstep = Lockstep(speed=1.0, margin=0.008)
+    for k in range(20):  # a 20 Hz stream, stamps on the vehicle clock
+        lockstep.setpoint(10_000 + 50 * k, sim_time=10.0 + 0.05 * k)
+    newest = 10.0 + 0.05 * 19
+    assert abs(lockstep.lead - 0.058) < 1e-9
+    assert not lockstep.wait(newest + 0.058, True, [], lambda: None)  # the next one is just due
+    lockstep.patience = 0.05
+    started = time.monotonic()
+    assert lockstep.wait(newest + 0.0585, True, [], lambda: None)  # past the margin: held
+    assert time.monotonic() - started >= 0.04
+    assert abs(Lockstep(speed=7.0, margin=0.008, wall_margin=0.003).margin - 0.021) < 1e-12  # 3 wall ms at 7x
+
+
 def test_a_companion_that_is_gone_lets_time_run_on():
-    lockstep = Lockstep(min_lead=0.06, patience=0.1)
+    lockstep = Lockstep(first_lead=0.06, patience=0.1)
     lockstep.setpoint(5_000, sim_time=5.0)
     receiver, sender = socket.socketpair()
     with receiver, sender:
@@ -50,7 +64,7 @@ def test_a_companion_that_is_gone_lets_time_run_on():
 
 
 def test_stamps_off_the_vehicle_clock_never_engage_it():
-    lockstep = Lockstep(min_lead=0.06, patience=5.0)
+    lockstep = Lockstep(first_lead=0.06, patience=5.0)
     lockstep.setpoint(123_456, sim_time=20.0)  # a sender stamping its own uptime (MAVSDK does)
     lockstep.setpoint(0, sim_time=20.0)
     assert not lockstep.wait(20.5, True, [], lambda: None)
