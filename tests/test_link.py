@@ -91,6 +91,21 @@ def test_vehicle_clock_anchors_after_a_pause_on_reports_from_after_it():
     assert clock.now(wall=2.593) == pytest.approx(30.501, abs=3e-4)  # 1 ms on from the fresh report
 
 
+def test_vehicle_clock_follows_a_vehicle_whose_time_slipped_while_its_reports_stopped():
+    clock = VehicleClock()
+    for i in range(50):  # 1x, a report every 10 ms
+        clock.observe(30.0 + 0.01 * i, 2.0 + 0.01 * i)
+    # The simulator was descheduled for 40 ms and its time slipped: its next report is only 10 ms
+    # on. The reports before the gap would put the clock 30 ms ahead of it.
+    clock.observe(30.50, 2.53)
+    assert clock.now(wall=2.531) == pytest.approx(30.501, abs=3e-4)
+    # Reports that keep coming on time do not reset anything.
+    steady = VehicleClock()
+    for i in range(50):
+        steady.observe(30.0 + 0.01 * i, 2.0 + 0.01 * i + (0.004 if i % 5 == 0 else 0.0))
+    assert steady.now(wall=2.495) == pytest.approx(30.495, abs=3e-4)
+
+
 def test_vehicle_clock_starts_over_when_the_vehicle_reboots():
     clock = VehicleClock()
     for i in range(100):

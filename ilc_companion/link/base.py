@@ -60,6 +60,7 @@ class VehicleClock:
     # without delay, short enough to follow a simulator whose time was held.
     anchor_window = 0.05
     min_lead, lead_intervals = 0.03, 1.5  # the estimate stays within max(these) of the newest stamp
+    gap_factor = 2.5  # report intervals (and 5 ms) without a report after which the reports before a gap stop anchoring
 
     def __init__(self):
         self._samples: deque[tuple[float, float]] = deque()  # (wall, vehicle)
@@ -78,6 +79,10 @@ class VehicleClock:
         samples = self._samples
         if samples and vehicle_time < samples[-1][1] - 1.0:
             samples.clear()  # the vehicle rebooted (or another one took its place): start over
+        if len(samples) > 2 and wall - samples[-1][0] > self.gap_factor * _mean_interval(samples) / self.speed + 0.005:
+            # Reports stopped for a while: the vehicle (a simulator descheduled, whose time then
+            # slipped) or the link paused. The ones from before say nothing about the offset now.
+            self._resumed = wall
         samples.append((wall, vehicle_time))
         while len(samples) > 2 and wall - samples[0][0] > self.span:
             samples.popleft()
