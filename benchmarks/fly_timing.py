@@ -1,6 +1,6 @@
 """Setpoint timing of `ilc-companion fly`, measured where it matters: on the vehicle.
 
-    python benchmarks/fly_timing.py [--speeds 1,7] [--clocks free,lockstep] [--mission lemniscate]
+    python benchmarks/fly_timing.py [--speeds 1,8] [--clocks free,lockstep] [--mission lemniscate]
 
 For each speed (and clock: free-running like a real vehicle, or --lockstep as `fly` runs its own
 SITL) it runs the bundled SITL with `--setpoint-log` (every setpoint the vehicle accepts, stamped
@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ilc_companion.commands import DEFAULT_SITL_SPEED
 from ilc_companion.missions import load_mission
 
 REPO = Path(__file__).resolve().parents[1]
@@ -106,7 +107,8 @@ def analyse(entries: list[dict], arrivals: np.ndarray, rows: int) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--speeds", default="1,7", help="SITL speeds to measure (default 1,7: real time and fly's default)")
+    parser.add_argument("--speeds", default=f"1,{DEFAULT_SITL_SPEED}",
+                        help=f"SITL speeds to measure (default 1,{DEFAULT_SITL_SPEED}: real time and fly's default)")
     parser.add_argument("--clocks", default="free,lockstep",
                         help="free: the SITL keeps its pace whatever the companion does (a real vehicle); "
                              "lockstep: --lockstep, as `fly` runs its own SITL (default both)")

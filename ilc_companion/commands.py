@@ -24,7 +24,7 @@ from .session import Session, SessionError, new_run_directory
 
 # Fastest SITL speed at which the recorded trajectory is as good as at real time
 # (benchmarks/fly_speed.py measures it; README states the figure).
-DEFAULT_SITL_SPEED = "7"
+DEFAULT_SITL_SPEED = "8"
 
 
 def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
