@@ -30,9 +30,8 @@ def fence_ned(safety, frame: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a report after a pause
-# Wall s: waits towards a due time end in steps this short, each on the clock's newest estimate.
-# The vehicle's speed against the wall is measured over a second, and a simulator that slipped or
-# was held in that second reads slow: one long sleep computed from it oversleeps by the error.
+# Wall s: waits towards a due time end in steps this short, each on the clock's newest estimate:
+# one long sleep computed from the measured speed oversleeps by the speed's error.
 FINAL_APPROACH = 0.002
 
 

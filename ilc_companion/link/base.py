@@ -46,10 +46,10 @@ class VehicleClock:
 
     The vehicle may run at any speed relative to the wall (a SITL at 50x, a real vehicle at 1x),
     and that speed may change (a simulator that fell behind re-anchors its pace): the speed is
-    the median of the rates over `slope_gap` steps of wall time within the last `span` seconds,
-    so a simulator that slipped or was held for a moment does not read slow for a second after,
-    and the least-delayed recent sample
-    anchors the offset (network delay only ever makes a timestamp look older). Without telemetry
+    the median of the rates over `slope_gap` steps of wall time within the last `span` seconds
+    (a simulator that slipped or was held for a moment does not read slow for a second after),
+    and the least-delayed recent sample anchors the offset (network delay only ever makes a
+    timestamp look older); a gap in the reports ends the anchoring of those before it. Without telemetry
     the clock stops a few report intervals after the newest one: what the vehicle's time is then
     nobody knows, and the schedule waits rather than run blind.
     """
@@ -60,7 +60,7 @@ class VehicleClock:
     # without delay, short enough to follow a simulator whose time was held.
     anchor_window = 0.05
     min_lead, lead_intervals = 0.03, 1.5  # the estimate stays within max(these) of the newest stamp
-    gap_factor = 2.5  # report intervals (and 5 ms) without a report after which the reports before a gap stop anchoring
+    gap_factor = 2.5  # report intervals (and 5 ms) of silence after which older reports stop anchoring
 
     def __init__(self):
         self._samples: deque[tuple[float, float]] = deque()  # (wall, vehicle)
