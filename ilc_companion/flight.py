@@ -217,7 +217,7 @@ class Flight:
                                         f"mission's max_tracking_error {limit} m")
                 if np.any(sample.position < fence_lo) or np.any(sample.position > fence_hi):
                     raise FlightAborted(f"the vehicle left the fence at row {active} "
-                                        f"(NED {np.round(sample.position, 2).tolist()})")
+                                        f"(NED {[round(float(v), 2) for v in sample.position]})")
                 self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
                                "error": float(np.linalg.norm(error))})
             self._check_in_control()

@@ -598,7 +598,7 @@ def _check_mission(doc: _Doc, m: Mission) -> None:
     outside = np.flatnonzero(np.any((m.rows[:, :3] < lo) | (m.rows[:, :3] > hi), axis=1))
     if outside.size:
         j = int(outside[0])
-        raise doc.error(("safety", "fence"), f"reference row {j} at {np.round(m.rows[j, :3], 3).tolist()} is outside "
+        raise doc.error(("safety", "fence"), f"reference row {j} at {[round(float(v), 3) for v in m.rows[j, :3]]} is outside "
                                              f"the fence; widen the fence or move the path")
     with np.errstate(over="ignore"):  # rows 1e200 apart inside a fence of 1e300: inf, refused below
         steps = np.linalg.norm(np.diff(m.rows[:, :3], axis=0), axis=1)

@@ -304,6 +304,8 @@ BAD = [
      "safety.fence", ["row 0", "outside the fence"]),
     ("reference-beside-fence", edit(T, "amplitude: 1.0,", "amplitude: 1.7,"), "fence:",
      "safety.fence", ["outside the fence"]),
+    ("reference-at-float-max", edit(T, "amplitude: 1.0,", "amplitude: 1.0e+308,"), "fence:",  # found by the fuzz
+     "safety.fence", ["outside the fence", "e+307, "]),  # the row itself, not inf from rounding it
     ("speed-over-max", edit(T, "max_speed: 1.5", "max_speed: 0.1"), "max_speed:",
      "safety.max_speed", ["over max_speed 0.1"]),
     ("rate-too-fast-for-max-speed", edit(edit(T, "waypoint_rate: 1.0", "waypoint_rate: 20"),
