@@ -36,8 +36,9 @@ norm-optimal (model identified from the flights already flown)
         Δy = G (Δu - κ ∘ m(Δy)),   m(Δy)(i) = where table row i was flown (the mean of its two ends),
     with one κ per table row and axis, identified with the Markov parameters (alternating least
     squares, κ kept small and smooth along the rows), so the step uses (I + G diag(κ) M)⁻¹ G.
-    In the bundled SITL's `lab` room the loop's static gain runs from 0.6 to 1.6 along the
-    lemniscate, and a model without it mispredicts each step by 10-20 %.
+    In the bundled SITL's `lab` room the loop's static gain varies along the lemniscate (a local
+    model from many flights around one table showed it), and a model without it mispredicts the
+    first learned steps.
     `average` (default 1) is how many of the latest flights (the first, far-off one never) estimate
     the error the current table would give: ê_k = Σ 2^-(k-j) (e_j - G (u_k - u_j)) / Σ 2^-(k-j),
     which halves the noise one flight passes on to the next table.

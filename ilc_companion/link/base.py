@@ -86,7 +86,7 @@ class VehicleClock:
         samples.append((wall, vehicle_time))
         while len(samples) > 2 and wall - samples[0][0] > self.span:
             samples.popleft()
-        if wall - self._speed_measured >= 0.2 * self.slope_gap:
+        if wall - self._speed_measured >= self.slope_gap:  # it changes slowly: not on every report
             self._measure_speed(wall)
 
     def _measure_speed(self, wall: float) -> None:
