@@ -64,13 +64,10 @@ class LawError(ValueError):
 
 
 def initial_table(reference: np.ndarray) -> np.ndarray:
-    """u_0: start at the reference's first row, then the reference."""
+    """Timed rows with their start at the first of them: u_0 from the reference, and the tables
+    of the laws that keep the start at row 0."""
     reference = np.asarray(reference, dtype=float)
     return np.r_[reference[:1], reference]
-
-
-def _start_at_first_row(timed: np.ndarray) -> np.ndarray:
-    return np.r_[timed[:1], timed]
 
 
 def _check(table: np.ndarray, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -84,7 +81,7 @@ def _check(table: np.ndarray, error: np.ndarray) -> tuple[np.ndarray, np.ndarray
 def p_type(table: np.ndarray, error: np.ndarray, gain) -> np.ndarray:
     """The seed's eq. 17: u_{k+1} = u_k + Γ e_k with Γ diagonal over (x, y, z, yaw)."""
     table, error = _check(table, error)
-    return _start_at_first_row(table[1:] + error * np.asarray(gain, dtype=float))
+    return initial_table(table[1:] + error * np.asarray(gain, dtype=float))
 
 
 def shift_rows(signal: np.ndarray, lead: int) -> np.ndarray:
@@ -125,7 +122,7 @@ def p_type_filtered(table: np.ndarray, error: np.ndarray, gain, reference: np.nd
     if lead < 0 or lead >= len(error):
         raise LawError(f"lead must be 0..{len(error) - 1} rows, got {lead}")
     correction = (table[1:] - reference) + shift_rows(error, lead) * np.asarray(gain, dtype=float)
-    return _start_at_first_row(reference + zero_phase_lowpass(correction, q_bandwidth))
+    return initial_table(reference + zero_phase_lowpass(correction, q_bandwidth))
 
 
 def lifted(markov: np.ndarray, n: int) -> np.ndarray:
@@ -151,16 +148,8 @@ def _delayed(signal: np.ndarray, memory: int) -> np.ndarray:
     return np.column_stack([signal[np.clip(np.arange(n) - i, 0, None)] for i in range(memory)])
 
 
-def identify_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], memory: int,
-                    ridge: float = 1e-6) -> np.ndarray:
-    """Markov parameters h[0..memory-1] of one axis from flights (u_k, y_k, both with their start),
-    by least squares on the differences between consecutive flights: Δy = G(h) Δu."""
-    if len(inputs) < 2:
-        raise LawError("identifying a model needs at least two flights with different tables")
-    return fit_markov(_consecutive(inputs, outputs), memory, ridge)
-
-
-def _consecutive(inputs, outputs) -> list[tuple[np.ndarray, np.ndarray]]:
+def consecutive_differences(inputs, outputs) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(Δu, Δy) between each flight and the one before it, for one axis."""
     return [(inputs[k] - inputs[k - 1], outputs[k] - outputs[k - 1]) for k in range(1, len(inputs))]
 
 
@@ -242,7 +231,7 @@ def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], errors: 
         else [[a] for a in learned]
     maps = {}
     for axes in [group for group in groups if group]:
-        differences = {a: _consecutive([t[:, a] for t in tables], [p[:, a] for p in positions]) for a in axes}
+        differences = {a: consecutive_differences([t[:, a] for t in tables], [p[:, a] for p in positions]) for a in axes}
         if path_gain:
             h, kappa = fit_path_model(differences, memory)
         else:

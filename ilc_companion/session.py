@@ -66,9 +66,7 @@ def unused_path(path: Path) -> Path:
 def read_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(sample times, table with its start row) of a table file. Tables of earlier releases have
     no start row: their vehicle hovered at the first timed row, which becomes the start."""
-    lines = [line for line in path.read_text(encoding="utf-8").splitlines()[2:] if line and not line.startswith("#")]
-    has_start = bool(lines) and lines[0].startswith("start,")
-    data = np.loadtxt([line.replace("start,", "nan,", 1) for line in lines], delimiter=",", ndmin=2)
+    has_start, data = _read_rows_csv(path)
     table = data[:, 1:5].copy()
     table[:, 3] = np.radians(table[:, 3])
     times = data[1:, 0] if has_start else data[:, 0]
@@ -113,10 +111,17 @@ def _write_rows(path: Path, positions: np.ndarray, frame: str) -> None:
 def read_rows(path: Path) -> np.ndarray:
     """The positions `_write_rows` wrote. Files of earlier releases have no start sample: their
     row 0 stands in for it (the vehicle had hovered at row 0)."""
+    has_start, data = _read_rows_csv(path)
+    data = data[:, 1:4]
+    return data if has_start else np.r_[data[:1], data]
+
+
+def _read_rows_csv(path: Path) -> tuple[bool, np.ndarray]:
+    """(whether the first row is labelled `start`, the numbers) of a table or rows file: two header
+    lines, then one labelled row per line."""
     lines = [line for line in path.read_text(encoding="utf-8").splitlines()[2:] if line and not line.startswith("#")]
     has_start = bool(lines) and lines[0].startswith("start,")
-    data = np.loadtxt([line.replace("start,", "nan,", 1) for line in lines], delimiter=",", ndmin=2)[:, 1:4]
-    return data if has_start else np.r_[data[:1], data]
+    return has_start, np.loadtxt([line.replace("start,", "nan,", 1) for line in lines], delimiter=",", ndmin=2)
 
 
 class SessionError(RuntimeError):

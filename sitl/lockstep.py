@@ -7,8 +7,8 @@ flies a setpoint stream, simulated time stops `lead` seconds (the stream's perio
 past the vehicle time the companion stamped on its newest setpoint
 (SET_POSITION_TARGET_LOCAL_NED.time_boot_ms) until the next one comes. The wait is bounded: after
 `patience` wall seconds without a setpoint time runs on, so a companion that died meets the
-offboard-loss failsafe as on a real vehicle. Stamps that are not on
-the vehicle's clock (MAVSDK stamps its own) never engage it.
+offboard-loss failsafe as on a real vehicle. Stamps that are not on the vehicle's clock (MAVSDK
+stamps its own) never engage it.
 
 Off by default: a real vehicle waits for nobody. `ilc-companion fly` turns it on for its own SITL.
 """

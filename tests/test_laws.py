@@ -164,10 +164,11 @@ def test_markov_parameters_are_recovered_from_two_flights():
     g = laws.lifted(h, N)
     u0 = np.random.default_rng(3).normal(size=N + 1)
     u1 = u0 + np.random.default_rng(4).normal(size=N + 1)
-    found = laws.identify_markov([u0, u1], [g @ u0 + 0.3, g @ u1 + 0.3], memory=10, ridge=0.0)
+    found = laws.fit_markov(laws.consecutive_differences([u0, u1], [g @ u0 + 0.3, g @ u1 + 0.3]), memory=10,
+                            ridge=0.0)
     np.testing.assert_allclose(found, h, atol=1e-9)
     with pytest.raises(laws.LawError, match="identical tables"):
-        laws.identify_markov([u0, u0], [g @ u0, g @ u0], memory=10)
+        laws.fit_markov(laws.consecutive_differences([u0, u0], [g @ u0, g @ u0]), memory=10)
 
 
 def test_zero_phase_filter_keeps_phase_and_cuts_high_frequencies():

@@ -49,9 +49,9 @@ class VehicleClock:
     the median of the rates over `slope_gap` steps of wall time within the last `span` seconds
     (a simulator that slipped or was held for a moment does not read slow for a second after),
     and the least-delayed recent sample anchors the offset (network delay only ever makes a
-    timestamp look older); a gap in the reports ends the anchoring of those before it. Without telemetry
-    the clock stops a few report intervals after the newest one: what the vehicle's time is then
-    nobody knows, and the schedule waits rather than run blind.
+    timestamp look older); a gap in the reports ends the anchoring of those before it. Without
+    telemetry the clock stops a few report intervals after the newest one: what the vehicle's time
+    is then nobody knows, and the schedule waits rather than run blind.
     """
 
     span = 1.0  # s of wall time the speed is measured over
