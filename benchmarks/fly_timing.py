@@ -13,7 +13,8 @@ that moment (between two 5 ms control ticks, as a real autopilot stamps what it 
 controller acts on the setpoint at the next tick.
 
 It first prints how late a bare 1 ms sleep wakes up on this machine: the floor under any
-wall-clock figure (a VM paused by its host shows it here).
+wall-clock figure (a VM paused by its host shows it here), and for what share of the probe it
+was paused more than 5 ms at a stretch.
 """
 
 from __future__ import annotations
@@ -35,14 +36,18 @@ from ilc_companion.missions import load_mission
 REPO = Path(__file__).resolve().parents[1]
 
 
-def wakeup_latency(seconds: float = 10.0) -> tuple[float, float]:
+def wakeup_latency(seconds: float = 10.0) -> tuple[float, float, float]:
+    """How late a bare 1 ms sleep wakes: p99 and worst in ms, and the share of the probe's wall
+    time this process was not running beyond 5 ms at a stretch (the host pausing the machine)."""
     late = []
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         start = time.monotonic()
         time.sleep(0.001)
         late.append((time.monotonic() - start - 0.001) * 1000.0)
-    return float(np.percentile(late, 99)), float(max(late))
+    late = np.array(late)
+    frozen = late[late > 5.0].sum() / (seconds * 1000.0)
+    return float(np.percentile(late, 99)), float(late.max()), float(frozen)
 
 
 def free_port() -> int:
@@ -116,8 +121,9 @@ def main() -> int:
     parser.add_argument("--flights", type=int, default=3, help="flights per speed and clock (default 3)")
     args = parser.parse_args()
     mission = load_mission(args.mission)
-    p99, worst = wakeup_latency()
-    print(f"this machine: a bare 1 ms sleep wakes late by p99 {p99:.1f} ms, max {worst:.1f} ms (10 s probe)")
+    p99, worst, frozen = wakeup_latency()
+    print(f"this machine: a bare 1 ms sleep wakes late by p99 {p99:.1f} ms, max {worst:.1f} ms; "
+          f"paused over 5 ms at a stretch for {frozen:.1%} of the 10 s probe")
     with tempfile.TemporaryDirectory() as tmp:
         for speed in args.speeds.split(","):
             for clock in args.clocks.split(","):
