@@ -290,7 +290,7 @@ class Flight:
                 return new
             now = time.monotonic()
             # A few report intervals, and never long: the link may really have gone quiet.
-            patience = patience or now + min(FRESH_REPORT_WAIT, 3 * clock.report_interval() / clock.speed)
+            patience = patience or now + min(FRESH_REPORT_WAIT, 3 * clock.interval / clock.speed)
             if now >= patience:
                 return new
             new.extend(self._pump(0.002))

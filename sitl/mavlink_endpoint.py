@@ -207,6 +207,10 @@ DEFAULT_STREAM_INTERVALS_US = {
     _BATTERY_STATUS.id: 1_000_000,
     _SYSTEM_TIME.id: 1_000_000,
 }
+# message id -> us after the start of its interval that a stream is sent. A real autopilot
+# schedules its streams apart; sent in the same tick, the two 50 Hz streams would tell a client
+# the vehicle's time only every 20 ms (and every client's clock is blind between two stamps).
+STREAM_PHASES_US = {_ATTITUDE.id: 10_000, _ATTITUDE_QUATERNION.id: 10_000}
 
 
 def _centidegrees(angle: float) -> int:
@@ -237,12 +241,12 @@ class LinkSpec:
 class _Stream:
     __slots__ = ("msgid", "crc_extra", "build", "interval", "due")
 
-    def __init__(self, msgid: int, crc_extra: bytes, build, interval: float):
+    def __init__(self, msgid: int, crc_extra: bytes, build, interval: float, due: int = 0):
         self.msgid = msgid
         self.crc_extra = crc_extra
         self.build = build
         self.interval = interval
-        self.due = 0
+        self.due = due
 
 
 class _Link:
@@ -391,7 +395,7 @@ class MavlinkEndpoint:
             signing.timestamp = int((time.time() - 1_420_070_400) * 100_000)
             verify_signature_before_timestamp(mav)
         streams = [
-            _Stream(msgid, self._crc_extras[msgid], self._builders[msgid], interval)
+            _Stream(msgid, self._crc_extras[msgid], self._builders[msgid], interval, STREAM_PHASES_US.get(msgid, 0))
             for msgid, interval in DEFAULT_STREAM_INTERVALS_US.items()
         ]
         return _Link(spec, sock, mav, streams)

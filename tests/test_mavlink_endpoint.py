@@ -424,6 +424,14 @@ def test_default_stream_rates(rig):
     assert all(m.get_msgbuf()[0] == mavlink.PROTOCOL_MARKER_V2 for m in received)
 
 
+def test_the_50_hz_streams_tell_the_time_every_10_ms(rig):
+    rig.api.receive()
+    rig.tick(TICKS_PER_SECOND)
+    stamps = sorted({m.time_boot_ms for m in rig.api.receive() if m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED")})
+    assert len(stamps) == 100
+    assert set(np.diff(stamps)) == {10}
+
+
 def test_set_message_interval_is_per_link(rig):
     rig.gcs.send(rig.gcs.mav.heartbeat_encode(6, 8, 0, 0, 4))
     rig.tick()

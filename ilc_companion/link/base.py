@@ -50,8 +50,11 @@ class VehicleClock:
     (a simulator that slipped or was held for a moment does not read slow for a second after),
     and the least-delayed recent sample anchors the offset (network delay only ever makes a
     timestamp look older); a gap in the reports ends the anchoring of those before it. Without
-    telemetry the clock stops a few report intervals after the newest one: what the vehicle's time
+    telemetry the clock stops just past the time the next report was due: what the vehicle's time
     is then nobody knows, and the schedule waits rather than run blind.
+
+    A report interval is the vehicle time between distinct stamps: streams sent in the same tick
+    (the SITL's ATTITUDE and LOCAL_POSITION_NED) tell the time once.
     """
 
     span = 1.0  # s of wall time the speed is measured over
@@ -59,12 +62,15 @@ class VehicleClock:
     # s of vehicle time whose samples may anchor the offset: long enough to find a report that came
     # without delay, short enough to follow a simulator whose time was held.
     anchor_window = 0.05
-    min_lead, lead_intervals = 0.03, 1.5  # the estimate stays within max(these) of the newest stamp
-    gap_factor = 2.5  # report intervals (and 5 ms) of silence after which older reports stop anchoring
+    # The estimate stays within one report interval and this much more of the newest stamp: wall
+    # s (a report's scheduling jitter on a busy machine), never less than `min_lead_margin` vehicle s.
+    lead_jitter, min_lead_margin = 0.003, 0.002
+    gap_factor = 1.25  # report intervals (and 5 ms) of silence after which older reports stop anchoring
 
     def __init__(self):
         self._samples: deque[tuple[float, float]] = deque()  # (wall, vehicle)
         self.speed = 1.0
+        self.interval = 0.0  # vehicle s between distinct stamps
         self._speed_measured = -float("inf")  # wall time of the last measurement
         self._resumed = -float("inf")  # wall time this process last came back from a pause
 
@@ -79,18 +85,22 @@ class VehicleClock:
         samples = self._samples
         if samples and vehicle_time < samples[-1][1] - 1.0:
             samples.clear()  # the vehicle rebooted (or another one took its place): start over
-        if len(samples) > 2 and wall - samples[-1][0] > self.gap_factor * _mean_interval(samples) / self.speed + 0.005:
+        if len(samples) > 2 and wall - samples[-1][0] > self.gap_factor * self.interval / self.speed + 0.005:
             # Reports stopped for a while: the vehicle (a simulator descheduled, whose time then
             # slipped) or the link paused. The ones from before say nothing about the offset now.
             self._resumed = wall
         samples.append((wall, vehicle_time))
         while len(samples) > 2 and wall - samples[0][0] > self.span:
             samples.popleft()
-        if wall - self._speed_measured >= self.slope_gap:  # it changes slowly: not on every report
-            self._measure_speed(wall)
+        if wall - self._speed_measured >= self.slope_gap:  # they change slowly: not on every report
+            self._measure(wall)
 
-    def _measure_speed(self, wall: float) -> None:
+    def _measure(self, wall: float) -> None:
+        """The speed and the report interval, from the reports of the last `span` of wall time."""
         walls, times = np.array(self._samples).T
+        distinct = np.unique(times)
+        if len(distinct) > 1:
+            self.interval = float((distinct[-1] - distinct[0]) / (len(distinct) - 1))
         if walls[-1] - walls[0] <= self.slope_gap:
             return
         earlier = np.searchsorted(walls, walls - self.slope_gap, side="right") - 1
@@ -118,7 +128,7 @@ class VehicleClock:
             estimate = max(estimate, v + (wall - w) * self.speed)
         # Never run far ahead of what the vehicle said: a simulator that paused (or was held for
         # a companion that fell behind) must not find its rows sent early once it goes on.
-        return min(estimate, newest + max(self.min_lead, self.lead_intervals * _mean_interval(samples)))
+        return min(estimate, newest + self.interval + max(self.min_lead_margin, self.lead_jitter * self.speed))
 
     def stale(self) -> bool:
         """True after a pause of this process until a report from after it came: until then the
@@ -126,13 +136,6 @@ class VehicleClock:
         samples = tuple(self._samples)
         return bool(samples) and samples[-1][0] < self._resumed
 
-    def report_interval(self) -> float:
-        """Mean vehicle time between reports over the last `span` of wall time."""
-        return _mean_interval(tuple(self._samples))
-
-
-def _mean_interval(samples) -> float:
-    return (samples[-1][1] - samples[0][1]) / (len(samples) - 1) if len(samples) > 1 else 0.0
 
 class VehicleLink(abc.ABC):
     """A connected vehicle. Methods raise LinkError with a one-line reason and fix."""
