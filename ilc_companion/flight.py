@@ -263,13 +263,16 @@ class Flight:
             raise FlightError(f"telemetry stalled: no position report for {now - self._last_report:.1f} s while "
                               f"heartbeats go on; streaming stopped. Check the vehicle's stream rates "
                               f"(LOCAL_POSITION_NED) and the link's bandwidth")
+        status = self.link.status
         if new:
             self._samples.extend(new)
             if self._recorder:
-                status = self.link.status
                 for s in new:
                     self._recorder.vehicle(s.time, s.position, s.velocity, status.attitude)
-                self._recorder.attitude(status.attitude_time, status.attitude)
+        while status.attitudes:
+            t, attitude = status.attitudes.popleft()
+            if self._recorder:
+                self._recorder.attitude(t, attitude)
         return new
 
     def _pump_until(self, vehicle_time: float) -> list[Sample]:

@@ -65,6 +65,8 @@ def check_flight_files(run: Path, min_rows=43):
     types = tlog_types(run / entry["tlog"])
     assert types["HEARTBEAT"] > 40 and types["LOCAL_POSITION_NED"] >= 50 * 43
     assert types["SET_POSITION_TARGET_LOCAL_NED"] >= 20 * 43
+    # Every ATTITUDE the vehicle sent while the flight was recorded, not one per batch of positions.
+    assert topics["/vehicle/attitude"] >= 0.98 * types["ATTITUDE"]
     return summary
 
 

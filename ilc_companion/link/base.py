@@ -36,6 +36,8 @@ class VehicleStatus:
     landed: str = "unknown"  # on_ground | in_air | takeoff | landing | unknown
     attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))  # roll, pitch, yaw, rad
     attitude_time: float = 0.0
+    # Attitude reports (time, roll/pitch/yaw) not yet taken by a recorder: every one of them.
+    attitudes: deque = field(default_factory=lambda: deque(maxlen=1000))
     home_amsl: float | None = None  # m
     last_heartbeat: float = 0.0  # wall monotonic, s
     messages: deque = field(default_factory=lambda: deque(maxlen=50))  # STATUSTEXT from the vehicle
@@ -222,6 +224,11 @@ class VehicleLink(abc.ABC):
                 handle.write(record)
 
     # -- shared helpers -------------------------------------------------------------------------
+    def _attitude_report(self, t: float, attitude: np.ndarray) -> None:
+        s = self.status
+        s.attitude, s.attitude_time = attitude, t
+        s.attitudes.append((t, attitude))
+
     def check_alive(self) -> None:
         silent = time.monotonic() - self.status.last_heartbeat
         if self.status.last_heartbeat and silent > self.heartbeat_timeout:

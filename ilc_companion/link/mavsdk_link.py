@@ -164,8 +164,7 @@ class MavsdkLink(VehicleLink):
             self.last_sample = Sample(t, np.array([f["x"], f["y"], f["z"]]), np.array([f["vx"], f["vy"], f["vz"]]))
             return self.last_sample
         if kind == "attitude":
-            s.attitude_time = value.timestamp_us / 1e6
-            s.attitude = np.radians([value.roll_deg, value.pitch_deg, value.yaw_deg])
+            self._attitude_report(value.timestamp_us / 1e6, np.radians([value.roll_deg, value.pitch_deg, value.yaw_deg]))
         elif kind == "heartbeat":
             s.last_heartbeat = time.monotonic()
         elif kind == "mode":

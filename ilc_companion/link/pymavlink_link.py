@@ -231,8 +231,7 @@ class PymavlinkLink(VehicleLink):
             return self.last_sample
         elif kind == "ATTITUDE":
             self.clock.observe(msg.time_boot_ms / 1000.0)
-            self.status.attitude = np.array([msg.roll, msg.pitch, msg.yaw])
-            self.status.attitude_time = msg.time_boot_ms / 1000.0
+            self._attitude_report(msg.time_boot_ms / 1000.0, np.array([msg.roll, msg.pitch, msg.yaw]))
         elif kind == "COMMAND_ACK":
             self._acks[msg.command] = msg.result
         elif kind == "EXTENDED_SYS_STATE":
