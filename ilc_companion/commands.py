@@ -14,7 +14,7 @@ from sitl.profiles import PROFILES
 from sitl.signing import load_signing_key
 
 from .embedded import EmbeddedSitl, EmbeddedSitlError
-from .flight import Flight, FlightError
+from .flight import LAST_COMMAND_REFUSED, Flight, FlightError
 from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
 from .missions import MissionError, bundled_missions, load_mission
 from .progress import Progress
@@ -123,8 +123,14 @@ def fly(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 1
         except KeyboardInterrupt:
-            print(f"ilc-companion fly: interrupted; the vehicle was told to hold, then {mission.safety.on_interrupt}"
-                  + (f"; resume with --resume {run_dir}" if run_dir else ""), file=sys.stderr)
+            if not (flight and flight.left_vehicle):
+                what = "the vehicle was not armed, so nothing was commanded"
+            elif flight.left_vehicle == LAST_COMMAND_REFUSED:
+                what = LAST_COMMAND_REFUSED
+            else:
+                what = f"the vehicle was told to hold, then {mission.safety.on_interrupt}"
+            print(f"ilc-companion fly: interrupted; {what}" + (f"; resume with --resume {run_dir}" if run_dir else ""),
+                  file=sys.stderr)
             return 130
     _report(session, run_dir, args)
     if not args.no_report:

@@ -29,6 +29,7 @@ def fence_ned(safety, frame: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array([lo[1], lo[0], -hi[2]]), np.array([hi[1], hi[0], -lo[2]])
 
 
+LAST_COMMAND_REFUSED = "the vehicle did not take the companion's last command: watch it"
 FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a report after a pause
 # Wall s: waits towards a due time end in steps this short, each on the clock's newest estimate:
 # one long sleep computed from the measured speed oversleeps by the speed's error.
@@ -147,7 +148,7 @@ class Flight:
                 command()
                 self.left_vehicle = outcome
             except LinkError:
-                self.left_vehicle = "the vehicle did not take the companion's last command: watch it"
+                self.left_vehicle = LAST_COMMAND_REFUSED
 
     def after_abort(self, action: str) -> None:
         """The mission's action once the vehicle holds: `return` flies back to the first row, hovers

@@ -215,7 +215,7 @@ class Session:
         except BaseException as problem:
             interrupted = isinstance(problem, KeyboardInterrupt)
             reason = "interrupted (Ctrl-C or SIGTERM)" if interrupted else str(problem) or type(problem).__name__
-            then = f"; vehicle held, then {mission.safety.on_interrupt}" if interrupted else ""
+            then = f"; vehicle held, then {mission.safety.on_interrupt}" if interrupted and flight.link.status.armed else ""
             self.stop_reason = self.stop_reason or f"stopped: {reason}{then}"
             self._write_summary()
             flight.abort()

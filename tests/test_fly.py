@@ -212,3 +212,19 @@ def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
     assert summary["stop_reason"].startswith("stopped: telemetry stalled")
     assert modes[-1] == "hold"  # the companion stopped streaming and handed over to the autopilot's Hold
     assert tlog_types(only_run(tmp_path / "runs") / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] > 50
+
+
+def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_path):
+    port = free_udp_port()
+    process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+                                "--out", str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    deadline = time.monotonic() + 30
+    while not list(tmp_path.glob("*/summary.json")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=30)
+    assert process.returncode == 130
+    assert "interrupted; the vehicle was not armed, so nothing was commanded" in stderr, stderr
+    summary = json.loads((only_run(tmp_path) / "summary.json").read_text())
+    assert summary["stop_reason"] == "stopped: interrupted (Ctrl-C or SIGTERM)"
