@@ -72,8 +72,9 @@ def test_vehicle_clock_stops_just_past_the_next_report_after_the_vehicle_went_qu
     newest = 20.0 + 0.02 * 49
     assert clock.now(wall=5.49 + 0.005) == pytest.approx(newest + 0.01, abs=1e-9)
     # The vehicle paused (a simulator held, a VM stalled): 0.5 s of wall later the clock reads
-    # the report interval and 3 wall ms (6 ms at 2x) past the newest report, not the 1 s of
-    # extrapolation.
+    # 1.5 report intervals (30 ms) past the newest report, not the 1 s of extrapolation.
+    assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.03, abs=1e-9)
+    clock.lead_intervals = 1.0  # then one interval and 3 wall ms, 6 ms at 2x
     assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.026, abs=1e-9)
     clock.lead_jitter = 0.1
     assert clock.now(wall=5.49 + 0.5) == pytest.approx(newest + 0.22, abs=1e-9)
@@ -84,8 +85,8 @@ def test_vehicle_clock_anchors_after_a_pause_on_reports_from_after_it():
     for i in range(50):  # 1x, a report every 10 ms
         clock.observe(30.0 + 0.01 * i, 2.0 + 0.01 * i)
     # The machine pauses 100 ms (the simulator with it: its time slips); just after, the reports
-    # from before would put the clock 13 ms (the lead cap) ahead of a vehicle that barely moved.
-    assert clock.now(wall=2.49 + 0.1) == pytest.approx(30.49 + 0.013, abs=1e-9)
+    # from before would put the clock 15 ms (the lead cap) ahead of a vehicle that barely moved.
+    assert clock.now(wall=2.49 + 0.1) == pytest.approx(30.49 + 0.015, abs=1e-9)
     clock.paused(2.59)
     assert clock.stale()  # nothing from after the pause yet: worth waiting for a report
     clock.observe(30.50, 2.592)
@@ -98,7 +99,7 @@ def test_vehicle_clock_follows_a_vehicle_whose_time_slipped_while_its_reports_st
     for i in range(50):  # 1x, a report every 10 ms
         clock.observe(30.0 + 0.01 * i, 2.0 + 0.01 * i)
     # The simulator was descheduled for 40 ms and its time slipped: its next report is only 10 ms
-    # on. The reports before the gap would put the clock 13 ms (the lead cap) ahead of it.
+    # on. The reports before the gap would put the clock 15 ms (the lead cap) ahead of it.
     clock.observe(30.50, 2.53)
     assert clock.now(wall=2.531) == pytest.approx(30.501, abs=3e-4)
     # Reports that keep coming on time do not reset anything.

@@ -64,9 +64,9 @@ class VehicleClock:
     # s of vehicle time whose samples may anchor the offset: long enough to find a report that came
     # without delay, short enough to follow a simulator whose time was held.
     anchor_window = 0.05
-    # The estimate stays within one report interval and this much more of the newest stamp: wall
-    # s (a report's scheduling jitter on a busy machine), never less than `min_lead_margin` vehicle s.
-    lead_jitter, min_lead_margin = 0.003, 0.002
+    # The estimate stays within `lead_intervals` report intervals of the newest stamp (a radio's
+    # jitter), and at least one interval and `lead_jitter` wall s (a busy machine's).
+    lead_intervals, lead_jitter = 1.5, 0.003
     gap_factor = 1.25  # report intervals (and 5 ms) of silence after which older reports stop anchoring
 
     def __init__(self):
@@ -130,7 +130,8 @@ class VehicleClock:
             estimate = max(estimate, v + (wall - w) * self.speed)
         # Never run far ahead of what the vehicle said: a simulator that paused (or was held for
         # a companion that fell behind) must not find its rows sent early once it goes on.
-        return min(estimate, newest + self.interval + max(self.min_lead_margin, self.lead_jitter * self.speed))
+        lead = max(self.lead_intervals * self.interval, self.interval + self.lead_jitter * self.speed)
+        return min(estimate, newest + lead)
 
     def stale(self) -> bool:
         """True after a pause of this process until a report from after it came: until then the
