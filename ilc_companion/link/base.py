@@ -35,7 +35,6 @@ class VehicleStatus:
     armed: bool = False
     landed: str = "unknown"  # on_ground | in_air | takeoff | landing | unknown
     attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))  # roll, pitch, yaw, rad
-    attitude_time: float = 0.0
     # Attitude reports (time, roll/pitch/yaw) not yet taken by a recorder: every one of them.
     attitudes: deque = field(default_factory=lambda: deque(maxlen=1000))
     home_amsl: float | None = None  # m
@@ -226,9 +225,8 @@ class VehicleLink(abc.ABC):
 
     # -- shared helpers -------------------------------------------------------------------------
     def _attitude_report(self, t: float, attitude: np.ndarray) -> None:
-        s = self.status
-        s.attitude, s.attitude_time = attitude, t
-        s.attitudes.append((t, attitude))
+        self.status.attitude = attitude
+        self.status.attitudes.append((t, attitude))
 
     def check_alive(self) -> None:
         silent = time.monotonic() - self.status.last_heartbeat
