@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -34,6 +35,7 @@ FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a report 
 # Wall s: waits towards a due time end in steps this short, each on the clock's newest estimate:
 # one long sleep computed from the measured speed oversleeps by the speed's error.
 FINAL_APPROACH = 0.002
+TAKEOFF_TOLERANCE = 0.15  # m from the take-off height at which the climb counts as done
 
 
 class FlightError(RuntimeError):
@@ -60,6 +62,9 @@ class FlightResult:
     rate: float  # waypoints per second
     skipped_rows: list = field(default_factory=list)  # rows never sent: the companion woke too late
     start_position: np.ndarray | None = None  # (3,) reported position at t0, the end of the hover
+    # Mean square of the hover's reports about their mean, averaged over the axes (m^2): the noise
+    # of this vehicle's estimate and hold, which no table removes (an estimate of the MSE floor).
+    hover_noise: float | None = None
 
     @property
     def errors(self) -> np.ndarray:
@@ -88,9 +93,13 @@ class Flight:
     link: VehicleLink
     mission: Mission
     progress: Progress = lambda info: None
-    connect_timeout: float = 30.0  # s to wait for the vehicle's heartbeat, then for its position
+    connect_timeout: float = 30.0  # s to wait for the vehicle's heartbeat, its position, its readiness
     telemetry_timeout: float = 1.0  # s of wall time without a position report, once they flow: a stall
-    home: np.ndarray | None = None
+    # The mission frame's origin in the autopilot's local NED frame: where the vehicle stood when it
+    # armed (origin: takeoff), or the autopilot's own origin (origin: local). Everything above the
+    # link (rows, fence, errors, checks, recordings) is relative to it; only sent setpoints and
+    # received positions cross it.
+    origin: np.ndarray | None = None
     left_vehicle: str = ""  # what the companion last did with the vehicle when it stopped early
     _recorder: FlightRecorder | None = None
     _phase: str = ""
@@ -100,25 +109,44 @@ class Flight:
 
     # -- whole-session steps --------------------------------------------------------------------
     def prepare(self) -> None:
-        """Wait for the vehicle and its position; arm and take off unless it is already flying."""
+        """Wait for the vehicle, its position and its readiness; arm and take off unless it is
+        already flying (a resumed session keeps the origin it flew in)."""
         link = self.link
         self._set_phase("connect")
         link.connect(self.connect_timeout)
         self._set_phase("preflight")
         link.wait_position(self.connect_timeout)
-        last = self._latest_sample()
         if link.status.armed and link.status.landed == "in_air":
-            return  # a resumed session on a vehicle already in the air
-        self.home = last.position.copy()
+            if self.origin is None:
+                if self.mission.origin == "takeoff":
+                    raise FlightError("the vehicle is already flying and this run recorded no take-off origin: "
+                                      "land it and fly again (or resume the run it took off in)")
+                self.origin = np.zeros(3)
+            return
+        link.wait_ready(self.connect_timeout, lambda text: self.progress({"phase": "preflight", "message": text}))
+        ground = self._ground_position()
+        self.origin = ground if self.mission.origin == "takeoff" else np.zeros(3)
         self._set_phase("arm")
-        link.arm()
+        link.arm(self.connect_timeout)
         first = self.mission.rows_ned()[0]
-        altitude = max(0.3, float(self.home[2] - first[2]))
+        # Above the ground it stands on: the autopilot's local z there can be off by metres.
+        ground_z = float(ground[2] - self.origin[2])
+        altitude = max(0.3, ground_z - float(first[2]))
         self._set_phase("takeoff")
         link.takeoff(altitude)
-        target_z = self.home[2] - altitude
-        self._wait_vehicle(lambda: abs(self._latest_sample().position[2] - target_z) < 0.1, 60.0,
+        target_z = ground_z - altitude
+        self._wait_vehicle(lambda: abs(self._latest_sample().position[2] - target_z) < TAKEOFF_TOLERANCE, 60.0,
                            "the take-off to finish", "check the vehicle's messages and the take-off altitude")
+
+    def _ground_position(self) -> np.ndarray:
+        """The mean of a second of position reports on the ground (local frame): one report of a
+        GPS-class estimate can be tens of cm off."""
+        self.origin = None  # the reports below stay in the autopilot's frame
+        start = self._now()
+        samples = []
+        while self._now() - start < 1.0:
+            samples += [s.position for s in self._pump(0.05)]
+        return np.mean(samples or [self.link.last_sample.position], axis=0)
 
     def finish(self) -> None:
         """Land where the vehicle is and wait for it to disarm."""
@@ -158,7 +186,8 @@ class Flight:
         try:
             if action == "return":
                 self._set_phase("return")
-                self._stream_until(self.mission.rows_ned()[0], self._settled(), self.mission.timing.settle_timeout,
+                first = self.mission.rows_ned()[0]
+                self._stream_until(first, self._settle_detector(first), self.mission.timing.settle_timeout,
                                    start_position_control=True)
             self.finish()
             self.left_vehicle = "the vehicle landed"
@@ -180,8 +209,8 @@ class Flight:
             recorder.reference_path(self._now(), reference)
         start, rows = table_ned[0], table_ned[1:]
         self._set_phase("go-to-start")
-        self._stream_until(start, self._settled(), timing.settle_timeout,
-                           start_position_control=True)
+        settle = self._settle_detector(start)
+        self._stream_until(start, settle, timing.settle_timeout, start_position_control=True)
         t0 = math.ceil(self._now() * 10) / 10  # a round start time makes logs easier to read
         self._set_phase("stream")
         period = 1.0 / timing.waypoint_rate
@@ -233,7 +262,8 @@ class Flight:
         sampled = np.column_stack([np.interp(sample_times, times, positions[:, i]) for i in range(3)])
         in_stream = (times >= t0) & (times <= end)
         return FlightResult(index, table_ned.copy(), reference, t0, sampled[1:], times[in_stream],
-                            positions[in_stream], timing.waypoint_rate, skipped, start_position=sampled[0])
+                            positions[in_stream], timing.waypoint_rate, skipped, start_position=sampled[0],
+                            hover_noise=settle.hover_noise)
 
     # -- internals ------------------------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:
@@ -249,10 +279,16 @@ class Flight:
     def _latest_sample(self) -> Sample:
         if self.link.last_sample is None:
             raise FlightError("no position report from the vehicle yet")
-        return self.link.last_sample
+        return self._relative(self.link.last_sample)
+
+    def _relative(self, sample: Sample) -> Sample:
+        """A report of the autopilot's local frame in the mission's (NED about the origin)."""
+        if self.origin is None:
+            return sample
+        return Sample(sample.time, sample.position - self.origin, sample.velocity)
 
     def _pump(self, timeout: float) -> list[Sample]:
-        new = self.link.pump(timeout)
+        new = [self._relative(sample) for sample in self.link.pump(timeout)]
         self.link.check_alive()
         now = time.monotonic()
         # The link's newest report, also one its own waits (ACKs, mode changes) consumed.
@@ -300,44 +336,12 @@ class Flight:
             new.extend(self._pump(0.002))
 
     def _send(self, row: np.ndarray, now: float) -> None:
-        self.link.send_setpoint(row[:3], row[3])
+        self.link.send_setpoint(row[:3] + self.origin, row[3])
         if self._recorder:
             self._recorder.setpoint(now, row[:3], row[3])
 
-    def _settled(self) -> Callable[[], bool]:
-        """True once the vehicle has hovered still (within the settle tolerances) for the hold time.
-
-        Still, not on the reference: before learning, a steady disturbance holds the vehicle off the
-        start, and every repetition must still start from that same hover state. The drift test
-        waits out the autopilot's slow integrators (the altitude one takes ~8 s after a take-off),
-        which a spread test alone lets through."""
-        timing = self.mission.timing
-        window: list[Sample] = []
-
-        def check() -> bool:
-            s = self._latest_sample()
-            if window and s.time <= window[-1].time:
-                return False
-            window.append(s)
-            while window and s.time - window[0].time > timing.settle_hold:
-                window.pop(0)
-            if np.linalg.norm(s.velocity) > timing.settle_speed:
-                window.clear()
-                return False
-            positions = np.array([w.position for w in window])
-            spread = np.linalg.norm(positions - positions.mean(axis=0), axis=1).max()
-            if spread > timing.settle_position:
-                window.pop(0)
-                return False
-            span = s.time - window[0].time
-            if span < 0.95 * timing.settle_hold:
-                return False
-            # Mean of the first and of the last quarter of the window: the estimator's noise averages out.
-            quarter = max(1, len(positions) // 4)
-            drift = np.linalg.norm(positions[-quarter:].mean(axis=0) - positions[:quarter].mean(axis=0)) / (0.75 * span)
-            return drift <= timing.settle_drift
-
-        return check
+    def _settle_detector(self, row: np.ndarray) -> "SettleDetector":
+        return SettleDetector(self.mission, row[:3], self._latest_sample)
 
     def _stream_until(self, row: np.ndarray, done: Callable[[], bool], timeout: float,
                       start_position_control: bool = False) -> None:
@@ -352,9 +356,8 @@ class Flight:
         while not done():
             now = self._now()
             if now - start > timeout:
-                raise FlightError(f"the vehicle did not hover still at the start within {timeout:.0f} s "
-                                  f"(position steady within {self.mission.timing.settle_position} m, speed under "
-                                  f"{self.mission.timing.settle_speed} m/s): loosen timing.settle or check the wind")
+                raise FlightError(f"the vehicle did not hover still at the start within {timeout:.0f} s"
+                                  + (f": {done.explain()}" if isinstance(done, SettleDetector) else ""))
             self._send(row, now)
             self._pump_until(now + period)
             self._check_in_control()
@@ -366,7 +369,7 @@ class Flight:
     def _check_in_control(self) -> None:
         mode = self.link.status.mode
         if mode != self.link.position_control_mode():
-            said = self.link.status.messages[-1] if self.link.status.messages else ""
+            said = self.link.status.last_words()
             raise ControlTaken(f"the vehicle left {self.link.position_control_mode()} mode (now {mode}"
                               + (f", it said '{said}'" if said else "") + "): someone or a failsafe took over; "
                               "the companion stopped streaming and does not fight it")
@@ -378,3 +381,74 @@ class Flight:
             if self._now() - start > vehicle_seconds or time.monotonic() - wall_start > max(vehicle_seconds, 30.0):
                 raise FlightError(f"timed out waiting for {what}: {fix}")
             self._pump(0.05)
+
+
+class SettleDetector:
+    """True once the vehicle has hovered still at the start (within the mission's settle
+    tolerances) for the hold time; measures how still it got, for the message when it never does.
+
+    Still at the start, not on it: before learning, a steady disturbance holds the vehicle off the
+    start by a few cm, and every repetition must still start from that same hover state; but a
+    vehicle that is still far from it (a GPS-class estimate that wandered off) would begin the
+    stream with its error. The drift test waits out the autopilot's slow integrators (the altitude
+    one takes ~8 s after a take-off), which a spread test alone lets through."""
+
+    def __init__(self, mission: Mission, target: np.ndarray, latest: Callable[[], Sample]):
+        self.timing = timing = mission.timing
+        # Half the abort limit by default: the stream must not begin with most of it used up.
+        self.start_tolerance = timing.settle_start or 0.5 * mission.safety.max_tracking_error
+        self.target = np.asarray(target, dtype=float)
+        self.latest = latest
+        self.window: deque[Sample] = deque()
+        self.best: dict | None = None  # the window nearest to passing, as measured
+        self._best_ratio = math.inf
+        self.hover_noise: float | None = None  # of the window that passed
+
+    def limits(self) -> dict:
+        t = self.timing
+        return {"spread": t.settle_position, "speed": t.settle_speed, "drift": t.settle_drift,
+                "distance": self.start_tolerance}
+
+    def __call__(self) -> bool:
+        s = self.latest()
+        window, hold = self.window, self.timing.settle_hold
+        if window and s.time <= window[-1].time:
+            return False
+        window.append(s)
+        while s.time - window[0].time > hold:
+            window.popleft()
+        span = s.time - window[0].time
+        if span < 0.95 * hold:
+            return False
+        positions = np.array([w.position for w in window])
+        mean = positions.mean(axis=0)
+        # Mean of the first and of the last quarter of the window: the estimator's noise averages out.
+        quarter = max(1, len(positions) // 4)
+        measured = {
+            "spread": float(np.linalg.norm(positions - mean, axis=1).max()),
+            "speed": float(max(np.linalg.norm(w.velocity) for w in window)),
+            "drift": float(np.linalg.norm(positions[-quarter:].mean(axis=0) - positions[:quarter].mean(axis=0))
+                           / max(0.75 * span, 1e-9)),
+            "distance": float(np.linalg.norm(mean - self.target)),
+        }
+        limits = self.limits()
+        ratio = max(measured[k] / limits[k] for k in limits)
+        if ratio < self._best_ratio:
+            self._best_ratio, self.best = ratio, measured
+        if ratio > 1.0:
+            return False
+        self.hover_noise = float(np.mean(positions.var(axis=0)))
+        return True
+
+    def explain(self) -> str:
+        limits = self.limits()
+        asked = (f"asked for a spread within {limits['spread']:g} m, speed under {limits['speed']:g} m/s, drift under "
+                 f"{limits['drift']:g} m/s and {limits['distance']:g} m of the start over {self.timing.settle_hold:g} s")
+        if self.best is None:
+            return f"{asked}; no {self.timing.settle_hold:g} s of position reports came to measure"
+        b = self.best
+        over = [k for k in limits if b[k] > limits[k]]
+        return (f"{asked}; the stillest window measured spread {b['spread']:.3f} m, speed {b['speed']:.3f} m/s, "
+                f"drift {b['drift']:.3f} m/s, {b['distance']:.2f} m from the start ({', '.join(over)} over the "
+                f"limit): this vehicle's hover wanders more than the mission allows; fly a mission made for "
+                f"GPS-class positioning (lemniscate-gps) or loosen timing.settle")

@@ -200,6 +200,28 @@ def fit_path_model(differences: dict[int, list[tuple[np.ndarray, np.ndarray]]], 
     return h, kappa
 
 
+PATH_GAIN_RANGE = (0.25, 4.0)  # the loop's static gain along the path a path model may claim
+MODEL_MIN_EXPLAINED = 0.5  # share of the flights' changes (Δy) the model must predict from Δu
+
+
+def _explained(differences: dict[int, list[tuple[np.ndarray, np.ndarray]]], g: np.ndarray, kappa: dict,
+               n: int) -> float:
+    """1 - |Δy - predicted|² / |Δy|² over the axes and the pairs of flights the model came from: how
+    much of what the flights did differently it predicts from their tables. Near the floor a single
+    pair is mostly noise; the large early steps say whether the model is the loop's."""
+    m = where_flown(n)
+    residual = total = 0.0
+    for a, pairs in differences.items():
+        for du, dy in pairs:
+            if a in kappa:  # Δy = G(Δu - κ∘MΔy)  <=>  (I + G diag(κ) M) Δy = G Δu
+                predicted = np.linalg.solve(np.eye(n + 1) + g @ (kappa[a][:, None] * m), g @ du)
+            else:
+                predicted = g @ du
+            residual += float(np.sum((dy - predicted) ** 2))
+            total += float(np.sum(dy ** 2))
+    return 1.0 - residual / total if total > 0 else 0.0
+
+
 def norm_optimal_step(error: np.ndarray, g: np.ndarray, weight: float) -> np.ndarray:
     """Δu minimising ||e - G Δu||² + w ||Δu||² for one axis (least norm where G is singular)."""
     columns = g.shape[1]
@@ -232,11 +254,30 @@ def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], errors: 
     maps = {}
     for axes in [group for group in groups if group]:
         differences = {a: consecutive_differences([t[:, a] for t in tables], [p[:, a] for p in positions]) for a in axes}
+        h, kappa = fit_markov([pair for pairs in differences.values() for pair in pairs], memory), {}
         if path_gain:
-            h, kappa = fit_path_model(differences, memory)
-        else:
-            h, kappa = fit_markov([pair for pairs in differences.values() for pair in pairs], memory), {}
+            h_path, kappa_path = fit_path_model(differences, memory)
+            gains = [1.0 / np.maximum(1.0 + kappa_path[a], 1e-3) for a in axes]
+            low, high = min(float(g.min()) for g in gains), max(float(g.max()) for g in gains)
+            if PATH_GAIN_RANGE[0] <= low and high <= PATH_GAIN_RANGE[1]:
+                h, kappa = h_path, kappa_path
+            else:  # a spring that halves or doubles the loop's gain is noise fitted, not the room
+                info.setdefault("rejected", []).append(
+                    f"path gain {low:.3g}..{high:.3g} of {'/'.join(AXES[a] for a in axes)} is outside "
+                    f"{PATH_GAIN_RANGE[0]}..{PATH_GAIN_RANGE[1]}: plain model used")
         g = lifted(h, n)
+        explained = _explained(differences, g, kappa, n)
+        info.setdefault("explained", {})["/".join(AXES[a] for a in axes)] = round(explained, 3)
+        if explained < MODEL_MIN_EXPLAINED:
+            # The model does not predict what the last flight did differently: its step would follow
+            # noise. The safe step is the filtered P-type one, for these axes.
+            info.setdefault("rejected", []).append(
+                f"model of {'/'.join(AXES[a] for a in axes)} explains {explained:.0%} of the flights' changes "
+                f"(needs {MODEL_MIN_EXPLAINED:.0%}): p-type-filtered step used")
+            fallback = p_type_filtered(table, error, gain, reference, lead=lead, q_bandwidth=q_bandwidth)
+            for a in axes:
+                new[:, a] = fallback[:, a]
+            continue
         for a in axes:
             info["markov"][AXES[a]] = [round(float(v), 5) for v in h]
             if a in kappa:
@@ -254,6 +295,14 @@ def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], errors: 
                        for w, j in zip(weights, recent)) / weights.sum()
         new[:, a] += norm_optimal_step(estimate, g, weight * energy)
     return new, info
+
+
+def noise_weighted_step(table: np.ndarray, proposed: np.ndarray, mse: float, floor: float) -> tuple[np.ndarray, float]:
+    """The step from `table` towards `proposed`, scaled by the share of the last flight's error
+    that repeats, 1 - floor/MSE (clipped to 0..1): at the noise floor the error is one flight's
+    noise, and learning it moves the next table by noise alone. (table, scale)."""
+    scale = float(np.clip(1.0 - floor / mse, 0.0, 1.0)) if mse > 0 else 0.0
+    return table + scale * (np.asarray(proposed, dtype=float) - table), scale
 
 
 LAWS = ("p-type", "p-type-filtered", "norm-optimal")

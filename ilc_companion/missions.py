@@ -21,6 +21,9 @@ import yaml
 from . import laws
 
 
+ORIGINS = ("takeoff", "local")
+
+
 class MissionError(ValueError):
     """A mission that cannot be flown, with the file, line and key path of the problem."""
 
@@ -35,7 +38,8 @@ class Timing:
     settle_position: float  # m: a repetition starts once the hover stays within this spread ...
     settle_speed: float  # m/s: ... every report slower than this ...
     settle_drift: float  # m/s: ... its mean drift (first to last report of the window) under this ...
-    settle_hold: float  # s: ... over a window this long
+    settle_hold: float  # s: ... over a window this long ...
+    settle_start: float  # m: ... with its mean this close to the start (0: half max_tracking_error)
     settle_timeout: float  # s: give up settling after this long
     hover_after: float  # s hovering at the first row after the table ends
 
@@ -48,6 +52,9 @@ class Learning:
     iterations: int  # learning iterations after the baseline flight
     options: dict[str, Any] = field(default_factory=dict)
     stop_on_criterion: bool = True  # stop once the MSE is under stop_mse (false: fly all iterations)
+    # Scale each learned step by the share of the last error that is not noise (1 - floor/MSE):
+    # on a noisy vehicle a full step learns the noise of one flight into the next table.
+    noise_aware: bool = True
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,10 @@ class Mission:
     timing: Timing
     learning: Learning
     safety: Safety
+    # takeoff: positions are relative to where the vehicle stood when it armed (heights above that
+    # ground); local: the autopilot's local frame as it is (a motion-capture room whose origin is
+    # surveyed).
+    origin: str = "takeoff"
 
     @property
     def duration(self) -> float:
@@ -91,6 +102,7 @@ class Mission:
             "name": self.name,
             "file": str(self.source),
             "frame": self.frame,
+            "origin": self.origin,
             "reference": self.generator,
             "rows": len(self.rows),
             "waypoint_rate": self.timing.waypoint_rate,
@@ -432,12 +444,13 @@ def parse_mission(text: str, source: Path) -> Mission:
         raise doc.error(("name",), f"{name!r} cannot name a run directory (write letters, digits, - or _)")
     description = top.get("description", "str", default="")
     frame = top.get("frame", "str", choices=("enu", "ned"))
+    origin = top.get("origin", "str", default="takeoff", choices=ORIGINS)
     times, rows, generator = _reference(doc, top.section("reference"), source)
     timing = _timing(top.section("timing"))
     learning = _learning(top.section("learning"))
     safety = _safety(top.section("safety"))
     top.finish()
-    mission = Mission(name, description, source, frame, generator, times, rows, timing, learning, safety)
+    mission = Mission(name, description, source, frame, generator, times, rows, timing, learning, safety, origin)
     _check_mission(doc, mission)
     return mission
 
@@ -537,6 +550,7 @@ def _timing(s: _Section) -> Timing:
         settle_speed=settle.get("speed_tolerance", "positive", default=0.05, high=1.0),
         settle_drift=settle.get("drift_tolerance", "positive", default=0.003, high=1.0),
         settle_hold=settle.get("hold", "number", default=2.0, low=0.0, high=60.0),
+        settle_start=settle.get("start_tolerance", "positive", default=0.0, high=20.0),
         settle_timeout=settle.get("timeout", "positive", default=60.0, high=600.0),
         hover_after=s.get("hover_after", "number", default=2.0, low=0.0, high=60.0),
     )
@@ -554,6 +568,7 @@ def _learning(s: _Section) -> Learning:
     stop_mse = s.get("stop_mse", "positive", high=10.0)
     iterations = s.get("iterations", "int", low=0, high=100)
     stop_on_criterion = s.get("stop_on_criterion", "bool", default=True)
+    noise_aware = s.get("noise_aware", "bool", default=True)
     options_value = s.value.get("options")
     s.used.add("options")
     if options_value is None:
@@ -567,7 +582,7 @@ def _learning(s: _Section) -> Learning:
         unknown = sorted(set(options_value) - set(laws.OPTIONS.get(law, {})))
         bad = unknown[0] if unknown else next((k for k in options_value if f" {k}" in str(problem)), None)
         raise s.doc.error(s.path + ("options",) + ((bad,) if bad else ()), str(problem)) from None
-    return Learning(law, gain, stop_mse, iterations, dict(options_value), stop_on_criterion)
+    return Learning(law, gain, stop_mse, iterations, dict(options_value), stop_on_criterion, noise_aware)
 
 
 def _safety(s: _Section) -> Safety:

@@ -8,6 +8,12 @@ import sys
 import time
 
 
+def format_mse(value: float | None) -> str:
+    """An MSE with three significant digits (0.0159, 0.00184, 2.8e-06): fixed decimals print a
+    learned 2.8e-6 m^2 as 0.00000."""
+    return "n/a" if value is None else f"{value:.3g}"
+
+
 class Progress:
     def __init__(self, mode: str = "auto", stream=None):
         self.stream = stream or sys.stderr
@@ -28,8 +34,9 @@ class Progress:
         phase = info.get("phase")
         if phase == "iteration":
             self._end_live()
-            print(f"iteration {info['index']}: MSE {info['mse']:.5f} m^2, continuous RMS "
-                  f"{info['rms_continuous']:.3f} m", file=self.stream, flush=True)
+            floor = f", noise floor ~{format_mse(info['noise_floor'])} m^2" if info.get("noise_floor") else ""
+            print(f"iteration {info['index']}: MSE {format_mse(info['mse'])} m^2, continuous RMS "
+                  f"{info['rms_continuous']:.3f} m{floor}", file=self.stream, flush=True)
             return
         if phase == "stream" and "row" in info:
             if self.mode == "live":

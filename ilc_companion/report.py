@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .missions import MissionError, parse_mission
+from .progress import format_mse
 from .recorder import read_messages
 from .session import read_rows
 
@@ -42,6 +43,14 @@ def _flown_path(mcap_path: Path, frame: str) -> tuple[np.ndarray, np.ndarray]:
             times.append(t)
             points.append((p["x"], p["y"], p["z"]) if frame == "enu" else (p["y"], p["x"], -p["z"]))
     return np.array(times), np.array(points).reshape(-1, 3)
+
+
+def noise_floor_sentence(summary: dict) -> str:
+    floor = summary.get("noise_floor")
+    if not floor:
+        return "Noise floor: not measured (no flight of this run hovered still at its start)."
+    return (f"Noise floor (what no table removes, from the vehicle's hover before each flight): about "
+            f"{format_mse(floor)} m²; learning cannot bring the MSE much below it.")
 
 
 def write_report(run_dir: Path) -> Path:
@@ -86,7 +95,7 @@ def write_report(run_dir: Path) -> Path:
     for k in chosen:
         names = [n for i, n in [(index[0], "first"), (best, "best"), (index[-1], "last")] if i == k]
         ax.plot(paths[k][1][:, 0], paths[k][1][:, 1], lw=1.2,
-                label=f"flown, iteration {k} ({'/'.join(names)}, MSE {mse[index.index(k)]:.4f} m²)")
+                label=f"flown, iteration {k} ({'/'.join(names)}, MSE {format_mse(mse[index.index(k)])} m²)")
     ax.set_xlabel(f"x [{unit}] ({mission.frame.upper()})")
     ax.set_ylabel(f"y [{unit}] ({mission.frame.upper()})")
     ax.set_title(f"{mission.name}: top view")
@@ -134,9 +143,11 @@ def write_report(run_dir: Path) -> Path:
         f"{mission.timing.waypoint_rate:g} waypoint/s, {len(reference)} rows.", "",
         f"Stopped by {summary['stop_reason']}. Best iteration: {best} "
         f"(table `{summary.get('best_table')}`).", "",
+        noise_floor_sentence(summary), "",
         "| iteration | MSE [m²] | continuous RMS [m] | table |", "|---:|---:|---:|---|",
     ]
-    lines += [f"| {e['index']} | {e['mse']:.6f} | {e['rms_continuous']:.4f} | `{e['table']}` |" for e in entries]
+    lines += [f"| {e['index']} | {format_mse(e['mse'])} | {e['rms_continuous']:.4f} | `{e['table']}` |"
+              for e in entries]
     lines += ["", f"Vehicle: {summary.get('vehicle', {})}; seeds: {summary.get('seeds', {})}.", "",
               "![MSE per iteration](mse.png)", "", "![Top view](top_view.png)", "", "![Per axis](axes.png)", ""]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")

@@ -26,6 +26,7 @@ import numpy as np
 from . import __version__, guards, laws
 from .flight import ControlTaken, Flight, FlightAborted, FlightResult
 from .missions import Mission, to_ned
+from .progress import format_mse
 from .recorder import FlightRecorder
 
 TABLE_HEADER = "t,x,y,z,yaw_deg"
@@ -148,6 +149,8 @@ class Session:
     next_table_path: Path | None = None
     model: dict = field(default_factory=dict)
     clips: list[dict] = field(default_factory=list)  # every row a guard clipped (on_violation: clip)
+    # The mission frame's origin in the autopilot's local frame ({"mode", "local_ned"}), once known.
+    origin: dict | None = None
 
     @classmethod
     def resume(cls, run_dir: Path, mission: Mission, iterations: int | None) -> "Session":
@@ -158,7 +161,8 @@ class Session:
             raise SessionError(f"{run_dir} is not a run directory ({problem}); give the folder 'fly' printed") from None
         session = cls(mission, run_dir, mission.learning.iterations if iterations is None else iterations,
                       seeds=summary.get("seeds", {}), vehicle=summary.get("vehicle", {}),
-                      results=summary.get("iterations", []), criterion_met_at=summary.get("criterion_met_at"))
+                      results=summary.get("iterations", []), criterion_met_at=summary.get("criterion_met_at"),
+                      origin=summary.get("origin"))
         for entry in session.results:
             k = entry["index"]
             _, table = read_table(run_dir / entry["table"])
@@ -193,7 +197,11 @@ class Session:
     def _fly_and_land(self, flight: Flight, u: np.ndarray, progress) -> None:
         mission = self.mission
         try:
+            if self.origin and self.origin.get("mode") == mission.origin:
+                flight.origin = np.array(self.origin["local_ned"], dtype=float)  # if it is still flying
             flight.prepare()
+            self.origin = {"mode": mission.origin, "local_ned": [round(float(v), 4) for v in flight.origin]}
+            self._write_summary()
             for k in range(len(self.results), self.iterations + 1):
                 result = self._fly_once(flight, k, u)
                 if self._record(k, result, u, progress):
@@ -239,20 +247,26 @@ class Session:
             "index": k, "mse": result.mse, "rms_continuous": result.rms_continuous, "t0": result.t0,
             "waypoint_rate": result.rate, "table": str(self.next_table_path.relative_to(self.run_dir)),
             "flight": f"flights/flight_{k:03d}.mcap", "tlog": f"flights/flight_{k:03d}.tlog",
-            "rows": f"flights/flight_{k:03d}_rows.csv", "skipped_rows": result.skipped_rows})
+            "rows": f"flights/flight_{k:03d}_rows.csv", "skipped_rows": result.skipped_rows,
+            "hover_noise": result.hover_noise})
         self.next_table_path = None
-        progress({"phase": "iteration", "index": k, "mse": result.mse, "rms_continuous": result.rms_continuous})
+        progress({"phase": "iteration", "index": k, "mse": result.mse, "rms_continuous": result.rms_continuous,
+                  "noise_floor": self.noise_floor})
         learning = mission.learning
         if result.mse <= learning.stop_mse and self.criterion_met_at is None:
             self.criterion_met_at = k
             if learning.stop_on_criterion:
-                self.stop_reason = f"criterion: MSE {result.mse:.5f} m^2 <= stop_mse {learning.stop_mse} at iteration {k}"
+                self.stop_reason = (f"criterion: MSE {format_mse(result.mse)} m^2 <= stop_mse {learning.stop_mse} "
+                                    f"at iteration {k}")
                 return True
         mse = [r["mse"] for r in self.results]
         learning_something = any(g > 0 for g in learning.gain)  # with Γ = 0 the spread is only noise
         # A rise counts when it is more than one flight's noise could make it: at the noise floor
         # the MSE of 43 rows wanders by about 10 % from flight to flight.
-        rose = [later > DIVERGENCE_RISE * earlier for earlier, later in zip(mse[-3:-1], mse[-2:])]
+        # On a noisy vehicle one flight's MSE moves by about its noise floor, so a rise must exceed that too.
+        floor = self.noise_floor or 0.0
+        rose = [later - earlier > max((DIVERGENCE_RISE - 1) * earlier, floor)
+                for earlier, later in zip(mse[-3:-1], mse[-2:])]
         if learning_something and len(mse) >= 3 and all(rose):
             self.stop_reason = (f"diverging: MSE rose two iterations in a row ({mse[-3]:.2e} -> {mse[-2]:.2e} -> "
                                 f"{mse[-1]:.2e} m^2); best table is iteration {self._best()['index']}")
@@ -269,6 +283,9 @@ class Session:
         mission = self.mission
         u, self.model = laws.next_table(mission.learning.law, self.tables, self.positions, self.errors,
                                         mission.learning.gain, mission.rows, mission.learning.options)
+        if mission.learning.noise_aware and self.noise_floor:
+            u, scale = laws.noise_weighted_step(self.tables[-1], u, self.results[-1]["mse"], self.noise_floor)
+            self.model = {**self.model, "noise_scale": round(scale, 3)}
         k = len(self.results)
         reference = laws.initial_table(mission.rows)  # the start's own reference is the first row
         broken = guards.violations(u, reference, mission.safety, mission.timing.waypoint_rate)
@@ -288,6 +305,13 @@ class Session:
         write_table(self.next_table_path, mission.times, u, mission.frame)
         self._write_summary()
         return u
+
+    @property
+    def noise_floor(self) -> float | None:
+        """The MSE no table can remove on this vehicle, estimated from the hover before every flight
+        so far (their mean: one hover of a GPS-class estimate is a small sample of its wander)."""
+        noise = [r["hover_noise"] for r in self.results if r.get("hover_noise")]
+        return float(np.mean(noise)) if noise else None
 
     def _best(self) -> dict:
         return min(self.results, key=lambda r: r["mse"])
@@ -318,6 +342,8 @@ class Session:
             "criterion_met_at": self.criterion_met_at,
             "best_iteration": best["index"] if best else None,
             "best_table": best["table"] if best else None,
+            "noise_floor": self.noise_floor,
+            "origin": self.origin,
             "model": self.model,
             "clips": self.clips,
             "seeds": self.seeds,

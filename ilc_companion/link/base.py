@@ -39,7 +39,26 @@ class VehicleStatus:
     attitudes: deque = field(default_factory=lambda: deque(maxlen=1000))
     home_amsl: float | None = None  # m
     last_heartbeat: float = 0.0  # wall monotonic, s
-    messages: deque = field(default_factory=lambda: deque(maxlen=50))  # STATUSTEXT from the vehicle
+    # The vehicle's own pre-arm verdict (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK): None while it has
+    # not reported one (old firmware, or no SYS_STATUS yet), then whether its checks pass.
+    prearm_ok: bool | None = None
+    # ArduPilot's EKF_STATUS_REPORT flags (None until one came): what its estimator can do now.
+    ekf_flags: int | None = None
+    messages: deque = field(default_factory=lambda: deque(maxlen=50))  # (wall s, STATUSTEXT) from the vehicle
+
+    def said(self, text: str) -> None:
+        self.messages.append((time.monotonic(), text))
+
+    def recent_messages(self, seconds: float = 5.0) -> list[str]:
+        """What the vehicle said in the last `seconds` of wall time, oldest first: only these explain
+        what it just did (a text from half a minute ago is about something else)."""
+        since = time.monotonic() - seconds
+        return [text for at, text in self.messages if at >= since]
+
+    def last_words(self, seconds: float = 5.0) -> str:
+        """The vehicle's most recent explanation, for an error message: '' if it said nothing lately."""
+        recent = self.recent_messages(seconds)
+        return recent[-1] if recent else ""
 
 
 class VehicleClock:
@@ -162,6 +181,31 @@ class VehicleLink(abc.ABC):
         self.wait_for(lambda: self.last_sample is not None, timeout, "a position estimate (LOCAL_POSITION_NED)",
                       "the vehicle's estimator has no position yet (GPS/optical flow/motion capture?)")
 
+    # A vehicle that reports its pre-arm verdict does so within a few of its SYS_STATUS periods.
+    prearm_report_wait = 2.0  # wall s
+
+    def wait_ready(self, timeout: float, progress=lambda text: None) -> None:
+        """Wait until the vehicle says it could arm (its own pre-arm checks pass): PX4 refuses to arm
+        for its first seconds while it already reports a position, ArduPilot until its EKF and GPS
+        are happy. A vehicle that reports no verdict is taken as ready: arming tells."""
+        start = time.monotonic()
+        told = False
+        while not self.status.prearm_ok:
+            now = time.monotonic()
+            if self.status.prearm_ok is None and now - start >= self.prearm_report_wait:
+                return
+            if now - start >= timeout:
+                said = self.status.last_words(10.0)
+                raise LinkError(f"the vehicle's pre-arm checks did not pass within {timeout:.0f} s"
+                                + (f" (it said '{said}')" if said else "")
+                                + ": fix what it reports (a ground station lists the failing checks) or allow "
+                                  "it longer with --timeout")
+            if self.status.prearm_ok is False and not told:
+                progress("waiting for the vehicle's pre-arm checks to pass")
+                told = True
+            self.pump(0.05)
+            self.check_alive()
+
     @abc.abstractmethod
     def pump(self, timeout: float = 0.0) -> list[Sample]:
         """Handle incoming telemetry for up to `timeout` s; return the new position samples."""
@@ -172,8 +216,8 @@ class VehicleLink(abc.ABC):
 
     # -- commands -------------------------------------------------------------------------------
     @abc.abstractmethod
-    def arm(self) -> None:
-        ...
+    def arm(self, timeout: float) -> None:
+        """Arm, asking again while the vehicle says 'not yet' (temporarily rejected) until `timeout`."""
 
     @abc.abstractmethod
     def takeoff(self, altitude: float) -> None:

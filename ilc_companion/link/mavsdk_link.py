@@ -39,6 +39,7 @@ _MODES = {FlightMode.OFFBOARD: "offboard", FlightMode.HOLD: "hold", FlightMode.T
           FlightMode.LAND: "land", FlightMode.RETURN_TO_LAUNCH: "rtl", FlightMode.POSCTL: "position",
           FlightMode.MANUAL: "manual", FlightMode.READY: "ready", FlightMode.MISSION: "mission"}
 _log = logging.getLogger("ilc_companion.mavsdk")
+ARM_RETRY = 1.0  # wall s between arming attempts the vehicle turned down
 
 
 def _route_mavsdk_log(level, message, file, line) -> bool:
@@ -140,6 +141,7 @@ class MavsdkLink(VehicleLink):
         self._telemetry.subscribe_armed(lambda armed, _: put(("armed", armed)))
         self._telemetry.subscribe_landed_state(lambda state, _: put(("landed", state)))
         self._telemetry.subscribe_status_text(lambda text, _: put(("text", text.text)))
+        self._telemetry.subscribe_health(lambda health, _: put(("armable", health.is_armable)))
 
     def pump(self, timeout: float = 0.0) -> list[Sample]:
         samples: list[Sample] = []
@@ -174,7 +176,9 @@ class MavsdkLink(VehicleLink):
         elif kind == "landed":
             s.landed = _LANDED.get(value, "unknown")
         elif kind == "text":
-            s.messages.append(value)
+            s.said(value)
+        elif kind == "armable":
+            s.prearm_ok = bool(value)
         return None
 
     def close(self) -> None:
@@ -196,7 +200,7 @@ class MavsdkLink(VehicleLink):
             self.pump(0.02)
             self.check_alive()
         if outcome and outcome[0] is not None:
-            last = self.status.messages[-1] if self.status.messages else ""
+            last = self.status.last_words()
             raise LinkError(f"the vehicle refused {what} ({outcome[0]})" + (f": {last}" if last else ""))
 
     @staticmethod
@@ -209,8 +213,21 @@ class MavsdkLink(VehicleLink):
             return str(problem)
         return None
 
-    def arm(self) -> None:
-        self._call("arming", self._action.arm)
+    def arm(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                self._call("arming", self._action.arm)
+                break
+            except LinkError as refusal:
+                # MAVSDK reports PX4's "temporarily rejected" as denied: ask again until the deadline.
+                if time.monotonic() + ARM_RETRY >= deadline:
+                    raise LinkError(f"{refusal} for {timeout:.0f} s; fix what it reports, or allow it longer with "
+                                    f"--timeout") from None
+            end = time.monotonic() + ARM_RETRY
+            while time.monotonic() < end:
+                self.pump(0.05)
+                self.check_alive()
         self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
 
     def takeoff(self, altitude: float) -> None:

@@ -34,6 +34,26 @@ _COPTER = {0: "stabilize", 2: "altitude", 3: "auto", 4: "guided", 5: "loiter", 6
            17: "brake"}
 _COPTER_SET = {"guided": 4, "hold": 17, "position": 5, "land": 9, "rtl": 6}
 _LANDED = {1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
+# What the companion needs from the vehicle, asked for on connect (Hz of the vehicle's clock): a
+# real autopilot streams what its configuration says, and ArduPilot nothing until asked.
+TELEMETRY_HZ = {
+    "LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0, "SYS_STATUS": 2.0, "EXTENDED_SYS_STATE": 5.0,
+    "GLOBAL_POSITION_INT": 5.0, "HOME_POSITION": 0.5,
+}
+ARDUPILOT_TELEMETRY_HZ = {"EKF_STATUS_REPORT": 2.0}
+# ArduPilot's legacy stream groups that carry the same messages, for firmware that ignores
+# SET_MESSAGE_INTERVAL: POSITION (LOCAL_POSITION_NED, GLOBAL_POSITION_INT), EXTRA1 (ATTITUDE),
+# EXTENDED_STATUS (SYS_STATUS, EXTENDED_SYS_STATE), EXTRA3 (EKF_STATUS_REPORT).
+ARDUPILOT_STREAM_GROUPS = {mavlink.MAV_DATA_STREAM_POSITION: 50, mavlink.MAV_DATA_STREAM_EXTRA1: 50,
+                           mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: 2, mavlink.MAV_DATA_STREAM_EXTRA3: 2}
+TELEMETRY_REASK = 0.4  # wall s without a position report (heartbeats going on) before asking again
+# EKF_STATUS_REPORT flags ArduPilot needs for GUIDED flight: attitude, horizontal velocity, relative
+# and absolute horizontal position, absolute vertical position.
+EKF_POSITION_FLAGS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_POS_HORIZ_REL
+                      | mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_POS_VERT_ABS)
+RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED)  # "not yet": ask again
+ARM_RETRY = 1.0  # wall s between arming attempts the vehicle turned down for now
+
 _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed", 5: "in progress",
             6: "cancelled"}
 
@@ -68,6 +88,9 @@ class PymavlinkLink(VehicleLink):
         self._conn.mav.set_send_callback(self._on_send)
         self._target = (1, 1)
         self._acks: dict[int, int] = {}
+        self._heard: dict[str, float] = {}  # message type -> wall time it last came from the vehicle
+        self.telemetry_refused: dict[str, bool] = {}
+        self._telemetry_asked = 0.0
         self._last_heartbeat_sent = 0.0
         self._setpoint: tuple[float, float, float, float] | None = None
         self._setpoint_sent = 0.0  # wall s
@@ -78,8 +101,74 @@ class PymavlinkLink(VehicleLink):
 
     # -- connection -----------------------------------------------------------------------------
     def connect(self, timeout: float) -> None:
+        if self.status.last_heartbeat:
+            return
         self.wait_for(lambda: self.status.last_heartbeat > 0, timeout, f"a heartbeat on {self.connection}",
                       "is the vehicle powered and the connection string right? (see --connect)")
+        self.request_telemetry()
+
+    def _telemetry_rates(self) -> dict[str, float]:
+        rates = dict(TELEMETRY_HZ)
+        if self.status.autopilot == "ardupilot":
+            rates.update(ARDUPILOT_TELEMETRY_HZ)
+        return rates
+
+    def request_telemetry(self, wait_for_answers: bool = True) -> None:
+        """Ask for every message the companion needs at its rate (MAV_CMD_SET_MESSAGE_INTERVAL),
+        and on ArduPilot for the stream groups that carry them too (REQUEST_DATA_STREAM), which
+        firmware that ignores message intervals still honours. A refusal is noted, not fatal:
+        whether the messages come is what counts, and `wait_position` checks that."""
+        for name, hz in self._telemetry_rates().items():
+            msgid = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+            params = (msgid, 1e6 / hz)
+            if wait_for_answers:
+                try:
+                    result = self._command_result(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *params,
+                                                  what=f"the {name} rate", attempts=1)
+                except LinkError:
+                    result = None  # unanswered: REQUEST_DATA_STREAM below, and wait_position tells
+                self.telemetry_refused[name] = result not in (mavlink.MAV_RESULT_ACCEPTED, None)
+            else:
+                self._send_command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *params)
+        if self.status.autopilot == "ardupilot":
+            with self._send_lock:
+                for stream, hz in ARDUPILOT_STREAM_GROUPS.items():
+                    self._conn.mav.request_data_stream_send(self._target[0], self._target[1], stream, hz, 1)
+        self._telemetry_asked = time.monotonic()
+
+    def wait_position(self, timeout: float) -> None:
+        """Wait for the first position report, asking again every second; when none comes, say
+        which of the vehicle's settings or states keeps it from sending one."""
+        deadline = time.monotonic() + timeout
+        while self.last_sample is None:
+            if time.monotonic() >= deadline:
+                raise LinkError(f"timed out after {timeout:.0f} s waiting for a position estimate "
+                                f"(LOCAL_POSITION_NED): {self._why_no_position()}")
+            if time.monotonic() - self._telemetry_asked >= 1.0:
+                self.request_telemetry(wait_for_answers=False)
+            self.pump(0.05)
+            self.check_alive()
+
+    def _why_no_position(self) -> str:
+        heard = self._heard
+        flags = self.status.ekf_flags
+        if self.status.autopilot == "ardupilot":
+            if flags is not None and flags & EKF_POSITION_FLAGS != EKF_POSITION_FLAGS:
+                return (f"its EKF has no position yet (EKF_STATUS_REPORT flags 0x{flags:04x}): wait for GPS lock "
+                        f"and the EKF origin, or check its position sources (EK3_SRC1_*)")
+            if heard.get("ATTITUDE") or heard.get("GLOBAL_POSITION_INT"):
+                return ("it sends other telemetry but no local position: its EKF origin is not set (GPS lock, "
+                        "or set one from the ground station)")
+            return ("it sends no telemetry although asked (SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM): set the "
+                    "stream rates of the port the companion is on, e.g. MAV1_POSITION and MAV1_EXTRA1 to 50 "
+                    "(SR1_POSITION/SR1_EXTRA1 before ArduPilot 4.7)")
+        if heard.get("ATTITUDE"):
+            return "the vehicle's estimator has no position yet (GPS/optical flow/motion capture?)"
+        if self.telemetry_refused.get("LOCAL_POSITION_NED"):
+            return ("the vehicle refused to stream it (MAV_CMD_SET_MESSAGE_INTERVAL): on PX4 check this link's "
+                    "MAVLink mode (MAV_n_MODE Onboard) and rate (MAV_n_RATE)")
+        return ("the vehicle sends no telemetry although asked (MAV_CMD_SET_MESSAGE_INTERVAL): check its MAVLink "
+                "stream settings for this link (PX4: MAV_n_MODE, MAV_n_RATE) and the link's bandwidth")
 
     def local_port(self) -> int:
         """The UDP port this end listens on (for udpin connections)."""
@@ -113,6 +202,12 @@ class PymavlinkLink(VehicleLink):
             sample = self._handle(msg)
             if sample is not None:
                 samples.append(sample)
+            elif (self.last_sample is not None and msg.get_type() == "HEARTBEAT"
+                  and time.monotonic() - max(self._heard.get("LOCAL_POSITION_NED", 0.0), self._telemetry_asked)
+                  > TELEMETRY_REASK):
+                # The position stream stopped while the vehicle lives (a reboot of its MAVLink, a
+                # ground station that changed the rates): ask again before anyone calls it a stall.
+                self.request_telemetry(wait_for_answers=False)
 
     def _keep_alive(self) -> None:
         """Sender thread: the companion's heartbeat at 1 Hz, and the last setpoint re-sent whenever
@@ -138,11 +233,28 @@ class PymavlinkLink(VehicleLink):
             self._stopping.wait(min(max(wait, 0.0005), 0.01))
 
     # -- commands -------------------------------------------------------------------------------
-    def arm(self) -> None:
+    def arm(self, timeout: float) -> None:
         if self.status.autopilot == "ardupilot" and self.status.mode != "guided":
             self.set_mode("guided")  # ArduCopter arms for a GUIDED take-off in GUIDED
-        self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
+        deadline = time.monotonic() + timeout
+        while True:
+            result = self._command_result(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
+            if result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
+                break
+            if result not in RETRYABLE or time.monotonic() + ARM_RETRY >= deadline:
+                said = self.status.last_words()
+                raise LinkError(f"the vehicle refused arming ({_RESULTS.get(result, result)})"
+                                + (f" for {timeout:.0f} s" if result in RETRYABLE else "")
+                                + (f": it said '{said}'" if said else "")
+                                + "; fix what it reports, or allow it longer with --timeout")
+            self._pump_for(ARM_RETRY)
         self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
+
+    def _pump_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.pump(min(0.05, end - time.monotonic()))
+            self.check_alive()
 
     def takeoff(self, altitude: float) -> None:
         if self.status.autopilot == "ardupilot":
@@ -207,6 +319,7 @@ class PymavlinkLink(VehicleLink):
         self._tlog_write(msg.get_msgbuf())
         if msg.get_srcSystem() != self._target[0] and self.status.last_heartbeat:
             return None
+        self._heard[kind] = time.monotonic()
         if kind == "HEARTBEAT":
             if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type in (mavlink.MAV_TYPE_GCS,
                                                                                mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -240,26 +353,36 @@ class PymavlinkLink(VehicleLink):
             self.status.home_amsl = msg.altitude / 1000.0
         elif kind == "GLOBAL_POSITION_INT" and self.status.home_amsl is None:
             self.status.home_amsl = (msg.alt - msg.relative_alt) / 1000.0
+        elif kind == "SYS_STATUS":
+            if msg.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_PREARM_CHECK:
+                self.status.prearm_ok = bool(msg.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+        elif kind == "EKF_STATUS_REPORT":
+            self.status.ekf_flags = msg.flags
         elif kind == "STATUSTEXT":
-            self.status.messages.append(msg.text)
+            self.status.said(msg.text)
         return None
 
-    def _command(self, command: int, *params: float, what: str) -> None:
+    def _send_command(self, command: int, *params: float) -> None:
         values = list(params) + [0.0] * (7 - len(params))
-        for _ in range(self.command_attempts):
+        with self._send_lock:
+            self._conn.mav.command_long_send(self._target[0], self._target[1], command, 0, *values)
+
+    def _command_result(self, command: int, *params: float, what: str, attempts: int | None = None) -> int:
+        """Send a COMMAND_LONG until it is answered (`command_attempts` tries); the MAV_RESULT."""
+        for _ in range(attempts or self.command_attempts):
             self._acks.pop(command, None)
-            with self._send_lock:
-                self._conn.mav.command_long_send(self._target[0], self._target[1], command, 0, *values)
+            self._send_command(command, *params)
             deadline = time.monotonic() + self.command_timeout
             while command not in self._acks and time.monotonic() < deadline:
                 self.pump(0.02)
-            result = self._acks.get(command)
-            if result is None:
-                continue
-            if result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
-                return
-            last = self.status.messages[-1] if self.status.messages else ""
+            if command in self._acks:
+                return self._acks[command]
+        raise LinkError(f"no answer to {what} after {attempts or self.command_attempts} tries: the link may be "
+                        f"one-way (check the connection string and that the vehicle sends to this computer)")
+
+    def _command(self, command: int, *params: float, what: str) -> None:
+        result = self._command_result(command, *params, what=what)
+        if result not in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
+            said = self.status.last_words()
             raise LinkError(f"the vehicle refused {what} ({_RESULTS.get(result, result)})"
-                            + (f": {last}" if last else ""))
-        raise LinkError(f"no answer to {what} after {self.command_attempts} tries: the link may be one-way "
-                        f"(check the connection string and that the vehicle sends to this computer)")
+                            + (f": {said}" if said else ""))
