@@ -17,7 +17,7 @@ from .embedded import EmbeddedSitl, EmbeddedSitlError
 from .flight import LAST_COMMAND_REFUSED, Flight, FlightError
 from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
 from .missions import MissionError, bundled_missions, load_mission
-from .progress import Progress, format_mse
+from .progress import Progress, format_floor, format_mse
 from .laws import LawError
 from .report import ReportError, write_report
 from .session import Session, SessionError, new_run_directory
@@ -149,7 +149,7 @@ def _report(session: Session, run_dir: Path, args) -> None:
     for entry in session.results:
         print(f"iteration {entry['index']}: MSE {format_mse(entry['mse'])} m^2")
     if session.noise_floor:
-        print(f"noise floor ~{format_mse(session.noise_floor)} m^2 (this vehicle's hover: what no table removes)")
+        print(f"noise floor {format_floor(session.noise_floor)} (what no table removes on this vehicle)")
     print(f"stopped by {session.stop_reason}")
     print(f"run directory: {run_dir}")
 

@@ -36,6 +36,7 @@ FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a report 
 # one long sleep computed from the measured speed oversleeps by the speed's error.
 FINAL_APPROACH = 0.002
 TAKEOFF_TOLERANCE = 0.15  # m from the take-off height at which the climb counts as done
+TAKEOFF_SHARE = 0.7  # of the take-off height climbed, with the autopilot's take-off over: done too
 
 
 class FlightError(RuntimeError):
@@ -135,8 +136,18 @@ class Flight:
         self._set_phase("takeoff")
         link.takeoff(altitude)
         target_z = ground_z - altitude
-        self._wait_vehicle(lambda: abs(self._latest_sample().position[2] - target_z) < TAKEOFF_TOLERANCE, 60.0,
+        self._wait_vehicle(lambda: self._took_off(target_z, altitude), 60.0,
                            "the take-off to finish", "check the vehicle's messages and the take-off altitude")
+
+    def _took_off(self, target_z: float, altitude: float) -> bool:
+        """At the take-off height, or, on a vehicle whose height estimate wanders (GPS/baro), in the air
+        with its own take-off finished and most of the height climbed."""
+        status = self.link.status
+        z = self._latest_sample().position[2]
+        if abs(z - target_z) < TAKEOFF_TOLERANCE:
+            return True
+        return (status.landed == "in_air" and status.mode != "takeoff"
+                and z <= target_z + (1.0 - TAKEOFF_SHARE) * altitude)
 
     def _ground_position(self) -> np.ndarray:
         """The mean of a second of position reports on the ground (local frame): one report of a

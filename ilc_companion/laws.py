@@ -297,12 +297,19 @@ def norm_optimal(tables: list[np.ndarray], positions: list[np.ndarray], errors: 
     return new, info
 
 
-def noise_weighted_step(table: np.ndarray, proposed: np.ndarray, mse: float, floor: float) -> tuple[np.ndarray, float]:
-    """The step from `table` towards `proposed`, scaled by the share of the last flight's error
-    that repeats, 1 - floor/MSE (clipped to 0..1): at the noise floor the error is one flight's
-    noise, and learning it moves the next table by noise alone. (table, scale)."""
-    scale = float(np.clip(1.0 - floor / mse, 0.0, 1.0)) if mse > 0 else 0.0
-    return table + scale * (np.asarray(proposed, dtype=float) - table), scale
+def noise_floor_from_flights(tables: list[np.ndarray], positions: list[np.ndarray]) -> float | None:
+    """An upper bound on the MSE no table can remove: half the mean square difference between the
+    two consecutive flights that flew the most alike tables (rows and axes averaged like the MSE).
+    What those two flights did differently is their noise plus the effect of their small change of
+    table, so the bound is tight once learning has settled or where noise is all there is (a GPS-
+    class vehicle, whose noise is mostly in motion and which a hover shows too calm). None before
+    two flights."""
+    if len(tables) < 2:
+        return None
+    pairs = [(float(np.mean((tables[k][:, :3] - tables[k - 1][:, :3]) ** 2)),
+              0.5 * float(np.mean((positions[k][:, :3] - positions[k - 1][:, :3]) ** 2)))
+             for k in range(1, len(tables))]
+    return min(pairs)[1]
 
 
 LAWS = ("p-type", "p-type-filtered", "norm-optimal")

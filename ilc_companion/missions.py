@@ -52,9 +52,6 @@ class Learning:
     iterations: int  # learning iterations after the baseline flight
     options: dict[str, Any] = field(default_factory=dict)
     stop_on_criterion: bool = True  # stop once the MSE is under stop_mse (false: fly all iterations)
-    # Scale each learned step by the share of the last error that is not noise (1 - floor/MSE):
-    # on a noisy vehicle a full step learns the noise of one flight into the next table.
-    noise_aware: bool = True
 
 
 @dataclass(frozen=True)
@@ -568,7 +565,6 @@ def _learning(s: _Section) -> Learning:
     stop_mse = s.get("stop_mse", "positive", high=10.0)
     iterations = s.get("iterations", "int", low=0, high=100)
     stop_on_criterion = s.get("stop_on_criterion", "bool", default=True)
-    noise_aware = s.get("noise_aware", "bool", default=True)
     options_value = s.value.get("options")
     s.used.add("options")
     if options_value is None:
@@ -582,7 +578,7 @@ def _learning(s: _Section) -> Learning:
         unknown = sorted(set(options_value) - set(laws.OPTIONS.get(law, {})))
         bad = unknown[0] if unknown else next((k for k in options_value if f" {k}" in str(problem)), None)
         raise s.doc.error(s.path + ("options",) + ((bad,) if bad else ()), str(problem)) from None
-    return Learning(law, gain, stop_mse, iterations, dict(options_value), stop_on_criterion, noise_aware)
+    return Learning(law, gain, stop_mse, iterations, dict(options_value), stop_on_criterion)
 
 
 def _safety(s: _Section) -> Safety:

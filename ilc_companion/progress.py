@@ -14,6 +14,16 @@ def format_mse(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.3g}"
 
 
+def format_floor(floor: dict) -> str:
+    """The noise floor's bracket (session.Session.noise_floor) for people: '8e-06 to 3.1e-05 m^2'."""
+    low, high = floor.get("hover"), floor.get("flights")
+    if low is not None and high is not None:
+        return f"{format_mse(min(low, high))} to {format_mse(high)} m^2"
+    if high is not None:
+        return f"at most {format_mse(high)} m^2"
+    return f"at least {format_mse(low)} m^2 (hover)"
+
+
 class Progress:
     def __init__(self, mode: str = "auto", stream=None):
         self.stream = stream or sys.stderr
@@ -34,7 +44,7 @@ class Progress:
         phase = info.get("phase")
         if phase == "iteration":
             self._end_live()
-            floor = f", noise floor ~{format_mse(info['noise_floor'])} m^2" if info.get("noise_floor") else ""
+            floor = f", noise floor {format_floor(info['noise_floor'])}" if info.get("noise_floor") else ""
             print(f"iteration {info['index']}: MSE {format_mse(info['mse'])} m^2, continuous RMS "
                   f"{info['rms_continuous']:.3f} m{floor}", file=self.stream, flush=True)
             return

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .missions import MissionError, parse_mission
-from .progress import format_mse
+from .progress import format_floor, format_mse
 from .recorder import read_messages
 from .session import read_rows
 
@@ -47,10 +47,11 @@ def _flown_path(mcap_path: Path, frame: str) -> tuple[np.ndarray, np.ndarray]:
 
 def noise_floor_sentence(summary: dict) -> str:
     floor = summary.get("noise_floor")
-    if not floor:
+    if not isinstance(floor, dict):
         return "Noise floor: not measured (no flight of this run hovered still at its start)."
-    return (f"Noise floor (what no table removes, from the vehicle's hover before each flight): about "
-            f"{format_mse(floor)} m²; learning cannot bring the MSE much below it.")
+    return (f"Noise floor (the MSE no table removes on this vehicle; from below by the hover before each "
+            f"flight, from above by the two most alike consecutive flights): {format_floor(floor)}. "
+            f"Learning cannot bring the MSE below it.")
 
 
 def write_report(run_dir: Path) -> Path:

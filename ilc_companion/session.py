@@ -263,8 +263,8 @@ class Session:
         learning_something = any(g > 0 for g in learning.gain)  # with Γ = 0 the spread is only noise
         # A rise counts when it is more than one flight's noise could make it: at the noise floor
         # the MSE of 43 rows wanders by about 10 % from flight to flight.
-        # On a noisy vehicle one flight's MSE moves by about its noise floor, so a rise must exceed that too.
-        floor = self.noise_floor or 0.0
+        # On a noisy vehicle one flight's MSE moves by about its noise floor: a rise must exceed that too.
+        floor = (self.noise_floor or {}).get("flights") or 0.0
         rose = [later - earlier > max((DIVERGENCE_RISE - 1) * earlier, floor)
                 for earlier, later in zip(mse[-3:-1], mse[-2:])]
         if learning_something and len(mse) >= 3 and all(rose):
@@ -283,9 +283,6 @@ class Session:
         mission = self.mission
         u, self.model = laws.next_table(mission.learning.law, self.tables, self.positions, self.errors,
                                         mission.learning.gain, mission.rows, mission.learning.options)
-        if mission.learning.noise_aware and self.noise_floor:
-            u, scale = laws.noise_weighted_step(self.tables[-1], u, self.results[-1]["mse"], self.noise_floor)
-            self.model = {**self.model, "noise_scale": round(scale, 3)}
         k = len(self.results)
         reference = laws.initial_table(mission.rows)  # the start's own reference is the first row
         broken = guards.violations(u, reference, mission.safety, mission.timing.waypoint_rate)
@@ -307,11 +304,15 @@ class Session:
         return u
 
     @property
-    def noise_floor(self) -> float | None:
-        """The MSE no table can remove on this vehicle, estimated from the hover before every flight
-        so far (their mean: one hover of a GPS-class estimate is a small sample of its wander)."""
-        noise = [r["hover_noise"] for r in self.results if r.get("hover_noise")]
-        return float(np.mean(noise)) if noise else None
+    def noise_floor(self) -> dict | None:
+        """The MSE no table can remove on this vehicle, bracketed: from below by the hover before
+        each flight (a hover is calmer than a flight), from above by the two most alike
+        consecutive flights (laws.noise_floor_from_flights)."""
+        hover = [r["hover_noise"] for r in self.results if r.get("hover_noise")]
+        flights = laws.noise_floor_from_flights(self.tables, self.positions)
+        if not hover and flights is None:
+            return None
+        return {"hover": float(np.mean(hover)) if hover else None, "flights": flights}
 
     def _best(self) -> dict:
         return min(self.results, key=lambda r: r["mse"])

@@ -107,11 +107,14 @@ _SETPOINT_LIMIT_DOWN = 10.0  # m below the origin
 class Commander:
     """Mode logic of one vehicle. Times are the vehicle's clock in seconds."""
 
-    def __init__(self, parameters: ParameterStore, personality: str = "px4"):
+    def __init__(self, parameters: ParameterStore, personality: str = "px4", preflight_time: float = 0.0):
         if personality not in PERSONALITIES:
             raise ValueError(f"unknown autopilot personality {personality!r}; choose one of {PERSONALITIES}")
         self.parameters = parameters
         self.personality = personality
+        # s after boot during which the pre-arm checks fail although a position is reported (PX4:
+        # "heading estimate not stable" until its EKF's yaw has settled).
+        self.preflight_time = preflight_time
         self.armed = False
         # PX4 without an RC boots into Hold; ArduCopter boots into Stabilize.
         self.mode = FlightMode.HOLD if personality == "px4" else FlightMode.MANUAL
@@ -151,7 +154,11 @@ class Commander:
         if not force:
             reason = self.arming_check()
             if reason:
-                return self._refuse(Result.DENIED, f"Arming denied: {reason}")
+                # As each autopilot answers a failed pre-arm check: PX4 "temporarily rejected",
+                # ArduPilot "failed" with a PreArm text; a client asks again once checks pass.
+                if self.personality == "px4":
+                    return self._refuse(Result.TEMPORARILY_REJECTED, f"Arming denied: {reason}")
+                return self._refuse(Result.FAILED, f"PreArm: {reason}")
         self.armed = True
         self._armed_at = self._now
         self._has_flown = False
@@ -266,6 +273,8 @@ class Commander:
         est = self._estimate
         if est is None or not est.position_valid:
             return "no position estimate yet"
+        if self._now < self.preflight_time:
+            return "heading estimate not stable"
         if self.mode == FlightMode.MANUAL:
             return "no RC pilot for manual mode; switch to a position mode"
         if self.mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF):

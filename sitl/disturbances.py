@@ -89,6 +89,7 @@ class Disturbances:
         self.attitude_noise = np.zeros(3)
         self.attitude_bias = np.array([*profile.attitude_bias, 0.0])
         self.wind = np.zeros(3)
+        self._offset = np.array(profile.estimate_offset, dtype=float) if any(profile.estimate_offset) else None
 
     def update(self, true_position: np.ndarray) -> None:
         if self._next >= len(self._normals):
@@ -97,6 +98,8 @@ class Disturbances:
         _update(self._normals[self._next], self._coefficients, self.gust_waves, self.bias_waves, true_position,
                 self.steady_wind, self.turbulence, self.position_noise, self.velocity_noise, self.attitude_noise,
                 self.gust, self.bias, self.wind)
+        if self._offset is not None:
+            self.bias += self._offset  # repeatable everywhere: part of the estimator's bias
         self._next += 1
 
 

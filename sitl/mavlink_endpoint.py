@@ -211,6 +211,8 @@ DEFAULT_STREAM_INTERVALS_US = {
 # schedules its streams apart; sent in the same tick, the two 50 Hz streams would tell a client
 # the vehicle's time only every 20 ms (and every client's clock is blind between two stamps).
 STREAM_PHASES_US = {_ATTITUDE.id: 10_000, _ATTITUDE_QUATERNION.id: 10_000}
+# The streams the ArduPilot personality sends before anyone asks for telemetry.
+ARDUPILOT_UNASKED = {_HEARTBEAT.id, _SYSTEM_TIME.id}
 
 
 def _centidegrees(angle: float) -> int:
@@ -239,14 +241,15 @@ class LinkSpec:
 
 
 class _Stream:
-    __slots__ = ("msgid", "crc_extra", "build", "interval", "due")
+    __slots__ = ("msgid", "crc_extra", "build", "interval", "due", "phase")
 
-    def __init__(self, msgid: int, crc_extra: bytes, build, interval: float, due: int = 0):
+    def __init__(self, msgid: int, crc_extra: bytes, build, interval: float, phase: int = 0):
         self.msgid = msgid
         self.crc_extra = crc_extra
         self.build = build
         self.interval = interval
-        self.due = due
+        self.phase = phase  # us after the start of a new rate that the stream is first sent
+        self.due = _DISABLED if interval == _DISABLED else phase
 
 
 class _Link:
@@ -394,8 +397,12 @@ class MavlinkEndpoint:
             # to accept a new stream, so unlike telemetry they do not follow simulated time.
             signing.timestamp = int((time.time() - 1_420_070_400) * 100_000)
             verify_signature_before_timestamp(mav)
+        # ArduPilot streams nothing but its heartbeat until a client asks (its SRn_/MAVn_ rates
+        # are 0 on a port no ground station configured).
+        unasked = ARDUPILOT_UNASKED if self._ardupilot else DEFAULT_STREAM_INTERVALS_US
         streams = [
-            _Stream(msgid, self._crc_extras[msgid], self._builders[msgid], interval, STREAM_PHASES_US.get(msgid, 0))
+            _Stream(msgid, self._crc_extras[msgid], self._builders[msgid],
+                    interval if msgid in unasked else _DISABLED, STREAM_PHASES_US.get(msgid, 0))
             for msgid, interval in DEFAULT_STREAM_INTERVALS_US.items()
         ]
         return _Link(spec, sock, mav, streams)
@@ -924,9 +931,10 @@ class MavlinkEndpoint:
             interval = DEFAULT_STREAM_INTERVALS_US[msgid]
         elif interval < 1:
             return Result.DENIED
-        # The new rate starts now; faster than the tick means once a tick.
+        # The new rate starts now, in the stream's own phase (two 50 Hz streams asked for at once
+        # stay apart); faster than the tick means once a tick.
         stream.interval = int(interval)
-        stream.due = self._now
+        stream.due = self._now + stream.phase
         self._next_due = min(self._next_due, stream.due)
         return Result.ACCEPTED
 

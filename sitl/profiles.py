@@ -23,6 +23,9 @@ class Profile:
     position_noise_time_constant: float = 0.1  # s
     velocity_noise_sigma: float = 0.0  # m/s per axis
     attitude_noise_sigma: float = 0.0  # rad per axis
+    # NED m added to the estimate everywhere: the local frame's origin is not where the vehicle
+    # stands (GPS/baro height: the ground reads tens of cm off local z = 0).
+    estimate_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     environment_seed: int = 2024
 
 
@@ -63,6 +66,22 @@ PROFILES: dict[str, Profile] = {
         position_noise_time_constant=0.2,
         velocity_noise_sigma=0.03,
         attitude_noise_sigma=0.004,
+    ),
+    "gps": Profile(
+        "gps",
+        "outdoors on GPS-class positioning (PX4's stock SITL sensors): calm air, but the position "
+        "estimate wanders tens of cm over seconds and the ground is 0.7 m off the local frame's z = 0",
+        steady_wind=(0.3, -0.2, 0.0),
+        gust_amplitude=0.2,
+        gust_wavelength=3.0,
+        attitude_bias=(0.01, -0.01),
+        turbulence_sigma=0.1,
+        turbulence_time_constant=1.0,
+        position_noise_sigma=0.15,
+        position_noise_time_constant=3.0,
+        velocity_noise_sigma=0.05,
+        attitude_noise_sigma=0.003,
+        estimate_offset=(0.4, -0.3, -0.7),
     ),
 }
 

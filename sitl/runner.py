@@ -20,6 +20,9 @@ GCS_REMOTE = 14550  # the ground-station link sends to 14550, where QGroundContr
 GCS_LOCAL_BASE = 18570
 # The EKF needs time for its first good fixes before it reports a position (ArduCopter is slower).
 ESTIMATOR_CONVERGENCE_S = {"px4": 1.0, "ardupilot": 3.0}
+# PX4 reports a position before its pre-arm checks pass (its yaw estimate settles about 5 s after
+# boot) and answers an early arm "temporarily rejected"; the SYS_STATUS pre-arm bit tells when.
+PREFLIGHT_S = {"px4": 5.0, "ardupilot": 0.0}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,7 +86,8 @@ def main(args: argparse.Namespace) -> int:
             raise ValueError(f"--instance {args.instance} is outside 0..100")
         sim = Simulator(profile=args.wind, seed=args.seed, personality=args.autopilot,
                         parameter_overrides=overrides,
-                        estimator_convergence_time=ESTIMATOR_CONVERGENCE_S[args.autopilot])
+                        estimator_convergence_time=ESTIMATOR_CONVERGENCE_S[args.autopilot],
+                        preflight_time=PREFLIGHT_S[args.autopilot])
     except ValueError as problem:
         print(f"ilc-companion sitl: {problem}", file=sys.stderr)
         return 2

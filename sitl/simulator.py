@@ -50,7 +50,7 @@ class Simulator:
 
     def __init__(self, vehicle: Vehicle | None = None, profile: str | Profile = "lab", seed: int = 0,
                  personality: str = "px4", parameter_overrides: dict | None = None,
-                 estimator_convergence_time: float = 1.0):
+                 estimator_convergence_time: float = 1.0, preflight_time: float = 0.0):
         self.vehicle = vehicle or load_vehicle()
         self.profile = profile if isinstance(profile, Profile) else get_profile(profile)
         self.seed = seed
@@ -64,7 +64,7 @@ class Simulator:
         self.disturbances = Disturbances(self.profile, seed, self.dt)
         self.estimator = Estimator(estimator_convergence_time)
         self.autopilot = Autopilot(self.vehicle)
-        self.commander = Commander(self.parameters, personality)
+        self.commander = Commander(self.parameters, personality, preflight_time)
         self.battery = Battery()
         self.motor_state = MotorState.OFF
         self.setpoint = None

@@ -38,6 +38,7 @@ class VehicleStatus:
     # Attitude reports (time, roll/pitch/yaw) not yet taken by a recorder: every one of them.
     attitudes: deque = field(default_factory=lambda: deque(maxlen=1000))
     home_amsl: float | None = None  # m
+    altitude_amsl: float | None = None  # m, the vehicle's own now
     last_heartbeat: float = 0.0  # wall monotonic, s
     # The vehicle's own pre-arm verdict (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK): None while it has
     # not reported one (old firmware, or no SYS_STATUS yet), then whether its checks pass.

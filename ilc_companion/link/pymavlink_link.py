@@ -260,8 +260,10 @@ class PymavlinkLink(VehicleLink):
         if self.status.autopilot == "ardupilot":
             self._command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude, what="take-off")
             return
-        # PX4 reads param7 as altitude above mean sea level.
-        amsl = self.status.home_amsl + altitude if self.status.home_amsl is not None else math.nan
+        # PX4 reads param7 as altitude above mean sea level: above where the vehicle stands now (its
+        # home moves when it arms, and the HOME_POSITION saying so may still be on its way).
+        ground = self.status.altitude_amsl if self.status.altitude_amsl is not None else self.status.home_amsl
+        amsl = ground + altitude if ground is not None else math.nan
         self._command(mavlink.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan, amsl, what="take-off")
 
     def set_mode(self, mode: str) -> None:
@@ -351,8 +353,10 @@ class PymavlinkLink(VehicleLink):
             self.status.landed = _LANDED.get(msg.landed_state, "unknown")
         elif kind == "HOME_POSITION":
             self.status.home_amsl = msg.altitude / 1000.0
-        elif kind == "GLOBAL_POSITION_INT" and self.status.home_amsl is None:
-            self.status.home_amsl = (msg.alt - msg.relative_alt) / 1000.0
+        elif kind == "GLOBAL_POSITION_INT":
+            self.status.altitude_amsl = msg.alt / 1000.0
+            if self.status.home_amsl is None:
+                self.status.home_amsl = (msg.alt - msg.relative_alt) / 1000.0
         elif kind == "SYS_STATUS":
             if msg.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_PREARM_CHECK:
                 self.status.prearm_ok = bool(msg.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
