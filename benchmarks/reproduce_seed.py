@@ -35,8 +35,10 @@ LAW_SETTINGS = {
 }
 
 
-def mission_text(rate: float, law: str, gain: str, options: str, iterations: int) -> str:
-    base = (REPO / "missions" / ("lemniscate.yaml" if rate == 1.0 else "lemniscate-slow.yaml")).read_text()
+def mission_text(rate: float, law: str, gain: str, options: str, iterations: int, base: str | None = None) -> str:
+    """A bundled lemniscate mission (`base`, or the seed's at this rate) with its law, gain and iterations."""
+    base = (REPO / "missions" / (f"{base}.yaml" if base else "lemniscate.yaml" if rate == 1.0
+                                 else "lemniscate-slow.yaml")).read_text()
     lines = []
     for line in base.splitlines():
         stripped = line.strip()
@@ -52,7 +54,7 @@ def mission_text(rate: float, law: str, gain: str, options: str, iterations: int
     return "\n".join(lines) + "\n"
 
 
-def run_session(folder: Path, text: str, speed: str) -> tuple[dict, Path, float]:
+def run_session(folder: Path, text: str, speed: str, extra: tuple = ()) -> tuple[dict, Path, float]:
     path = folder / f"mission-{time.monotonic_ns()}.yaml"
     path.write_text(text)
     out = folder / "runs"
@@ -60,7 +62,8 @@ def run_session(folder: Path, text: str, speed: str) -> tuple[dict, Path, float]
     before = set(out.iterdir())
     started = time.monotonic()
     subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", str(path), "--out", str(out),
-                    "--speed", speed, "--quiet", "--no-report"], check=True, cwd=REPO, stdout=subprocess.DEVNULL)
+                    "--speed", speed, "--quiet", "--no-report", *extra], check=True, cwd=REPO,
+                   stdout=subprocess.DEVNULL)
     wall = time.monotonic() - started
     run = (set(out.iterdir()) - before).pop()
     return json.loads((run / "summary.json").read_text()), run, wall

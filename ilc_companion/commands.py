@@ -107,6 +107,10 @@ def fly(args: argparse.Namespace) -> int:
                 vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
                                 "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})
                 progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, speed {args.speed})")
+            # The vehicle first: one that never answers, or that this backend cannot fly, leaves no
+            # run directory behind.
+            progress.message(f"waiting for the vehicle on {connection}" if args.connect else "connecting")
+            link.connect(args.timeout)
             if args.resume:
                 run_dir = Path(args.resume)
                 session = Session.resume(run_dir, mission, args.iterations)

@@ -36,6 +36,7 @@ FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a report 
 # one long sleep computed from the measured speed oversleeps by the speed's error.
 FINAL_APPROACH = 0.002
 TAKEOFF_TOLERANCE = 0.15  # m from the take-off height at which the climb counts as done
+MIN_START_TOLERANCE = 0.3  # m: the default distance from the start a settled hover may be
 TAKEOFF_SHARE = 0.7  # of the take-off height climbed, with the autopilot's take-off over: done too
 
 
@@ -309,8 +310,9 @@ class Flight:
         elif (self._last_report and now - self._last_report > self.telemetry_timeout
               and self.link.status.last_heartbeat > self._last_report):  # silent altogether: check_alive says so
             raise FlightError(f"telemetry stalled: no position report for {now - self._last_report:.1f} s while "
-                              f"heartbeats go on; streaming stopped. Check the vehicle's stream rates "
-                              f"(LOCAL_POSITION_NED) and the link's bandwidth")
+                              f"heartbeats go on, though the companion asked for it again; streaming stopped. "
+                              f"Check the vehicle's stream rates (LOCAL_POSITION_NED; another ground station "
+                              f"may be changing them) and the link's bandwidth")
         status = self.link.status
         if new:
             self._samples.extend(new)
@@ -406,8 +408,9 @@ class SettleDetector:
 
     def __init__(self, mission: Mission, target: np.ndarray, latest: Callable[[], Sample]):
         self.timing = timing = mission.timing
-        # Half the abort limit by default: the stream must not begin with most of it used up.
-        self.start_tolerance = timing.settle_start or 0.5 * mission.safety.max_tracking_error
+        # By default half the abort limit (the stream must not begin with most of it used up), and
+        # never less than what a steady draught holds a hovering vehicle off by before learning.
+        self.start_tolerance = timing.settle_start or max(MIN_START_TOLERANCE, 0.5 * mission.safety.max_tracking_error)
         self.target = np.asarray(target, dtype=float)
         self.latest = latest
         self.window: deque[Sample] = deque()

@@ -268,13 +268,21 @@ class Commander:
 
     # ---- internals ----------------------------------------------------------------------------
 
-    def arming_check(self) -> str:
-        """Why arming would be refused now, or "" if it would pass (MAVSDK's "armable")."""
+    def preflight_check(self) -> str:
+        """Why the vehicle's own pre-arm checks fail now, or "" (the SYS_STATUS pre-arm bit): what
+        it needs whatever the mode, unlike arming_check."""
         est = self._estimate
         if est is None or not est.position_valid:
             return "no position estimate yet"
         if self._now < self.preflight_time:
             return "heading estimate not stable"
+        return ""
+
+    def arming_check(self) -> str:
+        """Why arming would be refused now, or "" if it would pass."""
+        preflight = self.preflight_check()
+        if preflight:
+            return preflight
         if self.mode == FlightMode.MANUAL:
             return "no RC pilot for manual mode; switch to a position mode"
         if self.mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF):

@@ -600,7 +600,10 @@ class MavlinkEndpoint:
         )
 
     def _armable(self) -> bool:
-        return not self._commander.arming_check()
+        # PX4's pre-arm verdict is for the current mode (no RC: manual fails); ArduPilot's is not
+        # (whether the mode can arm is checked when arming, so a client switches to GUIDED then).
+        commander = self._commander
+        return not (commander.preflight_check() if self._ardupilot else commander.arming_check())
 
     def _sys_status(self) -> bytes:
         if not self._sim.estimate.position_valid:

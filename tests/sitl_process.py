@@ -447,7 +447,25 @@ class MavClient:
         raise AssertionError(f"no COMMAND_ACK for command {command}; {self.summary()}")
 
     def arm(self, arm: bool = True, force: bool = False):
+        """Arm as a careful client does: once the vehicle's pre-arm checks pass (SYS_STATUS), since PX4
+        turns an earlier arm down as temporarily rejected."""
+        if arm and not force:
+            self.wait_until(self.prearm_passed, timeout=30, sim_timeout=20, what="SYS_STATUS pre-arm checks passed")
         return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, 21196.0 if force else 0.0)
+
+    def prearm_passed(self) -> bool:
+        status = self.last.get("SYS_STATUS")
+        return status is not None and bool(status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+
+    def request_telemetry(self) -> None:
+        """Ask for the streams a client needs, at their usual rates (ArduPilot sends none unasked)."""
+        for msgid, interval_us in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20_000),
+                                   (mavlink.MAVLINK_MSG_ID_ATTITUDE, 20_000),
+                                   (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1_000_000),
+                                   (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1_000_000),
+                                   (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000),
+                                   (mavlink.MAVLINK_MSG_ID_HOME_POSITION, 2_000_000)):
+            self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, interval_us)
 
     def set_px4_mode(self, main_mode: int, sub_mode: int = 0):
         return self.command(mavlink.MAV_CMD_DO_SET_MODE, 1.0, float(main_mode), float(sub_mode))
@@ -468,6 +486,8 @@ class MavClient:
     # -- composite steps ----------------------------------------------------------------------
 
     def wait_position_estimate(self, timeout: float = 30.0):
+        if self.heartbeat is not None and self.heartbeat.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            self.request_telemetry()
         self.wait_msg("LOCAL_POSITION_NED", timeout=timeout, what="LOCAL_POSITION_NED")
         return self.position
 

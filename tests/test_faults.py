@@ -29,6 +29,14 @@ def last_line(stderr: str) -> str:
     return stderr.strip().splitlines()[-1]
 
 
+def arm_acks(tlog) -> int:
+    log = mavutil.mavlink_connection(str(tlog))
+    count = 0
+    while (msg := log.recv_match(type="COMMAND_ACK")) is not None:
+        count += msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    return count
+
+
 def test_arming_never_acknowledged(tmp_path):
     companion_port = free_udp_port()
     with LinkProxy(companion_port) as proxy, \
@@ -47,7 +55,8 @@ def test_arming_never_acknowledged(tmp_path):
     assert (run / "tables" / "u_000.csv").read_text().count("\n") == 46  # headers, the start, 43 rows
     # The whole-link log holds the vehicle's side and the three unanswered commands.
     log = tlog_types(run / "flights" / "link_from_000.tlog")
-    assert log["HEARTBEAT"] > 2 and log["COMMAND_LONG"] >= 3 and log["COMMAND_ACK"] == 0
+    assert log["HEARTBEAT"] > 2 and log["COMMAND_LONG"] >= 3
+    assert arm_acks(run / "flights" / "link_from_000.tlog") == 0  # the telemetry requests were answered
 
 
 def test_offboard_denied_leaves_the_vehicle_holding(tmp_path):

@@ -111,9 +111,8 @@ def test_unreachable_vehicle_is_a_one_line_error(tmp_path):
     assert time.monotonic() - started < 30
     error = result.stderr.strip().splitlines()[-1]
     assert error.startswith("ilc-companion fly: timed out after 2 s waiting for a heartbeat"), result.stderr
-    assert "Traceback" not in result.stderr
-    summary = json.loads((only_run(tmp_path) / "summary.json").read_text())
-    assert "heartbeat" in summary["stop_reason"]
+    assert "Traceback" not in result.stderr and "run kept" not in error
+    assert list(tmp_path.iterdir()) == []  # nothing was flown: no run directory to clean up
 
 
 def fly_until_row(port: int, out: Path, row: int) -> subprocess.Popen:
@@ -187,27 +186,56 @@ def test_kill_9_mid_flight_the_vehicle_fails_safe_and_the_files_read_back(tmp_pa
     assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] >= 50 * 8
 
 
-def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
-    """Heartbeats go on but positions stop (a second client turns LOCAL_POSITION_NED off)."""
-    port = free_udp_port()
-    with SitlProcess(api_port=port, speed=3, wind="lab", truth_log=tmp_path / "truth.csv",
-                     params=NO_FAILSAFE_TRIP) as sitl:
-        process = fly_until_row(port, tmp_path / "runs", 3)
-        other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=254)
-        try:
+def turn_positions_off(sitl, until=lambda: True) -> None:
+    """A second client turns the vehicle's LOCAL_POSITION_NED stream off, until `until()`."""
+    other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=254)
+    try:
+        while True:
             for _ in range(3):
                 other.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                             mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, -1, 0, 0, 0, 0, 0)
                 time.sleep(0.05)
+            if until():
+                return
+    finally:
+        other.close()
+
+
+def test_a_position_stream_turned_off_is_asked_for_again(tmp_path):
+    """A ground station switches LOCAL_POSITION_NED off once mid-flight: the companion asks for it
+    again and flies on (it used to stop with 'telemetry stalled')."""
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=3, wind="lab", params=NO_FAILSAFE_TRIP) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3)
+        try:
+            turn_positions_off(sitl)
+            _, stderr = process.communicate(timeout=120)
+        finally:
+            if process.poll() is None:
+                process.kill()
+    assert process.returncode == 0, stderr
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert summary["iterations"][0]["skipped_rows"] == []
+
+
+def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
+    """Heartbeats go on but positions stop (a second client keeps LOCAL_POSITION_NED off, however
+    often the companion asks for it again)."""
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=3, wind="lab", truth_log=tmp_path / "truth.csv",
+                     params=NO_FAILSAFE_TRIP) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3)
+        try:
+            turn_positions_off(sitl, until=lambda: process.poll() is not None)
             _, stderr = process.communicate(timeout=60)
         finally:
-            other.close()
             if process.poll() is None:
                 process.kill()
         time.sleep(1.0)
         modes = [row["mode"] for row in sitl.read_truth()]
     assert process.returncode == 1
     assert "telemetry stalled" in stderr.strip().splitlines()[-1] and "Traceback" not in stderr
+    assert "asked for it again" in stderr.strip().splitlines()[-1]
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
     assert summary["stop_reason"].startswith("stopped: telemetry stalled")
     assert modes[-1] == "hold"  # the companion stopped streaming and handed over to the autopilot's Hold
@@ -219,12 +247,9 @@ def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_
     process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
                                 "--out", str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
-    deadline = time.monotonic() + 30
-    while not list(tmp_path.glob("*/summary.json")) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    time.sleep(3.0)  # waiting for the vehicle's heartbeat
     process.send_signal(signal.SIGTERM)
     _, stderr = process.communicate(timeout=30)
     assert process.returncode == 130
     assert "interrupted; the vehicle was not armed, so nothing was commanded" in stderr, stderr
-    summary = json.loads((only_run(tmp_path) / "summary.json").read_text())
-    assert summary["stop_reason"] == "stopped: interrupted (Ctrl-C or SIGTERM)"
+    assert list(tmp_path.iterdir()) == []  # no vehicle ever answered: no run directory

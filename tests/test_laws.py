@@ -196,3 +196,46 @@ def test_options_are_checked():
         laws.resolve_options("p-type-filtered", {"lead": 1.5})
     with pytest.raises(laws.LawError, match="unknown learning law"):
         laws.resolve_options("pid", {})
+
+
+def history(plant, law, gain, options=None, flights=6):
+    """(tables, positions, errors) of a session, for the estimates made from them."""
+    u = laws.initial_table(REFERENCE)
+    tables, positions, errors = [], [], []
+    for _ in range(flights):
+        y = plant.fly(u)
+        tables.append(u), positions.append(y), errors.append(np.c_[REFERENCE[:, :3] - y[1:], np.zeros(N)])
+        u, _ = laws.next_table(law, tables, positions, errors, gain, REFERENCE, options)
+    return tables, positions, errors
+
+
+def test_noise_floor_from_flights_brackets_the_noise_from_above():
+    # Each flight adds white noise of 2 cm: the MSE no table removes is its variance, 4e-4 m^2.
+    noise = 0.02
+    tables, positions, _ = history(Plant(lagged_markov(), noise=noise, seed=3), "norm-optimal", [0.8, 0.8, 0, 0],
+                                   {"weight": 0.01}, flights=7)
+    floor = laws.noise_floor_from_flights(tables, positions)
+    assert noise ** 2 * 0.7 < floor < noise ** 2 * 1.6
+    assert laws.noise_floor_from_flights(tables[:1], positions[:1]) is None
+
+
+def test_norm_optimal_does_not_trust_a_model_fitted_to_noise():
+    # A vehicle whose flights differ by noise alone (a GPS-class estimate, 30 cm) and barely by what
+    # the tables change: the identified model explains nothing, so the law takes its filtered step
+    # instead of inverting a model of the noise (which fitted a path gain at its bound before).
+    plant = Plant(np.zeros(N), noise=0.3, seed=5)
+    gain = [0.5, 0.5, 0, 0]
+    options = {"weight": 0.01, "path_gain": True, "lead": 0, "q_bandwidth": 0.3}
+    tables, positions, errors = history(plant, "norm-optimal", gain, options, flights=3)
+    step, info = laws.next_table("norm-optimal", tables, positions, errors, gain, REFERENCE, options)
+    safe = laws.p_type_filtered(tables[-1], errors[-1], gain, REFERENCE, lead=0, q_bandwidth=0.3)
+    assert any("p-type-filtered step used" in reason for reason in info["rejected"]), info
+    np.testing.assert_allclose(step[:, :2], safe[:, :2])
+
+
+def test_norm_optimal_keeps_a_model_that_explains_the_flights():
+    tables, positions, errors = history(Plant(lagged_markov(), noise=0.002), "norm-optimal", [0.8, 0.8, 0, 0],
+                                        {"weight": 0.01, "path_gain": True}, flights=3)
+    _, info = laws.next_table("norm-optimal", tables, positions, errors, [0.8, 0.8, 0, 0], REFERENCE,
+                              {"weight": 0.01, "path_gain": True})
+    assert "rejected" not in info and info["explained"]["x/y"] > 0.9, info

@@ -303,7 +303,8 @@ def test_arming_refusal_is_acked_with_its_reason(rig):
     rig.api.send(rig.api.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
     rig.tick()
     replies = rig.api.receive()
-    assert [m.result for m in replies if m.get_type() == "COMMAND_ACK"] == [mavlink.MAV_RESULT_DENIED]
+    # As PX4 answers a failed pre-arm check: not now, ask again later.
+    assert [m.result for m in replies if m.get_type() == "COMMAND_ACK"] == [mavlink.MAV_RESULT_TEMPORARILY_REJECTED]
     assert any("no position estimate" in text for text in statustexts(replies))
     assert not rig.commander.armed
 

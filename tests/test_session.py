@@ -38,6 +38,7 @@ class FakeFlight:
         self.prepared = self.finished = self.aborted = self.released = 0
         self.link = FakeLink()
         self.fail_at = None  # (flight index, exception) to raise instead of flying it
+        self.origin = np.zeros(3)  # the mission frame's origin in the vehicle's local frame
 
     def prepare(self):
         self.prepared += 1

@@ -27,7 +27,7 @@ def test_ardupilot_guided_flight(mavlink_sitl):
     assert client.sim_time >= 2.95
     # No RC pilot for STABILIZE: arming there is refused and nothing changes.
     ack = client.arm()
-    assert ack.result == mavlink.MAV_RESULT_DENIED, ack
+    assert ack.result == mavlink.MAV_RESULT_FAILED, ack  # as ArduPilot answers a failed arming check
     assert (ack.target_system, ack.target_component) == (255, 190)
     client.sim_wait(1.2)
     assert not client.armed and client.custom_mode == APM_STABILIZE

@@ -120,6 +120,8 @@ class MavsdkLink(VehicleLink):
 
     # -- connection -----------------------------------------------------------------------------
     def connect(self, timeout: float) -> None:
+        if self._system is not None:
+            return
         system = self._mavsdk.first_autopilot(timeout)
         if system is None:
             raise LinkError(f"timed out after {timeout:.0f} s waiting for a heartbeat on {self.connection}: is the "

@@ -202,7 +202,7 @@ class PymavlinkLink(VehicleLink):
             sample = self._handle(msg)
             if sample is not None:
                 samples.append(sample)
-            elif (self.last_sample is not None and msg.get_type() == "HEARTBEAT"
+            elif (self.last_sample is not None
                   and time.monotonic() - max(self._heard.get("LOCAL_POSITION_NED", 0.0), self._telemetry_asked)
                   > TELEMETRY_REASK):
                 # The position stream stopped while the vehicle lives (a reboot of its MAVLink, a

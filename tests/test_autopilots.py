@@ -1,0 +1,163 @@
+"""`fly --connect` against the real autopilots users fly: PX4 SITL (SIH) and ArduCopter SITL, from
+../shared/autopilots, each started the moment the companion is (it must wait for the vehicle to
+be ready, ask for its telemetry, and fly relative to where it stands). Run 5x faster than real
+time: both keep their MAVLink timestamps on the simulated clock, which the companion follows.
+
+Skipped, with the reason, where the autopilots are absent (a user's clone); CI has them."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from autopilots import ArduCopter, Px4Sih, ground_truth_heights, missing  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SPEED = 5
+pytestmark = [pytest.mark.autopilot, pytest.mark.skipif(missing() is not None, reason=missing() or "")]
+
+
+def fly(*args, timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", *args, "--no-report"], cwd=REPO,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def only_run(out: Path) -> Path:
+    runs = list(out.iterdir())
+    assert len(runs) == 1, runs
+    return runs[0]
+
+
+def stream_heights(ulog: Path, summary: dict, rows: int) -> list[np.ndarray]:
+    """The true height above the take-off ground during each flight's stream, from PX4's ULog."""
+    t, h = map(np.array, ground_truth_heights(ulog))
+    streams = []
+    for entry in summary["iterations"]:
+        during = (t >= entry["t0"]) & (t <= entry["t0"] + rows / entry["waypoint_rate"])
+        assert during.sum() > 100, "the ULog covers the stream"
+        streams.append(h[during])
+    return streams
+
+
+def test_px4_rtk_flies_the_seed_lemniscate_at_its_height_above_the_take_off_point(tmp_path):
+    with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="rtk") as px4:
+        result = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "1",
+                     "--out", str(tmp_path / "runs"), "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    mse = [e["mse"] for e in summary["iterations"]]
+    assert len(mse) == 2 and mse[1] < 0.8 * mse[0], mse  # the seed's law learns on PX4 too
+    assert summary["origin"]["mode"] == "takeoff" and len(summary["origin"]["local_ned"]) == 3
+    assert summary["noise_floor"]["flights"] < mse[1]
+    for heights in stream_heights(px4.ulogs()[-1], summary, 43):
+        assert np.abs(heights - 1.0).max() < 0.15, (heights.min(), heights.max())
+
+
+def test_px4_stock_sensors_the_default_mission_stops_and_explains_the_wander(tmp_path):
+    with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="stock") as px4:
+        result = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "0",
+                     "--out", str(tmp_path / "runs"))
+    assert result.returncode == 1
+    error = result.stderr.strip().splitlines()[-1]
+    assert "did not hover still at the start" in error and "measured spread" in error, error
+    assert "lemniscate-gps" in error and "Traceback" not in result.stderr
+
+
+def test_px4_stock_sensors_fly_the_gps_mission_above_the_ground(tmp_path):
+    with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="stock") as px4:
+        result = fly("--connect", px4.connect, "--mission", "lemniscate-gps", "--iterations", "1",
+                     "--out", str(tmp_path / "runs"), "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert len(summary["iterations"]) == 2
+    for heights in stream_heights(px4.ulogs()[-1], summary, 43):
+        assert heights.min() > 0.3, heights.min()
+
+
+def test_arducopter_with_stock_parameters_streams_when_asked_and_learns(tmp_path):
+    with ArduCopter(tmp_path / "copter", speed=SPEED) as copter:
+        result = fly("--connect", copter.connect, "--mission", "lemniscate", "--iterations", "1",
+                     "--out", str(tmp_path / "runs"), "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    mse = [e["mse"] for e in summary["iterations"]]
+    assert mse[1] < 0.8 * mse[0], mse
+
+
+def fly_until_streaming(connect: str, out: Path, *extra) -> subprocess.Popen:
+    process = subprocess.Popen(
+        [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", connect, "--mission", "lemniscate",
+         "--iterations", "0", "--out", str(out), "--json", "--no-report", *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    said = []
+    for line in process.stderr:
+        try:
+            event = json.loads(line)
+        except ValueError:
+            said.append(line.strip())
+            continue
+        if event.get("phase") == "stream" and event.get("row", 0) >= 5:
+            return process
+    raise AssertionError(f"fly ended before streaming: exit {process.wait()}: {' / '.join(said)}")
+
+
+def change_mode(ground_station: str, set_mode) -> None:
+    """A ground station (system 254) switches the vehicle's mode, as a pilot would from QGC."""
+    gcs = mavutil.mavlink_connection(ground_station, source_system=254, source_component=190)
+    try:
+        gcs.wait_heartbeat(timeout=10)
+        set_mode(gcs)
+        time.sleep(0.5)
+    finally:
+        gcs.close()
+
+
+def assert_let_go(process: subprocess.Popen, out: Path) -> None:
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 1, stderr
+    assert "someone or a failsafe took over" in stderr and "Traceback" not in stderr, stderr
+    run = only_run(out)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["stop_reason"].startswith("stopped: the vehicle left"), summary["stop_reason"]
+    assert (run / "flights" / "flight_000.mcap").stat().st_size > 0
+    assert (run / "flights" / "flight_000.tlog").stat().st_size > 0
+
+
+def test_px4_mode_change_by_a_ground_station_makes_the_companion_let_go(tmp_path):
+    with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="rtk") as px4:
+        process = fly_until_streaming(px4.connect, tmp_path / "runs")
+        # PX4's ground-station link: it listens on 18570 and answers whoever talks to it.
+        change_mode(f"udpout:127.0.0.1:{px4.gcs_port}", lambda gcs: gcs.mav.command_long_send(
+            1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            4, 3, 0, 0, 0, 0))  # AUTO / LOITER: PX4's Hold
+        assert_let_go(process, tmp_path / "runs")
+
+
+def test_arducopter_mode_change_by_a_ground_station_makes_the_companion_let_go(tmp_path):
+    with ArduCopter(tmp_path / "copter", speed=SPEED) as copter:
+        process = fly_until_streaming(copter.connect, tmp_path / "runs")
+        change_mode(copter.gcs_connect, lambda gcs: gcs.mav.command_long_send(
+            1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            5, 0, 0, 0, 0, 0))  # LOITER
+        assert_let_go(process, tmp_path / "runs")
+
+
+def test_mavsdk_backend_flies_px4_sih(tmp_path):
+    # MAVSDK re-sends offboard setpoints on its own wall-clock timer: 3x keeps its stream above PX4's 2 Hz.
+    with Px4Sih(tmp_path / "px4", speed=3, sensors="rtk") as px4:
+        result = fly("--connect", "udpin://0.0.0.0:14540", "--backend", "mavsdk", "--mission", "lemniscate",
+                     "--iterations", "0", "--out", str(tmp_path / "runs"), "--quiet")
+        assert px4.connect.endswith(":14540")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert summary["vehicle"]["backend"] == "mavsdk" and 0.0005 < summary["iterations"][0]["mse"] < 0.05
