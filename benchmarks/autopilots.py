@@ -29,18 +29,22 @@ from reproduce_seed import LAW_SETTINGS, first_at, mission_text, noise_floor, ru
 
 from ilc_companion.progress import format_floor, format_mse  # noqa: E402
 
+REPO_MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 CONFIGS = {
-    # name: (autopilot factory, bundled mission)
-    "px4-rtk": (lambda workdir, speed: Px4Sih(workdir, speed=speed, sensors="rtk"), "lemniscate"),
-    "px4-stock": (lambda workdir, speed: Px4Sih(workdir, speed=speed, sensors="stock"), "lemniscate-gps"),
-    "arducopter": (lambda workdir, speed: ArduCopter(workdir, speed=speed), "lemniscate"),
+    # name: (autopilot factory, bundled mission, the laws flown)
+    "px4-rtk": (lambda workdir, speed: Px4Sih(workdir, speed=speed, sensors="rtk"), "lemniscate",
+                ("p-type", "norm-optimal")),
+    "px4-stock": (lambda workdir, speed: Px4Sih(workdir, speed=speed, sensors="stock"), "lemniscate-gps",
+                  ("mission", "p-type", "norm-optimal")),
+    "arducopter": (lambda workdir, speed: ArduCopter(workdir, speed=speed), "lemniscate",
+                   ("p-type", "norm-optimal")),
 }
-# The seed's law as each mission has it; norm-optimal as the README tunes it.
-LAWS = {"p-type": None, "norm-optimal": LAW_SETTINGS["norm-optimal"]}
+# "mission": the mission's own law; p-type: the seed's, Γ = 0.2; norm-optimal as the README tunes it.
+LAWS = {"mission": None, "p-type": ("[0.2, 0.2, 0.0, 0.0]", "{}"), "norm-optimal": LAW_SETTINGS["norm-optimal"]}
 
 
 def session(folder: Path, config: str, law: str, iterations: int, speed: float, gain: str | None = None):
-    start_autopilot, base = CONFIGS[config]
+    start_autopilot, base, _ = CONFIGS[config]
     settings = LAWS[law] if gain is None else (gain, "{}")
     text = (REPO_MISSIONS / f"{base}.yaml").read_text() if settings is None else \
         mission_text(1.0, law, settings[0], settings[1], iterations, base=base)
@@ -48,7 +52,7 @@ def session(folder: Path, config: str, law: str, iterations: int, speed: float, 
         text = text.replace("iterations: 5", f"iterations: {iterations}")
     workdir = folder / f"{config}-{time.monotonic_ns()}"
     with start_autopilot(workdir, speed) as autopilot:
-        summary, run, wall = run_session(folder, text, "1", ("--connect", autopilot.connect))
+        summary, run, wall = run_session(folder, text, "1", ("--connect", autopilot.connect), check=False)
     heights = None
     if isinstance(autopilot, Px4Sih) and autopilot.ulogs():
         t, h = map(np.array, ground_truth_heights(autopilot.ulogs()[-1]))
@@ -57,13 +61,11 @@ def session(folder: Path, config: str, law: str, iterations: int, speed: float, 
     return summary, run, wall, heights
 
 
-REPO_MISSIONS = Path(__file__).resolve().parents[1] / "missions"
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", default=",".join(CONFIGS))
-    parser.add_argument("--laws", default=",".join(LAWS))
+    parser.add_argument("--laws", default=",".join(LAWS), help="of mission, p-type, norm-optimal (each config "
+                                                                  "flies those it lists)")
     parser.add_argument("--floor-flights", type=int, default=4)
     parser.add_argument("--speed", type=float, default=5.0, help="the autopilots' --speed (default 5)")
     args = parser.parse_args()
@@ -82,9 +84,13 @@ def main() -> int:
                 print(f"{config}: noise floor (spread of {len(summary['iterations'])} flights of the same table) "
                       f"{format_mse(floor)} m^2; the companion's estimate {format_floor(summary['noise_floor'])}; "
                       f"{wall:.0f} s wall", flush=True)
-            for law in args.laws.split(","):
+            for law in [law for law in CONFIGS[config][2] if law in args.laws.split(",")]:
                 summary, run, wall, heights = session(folder, config, law, 5, args.speed)
                 mse = [e["mse"] for e in summary["iterations"]]
+                if not mse:
+                    print(f"{config:10s} {law:13s} no flight finished ({wall:.0f} s wall): {summary['stop_reason']}",
+                          flush=True)
+                    continue
                 reduction = mse[0] / mse[-1]
                 within = f"; 2x floor first at iteration {first_at(summary, 2 * floor)}" if floor else ""
                 height = ""

@@ -42,6 +42,8 @@ def mission_text(rate: float, law: str, gain: str, options: str, iterations: int
     lines = []
     for line in base.splitlines():
         stripped = line.strip()
+        if stripped.startswith("options:"):
+            continue  # the law's options come with the law below
         if stripped.startswith("law:"):
             line = f"  law: {law}\n  options: {options}"
         elif stripped.startswith("gain:"):
@@ -54,7 +56,9 @@ def mission_text(rate: float, law: str, gain: str, options: str, iterations: int
     return "\n".join(lines) + "\n"
 
 
-def run_session(folder: Path, text: str, speed: str, extra: tuple = ()) -> tuple[dict, Path, float]:
+def run_session(folder: Path, text: str, speed: str, extra: tuple = (), check: bool = True) -> tuple[dict, Path, float]:
+    """One `fly` session of mission `text`: (summary, run directory, wall s). With check=False a
+    session that stopped early (exit 1) is returned too: its summary says why."""
     path = folder / f"mission-{time.monotonic_ns()}.yaml"
     path.write_text(text)
     out = folder / "runs"
@@ -62,7 +66,7 @@ def run_session(folder: Path, text: str, speed: str, extra: tuple = ()) -> tuple
     before = set(out.iterdir())
     started = time.monotonic()
     subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", str(path), "--out", str(out),
-                    "--speed", speed, "--quiet", "--no-report", *extra], check=True, cwd=REPO,
+                    "--speed", speed, "--quiet", "--no-report", *extra], check=check, cwd=REPO,
                    stdout=subprocess.DEVNULL)
     wall = time.monotonic() - started
     run = (set(out.iterdir()) - before).pop()

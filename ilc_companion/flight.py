@@ -65,7 +65,7 @@ class FlightResult:
     skipped_rows: list = field(default_factory=list)  # rows never sent: the companion woke too late
     start_position: np.ndarray | None = None  # (3,) reported position at t0, the end of the hover
     # Mean square of the hover's reports about their mean, averaged over the axes (m^2): the noise
-    # of this vehicle's estimate and hold, which no table removes (an estimate of the MSE floor).
+    # of this vehicle's estimate and hold, which no table removes (a lower bound of the MSE floor).
     hover_noise: float | None = None
 
     @property
@@ -102,6 +102,7 @@ class Flight:
     # link (rows, fence, errors, checks, recordings) is relative to it; only sent setpoints and
     # received positions cross it.
     origin: np.ndarray | None = None
+    _ground_z: float = 0.0  # mission-frame z of the ground the vehicle took off from
     left_vehicle: str = ""  # what the companion last did with the vehicle when it stopped early
     _recorder: FlightRecorder | None = None
     _phase: str = ""
@@ -128,11 +129,12 @@ class Flight:
         link.wait_ready(self.connect_timeout, lambda text: self.progress({"phase": "preflight", "message": text}))
         ground = self._ground_position()
         self.origin = ground if self.mission.origin == "takeoff" else np.zeros(3)
+        self._ground_z = float(ground[2] - self.origin[2])
         self._set_phase("arm")
         link.arm(self.connect_timeout)
         first = self.mission.rows_ned()[0]
         # Above the ground it stands on: the autopilot's local z there can be off by metres.
-        ground_z = float(ground[2] - self.origin[2])
+        ground_z = self._ground_z
         altitude = max(0.3, ground_z - float(first[2]))
         self._set_phase("takeoff")
         link.takeoff(altitude)
@@ -142,9 +144,13 @@ class Flight:
 
     def _took_off(self, target_z: float, altitude: float) -> bool:
         """At the take-off height, or, on a vehicle whose height estimate wanders (GPS/baro), in the air
-        with its own take-off finished and most of the height climbed."""
+        with its own take-off finished and most of the height climbed; by its rangefinder too, if it
+        has one (a GPS-class estimate and the land detector can both say "flying" on the ground)."""
         status = self.link.status
         z = self._latest_sample().position[2]
+        measured = status.height_above_ground()
+        if measured is not None and measured < TAKEOFF_SHARE * altitude:
+            return False
         if abs(z - target_z) < TAKEOFF_TOLERANCE:
             return True
         return (status.landed == "in_air" and status.mode != "takeoff"
@@ -236,6 +242,7 @@ class Flight:
         safety = self.mission.safety
         limit = safety.max_tracking_error
         fence_lo, fence_hi = fence_ned(safety, self.mission.frame)
+        floor_height = self._ground_z - fence_hi[2]  # the fence's lowest point, above the take-off ground
         while True:
             now = self._now()
             if now >= end:
@@ -260,6 +267,11 @@ class Flight:
                 if np.any(sample.position < fence_lo) or np.any(sample.position > fence_hi):
                     raise FlightAborted(f"the vehicle left the fence at row {active} "
                                         f"(NED {[round(float(v), 2) for v in sample.position]})")
+                measured = self.link.status.height_above_ground()
+                if measured is not None and measured < floor_height:
+                    raise FlightAborted(f"the vehicle is {measured:.2f} m above the ground by its rangefinder at row "
+                                        f"{active} (its estimate says {self._ground_z - sample.position[2]:.2f} m), "
+                                        f"below the fence's floor {floor_height:.2f} m")
                 self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
                                "error": float(np.linalg.norm(error))})
             self._check_in_control()

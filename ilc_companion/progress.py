@@ -16,12 +16,13 @@ def format_mse(value: float | None) -> str:
 
 def format_floor(floor: dict) -> str:
     """The noise floor's bracket (session.Session.noise_floor) for people: '8e-06 to 3.1e-05 m^2'."""
-    low, high = floor.get("hover"), floor.get("flights")
-    if low is not None and high is not None:
-        return f"{format_mse(min(low, high))} to {format_mse(high)} m^2"
-    if high is not None:
-        return f"at most {format_mse(high)} m^2"
-    return f"at least {format_mse(low)} m^2 (hover)"
+    hover, flights = floor.get("hover"), floor.get("flights")
+    if hover is not None and flights is not None:
+        low, high = sorted((hover, flights))
+        return f"{format_mse(low)} to {format_mse(high)} m^2"
+    if flights is not None:
+        return f"at most {format_mse(flights)} m^2"
+    return f"at least {format_mse(hover)} m^2 (hover)"
 
 
 class Progress:

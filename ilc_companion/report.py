@@ -51,7 +51,7 @@ def noise_floor_sentence(summary: dict) -> str:
         return "Noise floor: not measured (no flight of this run hovered still at its start)."
     return (f"Noise floor (the MSE no table removes on this vehicle; from below by the hover before each "
             f"flight, from above by the two most alike consecutive flights): {format_floor(floor)}. "
-            f"Learning cannot bring the MSE below it.")
+            f"Learning cannot bring the MSE much below it.")
 
 
 def write_report(run_dir: Path) -> Path:

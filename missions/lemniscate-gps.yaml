@@ -3,7 +3,7 @@ description: >
   The seed's lemniscate (x = sin(0.3 t), y = sin(0.3 t) cos(0.3 t), 1 m above the take-off point,
   1 waypoint per second) with limits for a vehicle on GPS-class positioning, whose own estimate
   wanders tens of cm in hover: a looser settle, a wider fence and tracking-error limit, and
-  cautious learning that scales each step by how much of the error repeats.
+  a filtered law that learns what repeats along the path and not the noise of one flight.
 frame: enu            # x east, y north, z up; relative to where the vehicle armed
 reference:
   generator: lemniscate
@@ -16,13 +16,18 @@ timing:
   settle: {position_tolerance: 0.4, speed_tolerance: 0.6, drift_tolerance: 0.15, start_tolerance: 0.8, hold: 2.0, timeout: 60}
   hover_after: 2.0
 learning:
-  law: p-type
-  gain: [0.2, 0.2, 0.0, 0.0]
+  # Most of the error of a GPS-class vehicle is its own wander, different every flight: the
+  # filtered law learns only what varies slowly along the path (the loop's lag, steady wind) and
+  # leaves the row-to-row noise out of the next table.
+  law: p-type-filtered
+  gain: [0.3, 0.3, 0.0, 0.0]
+  options: {lead: 1, q_bandwidth: 0.1}
   stop_mse: 0.05
   iterations: 5
   stop_on_criterion: false
 safety:
-  fence: {min: [-2.5, -2.5, 0.4], max: [2.5, 2.5, 2.5]}
+  # Judged on the estimate, whose height reads up to 0.6 m off on GPS/baro: a floor at 0.1 m.
+  fence: {min: [-2.5, -2.5, 0.1], max: [2.5, 2.5, 2.5]}
   max_correction: 0.5
   max_step: 0.6
   max_speed: 1.5

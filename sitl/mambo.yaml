@@ -22,7 +22,7 @@ airframe:
 gravity: 9.81                        # m/s^2
 physics_rate: 1000                   # Hz; fixed-step RK4
 
-# The closed autopilot: the seed's Table 1 gains, read as magnitudes (DESIGN.md section 4);
+# The closed autopilot: the seed's Table 1 gains, read as magnitudes (the paper's table prints them unsigned);
 # signs are applied in sitl/controller.py so that every loop is stabilising.
 autopilot:
   rate: 200                          # Hz

@@ -2,7 +2,8 @@
 
 It speaks as sysid 1 / compid 1 in one of two personalities, PX4 (the default) or ArduCopter,
 and is the only module that knows MAVLink numbers: custom modes, MAV_CMD ids, sensor bits.
-The contract is DESIGN.md section 5.
+What it answers and streams is listed in the README (The bundled SITL: Connecting to it,
+What it models).
 
 Each link is one UDP socket with its own pymavlink parser, sequence numbers, stream rates and
 peers. Telemetry goes to every peer of a link; replies go to whoever asked. `service()` runs

@@ -1,4 +1,4 @@
-"""The closed autopilot against the linearised figures of DESIGN.md section 4."""
+"""The closed autopilot against the figures of its linearised loops (damping, bandwidth, settling)."""
 
 import math
 
@@ -28,7 +28,7 @@ def linear_altitude_overshoot(step=1.0, dt=1e-4, seconds=10.0):
     return peak - step
 
 
-def test_linearised_figures_match_the_design_brief():
+def test_linearised_figures_match_the_loop_design():
     wn_alt = math.sqrt(GAINS.altitude_p / MASS)
     zeta_alt = GAINS.altitude_d / MASS / (2 * wn_alt)
     wn_xy = math.sqrt(VEHICLE.gravity * GAINS.position_p)

@@ -115,7 +115,9 @@ def change_mode(ground_station: str, set_mode) -> None:
     """A ground station (system 254) switches the vehicle's mode, as a pilot would from QGC."""
     gcs = mavutil.mavlink_connection(ground_station, source_system=254, source_component=190)
     try:
-        gcs.wait_heartbeat(timeout=10)
+        # Say hello first: PX4's ground-station link answers whoever talks to it.
+        gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert gcs.wait_heartbeat(timeout=5) is not None, "the autopilot's ground-station link is silent"
         set_mode(gcs)
         time.sleep(0.5)
     finally:
@@ -161,3 +163,12 @@ def test_mavsdk_backend_flies_px4_sih(tmp_path):
     assert result.returncode == 0, result.stderr
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
     assert summary["vehicle"]["backend"] == "mavsdk" and 0.0005 < summary["iterations"][0]["mse"] < 0.05
+
+
+def test_mavsdk_backend_refuses_arducopter_and_leaves_nothing_behind(tmp_path):
+    with ArduCopter(tmp_path / "copter", speed=SPEED) as copter:
+        result = fly("--connect", copter.connect, "--backend", "mavsdk", "--out", str(tmp_path / "runs"),
+                     "--timeout", "20", timeout=60)
+    assert result.returncode == 1
+    assert "for ArduPilot use --backend pymavlink" in result.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "runs").exists() or list((tmp_path / "runs").iterdir()) == []

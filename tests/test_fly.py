@@ -253,3 +253,23 @@ def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_
     assert process.returncode == 130
     assert "interrupted; the vehicle was not armed, so nothing was commanded" in stderr, stderr
     assert list(tmp_path.iterdir()) == []  # no vehicle ever answered: no run directory
+
+
+def test_a_gps_class_vehicle_is_flown_at_its_height_above_the_take_off_point(tmp_path):
+    """The bundled SITL's `gps` profile: the estimate wanders tens of cm and the ground reads 0.7 m
+    above the local frame's z = 0. The path is flown relative to where the vehicle armed, so its
+    true height during the stream is the mission's 1 m (it used to be 0.3 m: absolute heights)."""
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=6, wind="gps", truth_log=tmp_path / "truth.csv",
+                     params=NO_FAILSAFE_TRIP) as sitl:
+        result = fly("--mission", "lemniscate-gps", "--iterations", "0", "--connect", f"udpin:127.0.0.1:{port}",
+                     "--out", str(tmp_path / "runs"), "--quiet")
+        truth = sitl.read_truth()
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert summary["origin"]["local_ned"][2] < -0.4  # the ground, as the autopilot's local frame has it
+    ground = truth[0]["true_d"]
+    t0 = summary["iterations"][0]["t0"]
+    heights = [ground - row["true_d"] for row in truth if t0 <= row["time_s"] <= t0 + 43]
+    assert len(heights) > 40 * 43
+    assert abs(sum(heights) / len(heights) - 1.0) < 0.15 and min(heights) > 0.5, (min(heights), max(heights))

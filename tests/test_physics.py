@@ -27,7 +27,7 @@ def airborne(vehicle, altitude=5.0, rotor_speed=0.0):
 def test_hover_equilibrium_at_computed_rotor_speed(vehicle):
     w_hover = vehicle.hover_rotor_speed
     assert 4 * vehicle.airframe.thrust_coefficient * w_hover ** 2 == pytest.approx(vehicle.weight, rel=1e-12)
-    assert 4.72e-8 * w_hover ** 2 == pytest.approx(0.155, rel=0.02)  # DESIGN.md: about 0.155 N per rotor
+    assert 4.72e-8 * w_hover ** 2 == pytest.approx(0.155, rel=0.02)  # a quarter of the Mambo's weight per rotor
     physics = airborne(vehicle, rotor_speed=w_hover)
     physics.step(np.full(4, w_hover), CALM, 3.0)
     assert np.abs(physics.position - (0, 0, -5.0)).max() < 1e-9

@@ -1,4 +1,4 @@
-"""A PX4-offboard-style pymavlink client flies the SITL over UDP (DESIGN.md section 5).
+"""A PX4-offboard-style pymavlink client flies the SITL over UDP, as it would fly PX4.
 
 The SITL runs at 5x real time (a faster clock leaves the 1 s offboard-loss timeout only
 COM_OF_LOSS_T / speed of wall time to absorb any stall of the client). Every duration asserted

@@ -45,6 +45,16 @@ class VehicleStatus:
     prearm_ok: bool | None = None
     # ArduPilot's EKF_STATUS_REPORT flags (None until one came): what its estimator can do now.
     ekf_flags: int | None = None
+    # A downward rangefinder's reading (DISTANCE_SENSOR): (wall s, m above the ground), if it has one.
+    # It is the one height a GPS/baro estimate cannot fool (PX4 SIH's estimate climbs 1 m while
+    # the vehicle still stands on the ground).
+    rangefinder: tuple[float, float] | None = None
+
+    def height_above_ground(self, max_age: float = 1.0) -> float | None:
+        """The rangefinder's height, if it reported in the last `max_age` wall seconds."""
+        if self.rangefinder is None or time.monotonic() - self.rangefinder[0] > max_age:
+            return None
+        return self.rangefinder[1]
     messages: deque = field(default_factory=lambda: deque(maxlen=50))  # (wall s, STATUSTEXT) from the vehicle
 
     def said(self, text: str) -> None:

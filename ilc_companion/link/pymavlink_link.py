@@ -38,7 +38,7 @@ _LANDED = {1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 # real autopilot streams what its configuration says, and ArduPilot nothing until asked.
 TELEMETRY_HZ = {
     "LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0, "SYS_STATUS": 2.0, "EXTENDED_SYS_STATE": 5.0,
-    "GLOBAL_POSITION_INT": 5.0, "HOME_POSITION": 0.5,
+    "GLOBAL_POSITION_INT": 5.0, "HOME_POSITION": 0.5, "DISTANCE_SENSOR": 10.0,
 }
 ARDUPILOT_TELEMETRY_HZ = {"EKF_STATUS_REPORT": 2.0}
 # ArduPilot's legacy stream groups that carry the same messages, for firmware that ignores
@@ -362,6 +362,9 @@ class PymavlinkLink(VehicleLink):
                 self.status.prearm_ok = bool(msg.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
         elif kind == "EKF_STATUS_REPORT":
             self.status.ekf_flags = msg.flags
+        elif kind == "DISTANCE_SENSOR" and msg.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270:
+            if msg.min_distance <= msg.current_distance <= msg.max_distance:  # out of range reads max + 1
+                self.status.rangefinder = (time.monotonic(), msg.current_distance / 100.0)
         elif kind == "STATUSTEXT":
             self.status.said(msg.text)
         return None
