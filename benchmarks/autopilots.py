@@ -81,9 +81,10 @@ def main() -> int:
                                                 gain="[0.0, 0.0, 0.0, 0.0]")
                 if len(summary["iterations"]) >= 2:
                     floor = noise_floor(run, summary)
-                print(f"{config}: noise floor (spread of {len(summary['iterations'])} flights of the same table) "
-                      f"{format_mse(floor)} m^2; the companion's estimate {format_floor(summary['noise_floor'])}; "
-                      f"{wall:.0f} s wall", flush=True)
+                same = " ".join(format_mse(e["mse"]) for e in summary["iterations"])
+                print(f"{config}: noise floor (spread of {len(summary['iterations'])} flights of the same table, "
+                      f"MSE {same}) {format_mse(floor)} m^2; the companion's estimate "
+                      f"{format_floor(summary['noise_floor'])}; {wall:.0f} s wall", flush=True)
             for law in [law for law in CONFIGS[config][2] if law in args.laws.split(",")]:
                 summary, run, wall, heights = session(folder, config, law, 5, args.speed)
                 mse = [e["mse"] for e in summary["iterations"]]
