@@ -273,3 +273,11 @@ def test_a_gps_class_vehicle_is_flown_at_its_height_above_the_take_off_point(tmp
     heights = [ground - row["true_d"] for row in truth if t0 <= row["time_s"] <= t0 + 43]
     assert len(heights) > 40 * 43
     assert abs(sum(heights) / len(heights) - 1.0) < 0.15 and min(heights) > 0.5, (min(heights), max(heights))
+
+
+def test_a_serial_link_that_is_not_there_names_the_device(tmp_path):
+    # pyserial is a dependency: the error is about the device, not a module pymavlink lacks.
+    result = fly("--connect", "/dev/ttyILC_NOT_THERE,57600", "--timeout", "1", "--out", str(tmp_path), timeout=60)
+    assert result.returncode == 1
+    error = result.stderr.strip().splitlines()[-1]
+    assert "/dev/ttyILC_NOT_THERE" in error and "No module named" not in error, error
