@@ -126,7 +126,7 @@ class Flight:
                                       "land it and fly again (or resume the run it took off in)")
                 self.origin = np.zeros(3)
             return
-        link.wait_ready(self.connect_timeout, lambda text: self.progress({"phase": "preflight", "message": text}))
+        link.wait_ready(self.connect_timeout, lambda: self._set_phase("pre-arm checks"))
         ground = self._ground_position()
         self.origin = ground if self.mission.origin == "takeoff" else np.zeros(3)
         self._ground_z = float(ground[2] - self.origin[2])

@@ -195,10 +195,11 @@ class VehicleLink(abc.ABC):
     # A vehicle that reports its pre-arm verdict does so within a few of its SYS_STATUS periods.
     prearm_report_wait = 2.0  # wall s
 
-    def wait_ready(self, timeout: float, progress=lambda text: None) -> None:
+    def wait_ready(self, timeout: float, on_wait=lambda: None) -> None:
         """Wait until the vehicle says it could arm (its own pre-arm checks pass): PX4 refuses to arm
         for its first seconds while it already reports a position, ArduPilot until its EKF and GPS
-        are happy. A vehicle that reports no verdict is taken as ready: arming tells."""
+        are happy. A vehicle that reports no verdict is taken as ready: arming tells. `on_wait()`
+        is called once if it has to wait."""
         start = time.monotonic()
         told = False
         while not self.status.prearm_ok:
@@ -212,7 +213,7 @@ class VehicleLink(abc.ABC):
                                 + ": fix what it reports (a ground station lists the failing checks) or allow "
                                   "it longer with --timeout")
             if self.status.prearm_ok is False and not told:
-                progress("waiting for the vehicle's pre-arm checks to pass")
+                on_wait()
                 told = True
             self.pump(0.05)
             self.check_alive()
