@@ -101,7 +101,8 @@ def test_every_bundled_mission_loads_by_name_and_by_path(name):
     lo, hi = np.array(by_name.safety.fence_min), np.array(by_name.safety.fence_max)
     assert np.all(by_name.rows[:, :3] >= lo) and np.all(by_name.rows[:, :3] <= hi)
     assert by_name.timing.setpoint_rate >= by_name.timing.waypoint_rate
-    assert by_name.learning.law == "p-type"
+    # The seed's law, except where the vehicle's noise needs the filtered one (GPS-class positioning).
+    assert by_name.learning.law == ("p-type-filtered" if name == "lemniscate-gps" else "p-type")
 
 
 def test_lemniscate_is_the_seed_s_experiment():
