@@ -9,9 +9,9 @@ import time
 
 
 def format_mse(value: float | None) -> str:
-    """An MSE with three significant digits (0.0159, 0.00184, 2.8e-06): fixed decimals print a
+    """An MSE with three significant digits (0.0159, 0.0100, 2.80e-06): fixed decimals print a
     learned 2.8e-6 m^2 as 0.00000."""
-    return "n/a" if value is None else f"{value:.3g}"
+    return "n/a" if value is None else f"{value:#.3g}"
 
 
 def format_floor(floor: dict) -> str:

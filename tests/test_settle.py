@@ -65,6 +65,7 @@ def test_only_what_the_vehicle_said_lately_explains_what_it_just_did():
 
 
 def test_mse_prints_three_significant_digits():
-    assert format_mse(2.8e-6) == "2.8e-06"
+    assert format_mse(2.8e-6) == "2.80e-06"
     assert format_mse(0.015873) == "0.0159"
+    assert format_mse(0.0100212) == "0.0100"
     assert format_mse(0.0018412) == "0.00184"
