@@ -14,7 +14,6 @@ import signal
 import subprocess
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -134,21 +133,12 @@ class ArduCopter(Autopilot):
         self.gcs_connect = f"tcp:127.0.0.1:{5762 + 10 * instance}"  # SERIAL1, for a second client
 
 
-def ground_truth_heights(ulog: Path) -> tuple[list[float], list[float]]:
+def ground_truth_heights(ulog: Path):
     """(time s, true height above the take-off ground m) from PX4's ULog topic
     vehicle_local_position_groundtruth (SIH's truth): the ground is where the vehicle stood first."""
     from pyulog import ULog
 
     data = ULog(str(ulog), ["vehicle_local_position_groundtruth"]).get_dataset("vehicle_local_position_groundtruth")
-    t = data.data["timestamp"] / 1e6
     z = data.data["z"]
-    return list(t), list(z[0] - z)
+    return data.data["timestamp"] / 1e6, z[0] - z
 
-
-def wait_until(condition, timeout: float, poll: float = 0.2) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(poll)
-    return condition()

@@ -1,5 +1,6 @@
 """A UDP relay between a SITL's API link and a companion, for link faults: cut it both ways, or
-drop chosen messages on the way up (a command the vehicle never hears, so never acknowledges).
+drop chosen messages on the way up (a command the vehicle never hears, so never acknowledges) or
+on the way down (a stream the companion never receives, however often it asks).
 
     SITL --api-port P  ->  proxy.vehicle_port (P)  ->  proxy  ->  companion on 127.0.0.1:companion_port
 """
@@ -29,6 +30,9 @@ class LinkProxy:
         self.cut = threading.Event()  # set: nothing passes either way
         self.dropped_commands: set[int] = set()  # MAV_CMD ids not passed up (COMMAND_LONG/INT)
         self.dropped_types: set[str] = set()  # message types not passed up
+        self.dropped_down: set[str] = set()  # message types not passed down to the companion
+        self._down_parser = mavlink.MAVLink(None)
+        self._down_parser.robust_parsing = True
         self.dropped: list[str] = []  # what was held back, by message type
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._relay, name="link-proxy", daemon=True)
@@ -54,6 +58,11 @@ class LinkProxy:
                 return False
         return True
 
+    def _passes_down(self, data: bytes) -> bool:
+        if not self.dropped_down:
+            return True
+        return not any(m.get_type() in self.dropped_down for m in self._down_parser.parse_buffer(data) or ())
+
     def _relay(self) -> None:
         sockets = [self._vehicle_side, self._companion_side]
         while not self._stop.is_set():
@@ -64,6 +73,7 @@ class LinkProxy:
                     continue
                 if sock is self._vehicle_side:
                     self._vehicle_address = address
-                    self._companion_side.sendto(data, self.companion)
+                    if self._passes_down(data):
+                        self._companion_side.sendto(data, self.companion)
                 elif self._vehicle_address is not None and self._passes_up(data):
                     self._vehicle_side.sendto(data, self._vehicle_address)

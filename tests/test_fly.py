@@ -17,6 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from mcap.reader import make_reader  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from link_proxy import LinkProxy  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -186,17 +187,14 @@ def test_kill_9_mid_flight_the_vehicle_fails_safe_and_the_files_read_back(tmp_pa
     assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] >= 50 * 8
 
 
-def turn_positions_off(sitl, until=lambda: True) -> None:
-    """A second client turns the vehicle's LOCAL_POSITION_NED stream off, until `until()`."""
+def turn_positions_off(sitl) -> None:
+    """A second client turns the vehicle's LOCAL_POSITION_NED stream off."""
     other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=254)
     try:
-        while True:
-            for _ in range(3):
-                other.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                            mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, -1, 0, 0, 0, 0, 0)
-                time.sleep(0.05)
-            if until():
-                return
+        for _ in range(3):
+            other.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                        mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, -1, 0, 0, 0, 0, 0)
+            time.sleep(0.05)
     finally:
         other.close()
 
@@ -219,14 +217,14 @@ def test_a_position_stream_turned_off_is_asked_for_again(tmp_path):
 
 
 def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
-    """Heartbeats go on but positions stop (a second client keeps LOCAL_POSITION_NED off, however
-    often the companion asks for it again)."""
+    """Heartbeats go on but positions stop: the link loses every LOCAL_POSITION_NED, however often
+    the companion asks for it again (a radio starved of bandwidth)."""
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=3, wind="lab", truth_log=tmp_path / "truth.csv",
-                     params=NO_FAILSAFE_TRIP) as sitl:
+    with LinkProxy(port) as proxy, SitlProcess(api_port=proxy.vehicle_port, speed=3, wind="lab",
+                                               truth_log=tmp_path / "truth.csv", params=NO_FAILSAFE_TRIP) as sitl:
         process = fly_until_row(port, tmp_path / "runs", 3)
         try:
-            turn_positions_off(sitl, until=lambda: process.poll() is not None)
+            proxy.dropped_down = {"LOCAL_POSITION_NED"}
             _, stderr = process.communicate(timeout=60)
         finally:
             if process.poll() is None:

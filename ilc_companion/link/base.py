@@ -174,6 +174,7 @@ class VehicleLink(abc.ABC):
 
     backend = "abstract"
     heartbeat_timeout = 3.5  # s of wall time without a heartbeat before the vehicle counts as lost
+    arm_retry = 1.0  # wall s between arming attempts the vehicle turned down for now
 
     def __init__(self):
         self._tlogs: dict[str, BinaryIO] = {}
@@ -292,6 +293,13 @@ class VehicleLink(abc.ABC):
 
     def position_control_mode(self) -> str:
         return "guided" if self.status.autopilot == "ardupilot" else "offboard"
+
+    def pump_for(self, seconds: float) -> None:
+        """Handle telemetry for `seconds` of wall time (a pause between attempts)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.pump(min(0.05, end - time.monotonic()))
+            self.check_alive()
 
     def wait_for(self, condition, timeout: float, what: str, fix: str) -> None:
         """Pump until condition() is true, or raise LinkError naming `what` and `fix`."""

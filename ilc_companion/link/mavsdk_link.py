@@ -39,7 +39,6 @@ _MODES = {FlightMode.OFFBOARD: "offboard", FlightMode.HOLD: "hold", FlightMode.T
           FlightMode.LAND: "land", FlightMode.RETURN_TO_LAUNCH: "rtl", FlightMode.POSCTL: "position",
           FlightMode.MANUAL: "manual", FlightMode.READY: "ready", FlightMode.MISSION: "mission"}
 _log = logging.getLogger("ilc_companion.mavsdk")
-ARM_RETRY = 1.0  # wall s between arming attempts the vehicle turned down
 
 
 def _route_mavsdk_log(level, message, file, line) -> bool:
@@ -223,13 +222,10 @@ class MavsdkLink(VehicleLink):
                 break
             except LinkError as refusal:
                 # MAVSDK reports PX4's "temporarily rejected" as denied: ask again until the deadline.
-                if time.monotonic() + ARM_RETRY >= deadline:
+                if time.monotonic() + self.arm_retry >= deadline:
                     raise LinkError(f"{refusal} for {timeout:.0f} s; fix what it reports, or allow it longer with "
                                     f"--timeout") from None
-            end = time.monotonic() + ARM_RETRY
-            while time.monotonic() < end:
-                self.pump(0.05)
-                self.check_alive()
+            self.pump_for(self.arm_retry)
         self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
 
     def takeoff(self, altitude: float) -> None:

@@ -52,7 +52,6 @@ TELEMETRY_REASK = 0.4  # wall s without a position report (heartbeats going on) 
 EKF_POSITION_FLAGS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_POS_HORIZ_REL
                       | mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_POS_VERT_ABS)
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED)  # "not yet": ask again
-ARM_RETRY = 1.0  # wall s between arming attempts the vehicle turned down for now
 
 _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed", 5: "in progress",
             6: "cancelled"}
@@ -241,20 +240,14 @@ class PymavlinkLink(VehicleLink):
             result = self._command_result(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
             if result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
                 break
-            if result not in RETRYABLE or time.monotonic() + ARM_RETRY >= deadline:
+            if result not in RETRYABLE or time.monotonic() + self.arm_retry >= deadline:
                 said = self.status.last_words()
                 raise LinkError(f"the vehicle refused arming ({_RESULTS.get(result, result)})"
                                 + (f" for {timeout:.0f} s" if result in RETRYABLE else "")
                                 + (f": it said '{said}'" if said else "")
                                 + "; fix what it reports, or allow it longer with --timeout")
-            self._pump_for(ARM_RETRY)
+            self.pump_for(self.arm_retry)
         self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
-
-    def _pump_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.pump(min(0.05, end - time.monotonic()))
-            self.check_alive()
 
     def takeoff(self, altitude: float) -> None:
         if self.status.autopilot == "ardupilot":
