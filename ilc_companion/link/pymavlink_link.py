@@ -46,7 +46,7 @@ ARDUPILOT_TELEMETRY_HZ = {"EKF_STATUS_REPORT": 2.0}
 # EXTENDED_STATUS (SYS_STATUS, EXTENDED_SYS_STATE), EXTRA3 (EKF_STATUS_REPORT).
 ARDUPILOT_STREAM_GROUPS = {mavlink.MAV_DATA_STREAM_POSITION: 50, mavlink.MAV_DATA_STREAM_EXTRA1: 50,
                            mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: 2, mavlink.MAV_DATA_STREAM_EXTRA3: 2}
-TELEMETRY_REASK = 0.4  # wall s without a position report (heartbeats going on) before asking again
+TELEMETRY_REASK = 0.4  # wall s without a position report, while other messages come, before asking again
 # EKF_STATUS_REPORT flags ArduPilot needs for GUIDED flight: attitude, horizontal velocity, relative
 # and absolute horizontal position, absolute vertical position.
 EKF_POSITION_FLAGS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_POS_HORIZ_REL
