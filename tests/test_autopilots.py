@@ -21,6 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from autopilots import ArduCopter, Px4Sih, ground_truth_heights, missing  # noqa: E402
+from test_fly import fly_until_row, only_run  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SPEED = 5
@@ -30,12 +31,6 @@ pytestmark = [pytest.mark.autopilot, pytest.mark.skipif(missing() is not None, r
 def fly(*args, timeout=300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", *args, "--no-report"], cwd=REPO,
                           capture_output=True, text=True, timeout=timeout)
-
-
-def only_run(out: Path) -> Path:
-    runs = list(out.iterdir())
-    assert len(runs) == 1, runs
-    return runs[0]
 
 
 def stream_heights(ulog: Path, summary: dict, rows: int) -> list[np.ndarray]:
@@ -94,23 +89,6 @@ def test_arducopter_with_stock_parameters_streams_when_asked_and_learns(tmp_path
     assert mse[1] < 0.8 * mse[0], mse
 
 
-def fly_until_streaming(connect: str, out: Path, *extra) -> subprocess.Popen:
-    process = subprocess.Popen(
-        [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", connect, "--mission", "lemniscate",
-         "--iterations", "0", "--out", str(out), "--json", "--no-report", *extra],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    said = []
-    for line in process.stderr:
-        try:
-            event = json.loads(line)
-        except ValueError:
-            said.append(line.strip())
-            continue
-        if event.get("phase") == "stream" and event.get("row", 0) >= 5:
-            return process
-    raise AssertionError(f"fly ended before streaming: exit {process.wait()}: {' / '.join(said)}")
-
-
 def change_mode(ground_station: str, set_mode) -> None:
     """A ground station (system 254) switches the vehicle's mode, as a pilot would from QGC."""
     gcs = mavutil.mavlink_connection(ground_station, source_system=254, source_component=190)
@@ -137,7 +115,7 @@ def assert_let_go(process: subprocess.Popen, out: Path) -> None:
 
 def test_px4_mode_change_by_a_ground_station_makes_the_companion_let_go(tmp_path):
     with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="rtk") as px4:
-        process = fly_until_streaming(px4.connect, tmp_path / "runs")
+        process = fly_until_row(px4.connect, tmp_path / "runs", 5, "--no-report")
         # PX4's ground-station link: it listens on 18570 and answers whoever talks to it.
         change_mode(f"udpout:127.0.0.1:{px4.gcs_port}", lambda gcs: gcs.mav.command_long_send(
             1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -147,7 +125,7 @@ def test_px4_mode_change_by_a_ground_station_makes_the_companion_let_go(tmp_path
 
 def test_arducopter_mode_change_by_a_ground_station_makes_the_companion_let_go(tmp_path):
     with ArduCopter(tmp_path / "copter", speed=SPEED) as copter:
-        process = fly_until_streaming(copter.connect, tmp_path / "runs")
+        process = fly_until_row(copter.connect, tmp_path / "runs", 5, "--no-report")
         change_mode(copter.gcs_connect, lambda gcs: gcs.mav.command_long_send(
             1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             5, 0, 0, 0, 0, 0))  # LOITER

@@ -116,11 +116,13 @@ def test_unreachable_vehicle_is_a_one_line_error(tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing was flown: no run directory to clean up
 
 
-def fly_until_row(port: int, out: Path, row: int) -> subprocess.Popen:
-    """Start `fly --connect` against the SITL on `port`; return once it streams `row`."""
+def fly_until_row(vehicle: int | str, out: Path, row: int, *extra: str) -> subprocess.Popen:
+    """Start `fly --connect` against the SITL on UDP port `vehicle` (or a connection string); return
+    once it streams `row`."""
+    connect = f"udpin:127.0.0.1:{vehicle}" if isinstance(vehicle, int) else vehicle
     process = subprocess.Popen(
-        [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-         "--iterations", "0", "--out", str(out), "--json"],
+        [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", connect,
+         "--iterations", "0", "--out", str(out), "--json", *extra],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     said = []
     for line in process.stderr:
