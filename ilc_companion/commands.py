@@ -14,7 +14,7 @@ from sitl.profiles import PROFILES
 from sitl.signing import load_signing_key
 
 from .embedded import EmbeddedSitl, EmbeddedSitlError
-from .flight import LAST_COMMAND_REFUSED, Flight, FlightError
+from .flight import Flight, FlightError
 from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
 from .missions import MissionError, bundled_missions, load_mission
 from .progress import Progress, format_floor, format_mse
@@ -43,7 +43,7 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs", metavar="DIR", help="where run directories go (default runs/)")
     parser.add_argument("--resume", metavar="RUN_DIR",
                         help="continue a run directory from its last table (its mission.yaml is flown; "
-                             "--iterations counts from the start of that run)")
+                             "--iterations counts from the start of that run; default: the limit it was started with)")
     parser.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     parser.add_argument("--speed", default=DEFAULT_SITL_SPEED, metavar="F|max",
                         help=f"speed of the bundled SITL (default {DEFAULT_SITL_SPEED}; ignored with --connect)")
@@ -127,12 +127,8 @@ def fly(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 1
         except KeyboardInterrupt:
-            if not (flight and flight.left_vehicle):
-                what = "the vehicle was not armed, so nothing was commanded"
-            elif flight.left_vehicle == LAST_COMMAND_REFUSED:
-                what = LAST_COMMAND_REFUSED
-            else:
-                what = f"the vehicle was told to hold, then {mission.safety.on_interrupt}"
+            what = (flight.left_vehicle if flight and flight.left_vehicle
+                    else "the vehicle was not armed, so nothing was commanded")
             print(f"ilc-companion fly: interrupted; {what}" + (f"; resume with --resume {run_dir}" if run_dir else ""),
                   file=sys.stderr)
             return 130

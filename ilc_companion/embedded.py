@@ -1,5 +1,5 @@
 """The bundled SITL as a child process, for `fly` without --connect. It is always stopped: on
-success, on error and on Ctrl-C."""
+success, on error and on Ctrl-C, and it stops by itself when the companion is killed outright."""
 
 from __future__ import annotations
 
@@ -33,7 +33,8 @@ class EmbeddedSitl:
         self.offboard_loss_timeout = offboard_loss_timeout(speed)
         self.command = [sys.executable, "-m", "sitl", "--api-port", str(api_port), "--gcs-port", "0",
                         "--speed", speed, "--wind", wind, "--seed", str(seed), "--autopilot", autopilot,
-                        "--param", f"COM_OF_LOSS_T={self.offboard_loss_timeout:g}", "--ready-json"]
+                        "--param", f"COM_OF_LOSS_T={self.offboard_loss_timeout:g}", "--ready-json",
+                        "--exit-with-parent"]
         if lockstep:
             self.command.append("--lockstep")
         self.environment = dict(os.environ)
@@ -45,8 +46,11 @@ class EmbeddedSitl:
         self._stderr: list[str] = []
 
     def __enter__(self) -> "EmbeddedSitl":
+        # A session of its own: a terminal's Ctrl-C goes to the companion's process group only, and
+        # the companion brings its vehicle down in order before it stops the SITL.
         self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, text=True, env=self.environment)
+                                        stderr=subprocess.PIPE, text=True, env=self.environment,
+                                        start_new_session=True)
         threading.Thread(target=self._collect_stderr, daemon=True).start()
         line = self.process.stdout.readline()  # the first start compiles the kernels: allow it its time
         try:

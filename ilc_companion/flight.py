@@ -31,6 +31,7 @@ def fence_ned(safety, frame: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 LAST_COMMAND_REFUSED = "the vehicle did not take the companion's last command: watch it"
+HOLD_TOLD = "the vehicle was told to hold: land it"
 FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a report after a pause
 # Wall s: waits towards a due time end in steps this short, each on the clock's newest estimate:
 # one long sleep computed from the measured speed oversleeps by the speed's error.
@@ -103,7 +104,8 @@ class Flight:
     # received positions cross it.
     origin: np.ndarray | None = None
     _ground_z: float = 0.0  # mission-frame z of the ground the vehicle took off from
-    left_vehicle: str = ""  # what the companion last did with the vehicle when it stopped early
+    left_vehicle: str = ""  # what the link saw of the vehicle when the companion stopped early
+    _armed_by_companion: bool = False  # armed (or found flying) by this flight: a later disarm is news
     _recorder: FlightRecorder | None = None
     _phase: str = ""
     _samples: list[Sample] = field(default_factory=list)
@@ -120,6 +122,7 @@ class Flight:
         self._set_phase("preflight")
         link.wait_position(self.connect_timeout)
         if link.status.armed and link.status.landed == "in_air":
+            self._armed_by_companion = True
             if self.origin is None:
                 if self.mission.origin == "takeoff":
                     raise FlightError("the vehicle is already flying and this run recorded no take-off origin: "
@@ -132,6 +135,7 @@ class Flight:
         self._ground_z = float(ground[2] - self.origin[2])
         self._set_phase("arm")
         link.arm(self.connect_timeout)
+        self._armed_by_companion = True
         first = self.mission.rows_ned()[0]
         # Above the ground it stands on: the autopilot's local z there can be off by metres.
         ground_z = self._ground_z
@@ -176,7 +180,7 @@ class Flight:
 
     def abort(self) -> None:
         """Stop streaming and let the autopilot hold: never leave a flying vehicle without a mode."""
-        self._if_armed(self.link.hold, "the vehicle was told to hold: land it")
+        self._if_armed(self.link.hold, HOLD_TOLD)
 
     def release(self) -> None:
         """Stop streaming and command nothing: whoever took over keeps the vehicle."""
@@ -185,16 +189,20 @@ class Flight:
 
     def land_now(self) -> None:
         """Command a landing and do not wait for it (after Ctrl-C the user wants the prompt back)."""
-        self._if_armed(self.link.land, "the vehicle was told to land")
+        held = self.left_vehicle == HOLD_TOLD
+        self._if_armed(self.link.land, "the vehicle was told to hold, then to land" if held else "the vehicle was told to land")
 
     def _if_armed(self, command, outcome: str) -> None:
         """A last-resort command: only to an armed vehicle, and a refusal leaves it as it is."""
-        if self.link.status.armed:
-            try:
-                command()
-                self.left_vehicle = outcome
-            except LinkError:
-                self.left_vehicle = LAST_COMMAND_REFUSED
+        if not self.link.status.armed:
+            if self._armed_by_companion:  # it landed, or its autopilot disarmed it (a failsafe, the ground)
+                self.left_vehicle = "the vehicle had disarmed by itself"
+            return
+        try:
+            command()
+            self.left_vehicle = outcome
+        except LinkError:
+            self.left_vehicle = LAST_COMMAND_REFUSED
 
     def after_abort(self, action: str) -> None:
         """The mission's action once the vehicle holds: `return` flies back to the first row, hovers

@@ -18,11 +18,13 @@ import numpy as np
 @dataclass(frozen=True)
 class Violation:
     row: int | str  # the timed row, or "start"
-    limit: str  # fence | max_correction | max_step
+    limit: str  # finite | fence | max_correction | max_step
     value: float  # m: how far the row is out (fence) or how long the correction/step is
     allowed: float  # m
 
     def describe(self) -> str:
+        if self.limit == "finite":
+            return f"{self.where} is not a finite number"
         if self.limit == "fence":
             return f"{self.where} is {self.value:.3f} m outside the fence"
         return f"{self.where} has {self.limit.replace('max_', '')} {self.value:.3f} m over {self.limit} {self.allowed:.3f} m"
@@ -47,11 +49,16 @@ def _row(index: int) -> int | str:
 
 def violations(table: np.ndarray, reference: np.ndarray, safety, waypoint_rate: float) -> list[Violation]:
     """Every broken limit, row by row, in row order (positions x, y, z; mission frame); `table` and
-    `reference` both with their start row."""
-    p = np.asarray(table, dtype=float)[:, :3]
+    `reference` both with their start row. A row that is not finite (NaN, inf, in any column, yaw
+    too) breaks every comparison silently, so it is a violation of its own, and never clipped."""
+    table = np.asarray(table, dtype=float)
+    found = [Violation(_row(j), "finite", float("nan"), 0.0)
+             for j in np.flatnonzero(~np.all(np.isfinite(table), axis=1))]
+    if found:
+        return found
+    p = table[:, :3]
     r = np.asarray(reference, dtype=float)[:, :3]
     lo, hi = np.array(safety.fence_min), np.array(safety.fence_max)
-    found = []
     outside = np.linalg.norm(np.maximum(lo - p, 0) + np.maximum(p - hi, 0), axis=1)
     found += [Violation(_row(j), "fence", float(outside[j]), 0.0) for j in np.flatnonzero(outside > 1e-9)]
     correction = np.linalg.norm(p - r, axis=1)
@@ -69,9 +76,12 @@ def clip(table: np.ndarray, reference: np.ndarray, safety, waypoint_rate: float)
     Corrections are shortened to max_correction, rows pulled into the fence, and each step longer
     than the step limit shortened towards the previous row; shortening a step can lengthen that
     row's correction, so the passes repeat until nothing is out (the reference itself is inside
-    every limit, so they converge). If they do not within 20 passes, the clip fails: ValueError."""
+    every limit, so they converge). If they do not within 20 passes, or the table is not finite
+    (there is nothing to clip a NaN towards), the clip fails: ValueError."""
     clipped = np.array(table, dtype=float)
     found = violations(clipped, reference, safety, waypoint_rate)
+    if any(v.limit == "finite" for v in found):
+        raise ValueError(f"the table is not finite ({found[0].where})")
     r = np.asarray(reference, dtype=float)[:, :3]
     limit = step_limit(safety, waypoint_rate)
     for _ in range(20):

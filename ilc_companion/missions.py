@@ -9,6 +9,7 @@ is ever evaluated as code.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, field
 from importlib import resources
@@ -498,14 +499,25 @@ def _one_line(text: str) -> str:
     return text if text.isprintable() else repr(text)
 
 
+REFERENCE_FILE_LIMIT = 16 * 1024 * 1024  # bytes; read no more than this of a CSV reference
+
+
 def _read_csv(doc: _Doc, path: tuple, file: Path):
     """A table of rows: header t,x,y,z[,yaw_deg]; one row per line."""
     shown = _one_line(str(file))  # a name with a line break must not break the message
+    if file.exists() and not file.is_file():  # /dev/zero, a FIFO: a read would never end
+        raise doc.error(path, f"cannot read the table {shown}: not a regular file (name a CSV table)")
     try:
-        with open(file, newline="", encoding="utf-8-sig") as handle:  # -sig: spreadsheets write a BOM
-            lines = list(csv.reader(handle))
+        with open(file, "rb") as handle:
+            raw = handle.read(REFERENCE_FILE_LIMIT + 1)
     except OSError as problem:
         raise doc.error(path, f"cannot read the table {shown}: {problem.strerror or problem}") from None
+    if len(raw) > REFERENCE_FILE_LIMIT:
+        raise doc.error(path, f"{shown} is over {REFERENCE_FILE_LIMIT // 2**20} MiB: a reference table is at most "
+                              f"a few hundred thousand rows")
+    try:
+        text = raw.decode("utf-8-sig")  # -sig: spreadsheets write a BOM
+        lines = list(csv.reader(io.StringIO(text, newline="")))
     except (UnicodeDecodeError, csv.Error, ValueError) as problem:
         raise doc.error(path, f"cannot read the table {shown}: {problem}") from None
     if not lines:

@@ -11,7 +11,7 @@ import numpy as np
 from .missions import MissionError, parse_mission
 from .progress import format_floor, format_mse
 from .recorder import read_messages
-from .session import read_rows
+from .session import SessionError, read_rows
 
 _REPORT_DIR = "report"
 
@@ -31,9 +31,24 @@ def _load(run_dir: Path):
     return summary, mission
 
 
+def _row_samples(run_dir: Path, k: int, rows: int) -> np.ndarray:
+    """Flight k's position at the end of each row's hold, checked against the mission's row count."""
+    path = run_dir / "flights" / f"flight_{k:03d}_rows.csv"
+    try:
+        samples = read_rows(path)[1:]
+    except SessionError as problem:
+        raise ReportError(str(problem)) from None
+    if len(samples) != rows:
+        raise ReportError(f"{path} has {len(samples)} rows, the mission {rows}: restore it from a copy")
+    return samples
+
+
 def _flown_path(mcap_path: Path, frame: str) -> tuple[np.ndarray, np.ndarray]:
-    """(times, positions in the mission frame) of the vehicle while the table streamed."""
+    """(times, positions in the mission frame) of the vehicle while the table streamed; none if the
+    recording is missing."""
     times, points = [], []
+    if not mcap_path.exists():
+        return np.zeros(0), np.zeros((0, 3))
     streaming = False
     for topic, t, data in read_messages(mcap_path, topics=["/phase", "/vehicle/pose"]):
         if topic == "/phase":
@@ -62,14 +77,20 @@ def write_report(run_dir: Path) -> Path:
 
     run_dir = Path(run_dir)
     summary, mission = _load(run_dir)
+    reference = mission.rows
+    entries = summary["iterations"]
+    try:
+        index = [int(e["index"]) for e in entries]
+        mse = np.array([float(e["mse"]) for e in entries])
+        best = int(summary["best_iteration"])
+        chosen = sorted({index[0], best, index[-1]})
+        row_samples = {k: _row_samples(run_dir, k, len(reference)) for k in chosen}
+        paths = {k: _flown_path(run_dir / entries[index.index(k)]["flight"], mission.frame) for k in chosen}
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as problem:
+        raise ReportError(f"{run_dir / 'summary.json'} is not one fly wrote ({type(problem).__name__}: {problem}); "
+                          f"restore it from a copy") from None
     out = run_dir / _REPORT_DIR
     out.mkdir(exist_ok=True)
-    entries = summary["iterations"]
-    index = [e["index"] for e in entries]
-    mse = np.array([e["mse"] for e in entries])
-    best = summary["best_iteration"]
-    chosen = sorted({index[0], best, index[-1]})
-    reference = mission.rows
     unit = "m"
 
     # Figure 9: MSE per iteration.
@@ -87,10 +108,6 @@ def write_report(run_dir: Path) -> Path:
     plt.close(fig)
 
     # Figures 10-11: top view of reference and flown paths.
-    paths = {}
-    for k in chosen:
-        mcap = run_dir / entries[index.index(k)]["flight"]
-        paths[k] = _flown_path(mcap, mission.frame) if mcap.exists() else (np.zeros(0), np.zeros((0, 3)))
     fig, ax = plt.subplots(figsize=(7, 5))
     ax.plot(reference[:, 0], reference[:, 1], "k--", lw=2, label="reference")
     for k in chosen:
@@ -123,7 +140,7 @@ def write_report(run_dir: Path) -> Path:
         ax.grid(True, alpha=0.3)
         err = axes[axis, 1]
         for k in chosen:
-            rows = read_rows(run_dir / "flights" / f"flight_{k:03d}_rows.csv")[1:]
+            rows = row_samples[k]
             err.plot(row_time, (reference[:, axis] - rows[:, axis]) * 100, "o-", ms=3, lw=1, label=f"iteration {k}")
         err.set_ylabel(f"e_{name} [cm]")
         err.grid(True, alpha=0.3)

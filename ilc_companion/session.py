@@ -14,6 +14,7 @@ mission's MSE criterion or iteration limit. Everything it produces goes into one
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import shutil
@@ -64,10 +65,18 @@ def unused_path(path: Path) -> Path:
     return candidate
 
 
+class SessionError(RuntimeError):
+    pass
+
+
+class RunFileError(SessionError):
+    """A table or rows file of a run directory that cannot be read as one."""
+
+
 def read_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(sample times, table with its start row) of a table file. Tables of earlier releases have
     no start row: their vehicle hovered at the first timed row, which becomes the start."""
-    has_start, data = _read_rows_csv(path)
+    has_start, data = _read_rows_csv(path, columns=5)
     table = data[:, 1:5].copy()
     table[:, 3] = np.radians(table[:, 3])
     times = data[1:, 0] if has_start else data[:, 0]
@@ -112,21 +121,46 @@ def _write_rows(path: Path, positions: np.ndarray, frame: str) -> None:
 def read_rows(path: Path) -> np.ndarray:
     """The positions `_write_rows` wrote. Files of earlier releases have no start sample: their
     row 0 stands in for it (the vehicle had hovered at row 0)."""
-    has_start, data = _read_rows_csv(path)
+    has_start, data = _read_rows_csv(path, columns=4)
     data = data[:, 1:4]
     return data if has_start else np.r_[data[:1], data]
 
 
-def _read_rows_csv(path: Path) -> tuple[bool, np.ndarray]:
+# A run's file is a few thousand rows; anything far larger is not one (and must not fill the memory).
+RUN_FILE_LIMIT = 16 * 1024 * 1024  # bytes
+
+
+def _read_rows_csv(path: Path, columns: int) -> tuple[bool, np.ndarray]:
     """(whether the first row is labelled `start`, the numbers) of a table or rows file: two header
-    lines, then one labelled row per line."""
-    lines = [line for line in path.read_text(encoding="utf-8").splitlines()[2:] if line and not line.startswith("#")]
-    has_start = bool(lines) and lines[0].startswith("start,")
-    return has_start, np.loadtxt([line.replace("start,", "nan,", 1) for line in lines], delimiter=",", ndmin=2)
-
-
-class SessionError(RuntimeError):
-    pass
+    lines, then one labelled row per line of `columns` finite numbers."""
+    fix = "restore it from a copy (fly writes only whole rows of finite numbers)"
+    try:
+        with open(path, "rb") as handle:
+            raw = handle.read(RUN_FILE_LIMIT + 1)
+        if len(raw) > RUN_FILE_LIMIT:
+            raise RunFileError(f"{path} is over {RUN_FILE_LIMIT // 2**20} MiB: not a file fly wrote; {fix}")
+        text = raw.decode("utf-8")
+    except OSError as problem:
+        raise RunFileError(f"{path}: cannot read: {problem.strerror or problem}") from None
+    except UnicodeDecodeError:
+        raise RunFileError(f"{path} is not text: {fix}") from None
+    rows, has_start = [], False
+    for number, line in enumerate(text.splitlines(), start=1):
+        if number <= 2 or not line or line.startswith("#"):
+            continue
+        cells = line.split(",")
+        start = not rows and cells[0] == "start"  # the start row's label stands where its time would
+        try:
+            values = [math.nan if start else float(cells[0])] + [float(cell) for cell in cells[1:]]
+        except ValueError:
+            values = []
+        if len(values) != columns or not all(math.isfinite(v) for v in values[1 if start else 0:]):
+            raise RunFileError(f"{path}:{number}: expected {columns} finite numbers, got {line[:60]!r}: {fix}")
+        has_start = has_start or start
+        rows.append(values)
+    if not rows:
+        raise RunFileError(f"{path} holds no rows: {fix}")
+    return has_start, np.array(rows)
 
 
 @dataclass
@@ -159,14 +193,25 @@ class Session:
             summary = json.loads((run_dir / "summary.json").read_text())
         except (OSError, ValueError) as problem:
             raise SessionError(f"{run_dir} is not a run directory ({problem}); give the folder 'fly' printed") from None
-        session = cls(mission, run_dir, mission.learning.iterations if iterations is None else iterations,
-                      seeds=summary.get("seeds", {}), vehicle=summary.get("vehicle", {}),
-                      results=summary.get("iterations", []), criterion_met_at=summary.get("criterion_met_at"),
-                      origin=summary.get("origin"))
-        for entry in session.results:
-            k = entry["index"]
-            _, table = read_table(run_dir / entry["table"])
-            positions = read_rows(run_dir / "flights" / f"flight_{k:03d}_rows.csv")
+        try:
+            if iterations is None:  # the limit the run was started with, unless told otherwise
+                iterations = summary.get("iteration_limit", mission.learning.iterations)
+            session = cls(mission, run_dir, int(iterations), seeds=dict(summary.get("seeds", {})),
+                          vehicle=dict(summary.get("vehicle", {})), results=list(summary.get("iterations", [])),
+                          criterion_met_at=summary.get("criterion_met_at"), origin=summary.get("origin"))
+            flown = [(int(entry["index"]), run_dir / entry["table"]) for entry in session.results]
+        except (AttributeError, KeyError, TypeError, ValueError) as problem:
+            raise SessionError(f"{run_dir / 'summary.json'} is not one fly wrote ({type(problem).__name__}: "
+                               f"{problem}); restore it from a copy") from None
+        rows = len(mission.rows) + 1  # the start, then the timed rows
+        for k, table_path in flown:
+            _, table = read_table(table_path)
+            positions_path = run_dir / "flights" / f"flight_{k:03d}_rows.csv"
+            positions = read_rows(positions_path)
+            for path, shape in ((table_path, table.shape[0]), (positions_path, positions.shape[0])):
+                if shape != rows:
+                    raise RunFileError(f"{path} has {shape} rows, the mission {rows} (the start and "
+                                       f"{rows - 1} timed rows): restore it from a copy")
             session.tables.append(table)
             session.positions.append(positions)
             session.errors.append(np.c_[mission.rows[:, :3] - positions[1:], np.zeros(len(positions) - 1)])
@@ -183,6 +228,10 @@ class Session:
             write_table(self.next_table_path, mission.times, u, mission.frame)
         elif self.next_table_path is not None:
             _, u = read_table(self.next_table_path)
+            if len(u) != len(mission.rows) + 1:
+                raise RunFileError(f"{self.next_table_path} has {len(u)} rows, the mission {len(mission.rows) + 1}: "
+                                   f"delete it to learn it again from the flights")
+            self._check_before_flight(u)  # before the take-off: it was written by whoever had the folder
         else:
             u = self._learn()
         self._write_summary()
@@ -210,10 +259,11 @@ class Session:
                 if u is None:
                     break
         except FlightAborted as problem:
-            self.stop_reason = f"aborted: {problem}; vehicle held, then {mission.safety.on_abort}"
+            self.stop_reason = f"aborted: {problem}"
             self._write_summary()
             flight.abort()
             flight.after_abort(mission.safety.on_abort)
+            self._say_what_the_vehicle_did(flight)
             raise
         except ControlTaken as problem:
             self.stop_reason = f"stopped: {problem}"
@@ -223,16 +273,22 @@ class Session:
         except BaseException as problem:
             interrupted = isinstance(problem, KeyboardInterrupt)
             reason = "interrupted (Ctrl-C or SIGTERM)" if interrupted else str(problem) or type(problem).__name__
-            then = f"; vehicle held, then {mission.safety.on_interrupt}" if interrupted and flight.link.status.armed else ""
-            self.stop_reason = self.stop_reason or f"stopped: {reason}{then}"
+            self.stop_reason = self.stop_reason or f"stopped: {reason}"
             self._write_summary()
             flight.abort()
             if interrupted and mission.safety.on_interrupt == "land":
                 flight.land_now()
+            self._say_what_the_vehicle_did(flight)
             raise
         finally:
             self._write_summary()
         flight.finish()
+
+    def _say_what_the_vehicle_did(self, flight: Flight) -> None:
+        """The stop reason ends with what the link saw the vehicle do, not with what was planned."""
+        if flight.left_vehicle:
+            self.stop_reason += f"; {flight.left_vehicle}"
+        self._write_summary()
 
     def _record(self, k: int, result: FlightResult, table: np.ndarray, progress) -> bool:
         """Keep flight k; True when the session should stop after it."""
@@ -317,7 +373,21 @@ class Session:
     def _best(self) -> dict:
         return min(self.results, key=lambda r: r["mse"])
 
+    def _check_before_flight(self, u: np.ndarray) -> None:
+        """Every table, wherever it came from (learned, resumed, edited by hand), meets the mission's
+        guards right before it flies; a table that does not is refused, never clipped here."""
+        mission = self.mission
+        broken = guards.violations(u, laws.initial_table(mission.rows), mission.safety, mission.timing.waypoint_rate)
+        if broken:
+            name = self.next_table_path.relative_to(self.run_dir)
+            self.stop_reason = (f"{broken[0].limit}: table {name} refused before it flew, {broken[0].describe()}"
+                                + (f" (and {len(broken) - 1} more)" if len(broken) > 1 else ""))
+            self._write_summary()
+            raise SessionError(f"{self.stop_reason}: it breaks this mission's safety limits; delete it to learn it "
+                               f"again from the flights, or fix it")
+
     def _fly_once(self, flight: Flight, k: int, u_mission: np.ndarray) -> FlightResult:
+        self._check_before_flight(u_mission)
         mcap, tlog = (self.run_dir / "flights" / f"flight_{k:03d}{ext}" for ext in (".mcap", ".tlog"))
         for left in (mcap, tlog):  # by an attempt at flight k that never finished: kept, set aside
             if left.exists():
@@ -338,6 +408,7 @@ class Session:
             "law": self.mission.learning.law,
             "gain": list(self.mission.learning.gain),
             "stop_mse": self.mission.learning.stop_mse,
+            "iteration_limit": self.iterations,
             "iterations": self.results,
             "stop_reason": self.stop_reason or "running",
             "criterion_met_at": self.criterion_met_at,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import signal
 import sys
 import time
@@ -23,6 +25,7 @@ ESTIMATOR_CONVERGENCE_S = {"px4": 1.0, "ardupilot": 3.0}
 # PX4 reports a position before its pre-arm checks pass (its yaw estimate settles about 5 s after
 # boot) and answers an early arm "temporarily rejected"; the SYS_STATUS pre-arm bit tells when.
 PREFLIGHT_S = {"px4": 5.0, "ardupilot": 0.0}
+PARENT_CHECK_PERIOD = 0.2  # wall s between checks that the starting program still runs (--exit-with-parent)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,8 +54,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(except RADIO_STATUS) and everything sent is signed")
     parser.add_argument("--lockstep", action="store_true",
                         help="hold simulated time for a streaming companion that fell behind (see sitl/lockstep.py)")
+    parser.add_argument("--exit-with-parent", action="store_true",
+                        help="stop when the process that started it is gone (for programs that start the SITL)")
     parser.add_argument("--ready-json", action="store_true",
                         help="print the start line as JSON (for programs that start the SITL)")
+
+
+def _check_writable(option: str, path: str) -> None:
+    """A log the SITL cannot create is bad input, said before anything starts."""
+    try:
+        with open(path, "a", encoding="utf-8"):
+            pass
+    except OSError as problem:
+        raise ValueError(f"{option} {path}: cannot write it ({problem.strerror or problem}); "
+                         f"give a path in a folder that exists and is writable") from None
 
 
 def _parse_params(items: list[str]) -> dict[str, float]:
@@ -77,13 +92,24 @@ def main(args: argparse.Namespace) -> int:
     from .simulator import Simulator
     from .truth_log import SetpointLog, TruthLog
 
-    Simulator.warm_up()
     try:
         speed = parse_speed(args.speed)
         overrides = _parse_params(args.param)
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
         if args.instance < 0 or args.instance > 100:
             raise ValueError(f"--instance {args.instance} is outside 0..100")
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+            raise ValueError(f"--duration {args.duration:g}: give a positive number of simulated seconds")
+        if args.seed < 0:
+            raise ValueError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
+        for option, path in (("--truth-log", args.truth_log), ("--setpoint-log", args.setpoint_log)):
+            if path is not None:
+                _check_writable(option, path)
+    except ValueError as problem:
+        print(f"ilc-companion sitl: {problem}", file=sys.stderr)
+        return 2
+    Simulator.warm_up()
+    try:
         sim = Simulator(profile=args.wind, seed=args.seed, personality=args.autopilot,
                         parameter_overrides=overrides,
                         estimator_convergence_time=ESTIMATOR_CONVERGENCE_S[args.autopilot],
@@ -122,8 +148,16 @@ def main(args: argparse.Namespace) -> int:
         endpoint.setpoint_stamp_listener = lambda stamp_ms: lockstep.setpoint(stamp_ms, sim.time)
     end_us = None if args.duration is None else int(args.duration * 1e6)
     wall_start = time.monotonic()
+    # A parent killed with SIGKILL cannot stop its child: the child notices it was orphaned.
+    parent = os.getppid() if args.exit_with_parent else None
+    parent_checked = wall_start
     try:
         while not stop and (end_us is None or sim.time_us < end_us):
+            if parent is not None and time.monotonic() - parent_checked > PARENT_CHECK_PERIOD:
+                parent_checked = time.monotonic()
+                if os.getppid() != parent:
+                    print("ilc-companion sitl: the program that started it is gone; stopping", file=sys.stderr)
+                    break
             sim.step()
             if truth:
                 truth.record(sim)

@@ -62,7 +62,9 @@ def test_tracking_error_over_the_limit_aborts_then_lands_or_returns(tmp_path, ac
     assert result.returncode == 1
     assert "over the mission's max_tracking_error 0.15 m" in result.stderr.strip().splitlines()[-1]
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
-    assert summary["stop_reason"].startswith("aborted: tracking error") and summary["stop_reason"].endswith(action)
+    # What the link saw, not what was planned: the mode sequence below tells land from return.
+    assert summary["stop_reason"].startswith("aborted: tracking error")
+    assert summary["stop_reason"].endswith("; the vehicle landed"), summary["stop_reason"]
     assert final["armed"] == 0 and abs(final["true_d"]) < 0.02  # on the ground, disarmed
     modes = mode_sequence(sitl.read_truth())
     after_abort = modes[modes.index("offboard") + 1:]
@@ -79,9 +81,9 @@ def test_ctrl_c_holds_then_lands(tmp_path):
         _, stderr = process.communicate(timeout=60)
         final = settled_end(sitl)
     assert process.returncode == 130
-    assert "interrupted; the vehicle was told to hold, then land" in stderr and "Traceback" not in stderr
+    assert "interrupted; the vehicle was told to hold, then to land" in stderr and "Traceback" not in stderr
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
-    assert summary["stop_reason"].startswith("stopped: interrupted")
+    assert summary["stop_reason"] == "stopped: interrupted (Ctrl-C or SIGTERM); the vehicle was told to hold, then to land"
     assert final["armed"] == 0 and abs(final["true_d"]) < 0.02
     modes = mode_sequence(sitl.read_truth())
     assert modes[modes.index("offboard") + 1:][:2] == ["hold", "land"]

@@ -116,14 +116,14 @@ def test_unreachable_vehicle_is_a_one_line_error(tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing was flown: no run directory to clean up
 
 
-def fly_until_row(vehicle: int | str, out: Path, row: int, *extra: str) -> subprocess.Popen:
-    """Start `fly --connect` against the SITL on UDP port `vehicle` (or a connection string); return
-    once it streams `row`."""
-    connect = f"udpin:127.0.0.1:{vehicle}" if isinstance(vehicle, int) else vehicle
+def fly_until_row(vehicle: int | str | None, out: Path, row: int, *extra: str, **popen) -> subprocess.Popen:
+    """Start `fly --connect` against the SITL on UDP port `vehicle` (or a connection string; None:
+    `fly` starts its bundled SITL); return once it streams `row`."""
+    connect = [] if vehicle is None else ["--connect", f"udpin:127.0.0.1:{vehicle}" if isinstance(vehicle, int) else vehicle]
     process = subprocess.Popen(
-        [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", connect,
+        [sys.executable, "-m", "ilc_companion.cli", "fly", *connect,
          "--iterations", "0", "--out", str(out), "--json", *extra],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
     said = []
     for line in process.stderr:
         try:
@@ -281,3 +281,40 @@ def test_a_serial_link_that_is_not_there_names_the_device(tmp_path):
     assert result.returncode == 1
     error = result.stderr.strip().splitlines()[-1]
     assert "/dev/ttyILC_NOT_THERE" in error and "No module named" not in error, error
+
+
+def children(pid: int) -> list[int]:
+    return [int(c) for task in Path(f"/proc/{pid}/task").iterdir()
+            for c in (task / "children").read_text().split()]
+
+
+def test_a_terminal_ctrl_c_lands_the_bundled_sitl_before_it_stops(tmp_path):
+    """A terminal sends SIGINT to the whole foreground process group: the bundled SITL must not die
+    of it before the companion has told its vehicle to hold and land."""
+    process = fly_until_row(None, tmp_path, 3, "--speed", "5", start_new_session=True)
+    try:
+        os.killpg(process.pid, signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, stderr
+    assert "interrupted; the vehicle was told to hold, then to land" in stderr, stderr
+    summary = json.loads((only_run(tmp_path) / "summary.json").read_text())
+    assert summary["stop_reason"].endswith("; the vehicle was told to hold, then to land"), summary["stop_reason"]
+
+
+def test_kill_9_of_fly_takes_its_bundled_sitl_with_it(tmp_path):
+    process = fly_until_row(None, tmp_path, 2, "--speed", "5")
+    (sitl,) = children(process.pid)
+    process.kill()
+    process.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while Path(f"/proc/{sitl}").exists() and time.monotonic() < deadline:
+        if Path(f"/proc/{sitl}/stat").read_text().split()[2] == "Z":
+            break  # exited, not yet reaped
+        time.sleep(0.1)
+    alive = Path(f"/proc/{sitl}").exists() and Path(f"/proc/{sitl}/stat").read_text().split()[2] != "Z"
+    if alive:
+        os.kill(sitl, signal.SIGKILL)
+    assert not alive, "the bundled SITL outlived its companion"

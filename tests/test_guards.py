@@ -54,3 +54,14 @@ def test_clipping_brings_every_row_inside_every_limit():
     clipped, found = guards.clip(table, REFERENCE, MISSION.safety, 1.0)
     assert found and guards.violations(clipped, REFERENCE, MISSION.safety, 1.0) == []
     np.testing.assert_array_equal(clipped[:, 3], table[:, 3])  # yaw untouched
+
+
+@pytest.mark.parametrize("column, value", [(0, np.nan), (2, np.inf), (3, np.nan)])
+def test_a_table_that_is_not_finite_is_refused_and_never_clipped(column, value):
+    table = REFERENCE.copy()
+    table[1 + 12, column] = value  # a comparison with NaN is False: the fence alone would pass it
+    found = guards.violations(table, REFERENCE, MISSION.safety, 1.0)
+    assert [(v.row, v.limit) for v in found] == [(12, "finite")]
+    assert found[0].describe() == "row 12 is not a finite number"
+    with pytest.raises(ValueError, match="not finite"):
+        guards.clip(table, REFERENCE, MISSION.safety, 1.0)

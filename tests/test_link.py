@@ -115,3 +115,37 @@ def test_vehicle_clock_starts_over_when_the_vehicle_reboots():
         clock.observe(50.0 + 0.01 * i, 10.0 + 0.01 * i)
     clock.observe(0.5, 11.0)
     assert len(clock._samples) == 1
+
+
+@pytest.mark.parametrize("position, yaw", [((float("nan"), 0.0, -1.0), 0.0), ((0.0, 0.0, -1.0), float("inf"))])
+def test_a_setpoint_that_is_not_finite_never_reaches_the_wire(position, yaw):
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from ilc_companion.link.connection import Connection
+    from ilc_companion.link.pymavlink_link import PymavlinkLink
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as vehicle:
+        vehicle.bind(("127.0.0.1", 0))
+        vehicle.settimeout(0.3)
+        link = PymavlinkLink(Connection("udpout", "127.0.0.1", vehicle.getsockname()[1]))
+        try:
+            link.send_setpoint((0.0, 0.0, -1.0), 0.0)  # a finite one goes out: the socket hears it
+            assert vehicle.recv(300)
+            with pytest.raises(LinkError, match="not finite"):
+                link.send_setpoint(position, yaw)
+            with pytest.raises(LinkError, match="positive finite height"):
+                link.takeoff(float("nan"))
+            # The keep-alive re-sends the last setpoint taken: the finite one, never the refused one.
+            parser = mavlink.MAVLink(None)
+            heard = []
+            try:
+                while len(heard) < 5:
+                    heard += parser.parse_buffer(vehicle.recv(300)) or []
+            except socket.timeout:
+                pass
+            setpoints = [m for m in heard if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+            assert setpoints and all((m.x, m.y, m.z, m.yaw) == (0.0, 0.0, -1.0, 0.0) for m in setpoints), heard
+        finally:
+            link.close()

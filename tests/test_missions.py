@@ -1087,3 +1087,20 @@ def test_a_table_name_with_a_line_break_keeps_the_message_on_one_line(tmp_path):
     text = csv_mission('"table\\n.csv"')
     assert_error(write(tmp_path, text), line_of(text, "file:"), "reference.file", "cannot read the table",
                  "table\\n.csv")
+
+
+@pytest.mark.parametrize("device", ["/dev/zero", "/dev/urandom"])
+def test_csv_file_that_never_ends_is_refused_at_once(tmp_path, device):
+    text = csv_mission().replace("table.csv", device)
+    started = time.monotonic()
+    assert_error(write(tmp_path, text), line_of(text, "file:"), "reference.file", "not a regular file")
+    assert time.monotonic() - started < 2
+
+
+def test_csv_file_over_the_size_limit_is_refused_without_reading_it_all(tmp_path, monkeypatch):
+    import ilc_companion.missions as missions
+
+    monkeypatch.setattr(missions, "REFERENCE_FILE_LIMIT", 2**20)
+    (tmp_path / "table.csv").write_text("t,x,y,z\n" + "".join(f"{i},0,0,1\n" for i in range(120_000)))
+    text = csv_mission()
+    assert_error(write(tmp_path, text), line_of(text, "file:"), "reference.file", "is over 1 MiB")

@@ -39,6 +39,7 @@ class FakeFlight:
         self.link = FakeLink()
         self.fail_at = None  # (flight index, exception) to raise instead of flying it
         self.origin = np.zeros(3)  # the mission frame's origin in the vehicle's local frame
+        self.left_vehicle = ""  # what the link saw when the session stopped early
 
     def prepare(self):
         self.prepared += 1
@@ -271,3 +272,93 @@ def test_row_samples_keep_the_hover_and_older_files_read_back(tmp_path):
     older = tmp_path / "flight_000_rows.csv"  # the previous release: row samples only
     older.write_text("# reported position at the end of each row's hold, frame enu\nrow,x,y,z\n0,1,2,3\n1,4,5,6\n")
     np.testing.assert_allclose(read_rows(older), [[1, 2, 3], [1, 2, 3], [4, 5, 6]])
+
+
+def flown_then_pending(tmp_path, iterations=2):
+    """A run that flew flight 0 and was stopped while flight 1 flew: u_001.csv written, not flown."""
+    mission = load_mission("lemniscate")
+    flight = FakeFlight(mission)
+    flight.fail_at = (1, RuntimeError("battery low"))
+    session = new_session(tmp_path, mission, iterations=iterations)
+    with pytest.raises(RuntimeError):
+        session.fly(flight)
+    return mission, session.run_dir
+
+
+def edit_cell(path: Path, line: int, column: int, value: str) -> None:
+    lines = path.read_text().splitlines()
+    cells = lines[line - 1].split(",")
+    cells[column] = value
+    lines[line - 1] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_resume_refuses_a_flown_table_that_is_not_finite(tmp_path):
+    mission, run = flown_then_pending(tmp_path)
+    edit_cell(run / "tables" / "u_000.csv", 10, 2, "nan")  # row 6's y
+    with pytest.raises(SessionError, match=r"u_000.csv:10: expected 5 finite numbers, got '3,[0-9.]+,nan,"):
+        Session.resume(run, mission, None)
+
+
+@pytest.mark.parametrize("cell, limit", [((20, 1, "5.0"), "fence"), ((20, 2, "nan"), "finite")])
+def test_resume_checks_a_pending_table_against_the_guards_before_take_off(tmp_path, cell, limit):
+    mission, run = flown_then_pending(tmp_path)
+    edit_cell(run / "tables" / "u_001.csv", *cell)  # row 16, 5 m east: the fence is +-1.6 m
+    flight = FakeFlight(mission)
+    if limit == "finite":  # reading it already refuses it
+        with pytest.raises(SessionError, match="u_001.csv:20: expected 5 finite numbers"):
+            Session.resume(run, mission, None).fly(flight)
+    else:
+        with pytest.raises(SessionError, match="fence: table tables/u_001.csv refused before it flew, row 16 is"):
+            Session.resume(run, mission, None).fly(flight)
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["stop_reason"].startswith("fence: table tables/u_001.csv refused before it flew")
+    assert flight.prepared == 0 and flight.flown == []  # no take-off, nothing streamed
+
+
+def test_every_table_is_checked_right_before_it_flies(tmp_path):
+    """Even one the session learned itself: a law or clip that let a bad row through is caught."""
+    mission = load_mission("lemniscate")
+    session = new_session(tmp_path, mission, iterations=2)
+    learn = session._learn
+
+    def corrupted_learn():
+        u = learn()
+        u[5, 0] = np.nan
+        return u
+
+    session._learn = corrupted_learn
+    flight = FakeFlight(mission)
+    with pytest.raises(SessionError, match="finite: table tables/u_001.csv refused before it flew, row 4"):
+        session.fly(flight)
+    assert len(flight.flown) == 1 and flight.aborted == 1
+
+
+@pytest.mark.parametrize("name, line, text", [
+    ("tables/u_000.csv", 8, "0.5,0.1"), ("tables/u_000.csv", 8, "\x00\x01garbage"),
+    ("flights/flight_000_rows.csv", 5, "2,0.1,nan,1"), ("flights/flight_000_rows.csv", 5, "x,y"),
+])
+def test_resume_with_a_garbled_file_names_the_file_and_the_line(tmp_path, name, line, text):
+    mission, run = flown_then_pending(tmp_path)
+    lines = (run / name).read_text().splitlines()
+    lines[line - 1] = text
+    (run / name).write_text("\n".join(lines) + "\n")
+    with pytest.raises(SessionError, match=f"{name}:{line}: expected . finite numbers"):
+        Session.resume(run, mission, None)
+
+
+def test_resume_with_rows_missing_names_the_file(tmp_path):
+    mission, run = flown_then_pending(tmp_path)
+    rows = run / "flights" / "flight_000_rows.csv"
+    rows.write_text("\n".join(rows.read_text().splitlines()[:-3]) + "\n")
+    with pytest.raises(SessionError, match="flight_000_rows.csv has 41 rows, the mission 44"):
+        Session.resume(run, mission, None)
+
+
+def test_resume_keeps_the_iteration_limit_the_run_was_started_with(tmp_path):
+    mission, run = flown_then_pending(tmp_path, iterations=2)  # the mission's own limit is 5
+    assert json.loads((run / "summary.json").read_text())["iteration_limit"] == 2
+    resumed = Session.resume(run, mission, None)
+    resumed.fly(FakeFlight(mission))
+    assert [r["index"] for r in resumed.results] == [0, 1, 2]
+    assert Session.resume(run, mission, 4).iterations == 4  # unless told otherwise

@@ -5,6 +5,7 @@ the vehicle's clock in seconds."""
 from __future__ import annotations
 
 import abc
+import math
 import struct
 import threading
 import time
@@ -232,16 +233,32 @@ class VehicleLink(abc.ABC):
     def arm(self, timeout: float) -> None:
         """Arm, asking again while the vehicle says 'not yet' (temporarily rejected) until `timeout`."""
 
-    @abc.abstractmethod
     def takeoff(self, altitude: float) -> None:
         """Climb to `altitude` metres above home (the autopilot's own take-off)."""
+        if not (math.isfinite(altitude) and altitude > 0):
+            raise LinkError(f"refused to command a take-off to {altitude} m: not a positive finite height "
+                            f"(nothing was sent; check the mission's first row)")
+        self._takeoff(float(altitude))
+
+    @abc.abstractmethod
+    def _takeoff(self, altitude: float) -> None:
+        ...
 
     @abc.abstractmethod
     def start_position_control(self) -> None:
         """Hand control to the setpoint stream: PX4 offboard, ArduPilot GUIDED. Stream first."""
 
-    @abc.abstractmethod
     def send_setpoint(self, position_ned: np.ndarray, yaw: float) -> None:
+        """Stream one position setpoint (local NED, m; yaw rad). The last line of defence: a value
+        that is not finite never reaches the wire, whatever table it came from."""
+        n, e, d, yaw = values = (*(float(v) for v in np.asarray(position_ned, dtype=float).reshape(3)), float(yaw))
+        if not all(math.isfinite(v) for v in values):
+            raise LinkError(f"refused to send a setpoint that is not finite (NED {n}, {e}, {d}, yaw {yaw}): "
+                            f"nothing was sent; the table it came from is corrupt")
+        self._send_setpoint(n, e, d, yaw)
+
+    @abc.abstractmethod
+    def _send_setpoint(self, north: float, east: float, down: float, yaw: float) -> None:
         ...
 
     @abc.abstractmethod

@@ -228,7 +228,7 @@ class MavsdkLink(VehicleLink):
             self.pump_for(self.arm_retry)
         self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
 
-    def takeoff(self, altitude: float) -> None:
+    def _takeoff(self, altitude: float) -> None:
         self._call("setting the take-off altitude", self._action.set_takeoff_altitude, float(altitude))
         self._call("take-off", self._action.takeoff)
 
@@ -238,9 +238,8 @@ class MavsdkLink(VehicleLink):
         self.wait_for(lambda: self.status.mode == "offboard", 3.0, "the vehicle to report offboard mode",
                       "it accepted offboard but did not switch; check its messages")
 
-    def send_setpoint(self, position_ned: np.ndarray, yaw: float) -> None:
-        n, e, d = (float(v) for v in position_ned)
-        self._offboard.set_position_ned(PositionNedYaw(n, e, d, math.degrees(yaw)))
+    def _send_setpoint(self, north: float, east: float, down: float, yaw: float) -> None:
+        self._offboard.set_position_ned(PositionNedYaw(north, east, down, math.degrees(yaw)))
 
     def hold(self) -> None:
         self._stop_offboard()

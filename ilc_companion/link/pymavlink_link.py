@@ -249,7 +249,7 @@ class PymavlinkLink(VehicleLink):
             self.pump_for(self.arm_retry)
         self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
 
-    def takeoff(self, altitude: float) -> None:
+    def _takeoff(self, altitude: float) -> None:
         if self.status.autopilot == "ardupilot":
             self._command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude, what="take-off")
             return
@@ -284,10 +284,9 @@ class PymavlinkLink(VehicleLink):
         self.release()
         self.set_mode("land")
 
-    def send_setpoint(self, position_ned: np.ndarray, yaw: float) -> None:
-        n, e, d = (float(v) for v in position_ned)
+    def _send_setpoint(self, north: float, east: float, down: float, yaw: float) -> None:
         with self._send_lock:
-            self._setpoint = (n, e, d, float(yaw))
+            self._setpoint = (north, east, down, yaw)
             self._transmit_setpoint()
 
     def release(self) -> None:

@@ -1,0 +1,49 @@
+"""`ilc-companion report` on a run directory, whole or damaged."""
+
+import json
+
+import pytest
+
+from ilc_companion.cli import main
+from ilc_companion.missions import load_mission
+
+from test_session import FakeFlight, new_session
+
+
+@pytest.fixture
+def run(tmp_path):
+    mission = load_mission("lemniscate")
+    session = new_session(tmp_path, mission, iterations=2)
+    session.fly(FakeFlight(mission))
+    return session.run_dir
+
+
+def report(run, capsys) -> tuple[int, str, str]:
+    code = main(["report", str(run)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_report_writes_the_figures_and_the_table(run, capsys):
+    code, out, err = report(run, capsys)
+    assert code == 0 and err == ""
+    text = (run / "report" / "report.md").read_text()
+    mse = [e["mse"] for e in json.loads((run / "summary.json").read_text())["iterations"]]
+    assert len(mse) == 3 and text.count("| `tables/u_00") == 3
+    assert all((run / "report" / name).stat().st_size > 1000 for name in ("mse.png", "top_view.png", "axes.png"))
+
+
+@pytest.mark.parametrize("damage, says", [
+    (lambda run: (run / "flights" / "flight_002_rows.csv").write_text("# rows\nrow,x,y,z\nstart,1,2\n"),
+     "flight_002_rows.csv:3: expected 4 finite numbers"),
+    (lambda run: (run / "flights" / "flight_000_rows.csv").write_text("# rows\nrow,x,y,z\nstart,1,2,3\n0,1,2,3\n"),
+     "flight_000_rows.csv has 1 rows, the mission 43"),
+    (lambda run: (run / "summary.json").write_text(json.dumps({"iterations": [{"index": "x"}]})),
+     "summary.json is not one fly wrote"),
+    (lambda run: (run / "summary.json").write_text("{"), "is not a readable run directory"),
+])
+def test_a_damaged_run_directory_is_one_line_naming_the_file(run, capsys, damage, says):
+    damage(run)
+    code, out, err = report(run, capsys)
+    assert code == 2 and out == "" and says in err, err
+    assert err.count("\n") == 1 and err.startswith("ilc-companion report: ")
