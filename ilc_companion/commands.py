@@ -20,11 +20,15 @@ from .missions import MissionError, bundled_missions, load_mission
 from .progress import Progress, format_floor, format_mse
 from .laws import LawError
 from .report import ReportError, write_report
-from .session import Session, SessionError, new_run_directory
+from .session import Session, SessionError, new_run_directory, run_directory_lock
 
 # Fastest SITL speed at which the recorded trajectory is as good as at real time
 # (benchmarks/fly_speed.py measures it; README states the figure).
 DEFAULT_SITL_SPEED = "8"
+
+
+class UsageError(ValueError):
+    """A bad command line: said before anything starts, exit code 2."""
 
 
 def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
@@ -75,6 +79,9 @@ def fly(args: argparse.Namespace) -> int:
     _interrupt_on_signals()
     progress = Progress("quiet" if args.quiet else "json" if args.json else "auto")
     try:
+        if args.resume and not (Path(args.resume) / "summary.json").is_file():
+            raise UsageError(f"--resume {args.resume}: not a run directory (no summary.json there); give the "
+                             f"folder 'fly' printed")
         mission = load_mission(str(Path(args.resume) / "mission.yaml") if args.resume else args.mission)
         if args.iterations is not None and not 0 <= args.iterations <= 100:
             raise MissionError(f"--iterations {args.iterations} is outside 0..100")
@@ -93,6 +100,9 @@ def fly(args: argparse.Namespace) -> int:
     run_dir = flight = None
     with contextlib.ExitStack() as stack:
         try:
+            if args.resume:  # owned before anything else happens: another fly may be flying it
+                run_dir = Path(args.resume)
+                stack.enter_context(run_directory_lock(run_dir))
             link = open_link(connection, args.backend, signing_key)
             stack.callback(link.close)
             seeds = {}
@@ -112,11 +122,11 @@ def fly(args: argparse.Namespace) -> int:
             progress.message(f"waiting for the vehicle on {connection}" if args.connect else "connecting")
             link.connect(args.timeout)
             if args.resume:
-                run_dir = Path(args.resume)
                 session = Session.resume(run_dir, mission, args.iterations)
                 progress.message(f"resuming {run_dir} after {len(session.results)} flights")
             else:
                 run_dir = new_run_directory(Path(args.out), mission)
+                stack.enter_context(run_directory_lock(run_dir))
                 progress.message(f"run directory {run_dir}")
                 session = Session(mission, run_dir, iterations, seeds=seeds, vehicle=vehicle)
             flight = Flight(link, mission, progress, connect_timeout=args.timeout)

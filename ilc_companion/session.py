@@ -9,10 +9,13 @@ mission's MSE criterion or iteration limit. Everything it produces goes into one
     flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
     flights/*.unfinished.*   recordings of a flight that did not finish, set aside when it is flown again
     summary.json             per-iteration MSE, stop reason, seeds, versions (rewritten atomically)
+    .lock                    held (an OS lock) by the one `fly` that owns the folder, with its PID
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import math
 import os
@@ -81,6 +84,36 @@ def read_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
     table[:, 3] = np.radians(table[:, 3])
     times = data[1:, 0] if has_start else data[:, 0]
     return times, table if has_start else laws.initial_table(table)
+
+
+class RunDirectoryBusy(SessionError):
+    pass
+
+
+@contextlib.contextmanager
+def run_directory_lock(run_dir: Path):
+    """Own `run_dir` for as long as the block runs: a second `fly` on it is refused at once, naming
+    the owner. An OS lock (flock), so the kernel lets go of it when its owner exits, even by kill -9."""
+    try:
+        handle = open(run_dir / ".lock", "a+", encoding="utf-8")
+    except OSError as problem:
+        raise SessionError(f"{run_dir}: cannot take ownership ({problem.strerror or problem})") from None
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            owner = handle.read().strip() or "unknown"
+            raise RunDirectoryBusy(f"{run_dir} is being flown by another ilc-companion (PID {owner}): one run "
+                                   f"directory has one owner at a time; wait for it to finish or stop it") from None
+        handle.truncate(0)
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        try:
+            yield
+        finally:
+            handle.truncate(0)
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def new_run_directory(out: Path, mission: Mission) -> Path:

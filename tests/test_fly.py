@@ -318,3 +318,21 @@ def test_kill_9_of_fly_takes_its_bundled_sitl_with_it(tmp_path):
     if alive:
         os.kill(sitl, signal.SIGKILL)
     assert not alive, "the bundled SITL outlived its companion"
+
+
+def test_resume_of_a_run_another_fly_is_flying_is_refused_at_once(tmp_path):
+    first = fly_until_row(None, tmp_path, 2, "--speed", "5")
+    try:
+        run = only_run(tmp_path)
+        started = time.monotonic()
+        second = fly("--resume", str(run), "--iterations", "1", "--quiet", timeout=60)
+        assert time.monotonic() - started < 10
+        assert second.returncode == 1
+        assert second.stderr.strip() == (f"ilc-companion fly: {run} is being flown by another ilc-companion "
+                                         f"(PID {first.pid}): one run directory has one owner at a time; wait for "
+                                         f"it to finish or stop it (run kept in {run})"), second.stderr
+        assert sorted(p.name for p in (run / "flights").iterdir()) == ["flight_000.mcap", "flight_000.tlog",
+                                                                       "link_from_000.tlog"]
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=60)

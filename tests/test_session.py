@@ -362,3 +362,17 @@ def test_resume_keeps_the_iteration_limit_the_run_was_started_with(tmp_path):
     resumed.fly(FakeFlight(mission))
     assert [r["index"] for r in resumed.results] == [0, 1, 2]
     assert Session.resume(run, mission, 4).iterations == 4  # unless told otherwise
+
+
+def test_a_run_directory_has_one_owner_at_a_time(tmp_path):
+    import os
+
+    from ilc_companion.session import RunDirectoryBusy, run_directory_lock
+
+    run = new_run_directory(tmp_path, load_mission("lemniscate"))
+    with run_directory_lock(run):
+        with pytest.raises(RunDirectoryBusy, match=f"being flown by another ilc-companion \\(PID {os.getpid()}\\)"):
+            with run_directory_lock(run):
+                pass
+    with run_directory_lock(run):  # let go when the owner is done
+        pass
