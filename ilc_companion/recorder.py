@@ -2,20 +2,25 @@
 so Foxglove's 3-D panel shows the flown path against the reference without setup.
 
 The file is written unchunked and flushed as it goes: a process killed mid-flight leaves every
-message up to the kill readable (the mcap reader's non-seeking mode reads it; only the index and
-summary at the end are missing). Poses are stored in an ENU frame called "world" (Foxglove is
+message up to the last flush on disk, without the index and summary a closed file ends with.
+`recover` rewrites such a file as a complete, indexed copy (`--resume` and `report` do it for every
+recording of a run); `read_messages` reads either kind. Poses are stored in an ENU frame called "world" (Foxglove is
 z-up); the vehicle's NED values are converted here, at the edge.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import struct
 import time
 from pathlib import Path
 
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 _VECTOR3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
@@ -163,17 +168,69 @@ class FlightRecorder:
         self._file.close()
 
 
+def is_complete(path: Path) -> bool:
+    """Whether a recording was closed (it ends with the MCAP magic after its index and summary)."""
+    with open(path, "rb") as handle:
+        handle.seek(0, 2)
+        size = handle.tell()
+        handle.seek(max(0, size - len(_MAGIC)))
+        return size > 2 * len(_MAGIC) and handle.read() == _MAGIC
+
+
+def recovered_path(path: Path) -> Path:
+    return path.with_name(f"{path.stem}.recovered.mcap")
+
+
+def recover(path: Path) -> Path | None:
+    """A recording cut short (the process was killed: no index, no summary) rewritten as a complete,
+    indexed MCAP file next to it, `NAME.recovered.mcap`, with every whole record it holds; the
+    original is left as it is. None if there is nothing to recover (it is complete, or holds no
+    whole header)."""
+    target = recovered_path(path)
+    temporary = target.with_name(f".{target.name}.tmp")
+    schemas: dict[int, int] = {}
+    channels: dict[int, int] = {}
+    with open(path, "rb") as source, open(temporary, "wb") as out:
+        writer = Writer(out, compression=CompressionType.NONE)
+        writer.start(profile="", library="ilc-companion (recovered)")
+        try:
+            for record in StreamReader(source).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                elif isinstance(record, Channel):
+                    channels[record.id] = writer.register_channel(record.topic, record.message_encoding,
+                                                                  schemas.get(record.schema_id, 0), record.metadata)
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    writer.add_message(channels[record.channel_id], record.log_time, record.data,
+                                       record.publish_time, record.sequence)
+        except (McapError, EOFError, struct.error, ValueError):
+            pass  # the kill cut the last record: everything before it is kept
+        writer.finish()
+    if not channels:
+        temporary.unlink()
+        return None
+    os.replace(temporary, target)
+    return target
+
+
+def recover_unfinished(folder: Path) -> list[Path]:
+    """Recover every recording in `folder` that was cut short and has no recovered copy yet."""
+    made = []
+    for path in sorted(folder.glob("*.mcap")):
+        if path.name.endswith(".recovered.mcap") or recovered_path(path).exists() or is_complete(path):
+            continue
+        if (recovered := recover(path)) is not None:
+            made.append(recovered)
+    return made
+
+
 def read_messages(path: Path, topics=None):
     """(topic, log time s, decoded JSON) of every message, also from a file cut short by a kill.
 
     A finished file (it ends with the MCAP magic) is read through its index; one without a
     footer is read record by record in the order written, up to the last whole record."""
+    finished = is_complete(path)
     with open(path, "rb") as handle:
-        handle.seek(0, 2)
-        size = handle.tell()
-        handle.seek(max(0, size - len(_MAGIC)))
-        finished = handle.read() == _MAGIC
-        handle.seek(0)
         if finished:
             messages = make_reader(handle).iter_messages(topics=topics)
         else:

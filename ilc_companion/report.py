@@ -10,8 +10,8 @@ import numpy as np
 
 from .missions import MissionError, parse_mission
 from .progress import format_floor, format_mse
-from .recorder import read_messages
-from .session import SessionError, read_rows
+from .recorder import read_messages, recover_unfinished
+from .session import RunDirectoryBusy, SessionError, read_rows, run_directory_lock
 
 _REPORT_DIR = "report"
 
@@ -29,6 +29,19 @@ def _load(run_dir: Path):
     if not summary.get("iterations"):
         raise ReportError(f"{run_dir} has no completed flight to report on")
     return summary, mission
+
+
+def _recover(run_dir: Path) -> list[Path]:
+    """Complete, indexed copies of the run's recordings a kill cut short (not while a fly writes them)."""
+    if not (run_dir / "flights").is_dir():
+        return []
+    try:
+        with run_directory_lock(run_dir):
+            return recover_unfinished(run_dir / "flights")
+    except RunDirectoryBusy:
+        return []
+    except (SessionError, OSError) as problem:
+        raise ReportError(f"{run_dir}: cannot recover its recordings ({problem})") from None
 
 
 def _row_samples(run_dir: Path, k: int, rows: int) -> np.ndarray:
@@ -76,7 +89,14 @@ def write_report(run_dir: Path) -> Path:
     import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
-    summary, mission = _load(run_dir)
+    recovered = _recover(run_dir)
+    try:
+        summary, mission = _load(run_dir)
+    except ReportError as problem:
+        if recovered:
+            raise ReportError(f"{problem} (recordings cut short were recovered as "
+                              f"{', '.join(str(p.relative_to(run_dir)) for p in recovered)})") from None
+        raise
     reference = mission.rows
     entries = summary["iterations"]
     try:

@@ -8,6 +8,7 @@ mission's MSE criterion or iteration limit. Everything it produces goes into one
     flights/flight_000.tlog  one MAVLink log per flight
     flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
     flights/*.unfinished.*   recordings of a flight that did not finish, set aside when it is flown again
+    flights/*.recovered.mcap a complete, indexed copy of a recording cut short by a kill (--resume, report)
     summary.json             per-iteration MSE, stop reason, seeds, versions (rewritten atomically)
     .lock                    held (an OS lock) by the one `fly` that owns the folder, with its PID
 """
@@ -31,7 +32,7 @@ from . import __version__, guards, laws
 from .flight import ControlTaken, Flight, FlightAborted, FlightResult
 from .missions import Mission, to_ned
 from .progress import format_mse
-from .recorder import FlightRecorder
+from .recorder import FlightRecorder, recover_unfinished, recovered_path
 
 TABLE_HEADER = "t,x,y,z,yaw_deg"
 
@@ -248,6 +249,7 @@ class Session:
             session.tables.append(table)
             session.positions.append(positions)
             session.errors.append(np.c_[mission.rows[:, :3] - positions[1:], np.zeros(len(positions) - 1)])
+        recover_unfinished(run_dir / "flights")
         tables = sorted((run_dir / "tables").glob("u_*.csv"))
         if len(tables) > len(session.results):
             session.next_table_path = tables[-1]  # written, not flown yet
@@ -424,7 +426,11 @@ class Session:
         mcap, tlog = (self.run_dir / "flights" / f"flight_{k:03d}{ext}" for ext in (".mcap", ".tlog"))
         for left in (mcap, tlog):  # by an attempt at flight k that never finished: kept, set aside
             if left.exists():
-                left.rename(unused_path(left.with_name(f"{left.stem}.unfinished{left.suffix}")))
+                aside = unused_path(left.with_name(f"{left.stem}.unfinished{left.suffix}"))
+                left.rename(aside)
+                if left == mcap and recovered_path(mcap).exists():
+                    recovered_path(mcap).rename(recovered_path(aside))
+        recover_unfinished(mcap.parent)
         recorder = FlightRecorder(mcap)
         flight.link.start_tlog(tlog)
         try:

@@ -184,9 +184,16 @@ def test_kill_9_mid_flight_the_vehicle_fails_safe_and_the_files_read_back(tmp_pa
     run = only_run(tmp_path / "runs")
     json.loads((run / "summary.json").read_text())  # written atomically: never half a file
     assert (run / "tables" / "u_000.csv").read_text().count("\n") == 46  # 2 header lines, the start, 43 rows
-    topics = collections.Counter(topic for topic, _, _ in read_messages(run / "flights" / "flight_000.mcap"))
+    cut = run / "flights" / "flight_000.mcap"
+    topics = collections.Counter(topic for topic, _, _ in read_messages(cut))
     assert topics["/waypoint"] >= 8 and topics["/vehicle/pose"] >= 50 * 8 and topics["/reference/path"] == 1
     assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] >= 50 * 8
+    # `report` makes a complete, indexed copy that mcap's own reader opens; the original is kept.
+    original = cut.read_bytes()
+    report = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "report", str(run)], cwd=REPO,
+                            capture_output=True, text=True, timeout=60)
+    assert report.returncode == 2 and "recovered as flights/flight_000.recovered.mcap" in report.stderr, report.stderr
+    assert mcap_topics(run / "flights" / "flight_000.recovered.mcap") == topics and cut.read_bytes() == original
 
 
 def turn_positions_off(sitl) -> None:

@@ -376,3 +376,30 @@ def test_a_run_directory_has_one_owner_at_a_time(tmp_path):
                 pass
     with run_directory_lock(run):  # let go when the owner is done
         pass
+
+
+def test_resume_recovers_a_recording_a_kill_cut_short_and_keeps_it_with_its_flight(tmp_path):
+    from mcap.reader import make_reader
+
+    from ilc_companion.recorder import FlightRecorder, read_messages
+
+    mission, run = flown_then_pending(tmp_path)
+    cut = run / "flights" / "flight_001.mcap"
+    recorder = FlightRecorder(cut)  # flight 1 as a kill leaves it: flushed, never closed
+    recorder.reference_path(1.0, mission.rows_ned())
+    for i in range(200):
+        recorder.vehicle(1.0 + i / 50, np.zeros(3), np.zeros(3), np.zeros(3))
+    recorder._file.flush()
+    original = cut.read_bytes()
+    with pytest.raises(Exception):
+        list(make_reader(open(cut, "rb")).iter_messages())  # what the hostile review saw
+    resumed = Session.resume(run, mission, None)
+    resumed.fly(FakeFlight(mission))
+    flights = run / "flights"
+    assert (flights / "flight_001.unfinished.mcap").read_bytes() == original  # set aside, untouched
+    with open(flights / "flight_001.unfinished.recovered.mcap", "rb") as handle:
+        topics = [channel.topic for _, channel, _ in make_reader(handle).iter_messages()]
+    assert topics.count("/vehicle/pose") == 200 and topics.count("/reference/path") == 1
+    assert len(topics) == len(list(read_messages(flights / "flight_001.unfinished.mcap")))
+    assert not (flights / "flight_001.recovered.mcap").exists()  # the new flight 1 finished: nothing to recover
+    recorder._file.close()
