@@ -618,6 +618,21 @@ def _safety(s: _Section) -> Safety:
 
 def _check_mission(doc: _Doc, m: Mission) -> None:
     lo, hi = np.array(m.safety.fence_min), np.array(m.safety.fence_max)
+    # The ground is z = 0 (the take-off point, or the local origin): up is +z in ENU, -z in NED.
+    up = 1.0 if m.frame == "enu" else -1.0
+    floor = lo[2] if m.frame == "enu" else -hi[2]
+    if floor < 0:
+        key = "min" if m.frame == "enu" else "max"
+        raise doc.error(("safety", "fence", key), f"the fence's floor is {-floor:g} m below the ground (z = 0 is the "
+                                                   f"ground; {'up is +z' if up > 0 else 'NED: down is +z'}): "
+                                                   f"put fence.{key} z at {'0 or above' if up > 0 else '0 or below'}")
+    height = up * m.rows[:, 2]
+    below = np.flatnonzero(height <= 0)
+    if below.size:
+        j = int(below[0])
+        raise doc.error(("reference",), f"reference row {j} is at z = {m.rows[j, 2]:g}, {'on' if height[j] == 0 else 'below'} "
+                                        f"the ground (z = 0; {'up is +z' if up > 0 else 'NED: down is +z, so heights are negative'}): "
+                                        f"move the path above it")
     outside = np.flatnonzero(np.any((m.rows[:, :3] < lo) | (m.rows[:, :3] > hi), axis=1))
     if outside.size:
         j = int(outside[0])

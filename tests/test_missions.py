@@ -1104,3 +1104,18 @@ def test_csv_file_over_the_size_limit_is_refused_without_reading_it_all(tmp_path
     (tmp_path / "table.csv").write_text("t,x,y,z\n" + "".join(f"{i},0,0,1\n" for i in range(120_000)))
     text = csv_mission()
     assert_error(write(tmp_path, text), line_of(text, "file:"), "reference.file", "is over 1 MiB")
+
+
+@pytest.mark.parametrize("frame, z, fence, says", [
+    ("enu", "-1.0", "{min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, 2.0]}", "safety.fence.min: the fence's floor is 2 m below"),
+    ("enu", "-1.0", "{min: [-1.6, -1.6, 0.0], max: [1.6, 1.6, 2.0]}", "reference: reference row 0 is at z = -1, below"),
+    ("enu", "0.0", "{min: [-1.6, -1.6, 0.0], max: [1.6, 1.6, 2.0]}", "reference: reference row 0 is at z = 0, on the"),
+    ("ned", "1.0", "{min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, 2.0]}", "safety.fence.max: the fence's floor is 2 m below"),
+    ("ned", "1.0", "{min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, 0.0]}", "reference row 0 is at z = 1, below the ground"),
+])
+def test_a_path_or_fence_below_the_ground_is_a_mission_error(tmp_path, frame, z, fence, says):
+    text = edit(LEMNISCATE_TEXT, "frame: enu", f"frame: {frame}")
+    text = edit(text, "z: 1.0, yaw_deg", f"z: {z}, yaw_deg")
+    text = edit(text, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}", f"fence: {fence}")
+    message = mission_error(write(tmp_path, text))
+    assert says in message, message

@@ -403,3 +403,27 @@ def test_resume_recovers_a_recording_a_kill_cut_short_and_keeps_it_with_its_flig
     assert len(topics) == len(list(read_messages(flights / "flight_001.unfinished.mcap")))
     assert not (flights / "flight_001.recovered.mcap").exists()  # the new flight 1 finished: nothing to recover
     recorder._file.close()
+
+
+def test_the_stop_reason_says_what_the_link_saw_not_what_was_planned(tmp_path):
+    """A vehicle that disarmed by itself mid-stream (it sank to the ground) is not 'held, then returned'."""
+    from ilc_companion.flight import Flight, FlightAborted
+
+    mission = load_mission("lemniscate")
+    link = SimpleNamespace(status=SimpleNamespace(armed=True), hold=lambda: None, clock=SimpleNamespace(valid=False))
+    flight = Flight(link, mission)
+    flight._armed_by_companion = True
+    link.status.armed = False  # what the link last heard
+    flight.abort()
+    flight.after_abort("return")
+    assert flight.left_vehicle == "the vehicle had disarmed by itself"
+
+    fake = FakeFlight(mission)
+    fake.fail_at = (0, FlightAborted("tracking error 1.20 m at row 3"))
+    fake.abort = lambda: setattr(fake, "left_vehicle", "the vehicle had disarmed by itself")
+    fake.after_abort = lambda action: None
+    session = new_session(tmp_path, mission)
+    with pytest.raises(FlightAborted):
+        session.fly(fake)
+    summary = json.loads((session.run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "aborted: tracking error 1.20 m at row 3; the vehicle had disarmed by itself"
