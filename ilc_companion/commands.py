@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
+import os
 import signal
 import sys
 from pathlib import Path
@@ -63,16 +65,57 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     output.add_argument("--json", action="store_true", help="progress and result as JSON lines (for scripts)")
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM: the run stops in order; the exit status is 128 + the signal, as shells do."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.exit_code = 128 + signum
+
+
 def _interrupt_on_signals() -> None:
     """SIGINT (Ctrl-C) and SIGTERM (a service manager, `kill`) stop the run in order: hold, then land
     or hold as the mission says. Installed explicitly: a process started in the background by a
     script inherits SIGINT ignored, and a flight must still stop when told to."""
 
     def interrupt(signum, frame):
-        raise KeyboardInterrupt
+        raise Interrupted(signum)
 
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
+
+
+def _check_output_folder(out: Path) -> None:
+    """--out must be a folder fly can create run directories in: said before anything starts."""
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"--out {out}: {existing} is not a folder; give a folder for the run directories")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out}: {existing} is not writable; give a folder you can write to")
+
+
+def _check_fly_arguments(args: argparse.Namespace) -> None:
+    if args.iterations is not None and not 0 <= args.iterations <= 100:
+        raise UsageError(f"--iterations {args.iterations} is outside 0..100")
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise UsageError(f"--timeout {args.timeout:g}: give a positive number of seconds (default 60)")
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
+    if args.wind not in PROFILES:
+        raise UsageError(f"--wind {args.wind!r}: choose one of {', '.join(PROFILES)}")
+    parse_speed(args.speed)
+    if not args.resume:
+        _check_output_folder(Path(args.out))
+
+
+def _failed(args: argparse.Namespace, code: int, message: str, run_dir: Path | None = None) -> int:
+    """One line on stderr; with --json also the one JSON result line a script reads, on stdout."""
+    print(f"ilc-companion fly: {message}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"error": message, "exit_code": code, "run_dir": str(run_dir) if run_dir else None}))
+    return code
 
 
 def fly(args: argparse.Namespace) -> int:
@@ -83,19 +126,15 @@ def fly(args: argparse.Namespace) -> int:
             raise UsageError(f"--resume {args.resume}: not a run directory (no summary.json there); give the "
                              f"folder 'fly' printed")
         mission = load_mission(str(Path(args.resume) / "mission.yaml") if args.resume else args.mission)
-        if args.iterations is not None and not 0 <= args.iterations <= 100:
-            raise MissionError(f"--iterations {args.iterations} is outside 0..100")
-        parse_speed(args.speed)
+        _check_fly_arguments(args)
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
-        if args.wind not in PROFILES:
-            raise MissionError(f"--wind {args.wind!r}: choose one of {', '.join(PROFILES)}")
-        connection = parse_connection(args.connect) if args.connect else Connection("udpin", "127.0.0.1", 0)
-        if not args.connect and args.backend != "pymavlink":
+        bundled = args.connect is None
+        connection = Connection("udpin", "127.0.0.1", 0) if bundled else parse_connection(args.connect)
+        if bundled and args.backend != "pymavlink":
             # MAVSDK listens on its own port; the SITL is pointed at it.
             connection = Connection("udpin", "127.0.0.1", _free_udp_port())
     except (MissionError, ConnectionStringError, ValueError) as problem:
-        print(f"ilc-companion fly: {problem}", file=sys.stderr)
-        return 2
+        return _failed(args, 2, str(problem))
     iterations = mission.learning.iterations if args.iterations is None else args.iterations
     run_dir = flight = None
     with contextlib.ExitStack() as stack:
@@ -106,9 +145,9 @@ def fly(args: argparse.Namespace) -> int:
             link = open_link(connection, args.backend, signing_key)
             stack.callback(link.close)
             seeds = {}
-            vehicle = {"connect": args.connect or "bundled SITL", "backend": args.backend,
+            vehicle = {"connect": "bundled SITL" if bundled else args.connect, "backend": args.backend,
                        "signed": signing_key is not None}
-            if not args.connect:
+            if bundled:
                 port = link.local_port() if connection.port == 0 else connection.port
                 lockstep = args.backend == "pymavlink"  # MAVSDK stamps setpoints with its own clock
                 sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed,
@@ -119,7 +158,7 @@ def fly(args: argparse.Namespace) -> int:
                 progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, speed {args.speed})")
             # The vehicle first: one that never answers, or that this backend cannot fly, leaves no
             # run directory behind.
-            progress.message(f"waiting for the vehicle on {connection}" if args.connect else "connecting")
+            progress.message("connecting" if bundled else f"waiting for the vehicle on {connection}")
             link.connect(args.timeout)
             if args.resume:
                 session = Session.resume(run_dir, mission, args.iterations)
@@ -132,16 +171,13 @@ def fly(args: argparse.Namespace) -> int:
             flight = Flight(link, mission, progress, connect_timeout=args.timeout)
             session.fly(flight, progress)
         except (LinkError, FlightError, EmbeddedSitlError, SessionError, LawError, OSError) as problem:
-            then = f"; {flight.left_vehicle}" if flight and flight.left_vehicle and args.connect else ""
-            print(f"ilc-companion fly: {problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""),
-                  file=sys.stderr)
-            return 1
-        except KeyboardInterrupt:
+            then = f"; {flight.left_vehicle}" if flight and flight.left_vehicle and not bundled else ""
+            return _failed(args, 1, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)
+        except KeyboardInterrupt as interrupt:
             what = (flight.left_vehicle if flight and flight.left_vehicle
                     else "the vehicle was not armed, so nothing was commanded")
-            print(f"ilc-companion fly: interrupted; {what}" + (f"; resume with --resume {run_dir}" if run_dir else ""),
-                  file=sys.stderr)
-            return 130
+            return _failed(args, getattr(interrupt, "exit_code", 130), f"interrupted; {what}"
+                           + (f"; resume with --resume {run_dir}" if run_dir else ""), run_dir)
     _report(session, run_dir, args)
     if not args.no_report:
         try:

@@ -359,6 +359,17 @@ def _describe(value: Any) -> str:
 
 
 def _number(doc, path, value) -> float:
+    if isinstance(value, str):
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if number is not None and not math.isfinite(number):
+            raise doc.error(path, f"expected a finite number, got {value!r} (text to YAML; and NaN or infinity "
+                                  f"cannot fly)")
+        if number is not None:  # YAML 1.1 reads 1e9 as text: its exponent needs a dot, 1.0e9
+            raise doc.error(path, f"expected a number, got {value!r}, which YAML reads as text: write "
+                                  f"{number!r} (an exponent needs a dot before it, e.g. 1.0e9)")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise doc.error(path, f"expected a number, got {_describe(value)}")
     try:
@@ -440,6 +451,9 @@ def parse_mission(text: str, source: Path) -> Mission:
     name = top.get("name", "str", default=source.stem)
     if not name.strip() or name in (".", "..") or any(c in name for c in "/\\") or not name.isprintable():
         raise doc.error(("name",), f"{name!r} cannot name a run directory (write letters, digits, - or _)")
+    if len(name.encode("utf-8")) > MAX_NAME_BYTES:  # run directories add a time stamp; file names stop at 255
+        raise doc.error(("name",), f"{len(name)} characters are too long to name a run directory: at most "
+                                   f"{MAX_NAME_BYTES} bytes")
     description = top.get("description", "str", default="")
     frame = top.get("frame", "str", choices=("enu", "ned"))
     origin = top.get("origin", "str", default="takeoff", choices=ORIGINS)
@@ -499,6 +513,7 @@ def _one_line(text: str) -> str:
     return text if text.isprintable() else repr(text)
 
 
+MAX_NAME_BYTES = 200  # a run directory is NAME-YYYYmmdd-HHMMSS[-n]: under the 255 bytes of a file name
 REFERENCE_FILE_LIMIT = 16 * 1024 * 1024  # bytes; read no more than this of a CSV reference
 
 

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 from mcap.reader import make_reader  # noqa: E402
@@ -249,15 +250,16 @@ def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
     assert tlog_types(only_run(tmp_path / "runs") / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] > 50
 
 
-def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_path):
+@pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_path, signum, status):
     port = free_udp_port()
     process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
                                 "--out", str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
     time.sleep(3.0)  # waiting for the vehicle's heartbeat
-    process.send_signal(signal.SIGTERM)
+    process.send_signal(signum)
     _, stderr = process.communicate(timeout=30)
-    assert process.returncode == 130
+    assert process.returncode == status  # 128 + the signal, as a shell reports it
     assert "interrupted; the vehicle was not armed, so nothing was commanded" in stderr, stderr
     assert list(tmp_path.iterdir()) == []  # no vehicle ever answered: no run directory
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import threading
@@ -17,6 +18,15 @@ from .connection import Connection  # noqa: E402
 from sitl.signing import verify_signature_before_timestamp  # noqa: E402  (shared with the SITL)
 
 mavlink = mavutil.mavlink
+
+
+def _pymavlink_says(*parts, **_) -> None:
+    """pymavlink prints its connection chatter ("Connection refused sleeping") to stdout, where a
+    script reading `fly --json` expects only JSON: it goes to a logger instead (off by default)."""
+    logging.getLogger("pymavlink").info(" ".join(str(p) for p in parts))
+
+
+mavutil.print = _pymavlink_says  # shadows the builtin in that one module only
 
 PAUSE_DETECTED = 0.008  # s a select() may overshoot before this process counts as having been paused
 COMPANION_SYSID = 255  # as a ground station; the autopilot is addressed by what its heartbeat says

@@ -1,0 +1,108 @@
+"""Bad command lines: one line naming the problem, the documented exit status (2: bad input, said
+before anything starts), nothing created, and with --json one JSON result line on stdout."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ilc_companion.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def keep_signal_handlers():
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, handler in handlers.items():
+        signal.signal(s, handler)
+
+
+def run(capsys, *argv) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line(err: str, command: str) -> str:
+    assert err.count("\n") == 1 and err.startswith(f"ilc-companion {command}: ") and "Traceback" not in err, err
+    return err
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--timeout", "0"], "--timeout 0: give a positive number of seconds"),
+    (["--timeout", "-5"], "--timeout -5: give a positive number of seconds"),
+    (["--timeout", "nan"], "--timeout nan: give a positive number of seconds"),
+    (["--seed", "-1"], "--seed -1 is negative"),
+    (["--connect", ""], "empty"),
+    (["--iterations", "101"], "--iterations 101 is outside 0..100"),
+    (["--wind", "hurricane"], "--wind 'hurricane': choose one of"),
+    (["--out", "{file}"], "is not a folder"),
+    (["--out", "{file}/runs"], "is not a folder"),
+    (["--resume", "{tmp}/nothing"], "not a run directory (no summary.json there)"),
+])
+@pytest.mark.parametrize("json_output", [False, True])
+def test_bad_fly_arguments_are_one_line_and_exit_2_before_anything_starts(tmp_path, capsys, argv, says, json_output):
+    (tmp_path / "file").write_text("not a folder")
+    argv = [a.format(file=tmp_path / "file", tmp=tmp_path) for a in argv]
+    out_dir = [] if "--out" in argv else ["--out", str(tmp_path / "runs")]
+    started = time.monotonic()
+    code, out, err = run(capsys, "fly", *argv, *out_dir, *(["--json"] if json_output else []))
+    assert time.monotonic() - started < 5  # no SITL started, no vehicle waited for
+    assert code == 2 and says in one_line(err, "fly")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # nothing created
+    if json_output:
+        (line,) = out.splitlines()
+        assert json.loads(line) == {"error": err.strip().removeprefix("ilc-companion fly: "), "exit_code": 2,
+                                    "run_dir": None}
+    else:
+        assert out == ""
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into a read-only folder")
+def test_a_read_only_output_folder_is_bad_input(tmp_path, capsys):
+    folder = tmp_path / "ro"
+    folder.mkdir(mode=0o555)
+    code, _, err = run(capsys, "fly", "--out", str(folder / "runs"))
+    assert code == 2 and "is not writable" in one_line(err, "fly")
+
+
+def test_json_failure_of_a_vehicle_that_never_answers_is_one_json_line_and_no_chatter(tmp_path):
+    """Over TCP pymavlink prints "Connection refused sleeping" to stdout, where a script reads JSON."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]  # nothing listens here
+    result = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"tcp:127.0.0.1:{port}",
+                             "--timeout", "2", "--out", str(tmp_path), "--json"], cwd=REPO, capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 1
+    (line,) = result.stdout.splitlines()
+    answer = json.loads(line)
+    assert answer["exit_code"] == 1 and f"127.0.0.1:{port}" in answer["error"], answer
+    assert "sleeping" not in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_mission_name_too_long_for_a_folder_fails_check(tmp_path, capsys):
+    text = (REPO / "missions" / "lemniscate.yaml").read_text().replace("name: lemniscate", "name: " + "n" * 300)
+    (tmp_path / "long.yaml").write_text(text)
+    code, _, err = run(capsys, "check", str(tmp_path / "long.yaml"))
+    assert code == 2 and "too long to name a run directory" in one_line(err, "check")
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--truth-log", "/nonexistent/x.csv"], "--truth-log /nonexistent/x.csv: cannot write it"),
+    (["--setpoint-log", "/nonexistent/x.csv"], "--setpoint-log /nonexistent/x.csv: cannot write it"),
+    (["--duration", "-1"], "--duration -1: give a positive number"),
+    (["--duration", "0"], "--duration 0: give a positive number"),
+    (["--seed", "-1"], "--seed -1 is negative"),
+])
+def test_bad_sitl_arguments_are_one_line_and_exit_2(capsys, argv, says):
+    code, out, err = run(capsys, "sitl", *argv)
+    assert code == 2 and says in one_line(err, "sitl") and out == ""
