@@ -372,6 +372,26 @@ class MavlinkEndpoint:
         for link in self._links:
             link.sock.close()
 
+    def signing_timestamps(self) -> tuple[int, dict[tuple[int, int, int], int]]:
+        """(this vehicle's signing timestamp, every accepted stream's last), over all links: what a
+        restart must remember so that nothing signed before it is accepted again."""
+        timestamp, streams = 0, {}
+        for link in self._links:
+            signing = link.mav.signing
+            timestamp = max(timestamp, signing.timestamp)
+            for stream, stamp in signing.stream_timestamps.items():
+                streams[stream] = max(stamp, streams.get(stream, 0))
+        return timestamp, streams
+
+    def restore_signing_timestamps(self, timestamp: int, streams: dict[tuple[int, int, int], int]) -> None:
+        """Continue from what the vehicle knew before it restarted: its own timestamp never goes back,
+        and a stream's packets from before the restart are replays, on every link."""
+        for link in self._links:
+            signing = link.mav.signing
+            signing.timestamp = max(signing.timestamp, timestamp + 1)
+            for stream, stamp in streams.items():
+                signing.stream_timestamps[stream] = max(stamp, signing.stream_timestamps.get(stream, 0))
+
     # ---- link setup ---------------------------------------------------------------------------
 
     def _open(self, spec: LinkSpec, link_id: int, signing_key: bytes | None) -> _Link:

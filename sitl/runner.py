@@ -9,12 +9,13 @@ import os
 import signal
 import sys
 import time
+from pathlib import Path
 
 from .clock import Pacer, parse_speed
 from .commander import PERSONALITIES, FlightMode
 from .lockstep import Lockstep
 from .profiles import PROFILES
-from .signing import load_signing_key
+from .signing import SigningState, load_signing_key
 
 API_REMOTE_BASE = 14540  # PX4 SITL: the offboard/API link sends to 14540 + instance
 API_LOCAL_BASE = 14580
@@ -52,12 +53,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--signing-key", metavar="file:PATH|env:NAME",
                         help="require MAVLink 2 signing with this key: unsigned packets are dropped "
                              "(except RADIO_STATUS) and everything sent is signed")
+    parser.add_argument("--signing-state", metavar="PATH",
+                        help="where the vehicle keeps its signing timestamps across restarts, so a packet "
+                             "captured before a restart is refused after it (default: KEY.timestamps.json next "
+                             "to a key file; for env: keys ~/.local/state/ilc-companion/)")
     parser.add_argument("--lockstep", action="store_true",
                         help="hold simulated time for a streaming companion that fell behind (see sitl/lockstep.py)")
     parser.add_argument("--exit-with-parent", action="store_true",
                         help="stop when the process that started it is gone (for programs that start the SITL)")
     parser.add_argument("--ready-json", action="store_true",
                         help="print the start line as JSON (for programs that start the SITL)")
+
+
+def _save_signing_state(state: SigningState, endpoint) -> None:
+    try:
+        state.save(*endpoint.signing_timestamps())
+    except OSError as problem:  # the folder went away mid-run: fly on, but say so
+        print(f"ilc-companion sitl: cannot save the signing state in {state.path} ({problem})", file=sys.stderr)
 
 
 def _check_writable(option: str, path: str) -> None:
@@ -96,6 +108,17 @@ def main(args: argparse.Namespace) -> int:
         speed = parse_speed(args.speed)
         overrides = _parse_params(args.param)
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
+        signing_state = None
+        if signing_key is not None:
+            signing_state = (SigningState(Path(args.signing_state)) if args.signing_state
+                             else SigningState.beside(args.signing_key, signing_key))
+            signing_before = signing_state.load()
+            try:
+                signing_state.save(*signing_before)
+            except OSError as problem:
+                why = problem.strerror or problem
+                raise ValueError(f"cannot keep the signing state in {signing_state.path} ({why}); give "
+                                 f"--signing-state PATH in a writable folder") from None
         if args.instance < 0 or args.instance > 100:
             raise ValueError(f"--instance {args.instance} is outside 0..100")
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
@@ -131,6 +154,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"ilc-companion sitl: cannot open the MAVLink ports ({problem}); "
               f"another SITL may be running: use --instance N", file=sys.stderr)
         return 2
+    if signing_state:
+        endpoint.restore_signing_timestamps(*signing_before)
     truth = TruthLog(args.truth_log) if args.truth_log else None
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -150,14 +175,18 @@ def main(args: argparse.Namespace) -> int:
     wall_start = time.monotonic()
     # A parent killed with SIGKILL cannot stop its child: the child notices it was orphaned.
     parent = os.getppid() if args.exit_with_parent else None
-    parent_checked = wall_start
+    parent_checked = signing_saved = wall_start
     try:
         while not stop and (end_us is None or sim.time_us < end_us):
-            if parent is not None and time.monotonic() - parent_checked > PARENT_CHECK_PERIOD:
-                parent_checked = time.monotonic()
+            wall = time.monotonic()
+            if parent is not None and wall - parent_checked > PARENT_CHECK_PERIOD:
+                parent_checked = wall
                 if os.getppid() != parent:
                     print("ilc-companion sitl: the program that started it is gone; stopping", file=sys.stderr)
                     break
+            if signing_state and wall - signing_saved > SigningState.SAVE_PERIOD:
+                signing_saved = wall
+                _save_signing_state(signing_state, endpoint)
             sim.step()
             if truth:
                 truth.record(sim)
@@ -169,6 +198,8 @@ def main(args: argparse.Namespace) -> int:
                                           endpoint.service):
                 pacer.restart(sim.time)  # held for the companion: no sprint to catch up
     finally:
+        if signing_state:
+            _save_signing_state(signing_state, endpoint)
         endpoint.close()
         for log in (truth, setpoints):
             if log:

@@ -7,6 +7,13 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 to the SIT
 import pytest  # noqa: E402
 
 
+def pytest_configure(config):
+    # SITLs keep their signing timestamps in the user's state folder: not the real one in tests.
+    import tempfile
+
+    os.environ.setdefault("XDG_STATE_HOME", tempfile.mkdtemp(prefix="ilc-test-state-"))
+
+
 @pytest.fixture
 def mavlink_sitl(tmp_path):
     """Factory: start(speed=10, truth_log=False, **SitlProcess options) -> (MavClient, SitlProcess).

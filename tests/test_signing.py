@@ -119,3 +119,55 @@ def test_a_packet_signed_with_a_wrong_key_cannot_lock_the_real_sender_out():
         vehicle.robust_parsing = True
         assert [m.get_type() for m in vehicle.parse_buffer(forged) or []] == ["BAD_DATA"]
         assert [m.get_type() for m in vehicle.parse_buffer(genuine) or [] if m.get_type() != "BAD_DATA"] == heard
+
+
+def _replay_arms(client, packet: bytes, seconds: float = 3.0) -> bool:
+    """Once the vehicle could arm (PX4's pre-arm checks take 5 simulated seconds), send the captured
+    bytes; whether it then reports armed. (A second copy would be a replay to any vehicle.)"""
+    assert client.wait_heartbeat(timeout=20) is not None
+    end = time.monotonic() + 2.0  # 10 s simulated at 5x
+    while time.monotonic() < end:
+        client.recv_match(blocking=True, timeout=0.1)
+    client.write(packet)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        msg = client.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+        if msg is not None and msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+            return True
+    return False
+
+
+def test_a_signed_command_captured_before_a_restart_is_refused_after_it(tmp_path):
+    """MAVLink takes a new stream within a minute of the receiver's time: a vehicle that forgot its
+    senders' timestamps on restart would obey a replayed ARM. It keeps them beside its key."""
+    key_file = tmp_path / "key"
+    key_file.write_text("correct horse battery staple\n")
+    client = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    client.setup_signing(load_signing_key(f"file:{key_file}"), sign_outgoing=True)
+    port = client.port.getsockname()[1]
+    arm = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    signed = ["--signing-key", f"file:{key_file}"]
+    try:
+        captured = arm.pack(client.mav)  # what an eavesdropper records of the genuine ARM
+        with SitlProcess(api_port=port, speed=5, extra_args=signed):
+            assert _replay_arms(client, captured)  # the genuine packet, obeyed
+        assert (tmp_path / "key.timestamps.json").is_file()
+        with SitlProcess(api_port=port, speed=5, extra_args=signed):  # restarted, same key
+            assert not _replay_arms(client, captured)
+        # A vehicle that forgot (a fresh state file) is what the replay fools: the test can fail.
+        forgetful = signed + ["--signing-state", str(tmp_path / "fresh.json")]
+        with SitlProcess(api_port=port, speed=5, extra_args=forgetful):
+            assert _replay_arms(client, captured)
+    finally:
+        client.close()
+
+
+def test_the_bundled_sitl_keeps_its_signing_state_where_no_key_can_be_read_from_it(tmp_path, monkeypatch):
+    from ilc_companion.embedded import EmbeddedSitl
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    key = bytes(range(32))
+    with EmbeddedSitl(free_udp_port(), "5", "calm", 0, signing_key=key):
+        pass
+    (state,) = (tmp_path / "state" / "ilc-companion").glob("signing-*.json")
+    assert key.hex() not in state.read_text() and key.hex()[:16] not in state.name
