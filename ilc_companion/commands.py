@@ -22,7 +22,7 @@ from .missions import MissionError, bundled_missions, load_mission
 from .progress import Progress, format_floor, format_mse
 from .laws import LawError
 from .report import ReportError, write_report
-from .session import Session, SessionError, new_run_directory, run_directory_lock
+from .session import RunDirectoryBusy, Session, SessionError, new_run_directory, run_directory_lock
 
 # Fastest SITL speed at which the recorded trajectory is as good as at real time
 # (benchmarks/fly_speed.py measures it; README states the figure).
@@ -138,10 +138,16 @@ def fly(args: argparse.Namespace) -> int:
     iterations = mission.learning.iterations if args.iterations is None else args.iterations
     run_dir = flight = None
     with contextlib.ExitStack() as stack:
-        try:
-            if args.resume:  # owned before anything else happens: another fly may be flying it
-                run_dir = Path(args.resume)
+        if args.resume:  # owned and read before anything starts: another fly may be flying it
+            run_dir = Path(args.resume)
+            try:
                 stack.enter_context(run_directory_lock(run_dir))
+                session = Session.resume(run_dir, mission, args.iterations)
+            except RunDirectoryBusy as problem:
+                return _failed(args, 1, str(problem))
+            except SessionError as problem:  # damaged, or its next table unsafe: bad input
+                return _failed(args, 2, f"{problem} (run kept in {run_dir})", run_dir)
+        try:
             link = open_link(connection, args.backend, signing_key)
             stack.callback(link.close)
             seeds = {}
@@ -161,7 +167,6 @@ def fly(args: argparse.Namespace) -> int:
             progress.message("connecting" if bundled else f"waiting for the vehicle on {connection}")
             link.connect(args.timeout)
             if args.resume:
-                session = Session.resume(run_dir, mission, args.iterations)
                 progress.message(f"resuming {run_dir} after {len(session.results)} flights")
             else:
                 run_dir = new_run_directory(Path(args.out), mission)

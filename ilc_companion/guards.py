@@ -59,13 +59,14 @@ def violations(table: np.ndarray, reference: np.ndarray, safety, waypoint_rate: 
     p = table[:, :3]
     r = np.asarray(reference, dtype=float)[:, :3]
     lo, hi = np.array(safety.fence_min), np.array(safety.fence_max)
-    outside = np.linalg.norm(np.maximum(lo - p, 0) + np.maximum(p - hi, 0), axis=1)
+    with np.errstate(over="ignore"):  # a row 1e308 out overflows to inf: still over every limit
+        outside = np.linalg.norm(np.maximum(lo - p, 0) + np.maximum(p - hi, 0), axis=1)
+        correction = np.linalg.norm(p - r, axis=1)
+        steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
     found += [Violation(_row(j), "fence", float(outside[j]), 0.0) for j in np.flatnonzero(outside > 1e-9)]
-    correction = np.linalg.norm(p - r, axis=1)
     found += [Violation(_row(j), "max_correction", float(correction[j]), safety.max_correction)
               for j in np.flatnonzero(correction > safety.max_correction + 1e-9)]
     limit = step_limit(safety, waypoint_rate)
-    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
     found += [Violation(_row(j + 1), "max_step", float(steps[j]), limit) for j in np.flatnonzero(steps > limit + 1e-9)]
     return sorted(found, key=lambda v: (-1 if v.row == "start" else v.row, v.limit))
 

@@ -306,9 +306,10 @@ def noise_floor_from_flights(tables: list[np.ndarray], positions: list[np.ndarra
     two flights."""
     if len(tables) < 2:
         return None
-    pairs = [(float(np.mean((tables[k][:, :3] - tables[k - 1][:, :3]) ** 2)),
-              0.5 * float(np.mean((positions[k][:, :3] - positions[k - 1][:, :3]) ** 2)))
-             for k in range(1, len(tables))]
+    with np.errstate(over="ignore"):  # a hand-edited table of 1e308: its pair is simply not the most alike
+        pairs = [(float(np.mean((tables[k][:, :3] - tables[k - 1][:, :3]) ** 2)),
+                  0.5 * float(np.mean((positions[k][:, :3] - positions[k - 1][:, :3]) ** 2)))
+                 for k in range(1, len(tables))]
     return min(pairs)[1]
 
 

@@ -74,7 +74,7 @@ class SessionError(RuntimeError):
 
 
 class RunFileError(SessionError):
-    """A table or rows file of a run directory that cannot be read as one."""
+    """A file of a run directory that cannot be read as one fly wrote: bad input."""
 
 
 def read_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -85,6 +85,10 @@ def read_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
     table[:, 3] = np.radians(table[:, 3])
     times = data[1:, 0] if has_start else data[:, 0]
     return times, table if has_start else laws.initial_table(table)
+
+
+class UnsafeTableError(SessionError):
+    """A table about to fly breaks the mission's guards."""
 
 
 class RunDirectoryBusy(SessionError):
@@ -215,6 +219,7 @@ class Session:
     positions: list[np.ndarray] = field(default_factory=list)
     errors: list[np.ndarray] = field(default_factory=list)
     next_table_path: Path | None = None
+    pending_table: np.ndarray | None = None  # next_table_path's table, read by `resume`
     model: dict = field(default_factory=dict)
     clips: list[dict] = field(default_factory=list)  # every row a guard clipped (on_violation: clip)
     # The mission frame's origin in the autopilot's local frame ({"mode", "local_ned"}), once known.
@@ -226,7 +231,7 @@ class Session:
         try:
             summary = json.loads((run_dir / "summary.json").read_text())
         except (OSError, ValueError) as problem:
-            raise SessionError(f"{run_dir} is not a run directory ({problem}); give the folder 'fly' printed") from None
+            raise RunFileError(f"{run_dir} is not a run directory ({problem}); give the folder 'fly' printed") from None
         try:
             if iterations is None:  # the limit the run was started with, unless told otherwise
                 iterations = summary.get("iteration_limit", mission.learning.iterations)
@@ -235,7 +240,7 @@ class Session:
                           criterion_met_at=summary.get("criterion_met_at"), origin=summary.get("origin"))
             flown = [(int(entry["index"]), run_dir / entry["table"]) for entry in session.results]
         except (AttributeError, KeyError, TypeError, ValueError) as problem:
-            raise SessionError(f"{run_dir / 'summary.json'} is not one fly wrote ({type(problem).__name__}: "
+            raise RunFileError(f"{run_dir / 'summary.json'} is not one fly wrote ({type(problem).__name__}: "
                                f"{problem}); restore it from a copy") from None
         rows = len(mission.rows) + 1  # the start, then the timed rows
         for k, table_path in flown:
@@ -251,24 +256,29 @@ class Session:
             session.errors.append(np.c_[mission.rows[:, :3] - positions[1:], np.zeros(len(positions) - 1)])
         recover_unfinished(run_dir / "flights")
         tables = sorted((run_dir / "tables").glob("u_*.csv"))
-        if len(tables) > len(session.results):
-            session.next_table_path = tables[-1]  # written, not flown yet
+        if len(tables) > len(session.results):  # written, not flown yet: checked now, before anything starts
+            session.next_table_path = tables[-1]
+            _, pending = read_table(session.next_table_path)
+            if len(pending) != rows:
+                raise RunFileError(f"{session.next_table_path} has {len(pending)} rows, the mission {rows}: "
+                                   f"delete it to learn it again from the flights")
+            session._check_before_flight(pending)  # it was written by whoever had the folder
+            session.pending_table = pending
         return session
 
     def fly(self, flight: Flight, progress=lambda info: None) -> None:
         mission = self.mission
-        if not self.results:
+        if self.pending_table is not None:
+            u, self.pending_table = self.pending_table, None
+        elif not self.results:
             u = laws.initial_table(mission.rows)
             self.next_table_path = self.run_dir / "tables" / "u_000.csv"
             write_table(self.next_table_path, mission.times, u, mission.frame)
-        elif self.next_table_path is not None:
-            _, u = read_table(self.next_table_path)
-            if len(u) != len(mission.rows) + 1:
-                raise RunFileError(f"{self.next_table_path} has {len(u)} rows, the mission {len(mission.rows) + 1}: "
-                                   f"delete it to learn it again from the flights")
-            self._check_before_flight(u)  # before the take-off: it was written by whoever had the folder
         else:
             u = self._learn()
+            if u is None:  # a guard refused the next table: nothing to fly (the stop reason says why)
+                self._write_summary()
+                return
         self._write_summary()
         # Everything on the link from here to the landing, take-off and aborts included.
         link_log = unused_path(self.run_dir / "flights" / f"link_from_{len(self.results):03d}.tlog")
@@ -418,7 +428,7 @@ class Session:
             self.stop_reason = (f"{broken[0].limit}: table {name} refused before it flew, {broken[0].describe()}"
                                 + (f" (and {len(broken) - 1} more)" if len(broken) > 1 else ""))
             self._write_summary()
-            raise SessionError(f"{self.stop_reason}: it breaks this mission's safety limits; delete it to learn it "
+            raise UnsafeTableError(f"{self.stop_reason}: it breaks this mission's safety limits; delete it to learn it "
                                f"again from the flights, or fix it")
 
     def _fly_once(self, flight: Flight, k: int, u_mission: np.ndarray) -> FlightResult:

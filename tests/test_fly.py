@@ -339,7 +339,7 @@ def test_resume_of_a_run_another_fly_is_flying_is_refused_at_once(tmp_path):
         assert second.returncode == 1
         assert second.stderr.strip() == (f"ilc-companion fly: {run} is being flown by another ilc-companion "
                                          f"(PID {first.pid}): one run directory has one owner at a time; wait for "
-                                         f"it to finish or stop it (run kept in {run})"), second.stderr
+                                         f"it to finish or stop it"), second.stderr
         assert sorted(p.name for p in (run / "flights").iterdir()) == ["flight_000.mcap", "flight_000.tlog",
                                                                        "link_from_000.tlog"]
     finally:

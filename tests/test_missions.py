@@ -866,6 +866,10 @@ def _check_invariants(m: Mission) -> None:
     lo, hi = np.array(s.fence_min), np.array(s.fence_max)
     assert np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)
     assert np.all(rows[:, :3] >= lo) and np.all(rows[:, :3] <= hi), "a row outside the fence"
+    # Nothing below the ground (z = 0): every row above it, the fence's floor not under it.
+    assert np.all(m.rows_ned()[:, 2] < 0), "a row on or below the ground"
+    assert (lo[2] if m.frame == "enu" else -hi[2]) >= 0, "a fence reaching below the ground"
+    assert len(m.name.encode()) <= 200, "a name too long for a run directory"
     t = m.timing
     assert 0 < t.waypoint_rate <= 50 and 2 <= t.setpoint_rate <= 100 and t.setpoint_rate >= t.waypoint_rate
     assert 0 < t.settle_position <= 1 and 0 < t.settle_speed <= 1 and 0 < t.settle_drift <= 1

@@ -7,6 +7,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from ilc_companion import laws
 from ilc_companion.flight import ControlTaken, FlightResult
@@ -427,3 +429,63 @@ def test_the_stop_reason_says_what_the_link_saw_not_what_was_planned(tmp_path):
         session.fly(fake)
     summary = json.loads((session.run_dir / "summary.json").read_text())
     assert summary["stop_reason"] == "aborted: tracking error 1.20 m at row 3; the vehicle had disarmed by itself"
+
+
+_BAD_VALUES = [float("nan"), float("inf"), float("-inf"), 1e308, -1e308, 5.0, -3.0, 2.05, 0.0]
+
+
+@settings(max_examples=80, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(entry=st.sampled_from(["pending", "flown", "learned"]),
+       cells=st.lists(st.tuples(st.integers(0, 43), st.integers(0, 3),
+                                st.sampled_from(_BAD_VALUES) | st.floats(-10, 10)), min_size=1, max_size=4))
+def test_no_table_that_breaks_the_guards_reaches_the_vehicle_from_any_entry_point(tmp_path_factory, entry, cells):
+    """A table edited on disk (pending or already flown) or a law that returns garbage: whatever the
+    session hands the flight is finite and inside every guard, or nothing is flown at all."""
+    from ilc_companion import guards
+    from ilc_companion.missions import from_ned
+
+    mission, run = flown_then_pending(tmp_path_factory.mktemp("entry"))
+    if entry == "learned":
+        real = laws.next_table
+
+        def garbage(*args, **kwargs):
+            u, model = real(*args, **kwargs)
+            for row, column, value in cells:
+                u[row, column] = value
+            return u, model
+
+        (run / "tables" / "u_001.csv").unlink()  # so the session learns u_001 itself
+        laws_patch = pytest.MonkeyPatch()
+        laws_patch.setattr(laws, "next_table", garbage)
+    else:
+        laws_patch = None
+        path = run / "tables" / ("u_001.csv" if entry == "pending" else "u_000.csv")
+        for row, column, value in cells:
+            with np.errstate(over="ignore"):
+                column_value = np.degrees(value) if column == 3 else value
+            edit_cell(path, 3 + row, 1 + column, repr(float(column_value)))
+    flight = FakeFlight(mission)
+    try:
+        Session.resume(run, mission, 2).fly(flight)
+    except SessionError:
+        pass
+    finally:
+        if laws_patch:
+            laws_patch.undo()
+    reference = laws.initial_table(mission.rows)
+    for table_ned in flight.flown:
+        table = from_ned(table_ned, mission.frame)
+        assert guards.violations(table, reference, mission.safety, mission.timing.waypoint_rate) == [], table
+
+
+def test_resume_after_the_first_flight_was_interrupted_flies_its_table(tmp_path):
+    mission = load_mission("lemniscate")
+    flight = FakeFlight(mission)
+    flight.fail_at = (0, RuntimeError("battery low"))
+    session = new_session(tmp_path, mission, iterations=1)
+    with pytest.raises(RuntimeError):
+        session.fly(flight)
+    resumed = Session.resume(session.run_dir, mission, None)  # u_000 written, never flown: not written again
+    resumed.fly(FakeFlight(mission))
+    assert [r["table"] for r in resumed.results] == ["tables/u_000.csv", "tables/u_001.csv"]
