@@ -29,6 +29,12 @@ from .session import RunDirectoryBusy, Session, SessionError, new_run_directory,
 DEFAULT_SITL_SPEED = "8"
 
 
+def one_line(text: str) -> str:
+    """An error message as one line, whatever it quotes: a path with a line break or a control
+    character in it is shown escaped, as Python would write it."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class UsageError(ValueError):
     """A bad command line: said before anything starts, exit code 2."""
 
@@ -85,11 +91,26 @@ def _interrupt_on_signals() -> None:
     signal.signal(signal.SIGTERM, interrupt)
 
 
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except OSError:  # a name over 255 bytes: no such file either
+        return False
+
+
 def _check_output_folder(out: Path) -> None:
     """--out must be a folder fly can create run directories in: said before anything starts."""
+    too_long = [part for part in out.parts if len(part.encode()) > 255]  # what a file name can hold
+    if too_long:
+        raise UsageError(f"--out {out}: the name {too_long[0][:20]}... is over 255 bytes; give a shorter path")
     existing = out
-    while not existing.exists() and existing != existing.parent:
-        existing = existing.parent
+    try:
+        while not existing.exists() and existing != existing.parent:
+            if existing.is_symlink():
+                raise UsageError(f"--out {out}: {existing} is a link that leads nowhere; give a folder")
+            existing = existing.parent
+    except OSError as problem:
+        raise UsageError(f"--out {out}: {problem.strerror or problem}; give a folder for the run directories") from None
     if not existing.is_dir():
         raise UsageError(f"--out {out}: {existing} is not a folder; give a folder for the run directories")
     if not os.access(existing, os.W_OK | os.X_OK):
@@ -112,6 +133,7 @@ def _check_fly_arguments(args: argparse.Namespace) -> None:
 
 def _failed(args: argparse.Namespace, code: int, message: str, run_dir: Path | None = None) -> int:
     """One line on stderr; with --json also the one JSON result line a script reads, on stdout."""
+    message = one_line(message)
     print(f"ilc-companion fly: {message}", file=sys.stderr)
     if args.json:
         print(json.dumps({"error": message, "exit_code": code, "run_dir": str(run_dir) if run_dir else None}))
@@ -122,7 +144,7 @@ def fly(args: argparse.Namespace) -> int:
     _interrupt_on_signals()
     progress = Progress("quiet" if args.quiet else "json" if args.json else "auto")
     try:
-        if args.resume and not (Path(args.resume) / "summary.json").is_file():
+        if args.resume and not _is_file(Path(args.resume) / "summary.json"):
             raise UsageError(f"--resume {args.resume}: not a run directory (no summary.json there); give the "
                              f"folder 'fly' printed")
         mission = load_mission(str(Path(args.resume) / "mission.yaml") if args.resume else args.mission)
@@ -188,7 +210,7 @@ def fly(args: argparse.Namespace) -> int:
         try:
             progress.message(f"report: {write_report(run_dir) / 'report.md'}")
         except ReportError as problem:
-            print(f"ilc-companion fly: no report: {problem}", file=sys.stderr)
+            print(f"ilc-companion fly: no report: {one_line(str(problem))}", file=sys.stderr)
     return 0
 
 
@@ -217,7 +239,7 @@ def report(args: argparse.Namespace) -> int:
     try:
         out = write_report(Path(args.run_dir))
     except ReportError as problem:
-        print(f"ilc-companion report: {problem}", file=sys.stderr)
+        print(f"ilc-companion report: {one_line(str(problem))}", file=sys.stderr)
         return 2
     print(out / "report.md")
     return 0
@@ -238,7 +260,7 @@ def check(args: argparse.Namespace) -> int:
     try:
         mission = load_mission(args.mission)
     except MissionError as problem:
-        print(f"ilc-companion check: {problem}", file=sys.stderr)
+        print(f"ilc-companion check: {one_line(str(problem))}", file=sys.stderr)
         return 2
     summary = mission.summary()
     if args.json:

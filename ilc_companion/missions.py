@@ -422,9 +422,13 @@ def bundled_missions() -> dict[str, Path]:
 
 def resolve(name_or_path: str) -> Path:
     path = Path(name_or_path)
-    if path.suffix in (".yaml", ".yml") or path.exists():
-        if not path.is_file():
-            raise MissionError(f"{path}: no such mission file")
+    try:
+        exists, is_file = path.exists(), path.is_file()
+    except OSError as problem:  # a name over 255 bytes, a symlink loop
+        raise MissionError(f"{_one_line(str(path))}: cannot read: {problem.strerror or problem}") from None
+    if path.suffix in (".yaml", ".yml") or exists:
+        if not is_file:
+            raise MissionError(f"{_one_line(str(path))}: no such mission file")
         return path
     bundled = bundled_missions()
     if name_or_path in bundled:

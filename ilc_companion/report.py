@@ -33,14 +33,12 @@ def _load(run_dir: Path):
 
 def _recover(run_dir: Path) -> list[Path]:
     """Complete, indexed copies of the run's recordings a kill cut short (not while a fly writes them)."""
-    if not (run_dir / "flights").is_dir():
-        return []
     try:
         with run_directory_lock(run_dir):
             return recover_unfinished(run_dir / "flights")
     except RunDirectoryBusy:
         return []
-    except (SessionError, OSError) as problem:
+    except (SessionError, OSError) as problem:  # no flights folder, or one that cannot be written
         raise ReportError(f"{run_dir}: cannot recover its recordings ({problem})") from None
 
 
@@ -89,6 +87,12 @@ def write_report(run_dir: Path) -> Path:
     import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
+    try:
+        is_run = (run_dir / "summary.json").is_file()
+    except OSError as problem:  # a name over 255 bytes, a symlink loop
+        raise ReportError(f"{run_dir}: {problem.strerror or problem}; give the run directory 'fly' printed") from None
+    if not is_run:
+        raise ReportError(f"{run_dir} is not a run directory (no summary.json there); give the folder 'fly' printed")
     recovered = _recover(run_dir)
     try:
         summary, mission = _load(run_dir)

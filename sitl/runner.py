@@ -65,6 +65,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="print the start line as JSON (for programs that start the SITL)")
 
 
+def _one_line(text: str) -> str:
+    """An error message as one line, whatever path it quotes (control characters escaped)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def _save_signing_state(state: SigningState, endpoint) -> None:
     try:
         state.save(*endpoint.signing_timestamps())
@@ -129,7 +134,7 @@ def main(args: argparse.Namespace) -> int:
             if path is not None:
                 _check_writable(option, path)
     except ValueError as problem:
-        print(f"ilc-companion sitl: {problem}", file=sys.stderr)
+        print(f"ilc-companion sitl: {_one_line(str(problem))}", file=sys.stderr)
         return 2
     Simulator.warm_up()
     try:
@@ -138,7 +143,7 @@ def main(args: argparse.Namespace) -> int:
                         estimator_convergence_time=ESTIMATOR_CONVERGENCE_S[args.autopilot],
                         preflight_time=PREFLIGHT_S[args.autopilot])
     except ValueError as problem:
-        print(f"ilc-companion sitl: {problem}", file=sys.stderr)
+        print(f"ilc-companion sitl: {_one_line(str(problem))}", file=sys.stderr)
         return 2
     n = args.instance
     api_port = args.api_port if args.api_port is not None else API_REMOTE_BASE + n

@@ -14,6 +14,7 @@ import os
 import re
 from pathlib import Path
 
+KEY_FILE_LIMIT = 4096  # bytes: a passphrase or 64 hex digits, with room for a comment-free line ending
 _HEX_KEY = re.compile(r"^[0-9a-fA-F]{64}$")
 
 
@@ -25,11 +26,16 @@ def load_signing_key(spec: str) -> bytes:
     kind, _, where = spec.partition(":")
     if kind == "file" and where:
         try:
-            with open(where, encoding="utf-8") as handle:
-                secret = handle.read().strip()
-        except (OSError, UnicodeDecodeError) as problem:
-            raise SigningKeyError(f"--signing-key: cannot read {where} ({problem.__class__.__name__}); "
-                                  f"give file:PATH of a readable key file") from None
+            if not Path(where).is_file():  # a folder, /dev/zero, a FIFO: no key, or a read that never ends
+                raise FileNotFoundError
+            with open(where, "rb") as handle:
+                raw = handle.read(KEY_FILE_LIMIT + 1)
+            if len(raw) > KEY_FILE_LIMIT:
+                raise ValueError
+            secret = raw.decode("utf-8").strip()
+        except (OSError, ValueError) as problem:  # UnicodeDecodeError is a ValueError
+            raise SigningKeyError(f"--signing-key: cannot read {where} as a key ({problem.__class__.__name__}); "
+                                  f"give file:PATH of a readable key file (a passphrase or 64 hex digits)") from None
     elif kind == "env" and where:
         secret = os.environ.get(where, "").strip()
         if not secret:

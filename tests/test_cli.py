@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from ilc_companion.cli import main
 
@@ -106,3 +108,72 @@ def test_a_mission_name_too_long_for_a_folder_fails_check(tmp_path, capsys):
 def test_bad_sitl_arguments_are_one_line_and_exit_2(capsys, argv, says):
     code, out, err = run(capsys, "sitl", *argv)
     assert code == 2 and says in one_line(err, "sitl") and out == ""
+
+
+# ---- every command, every kind of bad path -------------------------------------------------------
+
+def _bad_path(folder: Path, kind: str, name: str) -> str:
+    """A path a user could mistype or a hostile one could hand over."""
+    if kind == "missing":
+        return str(folder / name / "nothing.yaml")
+    if kind == "folder":
+        (folder / name).mkdir(exist_ok=True)
+        return str(folder / name)
+    if kind == "garbage":
+        (folder / f"{name}.yaml").write_bytes(bytes(range(256)) * 3)
+        return str(folder / f"{name}.yaml")
+    if kind == "empty":
+        (folder / f"{name}.csv").write_bytes(b"")
+        return str(folder / f"{name}.csv")
+    if kind == "loop":
+        link = folder / f"{name}.loop"
+        if not link.is_symlink():
+            link.symlink_to(link)
+        return str(link)
+    if kind == "too-long":
+        return str(folder / ("x" * 300) / "y")
+    return {"device": "/dev/zero", "null": "/dev/null", "root": "/"}[kind]
+
+
+_KINDS = ["missing", "folder", "garbage", "empty", "loop", "too-long", "device", "null", "root"]
+_NO_FOLDER = [k for k in _KINDS if k not in ("missing", "folder", "root")]  # where nothing can be created
+_COMMANDS = {  # command line with the bad path in it, the kinds of path that are bad there, the exit status
+    "fly --mission": (lambda p: ["fly", "--mission", p], _KINDS, 2),
+    "fly --resume": (lambda p: ["fly", "--resume", p], _KINDS, 2),
+    "fly --out": (lambda p: ["fly", "--out", p + "/runs"], _NO_FOLDER, 2),
+    "fly --signing-key": (lambda p: ["fly", "--signing-key", f"file:{p}"], _KINDS, 2),
+    "check": (lambda p: ["check", p], _KINDS, 2),
+    "report": (lambda p: ["report", p], _KINDS, 2),
+    "sitl --truth-log": (lambda p: ["sitl", "--truth-log", p + "/truth.csv"], _NO_FOLDER + ["missing"], 2),
+    "sitl --setpoint-log": (lambda p: ["sitl", "--setpoint-log", p + "/points.csv"], _NO_FOLDER + ["missing"], 2),
+    "sitl --signing-key": (lambda p: ["sitl", "--signing-key", f"file:{p}"], _KINDS, 2),
+}
+_CASES = [(command, kind) for command, (_, kinds, _) in sorted(_COMMANDS.items()) for kind in kinds]
+
+
+@pytest.fixture(scope="module")
+def bad_paths_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("bad-paths")
+
+
+@pytest.mark.parametrize("command, kind", _CASES)
+@settings(max_examples=4, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(name=st.text(st.characters(codec="utf-8", exclude_characters="/\x00"), min_size=1, max_size=20)
+       .filter(lambda n: n not in (".", "..")))
+def test_a_bad_path_is_one_line_and_the_documented_exit_status(bad_paths_dir, capsys, command, kind, name):
+    """Every command, every kind of bad path, any file name (line breaks, control characters)."""
+    build, _, status = _COMMANDS[command]
+    argv = build(_bad_path(bad_paths_dir, kind, name))
+    if command.startswith("fly") and command != "fly --out":
+        argv += ["--out", str(bad_paths_dir / "runs")]
+    started = time.monotonic()
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse's own refusals
+        code = exit_.code
+    out, err = capsys.readouterr()
+    assert time.monotonic() - started < 10, "bad input must be refused before anything starts"
+    assert code == status, (argv, code, err)
+    assert "Traceback" not in err and err.count("\n") == 1, err
+    assert not (bad_paths_dir / "runs").exists() or not any((bad_paths_dir / "runs").iterdir())

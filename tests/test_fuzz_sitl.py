@@ -22,8 +22,9 @@ What is fuzzed, one @given test each:
      SET_MODE to modes this vehicle does not have, PARAM_SETs to read-only parameters, of the
      wrong type or out of range;
   5. a signed vehicle (its own rig): unsigned frames of any message, and of the dangerous ones
-     addressed to us; and frames signed with some other key, from any identity (the trusted
-     client's included) with any link id and timestamp.
+     addressed to us; frames signed with some other key, from any identity (the trusted
+     client's included) with any link id and timestamp; and genuinely signed frames a vehicle
+     heard before it restarted, replayed to it after (its signing state restored).
 
 What is asserted, every tick of every case (each case sends its datagrams, then runs 4 ticks):
   - no exception from the simulator or the endpoint, and no handler or telemetry error swallowed
@@ -710,4 +711,56 @@ def test_signed_vehicle_drops_frames_signed_with_another_key(signed_rig, case):
          f"{TRUSTED_IDENTITY} signs on link 0 from {rig.trusted.mav.signing.timestamp}")
     _note_messages(messages)
     replies = rig.fly([m.pack(packer) for m in messages])
+    assert not replies, [str(m) for m in replies]
+
+
+@pytest.fixture(scope="module")
+def vehicle_before_the_restart():
+    """The signed vehicle as it was before a restart: it heard the frames an eavesdropper captured."""
+    sim = copy.deepcopy(_settled_hover())
+    endpoint = MavlinkEndpoint(sim, [LinkSpec("api", ("127.0.0.1", 0), ("127.0.0.1", 9))], signing_key=SIGNING_KEY)
+    yield endpoint
+    endpoint.close()
+
+
+@st.composite
+def captured_before_a_restart(draw):
+    """(messages, identity, link id, how long before now) of genuinely signed frames some sender sent."""
+    identity = draw(st.tuples(UINT8, UINT8).filter(lambda i: i != TRUSTED_IDENTITY))
+    link_id = draw(UINT8)
+    seconds_ago = draw(st.integers(1, 59))  # within the minute MAVLink grants a new stream
+    messages = draw(st.lists(st.sampled_from(DANGEROUS_MESSAGES), min_size=1, max_size=3))
+    return messages, identity, link_id, seconds_ago
+
+
+@fuzz(cases=150)
+@given(case=captured_before_a_restart())
+def test_a_restarted_signed_vehicle_drops_frames_captured_before_it_restarted(signed_rig, vehicle_before_the_restart,
+                                                                           case):
+    """Correctly signed frames of a sender the vehicle heard before it restarted, replayed to it after
+    (its signing state restored, as `ilc-companion sitl` does from its state file)."""
+    messages, identity, link_id, seconds_ago = case
+    rig = signed_rig.ready()
+    sender = _packer(identity)
+    sender.signing.secret_key, sender.signing.sign_outgoing, sender.signing.link_id = SIGNING_KEY, True, link_id
+    sender.signing.timestamp = rig.trusted.mav.signing.timestamp - seconds_ago * 100_000
+    captured = [m.pack(sender) for m in messages]
+    old = vehicle_before_the_restart
+    port = old.bound_ports()["api"]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as eavesdropped:
+        for frame in captured:
+            eavesdropped.sendto(frame, ("127.0.0.1", port))
+    last = sender.signing.timestamp - 1  # the last captured frame's
+
+    def heard_them_all():
+        return old.signing_timestamps()[1].get((link_id, *identity), -1) >= last  # or a later one of theirs
+
+    deadline = time.monotonic() + 1.0
+    while not heard_them_all() and time.monotonic() < deadline:
+        old.receive()
+    assert heard_them_all(), "the old vehicle did not hear every captured frame"
+    rig.endpoint.restore_signing_timestamps(*old.signing_timestamps())
+    note(f"replayed as {identity} on link {link_id}, signed {seconds_ago} s before the restart")
+    _note_messages(messages)
+    replies = rig.fly(captured)
     assert not replies, [str(m) for m in replies]
