@@ -190,7 +190,7 @@ class Flight:
     def land_now(self) -> None:
         """Command a landing and do not wait for it (after Ctrl-C the user wants the prompt back)."""
         held = self.left_vehicle == HOLD_TOLD
-        self._if_armed(self.link.land, "the vehicle was told to hold, then to land" if held else "the vehicle was told to land")
+        self._if_armed(self.link.land, f"the vehicle was told to {'hold, then to ' if held else ''}land")
 
     def _if_armed(self, command, outcome: str) -> None:
         """A last-resort command: only to an armed vehicle, and a refusal leaves it as it is."""

@@ -642,16 +642,17 @@ def _check_mission(doc: _Doc, m: Mission) -> None:
     floor = lo[2] if m.frame == "enu" else -hi[2]
     if floor < 0:
         key = "min" if m.frame == "enu" else "max"
+        axis, fix = ("up is +z", "0 or above") if up > 0 else ("NED: down is +z", "0 or below")
         raise doc.error(("safety", "fence", key), f"the fence's floor is {-floor:g} m below the ground (z = 0 is the "
-                                                   f"ground; {'up is +z' if up > 0 else 'NED: down is +z'}): "
-                                                   f"put fence.{key} z at {'0 or above' if up > 0 else '0 or below'}")
+                                                   f"ground; {axis}): put fence.{key} z at {fix}")
     height = up * m.rows[:, 2]
     below = np.flatnonzero(height <= 0)
     if below.size:
         j = int(below[0])
-        raise doc.error(("reference",), f"reference row {j} is at z = {m.rows[j, 2]:g}, {'on' if height[j] == 0 else 'below'} "
-                                        f"the ground (z = 0; {'up is +z' if up > 0 else 'NED: down is +z, so heights are negative'}): "
-                                        f"move the path above it")
+        where = "on" if height[j] == 0 else "below"
+        axis = "up is +z" if up > 0 else "NED: down is +z, so heights are negative"
+        raise doc.error(("reference",), f"reference row {j} is at z = {m.rows[j, 2]:g}, {where} the ground "
+                                        f"(z = 0; {axis}): move the path above it")
     outside = np.flatnonzero(np.any((m.rows[:, :3] < lo) | (m.rows[:, :3] > hi), axis=1))
     if outside.size:
         j = int(outside[0])

@@ -1,13 +1,14 @@
 name: lemniscate-gps
 description: >
-  The seed's lemniscate (x = sin(0.3 t), y = sin(0.3 t) cos(0.3 t), 1 m above the take-off point,
-  1 waypoint per second) with limits for a vehicle on GPS-class positioning, whose own estimate
-  wanders tens of cm in hover: a looser settle, a wider fence and tracking-error limit, and
-  a filtered law that learns what repeats along the path and not the noise of one flight.
+  The seed's lemniscate (x = sin(0.3 t), y = sin(0.3 t) cos(0.3 t), 1 waypoint per second) with
+  limits for a vehicle on GPS-class positioning, whose own estimate wanders tens of cm in hover:
+  1.5 m above the take-off point (its height reads up to 0.6 m off: the seed's 1 m left PX4 SIH
+  on stock sensors touching the ground once), a looser settle, a wider fence and tracking-error
+  limit, and a filtered law that learns what repeats along the path and not the noise of one flight.
 frame: enu            # x east, y north, z up; relative to where the vehicle armed
 reference:
   generator: lemniscate
-  parameters: {amplitude: 1.0, omega: 0.3, z: 1.0, yaw_deg: 0.0}
+  parameters: {amplitude: 1.0, omega: 0.3, z: 1.5, yaw_deg: 0.0}
   samples: {start: 0.0, stop: 21.0, step: 0.5}
 timing:
   waypoint_rate: 1.0
@@ -27,7 +28,7 @@ learning:
   stop_on_criterion: false
 safety:
   # Judged on the estimate, whose height reads up to 0.6 m off on GPS/baro: a floor at 0.1 m.
-  fence: {min: [-2.5, -2.5, 0.1], max: [2.5, 2.5, 2.5]}
+  fence: {min: [-2.5, -2.5, 0.1], max: [2.5, 2.5, 3.0]}
   max_correction: 0.5
   max_step: 0.6
   max_speed: 1.5

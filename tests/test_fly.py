@@ -267,7 +267,7 @@ def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_
 def test_a_gps_class_vehicle_is_flown_at_its_height_above_the_take_off_point(tmp_path):
     """The bundled SITL's `gps` profile: the estimate wanders tens of cm and the ground reads 0.7 m
     above the local frame's z = 0. The path is flown relative to where the vehicle armed, so its
-    true height during the stream is the mission's 1 m (it used to be 0.3 m: absolute heights)."""
+    true height during the stream is the mission's 1.5 m (it used to be 0.8 m: absolute heights)."""
     port = free_udp_port()
     with SitlProcess(api_port=port, speed=6, wind="gps", truth_log=tmp_path / "truth.csv",
                      params=NO_FAILSAFE_TRIP) as sitl:
@@ -281,7 +281,7 @@ def test_a_gps_class_vehicle_is_flown_at_its_height_above_the_take_off_point(tmp
     t0 = summary["iterations"][0]["t0"]
     heights = [ground - row["true_d"] for row in truth if t0 <= row["time_s"] <= t0 + 43]
     assert len(heights) > 40 * 43
-    assert abs(sum(heights) / len(heights) - 1.0) < 0.15 and min(heights) > 0.5, (min(heights), max(heights))
+    assert abs(sum(heights) / len(heights) - 1.5) < 0.15 and min(heights) > 1.0, (min(heights), max(heights))
 
 
 def test_a_serial_link_that_is_not_there_names_the_device(tmp_path):
