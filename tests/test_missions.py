@@ -1123,3 +1123,15 @@ def test_a_path_or_fence_below_the_ground_is_a_mission_error(tmp_path, frame, z,
     text = edit(text, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}", f"fence: {fence}")
     message = mission_error(write(tmp_path, text))
     assert says in message, message
+
+
+@pytest.mark.parametrize("written, says", [
+    ("1e9", "'1e9', which YAML reads as text: write 1000000000.0"),
+    ("1e-3", "'1e-3', which YAML reads as text: write 0.001"),
+    ("NaN", "'NaN' (text to YAML; and NaN or infinity cannot fly)"),
+    ("inf", "'inf' (text to YAML; and NaN or infinity cannot fly)"),
+    (".nan", "expected a finite number, got nan"),
+])
+def test_numbers_yaml_reads_as_text_get_a_hint(tmp_path, written, says):
+    text = edit(LEMNISCATE_TEXT, "stop_mse: 0.01 ", f"stop_mse: {written} ")
+    assert_error(write(tmp_path, text), line_of(text, "stop_mse:"), "learning.stop_mse", says)
