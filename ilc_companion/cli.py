@@ -3,14 +3,26 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 from . import __version__
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from sitl import runner
+def _bundled_sitl():
+    """The bundled SITL's command line, if this copy has it: the companion never depends on it."""
+    try:
+        return importlib.import_module("sitl.runner")
+    except ModuleNotFoundError:
+        return None
 
+
+def _no_sitl(args: argparse.Namespace) -> int:
+    print("ilc-companion sitl: the bundled SITL is not installed with this copy of ilc-companion", file=sys.stderr)
+    return 2
+
+
+def build_parser() -> argparse.ArgumentParser:
     from . import commands
 
     parser = argparse.ArgumentParser(
@@ -44,8 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
         "sitl", help="run the bundled simulated quadrotor (PX4- or ArduPilot-style MAVLink)",
         description="Run the bundled SITL quadrotor: Parrot-Mambo physics, the seed paper's closed "
                     "cascaded autopilot, and a PX4-style MAVLink 2 endpoint.")
-    runner.add_arguments(sitl)
-    sitl.set_defaults(handler=runner.main)
+    runner = _bundled_sitl()
+    if runner is None:
+        sitl.set_defaults(handler=_no_sitl)
+    else:
+        runner.add_arguments(sitl)
+        sitl.set_defaults(handler=runner.main)
     return parser
 
 

@@ -11,11 +11,9 @@ import signal
 import sys
 from pathlib import Path
 
-from sitl.clock import parse_speed
-from sitl.profiles import PROFILES
-from sitl.signing import load_signing_key
+from .link.signing import load_signing_key
 
-from .embedded import EmbeddedSitl, EmbeddedSitlError
+from .embedded import EmbeddedSitl, EmbeddedSitlError, EmbeddedSitlUsageError
 from .flight import Flight, FlightError
 from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
 from .missions import MissionError, bundled_missions, load_mission
@@ -59,7 +57,8 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     parser.add_argument("--speed", default=DEFAULT_SITL_SPEED, metavar="F|max",
                         help=f"speed of the bundled SITL (default {DEFAULT_SITL_SPEED}; ignored with --connect)")
-    parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab)")
+    parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab; the profiles: "
+                                                      "ilc-companion sitl --help)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bundled SITL's noise (default 0)")
     parser.add_argument("--signing-key", metavar="file:PATH|env:NAME",
                         help="sign every MAVLink 2 packet with this key and accept only signed ones (the bundled "
@@ -124,9 +123,6 @@ def _check_fly_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--timeout {args.timeout:g}: give a positive number of seconds (default 60)")
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
-    if args.wind not in PROFILES:
-        raise UsageError(f"--wind {args.wind!r}: choose one of {', '.join(PROFILES)}")
-    parse_speed(args.speed)
     if not args.resume:
         _check_output_folder(Path(args.out))
 
@@ -197,6 +193,8 @@ def fly(args: argparse.Namespace) -> int:
                 session = Session(mission, run_dir, iterations, seeds=seeds, vehicle=vehicle)
             flight = Flight(link, mission, progress, connect_timeout=args.timeout)
             session.fly(flight, progress)
+        except EmbeddedSitlUsageError as problem:  # --speed or --wind: refused before anything flew
+            return _failed(args, 2, str(problem))
         except (LinkError, FlightError, EmbeddedSitlError, SessionError, LawError, OSError) as problem:
             then = f"; {flight.left_vehicle}" if flight and flight.left_vehicle and not bundled else ""
             return _failed(args, 1, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)

@@ -3,6 +3,7 @@ success, on error and on Ctrl-C, and it stops by itself when the companion is ki
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -14,17 +15,32 @@ class EmbeddedSitlError(RuntimeError):
     pass
 
 
+class EmbeddedSitlUsageError(EmbeddedSitlError):
+    """The bundled SITL refused its arguments (--speed, --wind): bad input. The SITL checks its own
+    arguments; the companion does not import it, so it installs and runs without it."""
+
+
 def offboard_loss_timeout(speed: str) -> float:
     """COM_OF_LOSS_T for a SITL at `speed`: 1 s of the companion's own (wall) time, as on a real vehicle.
 
     The autopilot counts the timeout on its clock; at 10x that is 0.1 s of the companion's time, and a
     companion process paused that long by the operating system would trip the failsafe in the
     middle of a learning run. The failsafe itself is tested at the default (see tests)."""
-    factor = 100.0 if speed == "max" else max(1.0, float(speed))
+    try:
+        factor = 100.0 if speed.strip().lower() == "max" else max(1.0, float(speed))
+    except ValueError:
+        factor = 1.0  # not a speed: the SITL refuses it itself, before anything flies
     return min(60.0, factor)
 
 
 KEY_VARIABLE = "ILC_COMPANION_SITL_SIGNING_KEY"  # hands the key to the child, never on its command line
+
+
+def _sitl_installed() -> bool:
+    try:
+        return importlib.util.find_spec("sitl") is not None
+    except ImportError:
+        return False
 
 
 class EmbeddedSitl:
@@ -46,18 +62,27 @@ class EmbeddedSitl:
         self._stderr: list[str] = []
 
     def __enter__(self) -> "EmbeddedSitl":
+        if not _sitl_installed():
+            raise EmbeddedSitlError("the bundled SITL is not installed with this copy of ilc-companion: fly a "
+                                    "vehicle with --connect, or install the package with its sitl/ folder")
         # A session of its own: a terminal's Ctrl-C goes to the companion's process group only, and
         # the companion brings its vehicle down in order before it stops the SITL.
         self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, text=True, env=self.environment,
                                         start_new_session=True)
-        threading.Thread(target=self._collect_stderr, daemon=True).start()
+        collector = threading.Thread(target=self._collect_stderr, daemon=True)
+        collector.start()
         line = self.process.stdout.readline()  # the first start compiles the kernels: allow it its time
         try:
             self.info = json.loads(line)
         except ValueError:
             self.stop()
-            raise EmbeddedSitlError("the bundled SITL did not start: " + ("".join(self._stderr[-5:]).strip()
+            collector.join(timeout=5)
+            said = [text.strip() for text in self._stderr if text.strip()]
+            if self.process.returncode == 2 and said:  # its one-line refusal of an argument
+                last = said[-1]
+                raise EmbeddedSitlUsageError(last.split(": error: ", 1)[-1].removeprefix("ilc-companion sitl: "))
+            raise EmbeddedSitlError("the bundled SITL did not start: " + (" / ".join(said[-5:])
                                                                           or line.strip() or "no output")) from None
         return self
 

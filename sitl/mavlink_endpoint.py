@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .commander import FlightMode, Result
 from .parameters import ParameterError
-from .signing import verify_signature_before_timestamp
+from ilc_companion.link.signing import verify_signature_before_timestamp
 
 try:
     from fastcrc.crc16 import mcrf4xx as _crc16  # the backend pymavlink itself uses

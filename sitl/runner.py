@@ -11,11 +11,13 @@ import sys
 import time
 from pathlib import Path
 
+from ilc_companion.link.signing import load_signing_key
+
 from .clock import Pacer, parse_speed
 from .commander import PERSONALITIES, FlightMode
 from .lockstep import Lockstep
 from .profiles import PROFILES
-from .signing import SigningState, load_signing_key
+from .signing import SigningState
 
 API_REMOTE_BASE = 14540  # PX4 SITL: the offboard/API link sends to 14540 + instance
 API_LOCAL_BASE = 14580

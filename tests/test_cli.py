@@ -45,7 +45,9 @@ def one_line(err: str, command: str) -> str:
     (["--seed", "-1"], "--seed -1 is negative"),
     (["--connect", ""], "empty"),
     (["--iterations", "101"], "--iterations 101 is outside 0..100"),
-    (["--wind", "hurricane"], "--wind 'hurricane': choose one of"),
+    (["--wind", "hurricane"], "argument --wind: invalid choice: 'hurricane'"),
+    (["--speed", "fast"], "--speed must be a number or 'max', not 'fast'"),
+    (["--speed", "0"], "--speed 0.0 is outside 0.01..10000"),
     (["--out", "{file}"], "is not a folder"),
     (["--out", "{file}/runs"], "is not a folder"),
     (["--resume", "{tmp}/nothing"], "not a run directory (no summary.json there)"),
@@ -177,3 +179,31 @@ def test_a_bad_path_is_one_line_and_the_documented_exit_status(bad_paths_dir, ca
     assert code == status, (argv, code, err)
     assert "Traceback" not in err and err.count("\n") == 1, err
     assert not (bad_paths_dir / "runs").exists() or not any((bad_paths_dir / "runs").iterdir())
+
+
+def test_the_companion_runs_without_the_bundled_sitl(tmp_path):
+    """Installed on a vehicle's computer alone (no sitl package): it checks missions and flies
+    vehicles; only what needs the bundled SITL says it is not there."""
+    hide = ("import sys, importlib.abc\n"
+            "class Hide(importlib.abc.MetaPathFinder):\n"
+            "    def find_spec(self, name, path, target=None):\n"
+            "        if name == 'sitl' or name.startswith('sitl.'): raise ModuleNotFoundError(name)\n"
+            "sys.meta_path.insert(0, Hide())\n"
+            "from ilc_companion.cli import main\n"
+            "sys.exit(main(sys.argv[1:]))\n")
+
+    def run_without_sitl(*argv):
+        return subprocess.run([sys.executable, "-c", hide, *argv], cwd=REPO, capture_output=True, text=True,
+                              timeout=60)
+
+    assert run_without_sitl("check", "lemniscate").returncode == 0
+    fly = run_without_sitl("fly", "--out", str(tmp_path), "--timeout", "1")
+    assert fly.returncode == 1 and "the bundled SITL is not installed" in fly.stderr, fly.stderr
+    sitl = run_without_sitl("sitl")
+    assert sitl.returncode == 2 and "not installed" in sitl.stderr
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    vehicle = run_without_sitl("fly", "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1", "--out", str(tmp_path))
+    assert vehicle.returncode == 1 and "waiting for a heartbeat" in vehicle.stderr, vehicle.stderr
+    assert "Traceback" not in fly.stderr + sitl.stderr + vehicle.stderr

@@ -694,7 +694,7 @@ def wrongly_signed(draw):
 # Found a lock-out: pymavlink 2.4.50's MAVLink.check_signature stores a stream's timestamp before
 # comparing the signature, so one forged frame claiming the trusted client's (link, system,
 # component) with a later timestamp made the vehicle drop that client's genuine frames as replays
-# (forever, at 2**48 - 1). Fixed by sitl.signing.verify_signature_before_timestamp.
+# (forever, at 2**48 - 1). Fixed by ilc_companion.link.signing.verify_signature_before_timestamp.
 @fuzz(cases=500)
 @given(case=wrongly_signed())
 def test_signed_vehicle_drops_frames_signed_with_another_key(signed_rig, case):

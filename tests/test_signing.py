@@ -13,7 +13,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from sitl.signing import SigningKeyError, load_signing_key  # noqa: E402
+from ilc_companion.link.signing import SigningKeyError, load_signing_key  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -96,7 +96,7 @@ def test_fly_with_the_wrong_key_hears_no_vehicle(tmp_path):
 def test_a_packet_signed_with_a_wrong_key_cannot_lock_the_real_sender_out():
     """pymavlink alone records the forged packet's timestamp before it checks the signature; with
     verify_signature_before_timestamp (the SITL's endpoint and the companion's link) it cannot."""
-    from sitl.signing import verify_signature_before_timestamp
+    from ilc_companion.link.signing import verify_signature_before_timestamp
 
     key, wrong = bytes(range(32)), bytes(32)
 

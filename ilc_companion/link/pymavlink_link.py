@@ -15,7 +15,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from .base import LinkError, Sample, VehicleLink  # noqa: E402
 from .connection import Connection  # noqa: E402
-from sitl.signing import verify_signature_before_timestamp  # noqa: E402  (shared with the SITL)
+from .signing import verify_signature_before_timestamp  # noqa: E402
 
 mavlink = mavutil.mavlink
 
