@@ -79,15 +79,21 @@ class Interrupted(KeyboardInterrupt):
 
 
 def _interrupt_on_signals() -> None:
-    """SIGINT (Ctrl-C) and SIGTERM (a service manager, `kill`) stop the run in order: hold, then land
-    or hold as the mission says. Installed explicitly: a process started in the background by a
-    script inherits SIGINT ignored, and a flight must still stop when told to."""
+    """SIGINT (Ctrl-C), SIGTERM (a service manager, `kill`) and SIGHUP (the terminal or the SSH
+    session closed) stop the run in order: hold, then land or hold as the mission says. Installed
+    explicitly: a process started in the background by a script inherits SIGINT ignored, and a
+    flight must still stop when told to. Only the first one interrupts: a second Ctrl-C while the
+    companion tells the vehicle to hold and land must not cut that short."""
+    stopping = []
 
     def interrupt(signum, frame):
+        if stopping:
+            return
+        stopping.append(signum)
         raise Interrupted(signum)
 
-    signal.signal(signal.SIGINT, interrupt)
-    signal.signal(signal.SIGTERM, interrupt)
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, interrupt)
 
 
 def _is_file(path: Path) -> bool:
@@ -199,8 +205,12 @@ def fly(args: argparse.Namespace) -> int:
             then = f"; {flight.left_vehicle}" if flight and flight.left_vehicle and not bundled else ""
             return _failed(args, 1, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)
         except KeyboardInterrupt as interrupt:
-            what = (flight.left_vehicle if flight and flight.left_vehicle
-                    else "the vehicle was not armed, so nothing was commanded")
+            if flight and flight.left_vehicle:
+                what = flight.left_vehicle
+            elif flight and flight.link.status.armed:
+                what = "the vehicle is armed and was told nothing: watch it"
+            else:
+                what = "the vehicle was not armed, so nothing was commanded"
             return _failed(args, getattr(interrupt, "exit_code", 130), f"interrupted; {what}"
                            + (f"; resume with --resume {run_dir}" if run_dir else ""), run_dir)
     _report(session, run_dir, args)

@@ -303,6 +303,7 @@ class Session:
                 u = self._learn()
                 if u is None:
                     break
+            flight.finish()  # inside: a Ctrl-C while it lands is handled like one in the air
         except FlightAborted as problem:
             self.stop_reason = f"aborted: {problem}"
             self._write_summary()
@@ -318,6 +319,8 @@ class Session:
         except BaseException as problem:
             interrupted = isinstance(problem, KeyboardInterrupt)
             reason = "interrupted (Ctrl-C or SIGTERM)" if interrupted else str(problem) or type(problem).__name__
+            if interrupted and self.stop_reason:  # while it landed after the last flight
+                self.stop_reason += f"; {reason} while landing"
             self.stop_reason = self.stop_reason or f"stopped: {reason}"
             self._write_summary()
             flight.abort()
@@ -327,7 +330,6 @@ class Session:
             raise
         finally:
             self._write_summary()
-        flight.finish()
 
     def _say_what_the_vehicle_did(self, flight: Flight) -> None:
         """The stop reason ends with what the link saw the vehicle do, not with what was planned."""

@@ -250,7 +250,7 @@ def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
     assert tlog_types(only_run(tmp_path / "runs") / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] > 50
 
 
-@pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+@pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130), (signal.SIGHUP, 129)])
 def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_path, signum, status):
     port = free_udp_port()
     process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
@@ -297,12 +297,16 @@ def children(pid: int) -> list[int]:
             for c in (task / "children").read_text().split()]
 
 
-def test_a_terminal_ctrl_c_lands_the_bundled_sitl_before_it_stops(tmp_path):
+@pytest.mark.parametrize("presses", [1, 2])
+def test_a_terminal_ctrl_c_lands_the_bundled_sitl_before_it_stops(tmp_path, presses):
     """A terminal sends SIGINT to the whole foreground process group: the bundled SITL must not die
-    of it before the companion has told its vehicle to hold and land."""
+    of it before the companion has told its vehicle to hold and land; nor may an impatient second
+    Ctrl-C cut that short."""
     process = fly_until_row(None, tmp_path, 3, "--speed", "5", start_new_session=True)
     try:
-        os.killpg(process.pid, signal.SIGINT)
+        for press in range(presses):
+            os.killpg(process.pid, signal.SIGINT)
+            time.sleep(0.02)
         _, stderr = process.communicate(timeout=60)
     finally:
         if process.poll() is None:
