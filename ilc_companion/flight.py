@@ -128,6 +128,7 @@ class Flight:
                     raise FlightError("the vehicle is already flying and this run recorded no take-off origin: "
                                       "land it and fly again (or resume the run it took off in)")
                 self.origin = np.zeros(3)
+            self._check_where_it_flies()
             return
         link.wait_ready(self.connect_timeout, lambda: self._set_phase("pre-arm checks"))
         ground = self._ground_position()
@@ -145,6 +146,18 @@ class Flight:
         target_z = ground_z - altitude
         self._wait_vehicle(lambda: self._took_off(target_z, altitude), 60.0,
                            "the take-off to finish", "check the vehicle's messages and the take-off altitude")
+
+    def _check_where_it_flies(self) -> None:
+        """A vehicle found flying is flown relative to the origin the run recorded: it must be inside
+        the mission's fence by that origin (give or take the tracking-error limit), or the origin is
+        not this vehicle's take-off point (another run's folder, an edited summary)."""
+        lo, hi = fence_ned(self.mission.safety, self.mission.frame)
+        position = self._latest_sample().position
+        outside = float(np.linalg.norm(np.maximum(lo - position, 0) + np.maximum(position - hi, 0)))
+        if outside > self.mission.safety.max_tracking_error:
+            raise FlightError(f"the vehicle is flying {outside:.2f} m outside the mission's fence as measured from "
+                              f"this run's take-off origin: it did not take off there (is this the run it flew?); "
+                              f"land it and fly again")
 
     def _took_off(self, target_z: float, altitude: float) -> bool:
         """At the take-off height, or, on a vehicle whose height estimate wanders (GPS/baro), in the air

@@ -30,7 +30,7 @@ import numpy as np
 
 from . import __version__, guards, laws
 from .flight import ControlTaken, Flight, FlightAborted, FlightResult
-from .missions import Mission, to_ned
+from .missions import ORIGINS, Mission, to_ned
 from .progress import format_mse
 from .recorder import FlightRecorder, recover_unfinished, recovered_path
 
@@ -201,6 +201,17 @@ def _read_rows_csv(path: Path, columns: int) -> tuple[bool, np.ndarray]:
     return has_start, np.array(rows)
 
 
+def _checked_origin(summary: dict) -> dict | None:
+    """The take-off origin a run recorded: three finite numbers, or the summary is not one fly wrote."""
+    origin = summary.get("origin")
+    if origin is None:
+        return None
+    local = [float(v) for v in origin["local_ned"]]
+    if len(local) != 3 or not all(math.isfinite(v) for v in local) or origin["mode"] not in ORIGINS:
+        raise ValueError(f"origin {origin!r} is not a mode and three finite numbers")
+    return {"mode": origin["mode"], "local_ned": local}
+
+
 @dataclass
 class Session:
     """Learning iterations over one run directory; `resume` rebuilds one from what it holds."""
@@ -229,19 +240,28 @@ class Session:
     def resume(cls, run_dir: Path, mission: Mission, iterations: int | None) -> "Session":
         """Continue a run: its flights so far become the history, and its last table is flown next."""
         try:
-            summary = json.loads((run_dir / "summary.json").read_text())
+            with open(run_dir / "summary.json", "rb") as handle:
+                raw = handle.read(RUN_FILE_LIMIT + 1)
+            if len(raw) > RUN_FILE_LIMIT:
+                raise ValueError(f"over {RUN_FILE_LIMIT // 2**20} MiB")
+            summary = json.loads(raw)
         except (OSError, ValueError) as problem:
             raise RunFileError(f"{run_dir} is not a run directory ({problem}); give the folder 'fly' printed") from None
         try:
             if iterations is None:  # the limit the run was started with, unless told otherwise
                 iterations = summary.get("iteration_limit", mission.learning.iterations)
+            if not 0 <= int(iterations) <= 100:
+                raise ValueError(f"iteration limit {iterations} is outside 0..100")
             session = cls(mission, run_dir, int(iterations), seeds=dict(summary.get("seeds", {})),
                           vehicle=dict(summary.get("vehicle", {})), results=list(summary.get("iterations", [])),
-                          criterion_met_at=summary.get("criterion_met_at"), origin=summary.get("origin"))
+                          criterion_met_at=summary.get("criterion_met_at"), origin=_checked_origin(summary))
             flown = [(int(entry["index"]), run_dir / entry["table"]) for entry in session.results]
-        except (AttributeError, KeyError, TypeError, ValueError) as problem:
+        except (AttributeError, KeyError, TypeError, ValueError, OverflowError) as problem:
             raise RunFileError(f"{run_dir / 'summary.json'} is not one fly wrote ({type(problem).__name__}: "
                                f"{problem}); restore it from a copy") from None
+        if len(flown) > session.iterations:
+            raise RunFileError(f"{run_dir} has flown all {len(flown)} flights of its limit ({session.iterations} "
+                               f"learning iterations): give --iterations {len(flown)} or more to fly on")
         rows = len(mission.rows) + 1  # the start, then the timed rows
         for k, table_path in flown:
             _, table = read_table(table_path)

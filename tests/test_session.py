@@ -489,3 +489,34 @@ def test_resume_after_the_first_flight_was_interrupted_flies_its_table(tmp_path)
     resumed = Session.resume(session.run_dir, mission, None)  # u_000 written, never flown: not written again
     resumed.fly(FakeFlight(mission))
     assert [r["table"] for r in resumed.results] == ["tables/u_000.csv", "tables/u_001.csv"]
+
+
+def test_resume_of_a_run_that_flew_all_its_flights_is_refused_before_anything_starts(tmp_path):
+    mission = load_mission("lemniscate")
+    session = new_session(tmp_path, mission, iterations=1)
+    session.fly(FakeFlight(mission))
+    with pytest.raises(SessionError, match="has flown all 2 flights of its limit .1 learning iterations.: give "
+                                           "--iterations 2 or more"):
+        Session.resume(session.run_dir, mission, None)
+    assert Session.resume(session.run_dir, mission, 2).iterations == 2
+    summary = json.loads((session.run_dir / "summary.json").read_text())
+    for damage in ({"iteration_limit": -1}, {"iteration_limit": 1e300}, {"origin": {"mode": "takeoff",
+                                                                                    "local_ned": [float("nan"), 0, 0]}}):
+        (session.run_dir / "summary.json").write_text(json.dumps({**summary, **damage}))
+        with pytest.raises(SessionError, match="summary.json is not one fly wrote"):
+            Session.resume(session.run_dir, mission, None if "iteration_limit" in damage else 5)
+
+
+def test_a_vehicle_found_flying_far_from_the_run_s_origin_is_not_flown(tmp_path):
+    """Resuming the wrong run while the vehicle hovers: its recorded origin would move the fence."""
+    from ilc_companion.flight import Flight, FlightError
+    from ilc_companion.link.base import Sample
+
+    mission = load_mission("lemniscate")  # fence +-1.6 m, tracking-error limit 1 m
+    link = SimpleNamespace(last_sample=Sample(0.0, np.array([0.7, 0.8, -1.0]), np.zeros(3)))
+    flight = Flight(link, mission)
+    flight.origin = np.zeros(3)
+    flight._check_where_it_flies()  # inside the fence: flown
+    flight.origin = np.array([-20.0, 0.0, 0.0])  # another run's take-off point, 20 m north
+    with pytest.raises(FlightError, match="flying 19.1. m outside the mission's fence as measured from this run"):
+        flight._check_where_it_flies()
