@@ -121,7 +121,9 @@ def to_ned(rows: np.ndarray, frame: str) -> np.ndarray:
     """Mission-frame rows (x, y, z, yaw) to NED. ENU: x east, y north, z up, yaw from east anticlockwise."""
     rows = np.asarray(rows, dtype=float)
     if frame == "ned":
-        return rows.copy()
+        ned = rows.copy()
+        ned[:, 3] = (ned[:, 3] + np.pi) % (2 * np.pi) - np.pi  # a yaw of 1e300 degrees is still an angle
+        return ned
     ned = np.empty_like(rows)
     ned[:, 0], ned[:, 1], ned[:, 2] = rows[:, 1], rows[:, 0], -rows[:, 2]
     ned[:, 3] = np.pi / 2 - rows[:, 3]
@@ -517,6 +519,7 @@ def _one_line(text: str) -> str:
     return text if text.isprintable() else repr(text)
 
 
+MAX_FENCE = 10_000.0  # m from the origin: the fence, and so every row, stays within this
 MAX_NAME_BYTES = 200  # a run directory is NAME-YYYYmmdd-HHMMSS[-n]: under the 255 bytes of a file name
 REFERENCE_FILE_LIMIT = 16 * 1024 * 1024  # bytes; read no more than this of a CSV reference
 
@@ -617,6 +620,9 @@ def _safety(s: _Section) -> Safety:
     fence_min = fence.get("min", "triple")
     fence_max = fence.get("max", "triple")
     fence.finish()
+    if any(abs(v) > MAX_FENCE for v in fence_min + fence_max):
+        raise s.doc.error(fence.path, f"a fence reaches beyond {MAX_FENCE:g} m: no flight room is that large "
+                                      f"(min {list(fence_min)}, max {list(fence_max)})")
     if any(lo >= hi for lo, hi in zip(fence_min, fence_max)):
         raise s.doc.error(fence.path + ("max",), f"every max must exceed its min: min {list(fence_min)}, "
                                                  f"max {list(fence_max)}")

@@ -117,7 +117,8 @@ def test_vehicle_clock_starts_over_when_the_vehicle_reboots():
     assert len(clock._samples) == 1
 
 
-@pytest.mark.parametrize("position, yaw", [((float("nan"), 0.0, -1.0), 0.0), ((0.0, 0.0, -1.0), float("inf"))])
+@pytest.mark.parametrize("position, yaw", [((float("nan"), 0.0, -1.0), 0.0), ((0.0, 0.0, -1.0), float("inf")),
+                                           ((0.0, 1e39, -1.0), 0.0)])
 def test_a_setpoint_that_is_not_finite_never_reaches_the_wire(position, yaw):
     import socket
 
@@ -133,7 +134,7 @@ def test_a_setpoint_that_is_not_finite_never_reaches_the_wire(position, yaw):
         try:
             link.send_setpoint((0.0, 0.0, -1.0), 0.0)  # a finite one goes out: the socket hears it
             assert vehicle.recv(300)
-            with pytest.raises(LinkError, match="not finite"):
+            with pytest.raises(LinkError, match="not a finite float32"):
                 link.send_setpoint(position, yaw)
             with pytest.raises(LinkError, match="positive finite height"):
                 link.takeoff(float("nan"))

@@ -1135,3 +1135,15 @@ def test_a_path_or_fence_below_the_ground_is_a_mission_error(tmp_path, frame, z,
 def test_numbers_yaml_reads_as_text_get_a_hint(tmp_path, written, says):
     text = edit(LEMNISCATE_TEXT, "stop_mse: 0.01 ", f"stop_mse: {written} ")
     assert_error(write(tmp_path, text), line_of(text, "stop_mse:"), "learning.stop_mse", says)
+
+
+def test_a_ned_yaw_of_any_size_is_sent_as_an_angle_and_a_fence_stays_within_10_km(tmp_path):
+    text = edit(LEMNISCATE_TEXT, "frame: enu", "frame: ned")
+    text = edit(text, "z: 1.0, yaw_deg: 0.0", "z: -1.0, yaw_deg: 1.0e+300")
+    text = edit(text, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}",
+                "fence: {min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, -0.3]}")
+    m = load_mission(str(write(tmp_path, text, "yawed.yaml")))
+    assert np.all(np.abs(m.rows_ned()[:, 3]) <= np.pi)  # what reaches the link is an angle, not 1e300
+    far = edit(LEMNISCATE_TEXT, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}",
+               "fence: {min: [-1.0e+39, -1.6, 0.3], max: [1.6, 1.6, 2.0]}")
+    assert "a fence reaches beyond 10000 m" in mission_error(write(tmp_path, far, "far.yaml"))

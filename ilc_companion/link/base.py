@@ -170,6 +170,9 @@ class VehicleClock:
         return bool(samples) and samples[-1][0] < self._resumed
 
 
+FLOAT32_MAX = 3.4028234e38  # what a MAVLink float field can carry
+
+
 class VehicleLink(abc.ABC):
     """A connected vehicle. Methods raise LinkError with a one-line reason and fix."""
 
@@ -235,7 +238,7 @@ class VehicleLink(abc.ABC):
 
     def takeoff(self, altitude: float) -> None:
         """Climb to `altitude` metres above home (the autopilot's own take-off)."""
-        if not (math.isfinite(altitude) and altitude > 0):
+        if not (math.isfinite(altitude) and 0 < altitude < FLOAT32_MAX):
             raise LinkError(f"refused to command a take-off to {altitude} m: not a positive finite height "
                             f"(nothing was sent; check the mission's first row)")
         self._takeoff(float(altitude))
@@ -252,9 +255,9 @@ class VehicleLink(abc.ABC):
         """Stream one position setpoint (local NED, m; yaw rad). The last line of defence: a value
         that is not finite never reaches the wire, whatever table it came from."""
         n, e, d, yaw = values = (*(float(v) for v in np.asarray(position_ned, dtype=float).reshape(3)), float(yaw))
-        if not all(math.isfinite(v) for v in values):
-            raise LinkError(f"refused to send a setpoint that is not finite (NED {n}, {e}, {d}, yaw {yaw}): "
-                            f"nothing was sent; the table it came from is corrupt")
+        if not all(math.isfinite(v) and abs(v) < FLOAT32_MAX for v in values):  # MAVLink carries float32
+            raise LinkError(f"refused to send a setpoint that is not a finite float32 (NED {n:g}, {e:g}, {d:g}, yaw "
+                            f"{yaw:g}): nothing was sent; the table it came from is corrupt")
         self._send_setpoint(n, e, d, yaw)
 
     @abc.abstractmethod
