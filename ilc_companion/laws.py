@@ -355,8 +355,13 @@ def next_table(law: str, tables: list[np.ndarray], positions: list[np.ndarray], 
                reference: np.ndarray, options: dict | None = None) -> tuple[np.ndarray, dict]:
     """u_{k+1} by the mission's law from every flight so far (tables, sampled positions, errors)."""
     opts = resolve_options(law, options)
-    if law == "p-type":
-        return p_type(tables[-1], errors[-1], gain), {}
-    if law == "p-type-filtered":
-        return p_type_filtered(tables[-1], errors[-1], gain, reference, **opts), {}
-    return norm_optimal(tables, positions, errors, gain, reference, **opts)
+    try:
+        with np.errstate(all="ignore"):  # what garbage history makes of it is judged by the guards
+            if law == "p-type":
+                return p_type(tables[-1], errors[-1], gain), {}
+            if law == "p-type-filtered":
+                return p_type_filtered(tables[-1], errors[-1], gain, reference, **opts), {}
+            return norm_optimal(tables, positions, errors, gain, reference, **opts)
+    except (np.linalg.LinAlgError, ValueError, OverflowError) as problem:  # e.g. an SVD of 1e300 rows
+        raise LawError(f"the {law} law could not compute the next table from this run's flights ({problem}); "
+                       f"check the run's tables for hand-edited rows") from None

@@ -217,7 +217,8 @@ def recover_unfinished(folder: Path) -> list[Path]:
     """Recover every recording in `folder` that was cut short and has no recovered copy yet."""
     made = []
     for path in sorted(folder.glob("*.mcap")):
-        if path.name.endswith(".recovered.mcap") or recovered_path(path).exists() or is_complete(path):
+        if (not path.is_file() or path.name.endswith(".recovered.mcap") or recovered_path(path).exists()
+                or is_complete(path)):
             continue
         if (recovered := recover(path)) is not None:
             made.append(recovered)

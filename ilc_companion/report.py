@@ -58,7 +58,7 @@ def _flown_path(mcap_path: Path, frame: str) -> tuple[np.ndarray, np.ndarray]:
     """(times, positions in the mission frame) of the vehicle while the table streamed; none if the
     recording is missing."""
     times, points = [], []
-    if not mcap_path.exists():
+    if not mcap_path.is_file():
         return np.zeros(0), np.zeros((0, 3))
     streaming = False
     for topic, t, data in read_messages(mcap_path, topics=["/phase", "/vehicle/pose"]):
@@ -110,7 +110,7 @@ def write_report(run_dir: Path) -> Path:
         chosen = sorted({index[0], best, index[-1]})
         row_samples = {k: _row_samples(run_dir, k, len(reference)) for k in chosen}
         paths = {k: _flown_path(run_dir / entries[index.index(k)]["flight"], mission.frame) for k in chosen}
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as problem:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError, OSError) as problem:
         raise ReportError(f"{run_dir / 'summary.json'} is not one fly wrote ({type(problem).__name__}: {problem}); "
                           f"restore it from a copy") from None
     out = run_dir / _REPORT_DIR

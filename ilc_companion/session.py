@@ -22,6 +22,7 @@ import math
 import os
 import platform
 import shutil
+import stat
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -100,9 +101,15 @@ def run_directory_lock(run_dir: Path):
     """Own `run_dir` for as long as the block runs: a second `fly` on it is refused at once, naming
     the owner. An OS lock (flock), so the kernel lets go of it when its owner exits, even by kill -9."""
     try:
-        handle = open(run_dir / ".lock", "a+", encoding="utf-8")
+        # Never through a link: `.lock` pointing at some other file would have that file emptied.
+        descriptor = os.open(run_dir / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        handle = os.fdopen(descriptor, "r+", encoding="utf-8")
+        if not stat.S_ISREG(os.fstat(descriptor).st_mode):
+            handle.close()
+            raise OSError(0, "RUN/.lock is not a regular file")
     except OSError as problem:
-        raise SessionError(f"{run_dir}: cannot take ownership ({problem.strerror or problem})") from None
+        raise SessionError(f"{run_dir}: cannot take ownership ({problem.strerror or problem}); remove "
+                           f"{run_dir / '.lock'} if it is not a file fly made") from None
     with handle:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -274,7 +281,10 @@ class Session:
             session.tables.append(table)
             session.positions.append(positions)
             session.errors.append(np.c_[mission.rows[:, :3] - positions[1:], np.zeros(len(positions) - 1)])
-        recover_unfinished(run_dir / "flights")
+        try:
+            recover_unfinished(run_dir / "flights")
+        except OSError as problem:
+            raise RunFileError(f"{run_dir / 'flights'}: cannot recover its recordings ({problem})") from None
         tables = sorted((run_dir / "tables").glob("u_*.csv"))
         if len(tables) > len(session.results):  # written, not flown yet: checked now, before anything starts
             session.next_table_path = tables[-1]

@@ -520,3 +520,26 @@ def test_a_vehicle_found_flying_far_from_the_run_s_origin_is_not_flown(tmp_path)
     flight.origin = np.array([-20.0, 0.0, 0.0])  # another run's take-off point, 20 m north
     with pytest.raises(FlightError, match="flying 19.1. m outside the mission's fence as measured from this run"):
         flight._check_where_it_flies()
+
+
+def test_a_lock_file_that_is_a_link_is_never_followed(tmp_path):
+    from ilc_companion.session import run_directory_lock
+
+    run = new_run_directory(tmp_path, load_mission("lemniscate"))
+    precious = tmp_path / "precious.txt"
+    precious.write_text("keep me")
+    (run / ".lock").symlink_to(precious)
+    with pytest.raises(SessionError, match="cannot take ownership"):
+        with run_directory_lock(run):
+            pass
+    assert precious.read_text() == "keep me"
+
+
+def test_a_law_that_cannot_compute_says_so_in_one_line(tmp_path):
+    mission = load_mission("lemniscate")
+    with pytest.raises(laws.LawError, match="could not compute the next table"):
+        history = [laws.initial_table(mission.rows) * 1e300] * 3
+        positions = [np.full((44, 3), 1e300)] * 3
+        errors = [np.full((43, 4), 1e300)] * 3
+        laws.next_table("norm-optimal", history, positions, errors, (0.5, 0.5, 0.5, 0.0), mission.rows,
+                        {"lead": 1})
