@@ -130,6 +130,8 @@ def _check_fly_arguments(args: argparse.Namespace) -> None:
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
     if not args.resume:
+        if not args.out.strip():
+            raise UsageError("--out '': give a folder for the run directories (default runs/)")
         _check_output_folder(Path(args.out))
 
 
@@ -168,7 +170,7 @@ def fly(args: argparse.Namespace) -> int:
                 stack.enter_context(run_directory_lock(run_dir))
                 session = Session.resume(run_dir, mission, args.iterations)
             except RunDirectoryBusy as problem:
-                return _failed(args, 1, str(problem))
+                return _failed(args, 1, str(problem), run_dir)
             except SessionError as problem:  # damaged, or its next table unsafe: bad input
                 return _failed(args, 2, f"{problem} (run kept in {run_dir})", run_dir)
         try:

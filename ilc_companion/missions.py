@@ -442,9 +442,14 @@ def resolve(name_or_path: str) -> Path:
 def load_mission(name_or_path: str) -> Mission:
     source = resolve(name_or_path)
     try:
-        text = source.read_text(encoding="utf-8")
+        with open(source, "rb") as handle:
+            raw = handle.read(MISSION_FILE_LIMIT + 1)
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as problem:
         raise MissionError(f"{source}: cannot read: {problem}") from None
+    if len(raw) > MISSION_FILE_LIMIT:
+        raise MissionError(f"{source}: over {MISSION_FILE_LIMIT // 2**20} MiB, not a mission (a reference that "
+                           f"large goes in a CSV table: reference.generator csv)")
     return parse_mission(text, source)
 
 
@@ -521,6 +526,7 @@ def _one_line(text: str) -> str:
 
 MAX_FENCE = 10_000.0  # m from the origin: the fence, and so every row, stays within this
 MAX_NAME_BYTES = 200  # a run directory is NAME-YYYYmmdd-HHMMSS[-n]: under the 255 bytes of a file name
+MISSION_FILE_LIMIT = 1024 * 1024  # bytes of YAML; the bundled missions are about 2 kB
 REFERENCE_FILE_LIMIT = 16 * 1024 * 1024  # bytes; read no more than this of a CSV reference
 
 

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .missions import MissionError, parse_mission
+from .missions import MissionError, load_mission
 from .progress import format_floor, format_mse
 from .recorder import read_messages, recover_unfinished
-from .session import RunDirectoryBusy, SessionError, read_rows, run_directory_lock
+from .session import RUN_FILE_LIMIT, RunDirectoryBusy, SessionError, read_rows, run_directory_lock
 
 _REPORT_DIR = "report"
 
@@ -22,8 +22,14 @@ class ReportError(RuntimeError):
 
 def _load(run_dir: Path):
     try:
-        summary = json.loads((run_dir / "summary.json").read_text())
-        mission = parse_mission((run_dir / "mission.yaml").read_text(encoding="utf-8"), run_dir / "mission.yaml")
+        with open(run_dir / "summary.json", "rb") as handle:
+            raw = handle.read(RUN_FILE_LIMIT + 1)
+        if len(raw) > RUN_FILE_LIMIT:
+            raise ValueError(f"summary.json is over {RUN_FILE_LIMIT // 2**20} MiB")
+        summary = json.loads(raw)
+        if not isinstance(summary, dict):
+            raise ValueError("summary.json is not a JSON object")
+        mission = load_mission(str(run_dir / "mission.yaml"))
     except (OSError, ValueError, MissionError) as problem:
         raise ReportError(f"{run_dir} is not a readable run directory ({problem})") from None
     if not summary.get("iterations"):

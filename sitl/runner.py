@@ -128,8 +128,11 @@ def main(args: argparse.Namespace) -> int:
                                  f"--signing-state PATH in a writable folder") from None
         if args.instance < 0 or args.instance > 100:
             raise ValueError(f"--instance {args.instance} is outside 0..100")
-        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-            raise ValueError(f"--duration {args.duration:g}: give a positive number of simulated seconds")
+        if args.duration is not None and not (math.isfinite(args.duration) and 0 < args.duration <= 1e9):
+            raise ValueError(f"--duration {args.duration:g}: give a positive number of simulated seconds (at most 1e9)")
+        for option, port in (("--api-port", args.api_port), ("--gcs-port", args.gcs_port)):
+            if port is not None and not 0 <= port <= 65535:
+                raise ValueError(f"{option} {port} is outside 0..65535")
         if args.seed < 0:
             raise ValueError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
         for option, path in (("--truth-log", args.truth_log), ("--setpoint-log", args.setpoint_log)):

@@ -11,6 +11,9 @@ from pathlib import Path
 from ilc_companion.link.signing import SigningKeyError
 
 
+STATE_FILE_LIMIT = 4 * 1024 * 1024  # bytes: a few thousand streams at most
+
+
 class SigningState:
     """The vehicle's signing timestamps, kept across restarts as an autopilot keeps its own.
 
@@ -39,16 +42,22 @@ class SigningState:
 
     def load(self) -> tuple[int, dict[tuple[int, int, int], int]]:
         """(the vehicle's last signing timestamp, the last timestamp of every stream it accepted)."""
-        if not self.path.exists():
-            return 0, {}
         try:
-            data = json.loads(self.path.read_text(encoding="utf-8"))
+            if not self.path.exists():
+                return 0, {}
+            if not self.path.is_file():  # /dev/zero, a FIFO, a folder: no state, or a read that never ends
+                raise ValueError("not a regular file")
+            with open(self.path, "rb") as handle:
+                raw = handle.read(STATE_FILE_LIMIT + 1)
+            if len(raw) > STATE_FILE_LIMIT:
+                raise ValueError(f"over {STATE_FILE_LIMIT} bytes")
+            data = json.loads(raw)
             streams = {(int(link), int(system), int(component)): int(stamp)
                        for link, system, component, stamp in data["streams"]}
             return int(data["timestamp"]), streams
-        except (OSError, ValueError, KeyError, TypeError) as problem:
-            raise SigningKeyError(f"signing state {self.path} is unreadable ({problem.__class__.__name__}): delete "
-                                  f"it to start afresh (packets signed in the last minute could then be replayed "
+        except (OSError, ValueError, KeyError, TypeError, OverflowError) as problem:
+            raise SigningKeyError(f"signing state {self.path} is unreadable ({problem.__class__.__name__}: "
+                                  f"{problem}): delete it to start afresh (packets signed in the last minute could then be replayed "
                                   f"once)") from None
 
     def save(self, timestamp: int, streams: dict[tuple[int, int, int], int]) -> None:

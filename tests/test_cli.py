@@ -44,6 +44,7 @@ def one_line(err: str, command: str) -> str:
     (["--timeout", "nan"], "--timeout nan: give a positive number of seconds"),
     (["--seed", "-1"], "--seed -1 is negative"),
     (["--connect", ""], "empty"),
+    (["--out", ""], "--out '': give a folder"),
     (["--iterations", "101"], "--iterations 101 is outside 0..100"),
     (["--wind", "hurricane"], "argument --wind: invalid choice: 'hurricane'"),
     (["--speed", "fast"], "--speed must be a number or 'max', not 'fast'"),
@@ -106,8 +107,16 @@ def test_a_mission_name_too_long_for_a_folder_fails_check(tmp_path, capsys):
     (["--duration", "-1"], "--duration -1: give a positive number"),
     (["--duration", "0"], "--duration 0: give a positive number"),
     (["--seed", "-1"], "--seed -1 is negative"),
+    (["--duration", "1e308"], "--duration 1e+308: give a positive number"),
+    (["--api-port", "70000"], "--api-port 70000 is outside 0..65535"),
+    (["--gcs-port", "-5"], "--gcs-port -5 is outside 0..65535"),
+    (["--signing-key", "env:ILC_TEST_KEY", "--signing-state", "/dev/zero"], "is unreadable (ValueError: not a regular"),
+    (["--signing-key", "env:ILC_TEST_KEY", "--signing-state", "{infinite}"], "is unreadable (OverflowError"),
 ])
-def test_bad_sitl_arguments_are_one_line_and_exit_2(capsys, argv, says):
+def test_bad_sitl_arguments_are_one_line_and_exit_2(capsys, monkeypatch, tmp_path, argv, says):
+    monkeypatch.setenv("ILC_TEST_KEY", "a passphrase for the tests")
+    (tmp_path / "state.json").write_text('{"timestamp": Infinity, "streams": []}')
+    argv = [a.format(infinite=tmp_path / "state.json") for a in argv]
     code, out, err = run(capsys, "sitl", *argv)
     assert code == 2 and says in one_line(err, "sitl") and out == ""
 

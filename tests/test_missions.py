@@ -1147,3 +1147,12 @@ def test_a_ned_yaw_of_any_size_is_sent_as_an_angle_and_a_fence_stays_within_10_k
     far = edit(LEMNISCATE_TEXT, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}",
                "fence: {min: [-1.0e+39, -1.6, 0.3], max: [1.6, 1.6, 2.0]}")
     assert "a fence reaches beyond 10000 m" in mission_error(write(tmp_path, far, "far.yaml"))
+
+
+def test_a_mission_file_over_1_mib_is_refused_without_reading_it_all(tmp_path):
+    huge = tmp_path / "huge.yaml"
+    with open(huge, "wb") as handle:
+        handle.truncate(1500 * 2**20)  # sparse: 1.5 GB a reader that reads it all would hold
+    started = time.monotonic()
+    assert "over 1 MiB, not a mission" in mission_error(huge)
+    assert time.monotonic() - started < 2
