@@ -25,9 +25,10 @@ class Violation:
     def describe(self) -> str:
         if self.limit == "finite":
             return f"{self.where} is not a finite number"
+        value = f"{self.value:.3f}" if self.value < 1e6 else f"{self.value:.3g}"  # not 150 digits of a 1e150
         if self.limit == "fence":
-            return f"{self.where} is {self.value:.3f} m outside the fence"
-        return f"{self.where} has {self.limit.replace('max_', '')} {self.value:.3f} m over {self.limit} {self.allowed:.3f} m"
+            return f"{self.where} is {value} m outside the fence"
+        return f"{self.where} has {self.limit.replace('max_', '')} {value} m over {self.limit} {self.allowed:.3f} m"
 
     @property
     def where(self) -> str:

@@ -65,3 +65,10 @@ def test_a_table_that_is_not_finite_is_refused_and_never_clipped(column, value):
     assert found[0].describe() == "row 12 is not a finite number"
     with pytest.raises(ValueError, match="not finite"):
         guards.clip(table, REFERENCE, MISSION.safety, 1.0)
+
+
+def test_a_row_far_out_is_described_in_a_readable_number():
+    table = REFERENCE.copy()
+    table[1 + 3, 0] = 1e150
+    fence = next(v for v in guards.violations(table, REFERENCE, MISSION.safety, 1.0) if v.limit == "fence")
+    assert fence.describe() == "row 3 is 1e+150 m outside the fence"
