@@ -215,7 +215,14 @@ def fly(args: argparse.Namespace) -> int:
                 what = "the vehicle was not armed, so nothing was commanded"
             return _failed(args, getattr(interrupt, "exit_code", 130), f"interrupted; {what}"
                            + (f"; resume with --resume {run_dir}" if run_dir else ""), run_dir)
-    _report(session, run_dir, args)
+    try:
+        _report(session, run_dir, args)
+    except BrokenPipeError:
+        raise  # the reader left: cli.main ends quietly
+    except OSError as problem:  # stdout is a full disk, a closed file: the run itself is safe
+        print(f"ilc-companion fly: cannot print the result ({problem.strerror or problem}); it is in "
+              f"{run_dir / 'summary.json'}", file=sys.stderr)
+        return 1
     if not args.no_report:
         try:
             progress.message(f"report: {write_report(run_dir) / 'report.md'}")

@@ -216,3 +216,18 @@ def test_the_companion_runs_without_the_bundled_sitl(tmp_path):
     vehicle = run_without_sitl("fly", "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1", "--out", str(tmp_path))
     assert vehicle.returncode == 1 and "waiting for a heartbeat" in vehicle.stderr, vehicle.stderr
     assert "Traceback" not in fly.stderr + sitl.stderr + vehicle.stderr
+
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (Linux)")
+def test_a_result_that_cannot_be_printed_is_one_line_and_the_run_is_kept(tmp_path):
+    """`fly > /dev/full`: the flight is on disk; the companion says where, instead of a traceback."""
+    with open("/dev/full", "w") as full:
+        result = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--iterations", "0", "--quiet",
+                                 "--no-report", "--out", str(tmp_path)], cwd=REPO, stdout=full,
+                                stderr=subprocess.PIPE, text=True, timeout=240)
+    (run,) = tmp_path.iterdir()
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.strip().splitlines()[-1] == (f"ilc-companion fly: cannot print the result (No space left "
+                                                      f"on device); it is in {run / 'summary.json'}")
+    assert json.loads((run / "summary.json").read_text())["iterations"][0]["mse"] > 0
