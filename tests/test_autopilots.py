@@ -48,14 +48,22 @@ def test_px4_rtk_flies_the_seed_lemniscate_at_its_height_above_the_take_off_poin
     with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="rtk") as px4:
         result = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "1",
                      "--out", str(tmp_path / "runs"), "--quiet")
-    assert result.returncode == 0, result.stderr
-    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+        assert result.returncode == 0, result.stderr
+        summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+        heights_per_stream = stream_heights(px4.ulogs()[-1], summary, 43)
+        # Flown again on the same vehicle: PX4 went back to offboard after landing and arms only
+        # once told another mode.
+        again = fly("--connect", px4.connect, "--resume", str(only_run(tmp_path / "runs")), "--iterations", "2",
+                    "--quiet")
+    assert again.returncode == 0, again.stderr
     mse = [e["mse"] for e in summary["iterations"]]
     assert len(mse) == 2 and mse[1] < 0.8 * mse[0], mse  # the seed's law learns on PX4 too
     assert summary["origin"]["mode"] == "takeoff" and len(summary["origin"]["local_ned"]) == 3
     assert summary["noise_floor"]["flights"] < mse[1]
-    for heights in stream_heights(px4.ulogs()[-1], summary, 43):
+    for heights in heights_per_stream:
         assert np.abs(heights - 1.0).max() < 0.15, (heights.min(), heights.max())
+    resumed = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert [e["mse"] for e in resumed["iterations"]][:2] == mse and len(resumed["iterations"]) == 3
 
 
 def test_px4_stock_sensors_the_default_mission_stops_and_explains_the_wander(tmp_path):
@@ -138,8 +146,13 @@ def test_mavsdk_backend_flies_px4_sih(tmp_path):
         result = fly("--connect", "udpin://0.0.0.0:14540", "--backend", "mavsdk", "--mission", "lemniscate",
                      "--iterations", "0", "--out", str(tmp_path / "runs"), "--quiet")
         assert px4.connect.endswith(":14540")
-    assert result.returncode == 0, result.stderr
-    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+        assert result.returncode == 0, result.stderr
+        run = only_run(tmp_path / "runs")
+        # Again on the same vehicle, which went back to offboard after landing.
+        again = fly("--connect", "udpin://0.0.0.0:14540", "--backend", "mavsdk", "--resume", str(run),
+                    "--iterations", "1", "--quiet")
+    assert again.returncode == 0, again.stderr
+    summary = json.loads((run / "summary.json").read_text())
     assert summary["vehicle"]["backend"] == "mavsdk" and 0.0005 < summary["iterations"][0]["mse"] < 0.05
 
 

@@ -215,6 +215,8 @@ class MavsdkLink(VehicleLink):
         return None
 
     def arm(self, timeout: float) -> None:
+        if self.status.mode == "offboard":  # PX4 landed from offboard returns to it, and will not arm there
+            self._call("hold", self._action.hold)
         deadline = time.monotonic() + timeout
         while True:
             try:

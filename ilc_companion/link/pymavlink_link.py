@@ -245,6 +245,10 @@ class PymavlinkLink(VehicleLink):
     def arm(self, timeout: float) -> None:
         if self.status.autopilot == "ardupilot" and self.status.mode != "guided":
             self.set_mode("guided")  # ArduCopter arms for a GUIDED take-off in GUIDED
+        elif self.status.autopilot != "ardupilot" and self.status.mode == "offboard":
+            # PX4 goes back to the mode it landed from (offboard, after the last session) and will not
+            # arm there without a setpoint stream: "temporarily rejected" for ever.
+            self.set_mode("hold")
         deadline = time.monotonic() + timeout
         while True:
             result = self._command_result(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
