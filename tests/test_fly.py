@@ -105,6 +105,17 @@ def test_fly_an_ardupilot_vehicle_in_guided(tmp_path):
     assert summary["vehicle"]["connect"] == f"udpin:127.0.0.1:{port}"
 
 
+def test_ctrl_c_on_an_ardupilot_vehicle_holds_in_brake_then_lands(tmp_path):
+    """ArduCopter holds in BRAKE and reports "brake": the hold is seen taken, not "not taken"."""
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=5, wind="lab", autopilot="ardupilot", params=NO_FAILSAFE_TRIP):
+        process = fly_until_row(port, tmp_path, 3)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130
+    assert "interrupted; the vehicle was told to hold, then to land" in stderr, stderr
+
+
 def test_unreachable_vehicle_is_a_one_line_error(tmp_path):
     port = free_udp_port()
     started = time.monotonic()

@@ -283,7 +283,8 @@ class PymavlinkLink(VehicleLink):
             main, sub = _PX4_SET[mode]
             self._command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
                           what=f"mode {mode}")
-        wanted = "guided" if mode == "offboard" and self.status.autopilot == "ardupilot" else mode
+        # What the vehicle will report: ArduCopter's own names (hold is BRAKE, position LOITER).
+        wanted = _COPTER[_COPTER_SET[mode]] if self.status.autopilot == "ardupilot" else mode
         self.wait_for(lambda: self.status.mode == wanted, 3.0, f"the vehicle to report mode {wanted}",
                       "it accepted the mode but did not switch; check its messages")
 
