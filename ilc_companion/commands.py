@@ -17,7 +17,7 @@ from .embedded import EmbeddedSitl, EmbeddedSitlError, EmbeddedSitlUsageError
 from .flight import Flight, FlightError
 from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
 from .missions import MissionError, bundled_missions, load_mission
-from .progress import Progress, format_floor, format_mse
+from .progress import Progress, format_floor, format_mse, one_line
 from .laws import LawError
 from .report import ReportError, write_report
 from .session import RunDirectoryBusy, Session, SessionError, new_run_directory, run_directory_lock
@@ -25,12 +25,6 @@ from .session import RunDirectoryBusy, Session, SessionError, new_run_directory,
 # Fastest SITL speed at which the recorded trajectory is as good as at real time
 # (benchmarks/fly_speed.py measures it; README states the figure).
 DEFAULT_SITL_SPEED = "8"
-
-
-def one_line(text: str) -> str:
-    """An error message as one line, whatever it quotes: a path with a line break or a control
-    character in it is shown escaped, as Python would write it."""
-    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class UsageError(ValueError):

@@ -8,6 +8,12 @@ import sys
 import time
 
 
+def one_line(text: str) -> str:
+    """An error message as one line, whatever it quotes: a path with a line break or a control
+    character in it is shown escaped, as Python would write it."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def format_mse(value: float | None) -> str:
     """An MSE with three significant digits (0.0159, 0.0100, 2.80e-06): fixed decimals print a
     learned 2.8e-6 m^2 as 0.00000."""

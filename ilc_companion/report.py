@@ -3,7 +3,6 @@ from the run directory alone (tables, sampled rows, MCAP recordings, summary).""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +10,7 @@ import numpy as np
 from .missions import MissionError, load_mission
 from .progress import format_floor, format_mse
 from .recorder import read_messages, recover_unfinished
-from .session import RUN_FILE_LIMIT, RunDirectoryBusy, SessionError, read_rows, run_directory_lock
+from .session import RunDirectoryBusy, SessionError, read_rows, read_summary, run_directory_lock
 
 _REPORT_DIR = "report"
 
@@ -22,13 +21,7 @@ class ReportError(RuntimeError):
 
 def _load(run_dir: Path):
     try:
-        with open(run_dir / "summary.json", "rb") as handle:
-            raw = handle.read(RUN_FILE_LIMIT + 1)
-        if len(raw) > RUN_FILE_LIMIT:
-            raise ValueError(f"summary.json is over {RUN_FILE_LIMIT // 2**20} MiB")
-        summary = json.loads(raw)
-        if not isinstance(summary, dict):
-            raise ValueError("summary.json is not a JSON object")
+        summary = read_summary(run_dir)
         mission = load_mission(str(run_dir / "mission.yaml"))
     except (OSError, ValueError, MissionError) as problem:
         raise ReportError(f"{run_dir} is not a readable run directory ({problem})") from None

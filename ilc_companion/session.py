@@ -208,6 +208,18 @@ def _read_rows_csv(path: Path, columns: int) -> tuple[bool, np.ndarray]:
     return has_start, np.array(rows)
 
 
+def read_summary(run_dir: Path) -> dict:
+    """A run's summary.json, read bounded: OSError, or ValueError if it is not a JSON object of sane size."""
+    with open(run_dir / "summary.json", "rb") as handle:
+        raw = handle.read(RUN_FILE_LIMIT + 1)
+    if len(raw) > RUN_FILE_LIMIT:
+        raise ValueError(f"summary.json is over {RUN_FILE_LIMIT // 2**20} MiB")
+    summary = json.loads(raw)
+    if not isinstance(summary, dict):
+        raise ValueError("summary.json is not a JSON object")
+    return summary
+
+
 def _checked_origin(summary: dict) -> dict | None:
     """The take-off origin a run recorded: three finite numbers, or the summary is not one fly wrote."""
     origin = summary.get("origin")
@@ -247,11 +259,7 @@ class Session:
     def resume(cls, run_dir: Path, mission: Mission, iterations: int | None) -> "Session":
         """Continue a run: its flights so far become the history, and its last table is flown next."""
         try:
-            with open(run_dir / "summary.json", "rb") as handle:
-                raw = handle.read(RUN_FILE_LIMIT + 1)
-            if len(raw) > RUN_FILE_LIMIT:
-                raise ValueError(f"over {RUN_FILE_LIMIT // 2**20} MiB")
-            summary = json.loads(raw)
+            summary = read_summary(run_dir)
         except (OSError, ValueError) as problem:
             raise RunFileError(f"{run_dir} is not a run directory ({problem}); give the folder 'fly' printed") from None
         try:

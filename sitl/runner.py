@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from ilc_companion.link.signing import load_signing_key
+from ilc_companion.progress import one_line
 
 from .clock import Pacer, parse_speed
 from .commander import PERSONALITIES, FlightMode
@@ -65,11 +66,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop when the process that started it is gone (for programs that start the SITL)")
     parser.add_argument("--ready-json", action="store_true",
                         help="print the start line as JSON (for programs that start the SITL)")
-
-
-def _one_line(text: str) -> str:
-    """An error message as one line, whatever path it quotes (control characters escaped)."""
-    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 def _save_signing_state(state: SigningState, endpoint) -> None:
@@ -139,7 +135,7 @@ def main(args: argparse.Namespace) -> int:
             if path is not None:
                 _check_writable(option, path)
     except ValueError as problem:
-        print(f"ilc-companion sitl: {_one_line(str(problem))}", file=sys.stderr)
+        print(f"ilc-companion sitl: {one_line(str(problem))}", file=sys.stderr)
         return 2
     Simulator.warm_up()
     try:
@@ -148,7 +144,7 @@ def main(args: argparse.Namespace) -> int:
                         estimator_convergence_time=ESTIMATOR_CONVERGENCE_S[args.autopilot],
                         preflight_time=PREFLIGHT_S[args.autopilot])
     except ValueError as problem:
-        print(f"ilc-companion sitl: {_one_line(str(problem))}", file=sys.stderr)
+        print(f"ilc-companion sitl: {one_line(str(problem))}", file=sys.stderr)
         return 2
     n = args.instance
     api_port = args.api_port if args.api_port is not None else API_REMOTE_BASE + n

@@ -197,12 +197,16 @@ def test_to_ned_from_ned_round_trip():
     assert not np.allclose(to_ned(rows, "enu"), rows)
 
 
-def test_a_ned_mission_is_sent_as_written(tmp_path):
+def ned_lemniscate(yaw_deg: str = "0.0") -> str:
+    """The bundled lemniscate written in NED: z down, so its height and fence are negative."""
     text = edit(LEMNISCATE_TEXT, "frame: enu", "frame: ned")
-    text = edit(text, "z: 1.0, yaw_deg", "z: -1.0, yaw_deg")
-    text = edit(text, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}",
+    text = edit(text, "z: 1.0, yaw_deg: 0.0", f"z: -1.0, yaw_deg: {yaw_deg}")
+    return edit(text, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}",
                 "fence: {min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, -0.3]}")
-    m = load_mission(str(write(tmp_path, text, "ned.yaml")))
+
+
+def test_a_ned_mission_is_sent_as_written(tmp_path):
+    m = load_mission(str(write(tmp_path, ned_lemniscate(), "ned.yaml")))
     assert m.frame == "ned"
     assert np.array_equal(m.rows_ned(), m.rows)
     assert m.rows[:, 2] == pytest.approx(np.full(43, -1.0))
@@ -1138,11 +1142,7 @@ def test_numbers_yaml_reads_as_text_get_a_hint(tmp_path, written, says):
 
 
 def test_a_ned_yaw_of_any_size_is_sent_as_an_angle_and_a_fence_stays_within_10_km(tmp_path):
-    text = edit(LEMNISCATE_TEXT, "frame: enu", "frame: ned")
-    text = edit(text, "z: 1.0, yaw_deg: 0.0", "z: -1.0, yaw_deg: 1.0e+300")
-    text = edit(text, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}",
-                "fence: {min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, -0.3]}")
-    m = load_mission(str(write(tmp_path, text, "yawed.yaml")))
+    m = load_mission(str(write(tmp_path, ned_lemniscate(yaw_deg="1.0e+300"), "yawed.yaml")))
     assert np.all(np.abs(m.rows_ned()[:, 3]) <= np.pi)  # what reaches the link is an angle, not 1e300
     far = edit(LEMNISCATE_TEXT, "fence: {min: [-1.6, -1.6, 0.3], max: [1.6, 1.6, 2.0]}",
                "fence: {min: [-1.0e+39, -1.6, 0.3], max: [1.6, 1.6, 2.0]}")

@@ -276,11 +276,12 @@ def test_row_samples_keep_the_hover_and_older_files_read_back(tmp_path):
     np.testing.assert_allclose(read_rows(older), [[1, 2, 3], [1, 2, 3], [4, 5, 6]])
 
 
-def flown_then_pending(tmp_path, iterations=2):
-    """A run that flew flight 0 and was stopped while flight 1 flew: u_001.csv written, not flown."""
+def flown_then_pending(tmp_path, iterations=2, stopped_in=1):
+    """A run stopped while flight `stopped_in` flew (by default 1, after flight 0): its table written,
+    not flown."""
     mission = load_mission("lemniscate")
     flight = FakeFlight(mission)
-    flight.fail_at = (1, RuntimeError("battery low"))
+    flight.fail_at = (stopped_in, RuntimeError("battery low"))
     session = new_session(tmp_path, mission, iterations=iterations)
     with pytest.raises(RuntimeError):
         session.fly(flight)
@@ -480,13 +481,8 @@ def test_no_table_that_breaks_the_guards_reaches_the_vehicle_from_any_entry_poin
 
 
 def test_resume_after_the_first_flight_was_interrupted_flies_its_table(tmp_path):
-    mission = load_mission("lemniscate")
-    flight = FakeFlight(mission)
-    flight.fail_at = (0, RuntimeError("battery low"))
-    session = new_session(tmp_path, mission, iterations=1)
-    with pytest.raises(RuntimeError):
-        session.fly(flight)
-    resumed = Session.resume(session.run_dir, mission, None)  # u_000 written, never flown: not written again
+    mission, run = flown_then_pending(tmp_path, iterations=1, stopped_in=0)
+    resumed = Session.resume(run, mission, None)  # u_000 written, never flown: not written again
     resumed.fly(FakeFlight(mission))
     assert [r["table"] for r in resumed.results] == ["tables/u_000.csv", "tables/u_001.csv"]
 
