@@ -24,7 +24,8 @@ from profile_calibration import run
 from reproduce_seed import LAW_SETTINGS
 
 from ilc_companion import laws
-from ilc_companion.missions import from_ned, load_mission, to_ned
+from ilc_companion.frames import from_ned, to_ned
+from ilc_companion.missions import load_mission
 from sitl.commander import FlightMode
 from sitl.simulator import Simulator
 

@@ -15,6 +15,7 @@ import sys
 
 import numpy as np
 
+from ilc_companion.frames import swap_positions
 from sitl.commander import FlightMode
 from sitl.profiles import PROFILES
 from sitl.simulator import Simulator
@@ -30,7 +31,7 @@ def run(sim: Simulator, seconds: float, setpoint=None) -> None:
 def lemniscate_mse(profile: str, rate: float, seed: int) -> float:
     t = np.arange(0.0, 21.0001, 0.5)
     enu = np.c_[np.sin(0.3 * t), np.sin(0.3 * t) * np.cos(0.3 * t), np.ones_like(t)]
-    ned = np.c_[enu[:, 1], enu[:, 0], -enu[:, 2]]
+    ned = swap_positions(enu)
     sim = Simulator(profile=profile, seed=seed)
     run(sim, 1.5)
     sim.commander.request_arm(True)

@@ -17,17 +17,10 @@ from typing import Callable
 
 import numpy as np
 
+from .frames import box_to_ned
 from .link.base import LinkError, Sample, VehicleLink
 from .missions import Mission
 from .recorder import FlightRecorder
-
-
-def fence_ned(safety, frame: str) -> tuple[np.ndarray, np.ndarray]:
-    """The mission's fence box as NED bounds (ENU: x east, y north, z up)."""
-    lo, hi = np.array(safety.fence_min, dtype=float), np.array(safety.fence_max, dtype=float)
-    if frame == "ned":
-        return lo, hi
-    return np.array([lo[1], lo[0], -hi[2]]), np.array([hi[1], hi[0], -lo[2]])
 
 
 LAST_COMMAND_REFUSED = "the vehicle did not take the companion's last command: watch it"
@@ -151,7 +144,7 @@ class Flight:
         """A vehicle found flying is flown relative to the origin the run recorded: it must be inside
         the mission's fence by that origin (give or take the tracking-error limit), or the origin is
         not this vehicle's take-off point (another run's folder, an edited summary)."""
-        lo, hi = fence_ned(self.mission.safety, self.mission.frame)
+        lo, hi = box_to_ned(self.mission.safety.fence_min, self.mission.safety.fence_max, self.mission.frame)
         position = self._latest_sample().position
         outside = float(np.linalg.norm(np.maximum(lo - position, 0) + np.maximum(position - hi, 0)))
         if outside > self.mission.safety.max_tracking_error:
@@ -262,7 +255,7 @@ class Flight:
         samples_before = len(self._samples)
         safety = self.mission.safety
         limit = safety.max_tracking_error
-        fence_lo, fence_hi = fence_ned(safety, self.mission.frame)
+        fence_lo, fence_hi = box_to_ned(safety.fence_min, safety.fence_max, self.mission.frame)
         floor_height = self._ground_z - fence_hi[2]  # the fence's lowest point, above the take-off ground
         while True:
             now = self._now()

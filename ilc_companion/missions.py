@@ -20,6 +20,7 @@ import numpy as np
 import yaml
 
 from . import laws
+from .frames import FRAMES, to_ned
 
 
 ORIGINS = ("takeoff", "local")
@@ -115,25 +116,6 @@ class Mission:
             "stop_on_criterion": self.learning.stop_on_criterion,
             "options": self.learning.options,
         }
-
-
-def to_ned(rows: np.ndarray, frame: str) -> np.ndarray:
-    """Mission-frame rows (x, y, z, yaw) to NED. ENU: x east, y north, z up, yaw from east anticlockwise."""
-    rows = np.asarray(rows, dtype=float)
-    if frame == "ned":
-        ned = rows.copy()
-        ned[:, 3] = (ned[:, 3] + np.pi) % (2 * np.pi) - np.pi  # a yaw of 1e300 degrees is still an angle
-        return ned
-    ned = np.empty_like(rows)
-    ned[:, 0], ned[:, 1], ned[:, 2] = rows[:, 1], rows[:, 0], -rows[:, 2]
-    ned[:, 3] = np.pi / 2 - rows[:, 3]
-    ned[:, 3] = (ned[:, 3] + np.pi) % (2 * np.pi) - np.pi
-    return ned
-
-
-def from_ned(rows_ned: np.ndarray, frame: str) -> np.ndarray:
-    """Inverse of to_ned (the ENU <-> NED swap is its own inverse, up to the yaw wrap)."""
-    return to_ned(rows_ned, frame)
 
 
 # ---- reference generators ---------------------------------------------------------------------
@@ -466,7 +448,7 @@ def parse_mission(text: str, source: Path) -> Mission:
         raise doc.error(("name",), f"{len(name)} characters are too long to name a run directory: at most "
                                    f"{MAX_NAME_BYTES} bytes")
     description = top.get("description", "str", default="")
-    frame = top.get("frame", "str", choices=("enu", "ned"))
+    frame = top.get("frame", "str", choices=FRAMES)
     origin = top.get("origin", "str", default="takeoff", choices=ORIGINS)
     times, rows, generator = _reference(doc, top.section("reference"), source)
     timing = _timing(top.section("timing"))

@@ -23,6 +23,8 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from .frames import enu_attitude_quaternion, enu_point, enu_yaw_quaternion
+
 _VECTOR3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
 _QUATERNION = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
 _TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
@@ -69,24 +71,6 @@ FRAME = "world"
 _MAGIC = b"\x89MCAP0\r\n"
 
 
-def _ned_to_enu(p) -> dict:
-    return {"x": float(p[1]), "y": float(p[0]), "z": float(-p[2])}
-
-
-def _yaw_quaternion_enu(yaw_ned: float) -> dict:
-    yaw = np.pi / 2 - yaw_ned
-    return {"x": 0.0, "y": 0.0, "z": float(np.sin(yaw / 2)), "w": float(np.cos(yaw / 2))}
-
-
-def _attitude_quaternion_enu(roll: float, pitch: float, yaw: float) -> dict:
-    """NED/FRD Euler angles to the ENU/FLU orientation quaternion Foxglove expects."""
-    # ENU/FLU: roll about forward unchanged, pitch and the yaw direction flip.
-    r, p, y = roll, -pitch, np.pi / 2 - yaw
-    cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
-    return {"x": float(sr * cp * cy - cr * sp * sy), "y": float(cr * sp * cy + sr * cp * sy),
-            "z": float(cr * cp * sy - sr * sp * cy), "w": float(cr * cp * cy + sr * sp * sy)}
-
-
 def _stamp(t: float) -> dict:
     sec = int(np.floor(t))
     return {"sec": sec, "nsec": int(round((t - sec) * 1e9)) % 1_000_000_000}
@@ -122,11 +106,11 @@ class FlightRecorder:
             self._last_flush = now
 
     def reference_path(self, t: float, rows_ned: np.ndarray) -> None:
-        poses = [{"position": _ned_to_enu(r[:3]), "orientation": _yaw_quaternion_enu(r[3])} for r in rows_ned]
+        poses = [{"position": enu_point(r[:3]), "orientation": enu_yaw_quaternion(r[3])} for r in rows_ned]
         self._write("/reference/path", t, {"timestamp": _stamp(t), "frame_id": FRAME, "poses": poses})
 
     def vehicle(self, t: float, position, velocity, attitude) -> None:
-        pose = {"position": _ned_to_enu(position), "orientation": _attitude_quaternion_enu(*attitude)}
+        pose = {"position": enu_point(position), "orientation": enu_attitude_quaternion(*attitude)}
         self._write("/vehicle/pose", t, {"timestamp": _stamp(t), "frame_id": FRAME, "pose": pose})
         self._write("/vehicle/velocity", t, {"time": t, "north": float(velocity[0]), "east": float(velocity[1]),
                                              "down": float(velocity[2])})
@@ -138,11 +122,11 @@ class FlightRecorder:
                                              "yaw_deg": float(yaw)})
 
     def setpoint(self, t: float, position_ned, yaw: float) -> None:
-        pose = {"position": _ned_to_enu(position_ned), "orientation": _yaw_quaternion_enu(yaw)}
+        pose = {"position": enu_point(position_ned), "orientation": enu_yaw_quaternion(yaw)}
         self._write("/setpoint", t, {"timestamp": _stamp(t), "frame_id": FRAME, "pose": pose})
 
     def reference(self, t: float, row_ned) -> None:
-        pose = {"position": _ned_to_enu(row_ned[:3]), "orientation": _yaw_quaternion_enu(row_ned[3])}
+        pose = {"position": enu_point(row_ned[:3]), "orientation": enu_yaw_quaternion(row_ned[3])}
         self._write("/reference", t, {"timestamp": _stamp(t), "frame_id": FRAME, "pose": pose})
 
     def waypoint(self, t: float, index: int, rows: int) -> None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .frames import enu_to_frame
 from .missions import MissionError, load_mission
 from .progress import format_floor, format_mse
 from .recorder import read_messages, recover_unfinished
@@ -64,9 +65,9 @@ def _flown_path(mcap_path: Path, frame: str) -> tuple[np.ndarray, np.ndarray]:
         if topic == "/phase":
             streaming = data["phase"] == "stream"
         elif streaming:
-            p = data["pose"]["position"]  # recorded in ENU
+            p = data["pose"]["position"]
             times.append(t)
-            points.append((p["x"], p["y"], p["z"]) if frame == "enu" else (p["y"], p["x"], -p["z"]))
+            points.append(enu_to_frame((p["x"], p["y"], p["z"]), frame))
     return np.array(times), np.array(points).reshape(-1, 3)
 
 

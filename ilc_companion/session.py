@@ -31,7 +31,8 @@ import numpy as np
 
 from . import __version__, guards, laws
 from .flight import ControlTaken, Flight, FlightAborted, FlightResult
-from .missions import ORIGINS, Mission, to_ned
+from .frames import positions_from_ned, to_ned
+from .missions import ORIGINS, Mission
 from .progress import format_mse
 from .recorder import FlightRecorder, recover_unfinished, recovered_path
 
@@ -147,12 +148,6 @@ def new_run_directory(out: Path, mission: Mission) -> Path:
             (run / table).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(mission.source.parent / table, run / table)
     return run
-
-
-def positions_to_frame(ned: np.ndarray, frame: str) -> np.ndarray:
-    """(N, 3) NED positions or differences to the mission frame (ENU: x east, y north, z up)."""
-    ned = np.asarray(ned, dtype=float)
-    return ned.copy() if frame == "ned" else np.c_[ned[:, 1], ned[:, 0], -ned[:, 2]]
 
 
 def _write_rows(path: Path, positions: np.ndarray, frame: str) -> None:
@@ -379,11 +374,11 @@ class Session:
         """Keep flight k; True when the session should stop after it."""
         mission = self.mission
         start = result.row_positions[:1] if result.start_position is None else result.start_position[None, :]
-        positions = positions_to_frame(np.r_[start, result.row_positions], mission.frame)
+        positions = positions_from_ned(np.r_[start, result.row_positions], mission.frame)
         _write_rows(self.run_dir / "flights" / f"flight_{k:03d}_rows.csv", positions, mission.frame)
         self.tables.append(table)
         self.positions.append(positions)
-        self.errors.append(np.c_[positions_to_frame(result.errors, mission.frame), np.zeros(len(positions) - 1)])
+        self.errors.append(np.c_[positions_from_ned(result.errors, mission.frame), np.zeros(len(positions) - 1)])
         self.results.append({
             "index": k, "mse": result.mse, "rms_continuous": result.rms_continuous, "t0": result.t0,
             "waypoint_rate": result.rate, "table": str(self.next_table_path.relative_to(self.run_dir)),

@@ -231,3 +231,15 @@ def test_a_result_that_cannot_be_printed_is_one_line_and_the_run_is_kept(tmp_pat
     assert result.stderr.strip().splitlines()[-1] == (f"ilc-companion fly: cannot print the result (No space left "
                                                       f"on device); it is in {run / 'summary.json'}")
     assert json.loads((run / "summary.json").read_text())["iterations"][0]["mse"] > 0
+
+
+def test_every_package_of_the_source_tree_is_installed():
+    """pyproject lists the packages a wheel carries: a package missing there installs from a
+    checkout (editable) and is absent from `pip install .`."""
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(init.parent.relative_to(root).parts) for top in ("ilc_companion", "sitl")
+             for init in (root / top).rglob("__init__.py")}
+    assert found <= listed, f"add {sorted(found - listed)} to [tool.setuptools] packages in pyproject.toml"

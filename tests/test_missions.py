@@ -22,7 +22,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from ilc_companion import cli, commands, laws
-from ilc_companion.missions import GENERATORS, Mission, MissionError, bundled_missions, from_ned, load_mission, to_ned
+from ilc_companion.frames import from_ned, to_ned
+from ilc_companion.missions import GENERATORS, Mission, MissionError, bundled_missions, load_mission
 
 BUNDLED = bundled_missions()
 LEMNISCATE_TEXT = BUNDLED["lemniscate"].read_text(encoding="utf-8")

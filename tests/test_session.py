@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 
 from ilc_companion import laws
 from ilc_companion.flight import ControlTaken, FlightResult
-from ilc_companion.missions import load_mission, to_ned
+from ilc_companion.frames import to_ned
+from ilc_companion.missions import load_mission
 from ilc_companion.session import Session, SessionError, new_run_directory, read_rows, read_table, write_table
 
 
@@ -444,7 +445,7 @@ def test_no_table_that_breaks_the_guards_reaches_the_vehicle_from_any_entry_poin
     """A table edited on disk (pending or already flown) or a law that returns garbage: whatever the
     session hands the flight is finite and inside every guard, or nothing is flown at all."""
     from ilc_companion import guards
-    from ilc_companion.missions import from_ned
+    from ilc_companion.frames import from_ned
 
     mission, run = flown_then_pending(tmp_path_factory.mktemp("entry"))
     if entry == "learned":

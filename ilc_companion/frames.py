@@ -1,0 +1,91 @@
+"""The two frames a mission may be written in, and every conversion between them.
+
+The autopilots speak NED (x north, y east, z down, yaw clockwise from north); a mission may be
+written in ENU (x east, y north, z up, yaw anticlockwise from east), and Foxglove draws ENU/FLU.
+Everything between the link and the files converts here, so a frame bug has one place to live.
+Rows are (x, y, z, yaw in radians); positions are (x, y, z); every function takes one or many.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FRAMES = ("enu", "ned")
+
+
+def wrap_angle(angle):
+    """An angle (radians) in [-pi, pi): a yaw of 1e300 degrees is still an angle."""
+    return (np.asarray(angle, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def swap_positions(positions: np.ndarray) -> np.ndarray:
+    """ENU positions to NED, or NED to ENU (the swap is its own inverse)."""
+    positions = np.asarray(positions, dtype=float)
+    return np.stack([positions[..., 1], positions[..., 0], -positions[..., 2]], axis=-1)
+
+
+def yaw_swap(yaw):
+    """ENU yaw to NED yaw, or back: pi/2 - yaw, wrapped."""
+    return wrap_angle(np.pi / 2 - np.asarray(yaw, dtype=float))
+
+
+def to_ned(rows: np.ndarray, frame: str) -> np.ndarray:
+    """Mission-frame rows (x, y, z, yaw) to NED."""
+    rows = np.asarray(rows, dtype=float)
+    if frame == "ned":
+        ned = rows.copy()
+        ned[:, 3] = wrap_angle(ned[:, 3])
+        return ned
+    return np.c_[swap_positions(rows[:, :3]), yaw_swap(rows[:, 3])]
+
+
+def from_ned(rows_ned: np.ndarray, frame: str) -> np.ndarray:
+    """NED rows to the mission frame (the inverse of to_ned, up to the yaw wrap)."""
+    return to_ned(rows_ned, frame)
+
+
+def positions_from_ned(ned: np.ndarray, frame: str) -> np.ndarray:
+    """(N, 3) NED positions or differences to the mission frame."""
+    ned = np.asarray(ned, dtype=float)
+    return ned.copy() if frame == "ned" else swap_positions(ned)
+
+
+def positions_to_ned(positions: np.ndarray, frame: str) -> np.ndarray:
+    """(N, 3) mission-frame positions to NED."""
+    return positions_from_ned(positions, frame)
+
+
+def box_to_ned(low, high, frame: str) -> tuple[np.ndarray, np.ndarray]:
+    """A box (its low and high corner in the mission frame) as NED low and high corners."""
+    low, high = np.array(low, dtype=float), np.array(high, dtype=float)
+    if frame == "ned":
+        return low, high
+    corners = swap_positions(np.array([low, high]))
+    return corners.min(axis=0), corners.max(axis=0)
+
+
+def enu_point(position_ned) -> dict:
+    """A NED position as the {x, y, z} ENU point Foxglove draws."""
+    x, y, z = swap_positions(position_ned)
+    return {"x": float(x), "y": float(y), "z": float(z)}
+
+
+def enu_yaw_quaternion(yaw_ned: float) -> dict:
+    """A NED yaw as the ENU orientation quaternion of a level body."""
+    yaw = np.pi / 2 - yaw_ned
+    return {"x": 0.0, "y": 0.0, "z": float(np.sin(yaw / 2)), "w": float(np.cos(yaw / 2))}
+
+
+def enu_attitude_quaternion(roll: float, pitch: float, yaw: float) -> dict:
+    """NED/FRD Euler angles to the ENU/FLU orientation quaternion Foxglove expects."""
+    # ENU/FLU: roll about forward unchanged, pitch and the yaw direction flip.
+    r, p, y = roll, -pitch, np.pi / 2 - yaw
+    cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
+    return {"x": float(sr * cp * cy - cr * sp * sy), "y": float(cr * sp * cy + sr * cp * sy),
+            "z": float(cr * cp * sy - sr * sp * cy), "w": float(cr * cp * cy + sr * sp * sy)}
+
+
+def enu_to_frame(point_enu, frame: str) -> tuple[float, float, float]:
+    """An ENU point read back from a recording, in the mission frame."""
+    x, y, z = (float(v) for v in point_enu)
+    return (x, y, z) if frame == "enu" else tuple(float(v) for v in swap_positions((x, y, z)))

@@ -1,0 +1,44 @@
+"""Frame conversions: the one module every ENU/NED crossing goes through."""
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from ilc_companion.frames import (box_to_ned, enu_attitude_quaternion, enu_point, enu_to_frame, enu_yaw_quaternion,
+                                  positions_from_ned, positions_to_ned, to_ned)
+
+coordinate = st.floats(-100, 100)
+point = st.tuples(coordinate, coordinate, coordinate)
+
+
+@given(point, point, point)
+def test_a_point_inside_a_box_stays_inside_it_in_ned(a, b, inside_share):
+    low, high = np.minimum(a, b), np.maximum(a, b)
+    inside = low + (high - low) * (np.array(inside_share) + 100) / 200
+    for frame in ("enu", "ned"):
+        lo, hi = box_to_ned(low, high, frame)
+        p = positions_to_ned(inside[None, :], frame)[0]
+        assert np.all(lo <= p + 1e-9) and np.all(p <= hi + 1e-9)
+        assert np.all(lo <= hi)
+
+
+def test_enu_is_east_north_up():
+    north_one_up_two = np.array([[1.0, 0.0, -2.0]])  # NED
+    assert positions_from_ned(north_one_up_two, "enu").tolist() == [[0.0, 1.0, 2.0]]
+    assert enu_point(north_one_up_two[0]) == {"x": 0.0, "y": 1.0, "z": 2.0}
+    assert enu_to_frame((0.0, 1.0, 2.0), "ned") == (1.0, 0.0, -2.0)
+    assert enu_to_frame((0.0, 1.0, 2.0), "enu") == (0.0, 1.0, 2.0)
+
+
+def test_nose_north_is_a_quarter_turn_from_east_in_enu():
+    q = enu_yaw_quaternion(0.0)  # NED yaw 0: nose north, ENU yaw +90 degrees
+    assert np.isclose(2 * np.arctan2(q["z"], q["w"]), np.pi / 2)
+    level = enu_attitude_quaternion(0.0, 0.0, 0.0)
+    assert np.allclose([level[k] for k in "xyzw"], [q[k] for k in "xyzw"])
+
+
+@given(st.floats(-1e6, 1e6))
+def test_yaw_comes_back_wrapped(yaw):
+    for frame in ("enu", "ned"):
+        ned = to_ned(np.array([[0.0, 0.0, 1.0, yaw]]), frame)
+        assert -np.pi <= ned[0, 3] < np.pi
