@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ilc_companion.commands import DEFAULT_SITL_SPEED
-from ilc_companion.session import read_rows
+from ilc_companion.run_directory import read_rows
 
 REPO = Path(__file__).resolve().parents[1]
 LAW_SETTINGS = {

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import json
 import math
 import os
@@ -14,17 +15,22 @@ from pathlib import Path
 from .link.signing import load_signing_key
 
 from .embedded import EmbeddedSitl, EmbeddedSitlError, EmbeddedSitlUsageError
-from .flight import Flight, FlightError
+from .flight import Flight
 from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
 from .missions import MissionError, bundled_missions, load_mission
 from .progress import Progress, format_floor, format_mse, one_line
 from .laws import LawError
 from .report import ReportError, write_report
-from .session import RunDirectoryBusy, Session, SessionError, new_run_directory, run_directory_lock
+from .plant import FlightError
+from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError
+from .session import Session, SessionError
 
 # Fastest SITL speed at which the recorded trajectory is as good as at real time
 # (benchmarks/fly_speed.py measures it; README states the figure).
 DEFAULT_SITL_SPEED = "8"
+
+
+PLANTS = ("mavlink", "in-process")
 
 
 class UsageError(ValueError):
@@ -41,6 +47,10 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                              "udpin://0.0.0.0:14540. Without it the bundled SITL is started and flown.")
     parser.add_argument("--backend", default="pymavlink", choices=BACKENDS,
                         help="MAVLink implementation of the vehicle link (default pymavlink)")
+    parser.add_argument("--plant", default="mavlink", choices=PLANTS,
+                        help="what flies the tables: mavlink (a vehicle over MAVLink: the bundled SITL's process, "
+                             "or --connect) or in-process (the bundled SITL stepped inside this process, no "
+                             "MAVLink: a session in seconds, for tuning a law; --wind and --seed apply)")
     parser.add_argument("--iterations", type=int, default=None, metavar="K",
                         help="learning iterations after the baseline flight, so at most K + 1 flights; 0 flies "
                              "the reference once (default: the mission's iteration limit)")
@@ -123,6 +133,9 @@ def _check_fly_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--timeout {args.timeout:g}: give a positive number of seconds (default 60)")
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
+    if args.plant == "in-process" and (args.connect is not None or args.backend != "pymavlink"):
+        raise UsageError("--plant in-process flies the bundled SITL inside this process, without MAVLink: it takes "
+                         "no --connect or --backend")
     if not args.resume:
         if not args.out.strip():
             raise UsageError("--out '': give a folder for the run directories (default runs/)")
@@ -156,54 +169,44 @@ def fly(args: argparse.Namespace) -> int:
     except (MissionError, ConnectionStringError, ValueError) as problem:
         return _failed(args, 2, str(problem))
     iterations = mission.learning.iterations if args.iterations is None else args.iterations
-    run_dir = flight = None
+    run_dir = plant = None
     with contextlib.ExitStack() as stack:
         if args.resume:  # owned and read before anything starts: another fly may be flying it
-            run_dir = Path(args.resume)
+            run = RunDirectory(Path(args.resume))
+            run_dir = run.path
             try:
-                stack.enter_context(run_directory_lock(run_dir))
-                session = Session.resume(run_dir, mission, args.iterations)
+                stack.enter_context(run.lock())
+                session = Session.resume(run, mission, args.iterations)
             except RunDirectoryBusy as problem:
                 return _failed(args, 1, str(problem), run_dir)
-            except SessionError as problem:  # damaged, or its next table unsafe: bad input
+            except (SessionError, RunDirectoryError) as problem:  # damaged, or its next table unsafe: bad input
                 return _failed(args, 2, f"{problem} (run kept in {run_dir})", run_dir)
         try:
-            link = open_link(connection, args.backend, signing_key)
-            stack.callback(link.close)
-            seeds = {}
-            vehicle = {"connect": "bundled SITL" if bundled else args.connect, "backend": args.backend,
-                       "signed": signing_key is not None}
-            if bundled:
-                port = link.local_port() if connection.port == 0 else connection.port
-                lockstep = args.backend == "pymavlink"  # MAVSDK stamps setpoints with its own clock
-                sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed,
-                                                        signing_key=signing_key, lockstep=lockstep))
-                seeds = {"sitl_noise": args.seed}
-                vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
-                                "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})
-                progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, speed {args.speed})")
-            # The vehicle first: one that never answers, or that this backend cannot fly, leaves no
-            # run directory behind.
-            progress.message("connecting" if bundled else f"waiting for the vehicle on {connection}")
-            link.connect(args.timeout)
-            if args.resume:
-                progress.message(f"resuming {run_dir} after {len(session.results)} flights")
+            if args.plant == "in-process":
+                plant, vehicle, seeds = _in_process_plant(args, mission)
+                progress.message(f"in-process SITL ({args.wind}, seed {args.seed}): no MAVLink, no wall clock")
             else:
-                run_dir = new_run_directory(Path(args.out), mission)
-                stack.enter_context(run_directory_lock(run_dir))
+                plant, vehicle, seeds = _mavlink_plant(args, mission, stack, connection, signing_key, progress)
+            if args.resume:
+                progress.message(f"resuming {run_dir} after {len(session.records)} flights")
+            else:
+                run = RunDirectory.create(Path(args.out), mission)
+                run_dir = run.path
+                stack.enter_context(run.lock())
                 progress.message(f"run directory {run_dir}")
-                session = Session(mission, run_dir, iterations, seeds=seeds, vehicle=vehicle)
-            flight = Flight(link, mission, progress, connect_timeout=args.timeout)
-            session.fly(flight, progress)
+                session = Session(mission, run, iterations, seeds=seeds, vehicle=vehicle)
+            session.fly(plant, progress)
         except EmbeddedSitlUsageError as problem:  # --speed or --wind: refused before anything flew
             return _failed(args, 2, str(problem))
-        except (LinkError, FlightError, EmbeddedSitlError, SessionError, LawError, OSError) as problem:
-            then = f"; {flight.left_vehicle}" if flight and flight.left_vehicle and not bundled else ""
+        except (LinkError, FlightError, EmbeddedSitlError, SessionError, RunDirectoryError, LawError,
+                OSError) as problem:
+            bundled = args.connect is None
+            then = f"; {plant.left_vehicle}" if plant and plant.left_vehicle and not bundled else ""
             return _failed(args, 1, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)
         except KeyboardInterrupt as interrupt:
-            if flight and flight.left_vehicle:
-                what = flight.left_vehicle
-            elif flight and flight.link.status.armed:
+            if plant and plant.left_vehicle:
+                what = plant.left_vehicle
+            elif isinstance(plant, Flight) and plant.link.status.armed:
                 what = "the vehicle is armed and was told nothing: watch it"
             else:
                 what = "the vehicle was not armed, so nothing was commanded"
@@ -223,6 +226,44 @@ def fly(args: argparse.Namespace) -> int:
         except ReportError as problem:
             print(f"ilc-companion fly: no report: {one_line(str(problem))}", file=sys.stderr)
     return 0
+
+
+def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
+    """(Flight over a connected link, vehicle facts, seeds); the bundled SITL's process started first
+    unless --connect. The vehicle first: one that never answers, or that this backend cannot fly,
+    leaves no run directory behind."""
+    bundled = args.connect is None
+    link = open_link(connection, args.backend, signing_key)
+    stack.callback(link.close)
+    seeds = {}
+    vehicle = {"connect": "bundled SITL" if bundled else args.connect, "backend": args.backend,
+               "signed": signing_key is not None}
+    if bundled:
+        port = link.local_port() if connection.port == 0 else connection.port
+        lockstep = args.backend == "pymavlink"  # MAVSDK stamps setpoints with its own clock
+        sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed,
+                                                signing_key=signing_key, lockstep=lockstep))
+        seeds = {"sitl_noise": args.seed}
+        vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
+                        "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})
+        progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, speed {args.speed})")
+    progress.message("connecting" if bundled else f"waiting for the vehicle on {connection}")
+    link.connect(args.timeout)
+    return Flight(link, mission, progress, connect_timeout=args.timeout), vehicle, seeds
+
+
+def _in_process_plant(args, mission):
+    """(the bundled SITL stepped in this process, vehicle facts, seeds)."""
+    try:
+        module = importlib.import_module("sitl.plant")
+    except ModuleNotFoundError:
+        raise EmbeddedSitlUsageError("--plant in-process: the bundled SITL is not installed with this copy of "
+                                     "ilc-companion") from None
+    try:
+        plant = module.InProcessPlant(mission, args.wind, args.seed)
+    except ValueError as problem:  # the SITL's own check of --wind
+        raise EmbeddedSitlUsageError(f"--wind {args.wind}: {problem}") from None
+    return plant, {"plant": "in-process SITL", "sitl_wind": args.wind}, {"sitl_noise": args.seed}
 
 
 def _report(session: Session, run_dir: Path, args) -> None:

@@ -1,4 +1,5 @@
-"""One repetition of a mission: go to the table's start, settle, stream its rows, return.
+"""The MAVLink plant: one repetition of a mission over a vehicle link: go to the table's start,
+settle, stream its rows, return.
 
 A table is the start (the point to hover still at) and then N timed rows (ilc_companion/laws.py).
 Every time here is the vehicle's clock (seconds): row j becomes active at t0 + j / waypoint_rate and
@@ -9,6 +10,7 @@ the end of row j's hold interval (interpolated between the two reports around it
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections import deque
@@ -17,9 +19,12 @@ from typing import Callable
 
 import numpy as np
 
-from .frames import box_to_ned
+from . import guards
+from .frames import box_to_ned, positions_from_ned, to_ned
+from .learning import FlownTable
 from .link.base import LinkError, Sample, VehicleLink
 from .missions import Mission
+from .plant import ControlTaken, FlightAborted, FlightError, FlightFiles, Plant
 from .recorder import FlightRecorder
 
 
@@ -34,56 +39,11 @@ MIN_START_TOLERANCE = 0.3  # m: the default distance from the start a settled ho
 TAKEOFF_SHARE = 0.7  # of the take-off height climbed, with the autopilot's take-off over: done too
 
 
-class FlightError(RuntimeError):
-    """A repetition could not be flown or was aborted; the message says why and what to do."""
-
-
-class FlightAborted(FlightError):
-    """A safety limit stopped the repetition in flight (fence left, tracking error over the limit)."""
-
-
-class ControlTaken(FlightError):
-    """The vehicle left the companion's mode: the pilot or a failsafe flies it now."""
-
-
-@dataclass
-class FlightResult:
-    index: int
-    table: np.ndarray  # (N + 1, 4) NED: the start, then the rows flown
-    reference: np.ndarray  # (N, 4) NED reference rows
-    t0: float  # vehicle time row 0 became active
-    row_positions: np.ndarray  # (N, 3) reported position at the end of each row's hold
-    samples_time: np.ndarray  # (M,) every position report during streaming
-    samples_position: np.ndarray  # (M, 3)
-    rate: float  # waypoints per second
-    skipped_rows: list = field(default_factory=list)  # rows never sent: the companion woke too late
-    start_position: np.ndarray | None = None  # (3,) reported position at t0, the end of the hover
-    # Mean square of the hover's reports about their mean, averaged over the axes (m^2): the noise
-    # of this vehicle's estimate and hold, which no table removes (a lower bound of the MSE floor).
-    hover_noise: float | None = None
-
-    @property
-    def errors(self) -> np.ndarray:
-        """e_k(j) = reference row j minus the reported position at the end of row j's hold, NED."""
-        return self.reference[:, :3] - self.row_positions
-
-    @property
-    def mse(self) -> float:
-        return float(np.mean(self.errors ** 2))
-
-    @property
-    def rms_continuous(self) -> float:
-        """RMS over every telemetry sample of (active reference row - position), m."""
-        rows = np.clip(np.floor((self.samples_time - self.t0) * self.rate).astype(int), 0, len(self.reference) - 1)
-        e = self.reference[rows, :3] - self.samples_position
-        return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
-
-
 Progress = Callable[[dict], None]
 
 
 @dataclass
-class Flight:
+class Flight(Plant):
     """Flies repetitions of one mission on one connected vehicle."""
 
     link: VehicleLink
@@ -106,9 +66,15 @@ class Flight:
     _last_report: float = 0.0  # wall time it was seen
 
     # -- whole-session steps --------------------------------------------------------------------
-    def prepare(self) -> None:
+    def prepare(self, origin: np.ndarray | None = None) -> np.ndarray:
         """Wait for the vehicle, its position and its readiness; arm and take off unless it is
-        already flying (a resumed session keeps the origin it flew in)."""
+        already flying (a resumed session keeps the origin it flew in, `origin`)."""
+        if origin is not None:
+            self.origin = np.asarray(origin, dtype=float)
+        self._prepare()
+        return self.origin
+
+    def _prepare(self) -> None:
         link = self.link
         self._set_phase("connect")
         link.connect(self.connect_timeout)
@@ -184,7 +150,27 @@ class Flight:
                            "watch it: it may need a manual landing")
         self._set_phase("landed")
 
-    def abort(self) -> None:
+    def abort(self, action: str) -> None:
+        self._hold()
+        self._after_abort(action)
+
+    def interrupted(self, land: bool) -> None:
+        self._hold()
+        if land:
+            self._land_now()
+
+    def session_log(self, path):
+        return self._tlog(path)
+
+    @contextlib.contextmanager
+    def _tlog(self, path):
+        self.link.start_tlog(path)
+        try:
+            yield
+        finally:
+            self.link.stop_tlog(path)
+
+    def _hold(self) -> None:
         """Stop streaming and let the autopilot hold: never leave a flying vehicle without a mode."""
         self._if_armed(self.link.hold, HOLD_TOLD)
 
@@ -193,7 +179,7 @@ class Flight:
         self.link.release()
         self.left_vehicle = "the vehicle was left to whoever took over"
 
-    def land_now(self) -> None:
+    def _land_now(self) -> None:
         """Command a landing and do not wait for it (after Ctrl-C the user wants the prompt back)."""
         held = self.left_vehicle == HOLD_TOLD
         self._if_armed(self.link.land, f"the vehicle was told to {'hold, then to ' if held else ''}land")
@@ -210,7 +196,7 @@ class Flight:
         except LinkError:
             self.left_vehicle = LAST_COMMAND_REFUSED
 
-    def after_abort(self, action: str) -> None:
+    def _after_abort(self, action: str) -> None:
         """The mission's action once the vehicle holds: `return` flies back to the first row, hovers
         and lands there; `land` lands where it is. A failure here leaves the vehicle holding."""
         if not self.link.status.armed:
@@ -227,14 +213,18 @@ class Flight:
             pass
 
     # -- one repetition -------------------------------------------------------------------------
-    def repetition(self, index: int, table_ned: np.ndarray, recorder: FlightRecorder | None) -> FlightResult:
+    def fly(self, index: int, table: np.ndarray, files: FlightFiles | None) -> FlownTable:
+        recorder = FlightRecorder(files.recording) if files else None
         self._recorder = recorder
-        try:
-            return self._repetition(index, table_ned, recorder)
-        finally:
-            self._recorder = None
+        with self._tlog(files.link_log) if files else contextlib.nullcontext():
+            try:
+                return self._repetition(index, to_ned(table, self.mission.frame), recorder)
+            finally:
+                self._recorder = None
+                if recorder:
+                    recorder.close(self.link.clock.now())
 
-    def _repetition(self, index: int, table_ned: np.ndarray, recorder: FlightRecorder | None) -> FlightResult:
+    def _repetition(self, index: int, table_ned: np.ndarray, recorder: FlightRecorder | None) -> FlownTable:
         timing = self.mission.timing
         reference = self.mission.rows_ned()
         if recorder:
@@ -275,12 +265,9 @@ class Flight:
                 error = reference[active, :3] - sample.position
                 if recorder:
                     recorder.error(sample.time, error)
-                if np.linalg.norm(error) > limit:
-                    raise FlightAborted(f"tracking error {np.linalg.norm(error):.2f} m at row {active} is over the "
-                                        f"mission's max_tracking_error {limit} m")
-                if np.any(sample.position < fence_lo) or np.any(sample.position > fence_hi):
-                    raise FlightAborted(f"the vehicle left the fence at row {active} "
-                                        f"(NED {[round(float(v), 2) for v in sample.position]})")
+                broken = guards.broken_in_flight(sample.position, reference[active], active, limit, fence_lo, fence_hi)
+                if broken:
+                    raise FlightAborted(broken)
                 measured = self.link.status.height_above_ground()
                 if measured is not None and measured < floor_height:
                     raise FlightAborted(f"the vehicle is {measured:.2f} m above the ground by its rangefinder at row "
@@ -299,9 +286,12 @@ class Flight:
         sample_times = t0 + period * np.arange(0, n + 1)  # the hover's end, then each row's
         sampled = np.column_stack([np.interp(sample_times, times, positions[:, i]) for i in range(3)])
         in_stream = (times >= t0) & (times <= end)
-        return FlightResult(index, table_ned.copy(), reference, t0, sampled[1:], times[in_stream],
-                            positions[in_stream], timing.waypoint_rate, skipped, start_position=sampled[0],
-                            hover_noise=settle.hover_noise)
+        # RMS over every report of (active reference row - position).
+        active_rows = np.clip(np.floor((times[in_stream] - t0) * timing.waypoint_rate).astype(int), 0, n - 1)
+        off = reference[active_rows, :3] - positions[in_stream]
+        rms = float(np.sqrt(np.mean(np.sum(off ** 2, axis=1)))) if len(off) else float("nan")
+        return FlownTable(positions_from_ned(sampled, self.mission.frame), t0=t0, rms_continuous=rms,
+                          skipped_rows=skipped, hover_noise=settle.hover_noise)
 
     # -- internals ------------------------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:

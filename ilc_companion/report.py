@@ -10,8 +10,9 @@ import numpy as np
 from .frames import enu_to_frame
 from .missions import MissionError, load_mission
 from .progress import format_floor, format_mse
-from .recorder import read_messages, recover_unfinished
-from .session import RunDirectoryBusy, SessionError, read_rows, read_summary, run_directory_lock
+from .recorder import read_messages
+from .learning import row_errors
+from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, read_rows
 
 _REPORT_DIR = "report"
 
@@ -22,7 +23,7 @@ class ReportError(RuntimeError):
 
 def _load(run_dir: Path):
     try:
-        summary = read_summary(run_dir)
+        summary = RunDirectory(run_dir).read_summary()
         mission = load_mission(str(run_dir / "mission.yaml"))
     except (OSError, ValueError, MissionError) as problem:
         raise ReportError(f"{run_dir} is not a readable run directory ({problem})") from None
@@ -34,24 +35,25 @@ def _load(run_dir: Path):
 def _recover(run_dir: Path) -> list[Path]:
     """Complete, indexed copies of the run's recordings a kill cut short (not while a fly writes them)."""
     try:
-        with run_directory_lock(run_dir):
-            return recover_unfinished(run_dir / "flights")
+        run = RunDirectory(run_dir)
+        with run.lock():
+            return run.recover()
     except RunDirectoryBusy:
         return []
-    except (SessionError, OSError) as problem:  # no flights folder, or one that cannot be written
+    except (RunDirectoryError, OSError) as problem:  # no flights folder, or one that cannot be written
         raise ReportError(f"{run_dir}: cannot recover its recordings ({problem})") from None
 
 
-def _row_samples(run_dir: Path, k: int, rows: int) -> np.ndarray:
-    """Flight k's position at the end of each row's hold, checked against the mission's row count."""
-    path = run_dir / "flights" / f"flight_{k:03d}_rows.csv"
+def _row_errors(run_dir: Path, k: int, reference: np.ndarray) -> np.ndarray:
+    """Flight k's row errors, its samples checked against the mission's row count."""
+    path = RunDirectory(run_dir).rows_path(k)
     try:
-        samples = read_rows(path)[1:]
-    except SessionError as problem:
+        samples = read_rows(path)
+    except RunDirectoryError as problem:
         raise ReportError(str(problem)) from None
-    if len(samples) != rows:
-        raise ReportError(f"{path} has {len(samples)} rows, the mission {rows}: restore it from a copy")
-    return samples
+    if len(samples) != len(reference) + 1:
+        raise ReportError(f"{path} has {len(samples) - 1} rows, the mission {len(reference)}: restore it from a copy")
+    return row_errors(reference, samples)
 
 
 def _flown_path(mcap_path: Path, frame: str) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +110,7 @@ def write_report(run_dir: Path) -> Path:
         mse = np.array([float(e["mse"]) for e in entries])
         best = int(summary["best_iteration"])
         chosen = sorted({index[0], best, index[-1]})
-        row_samples = {k: _row_samples(run_dir, k, len(reference)) for k in chosen}
+        errors = {k: _row_errors(run_dir, k, reference) for k in chosen}
         paths = {k: _flown_path(run_dir / entries[index.index(k)]["flight"], mission.frame) for k in chosen}
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError, OSError) as problem:
         raise ReportError(f"{run_dir / 'summary.json'} is not one fly wrote ({type(problem).__name__}: {problem}); "
@@ -164,8 +166,7 @@ def write_report(run_dir: Path) -> Path:
         ax.grid(True, alpha=0.3)
         err = axes[axis, 1]
         for k in chosen:
-            rows = row_samples[k]
-            err.plot(row_time, (reference[:, axis] - rows[:, axis]) * 100, "o-", ms=3, lw=1, label=f"iteration {k}")
+            err.plot(row_time, errors[k][:, axis] * 100, "o-", ms=3, lw=1, label=f"iteration {k}")
         err.set_ylabel(f"e_{name} [cm]")
         err.grid(True, alpha=0.3)
     axes[0, 0].legend(fontsize=8)

@@ -1,5 +1,6 @@
 """The learning session's bookkeeping, with a fake flight (a linear plant) instead of a vehicle."""
 
+import contextlib
 import dataclasses
 import json
 from pathlib import Path
@@ -11,69 +12,60 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ilc_companion import laws
-from ilc_companion.flight import ControlTaken, FlightResult
-from ilc_companion.frames import to_ned
+from ilc_companion.errors import CompanionError as SessionError  # every damaged run, whichever part found it
+from ilc_companion.frames import positions_from_ned
+from ilc_companion.learning import FlownTable
 from ilc_companion.missions import load_mission
-from ilc_companion.session import Session, SessionError, new_run_directory, read_rows, read_table, write_table
+from ilc_companion.plant import ControlTaken, LinearPlant
+from ilc_companion.recorder import FlightRecorder
+from ilc_companion.run_directory import RunDirectory, read_rows, read_table, write_table
+from ilc_companion.session import Session
 
 
-class FakeLink:
-    """The link's recording calls: each .tlog written says which file it is."""
-
-    def __init__(self):
-        self.open_tlogs = set()
-        self.clock = SimpleNamespace(now=lambda: 0.0)
-
-    def start_tlog(self, path):
-        Path(path).write_text(f"log {Path(path).name}")
-        self.open_tlogs.add(str(path))
-
-    def stop_tlog(self, path=None):
-        self.open_tlogs.discard(str(path))
-
-
-class FakeFlight:
-    """Flies a table through y = a u + offset (+ drift per flight), in NED, and counts calls."""
+class FakeFlight(LinearPlant):
+    """Flies a table through y = a u + offset (+ drift per flight), `offset` in NED, writing the files
+    a plant writes (each .tlog says which file it is); counts calls."""
 
     def __init__(self, mission, gain=0.8, offset=(0.1, -0.08, 0.0), drift=0.0):
-        self.mission, self.gain, self.offset, self.drift = mission, gain, np.array(offset), drift
-        self.flown = []
-        self.prepared = self.finished = self.aborted = self.released = 0
-        self.link = FakeLink()
+        super().__init__(mission.rows, gain, tuple(positions_from_ned(np.array([offset]), mission.frame)[0]), drift)
+        self.mission = mission
         self.fail_at = None  # (flight index, exception) to raise instead of flying it
-        self.origin = np.zeros(3)  # the mission frame's origin in the vehicle's local frame
-        self.left_vehicle = ""  # what the link saw when the session stopped early
+        self.open_tlogs = set()
 
-    def prepare(self):
-        self.prepared += 1
+    prepared = property(lambda self: self.calls.count("prepare"))
+    finished = property(lambda self: self.calls.count("finish"))
+    aborted = property(lambda self: sum(c.startswith("abort") for c in self.calls))
+    released = property(lambda self: self.calls.count("release"))
+    interrupts = property(lambda self: sum(c.startswith("interrupted") for c in self.calls))
 
-    def finish(self):
-        self.finished += 1
+    @contextlib.contextmanager
+    def session_log(self, path):
+        Path(path).write_text(f"log {Path(path).name}")
+        self.open_tlogs.add(str(path))
+        try:
+            yield
+        finally:
+            self.open_tlogs.discard(str(path))
 
-    def abort(self):
-        self.aborted += 1
-
-    def release(self):
-        self.released += 1
-
-    def repetition(self, index, table_ned, recorder):
-        recorder.phase(0.0, "stream")
-        if self.fail_at and self.fail_at[0] == index:
-            raise self.fail_at[1]
-        reference = self.mission.rows_ned()
-        offset = self.offset * (1 + self.drift * len(self.flown))
-        rows = table_ned[1:]  # after the start
-        positions = reference[:, :3] + self.gain * (rows[:, :3] - reference[:, :3]) + offset
-        positions[:, 2] = rows[:, 2]
-        self.flown.append(table_ned.copy())
-        n = len(rows)
-        return FlightResult(index, table_ned.copy(), reference, 10.0, positions, np.arange(n) + 10.0, positions,
-                            rate=1.0)
+    def fly(self, index, table, files):
+        recorder = FlightRecorder(files.recording)
+        files.link_log.write_text(f"log {files.link_log.name}")
+        try:
+            recorder.phase(0.0, "stream")
+            if self.fail_at and self.fail_at[0] == index:
+                raise self.fail_at[1]
+            return super().fly(index, table, files)
+        finally:
+            recorder.close(0.0)
 
 
 def new_session(tmp_path, mission, iterations=None):
-    run = new_run_directory(tmp_path, mission)
+    run = RunDirectory.create(tmp_path, mission)
     return Session(mission, run, mission.learning.iterations if iterations is None else iterations)
+
+
+def new_run_directory(tmp_path, mission):
+    return RunDirectory.create(tmp_path, mission).path
 
 
 def test_seed_session_flies_every_iteration_and_never_overwrites_a_table(tmp_path):
@@ -93,7 +85,7 @@ def test_seed_session_flies_every_iteration_and_never_overwrites_a_table(tmp_pat
     # Each flight flew the table on disk for it.
     for k, flown in enumerate(flight.flown):
         _, rows = read_table(session.run_dir / "tables" / f"u_{k:03d}.csv")
-        np.testing.assert_allclose(to_ned(rows, "enu")[:, :3], flown[:, :3], atol=1e-6)
+        np.testing.assert_allclose(rows[:, :3], flown[:, :3], atol=1e-6)
     assert flight.prepared == 1 and flight.finished == 1 and flight.aborted == 0
 
 
@@ -125,14 +117,12 @@ def test_noise_sized_rises_at_the_floor_are_not_divergence(tmp_path):
     wanted = [4e-5, 4.2e-5, 4.5e-5, 4.4e-5, 4.7e-5, 5.0e-5]  # +5 %, +7 %: what noise does at the floor
     flight = FakeFlight(mission)
 
-    def repetition(index, table_ned, recorder):
-        reference = mission.rows_ned()
-        positions = reference[:, :3].copy()
+    def fly(index, table, files):
+        positions = laws.initial_table(mission.rows)[:, :3]
         positions[:, 0] += np.sqrt(3 * wanted[index])  # MSE over the three axes = wanted
-        n = len(reference)
-        return FlightResult(index, table_ned.copy(), reference, 10.0, positions, np.arange(n) + 10.0, positions, 1.0)
+        return FlownTable(positions)
 
-    flight.repetition = repetition
+    flight.fly = fly
     session = new_session(tmp_path, mission)
     session.fly(flight)
     assert session.stop_reason.startswith("iteration limit") and len(session.results) == 6
@@ -162,12 +152,9 @@ def test_correction_guard_refuses_by_default_and_clips_when_asked(tmp_path):
     spike = lambda law, tables, positions, errors, gain, reference, options: (  # noqa: E731
         laws.initial_table(reference) + np.r_[np.zeros((21, 4)), [[0.0, 3.0, 0.0, 0.0]],
                                               np.zeros((len(reference) - 21, 4))], {})
-    import ilc_companion.session as module
-    original, module.laws.next_table = module.laws.next_table, spike
-    try:
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(laws, "next_table", spike)
         session.fly(flight)
-    finally:
-        module.laws.next_table = original
     assert len(session.results) == 4 and session.stop_reason.startswith("iteration limit")
     summary = json.loads((session.run_dir / "summary.json").read_text())
     assert {c["limit"] for c in summary["clips"]} == {"max_step"}
@@ -190,9 +177,9 @@ def fly_until_it_fails(tmp_path, at: int, problem: Exception):
 
 def test_an_error_keeps_the_files_and_says_why(tmp_path):
     session, flight, summary = fly_until_it_fails(tmp_path, 0, RuntimeError("link lost"))
-    assert summary["stop_reason"] == "stopped: link lost" and flight.aborted == 1 and flight.released == 0
+    assert summary["stop_reason"] == "stopped: link lost" and flight.interrupts == 1 and flight.released == 0
     assert (session.run_dir / "tables" / "u_000.csv").exists()
-    assert (session.run_dir / "flights" / "link_from_000.tlog").exists() and not flight.link.open_tlogs
+    assert (session.run_dir / "flights" / "link_from_000.tlog").exists() and not flight.open_tlogs
 
 
 def test_a_pilot_who_takes_over_is_left_alone(tmp_path):
@@ -237,7 +224,7 @@ def test_resume_continues_from_the_last_table(tmp_path):
     first.fly(FakeFlight(mission))
     mse_before = [r["mse"] for r in first.results]
     resumed = Session.resume(first.run_dir, load_mission(str(first.run_dir / "mission.yaml")), iterations=4)
-    assert len(resumed.tables) == 3 and resumed.next_table_path is None
+    assert len(resumed.loop.tables) == 3 and resumed.next_table_path is None
     flight = FakeFlight(mission)
     resumed.fly(flight)
     mse = [r["mse"] for r in resumed.results]
@@ -335,7 +322,7 @@ def test_every_table_is_checked_right_before_it_flies(tmp_path):
     flight = FakeFlight(mission)
     with pytest.raises(SessionError, match="finite: table tables/u_001.csv refused before it flew, row 4"):
         session.fly(flight)
-    assert len(flight.flown) == 1 and flight.aborted == 1
+    assert len(flight.flown) == 1 and flight.interrupts == 1
 
 
 @pytest.mark.parametrize("name, line, text", [
@@ -371,7 +358,7 @@ def test_resume_keeps_the_iteration_limit_the_run_was_started_with(tmp_path):
 def test_a_run_directory_has_one_owner_at_a_time(tmp_path):
     import os
 
-    from ilc_companion.session import RunDirectoryBusy, run_directory_lock
+    from ilc_companion.run_directory import RunDirectoryBusy, run_directory_lock
 
     run = new_run_directory(tmp_path, load_mission("lemniscate"))
     with run_directory_lock(run):
@@ -411,21 +398,20 @@ def test_resume_recovers_a_recording_a_kill_cut_short_and_keeps_it_with_its_flig
 
 def test_the_stop_reason_says_what_the_link_saw_not_what_was_planned(tmp_path):
     """A vehicle that disarmed by itself mid-stream (it sank to the ground) is not 'held, then returned'."""
-    from ilc_companion.flight import Flight, FlightAborted
+    from ilc_companion.flight import Flight
+    from ilc_companion.plant import FlightAborted
 
     mission = load_mission("lemniscate")
     link = SimpleNamespace(status=SimpleNamespace(armed=True), hold=lambda: None, clock=SimpleNamespace(valid=False))
     flight = Flight(link, mission)
     flight._armed_by_companion = True
     link.status.armed = False  # what the link last heard
-    flight.abort()
-    flight.after_abort("return")
+    flight.abort("return")
     assert flight.left_vehicle == "the vehicle had disarmed by itself"
 
     fake = FakeFlight(mission)
     fake.fail_at = (0, FlightAborted("tracking error 1.20 m at row 3"))
-    fake.abort = lambda: setattr(fake, "left_vehicle", "the vehicle had disarmed by itself")
-    fake.after_abort = lambda action: None
+    fake.abort = lambda action: setattr(fake, "left_vehicle", "the vehicle had disarmed by itself")
     session = new_session(tmp_path, mission)
     with pytest.raises(FlightAborted):
         session.fly(fake)
@@ -445,7 +431,6 @@ def test_no_table_that_breaks_the_guards_reaches_the_vehicle_from_any_entry_poin
     """A table edited on disk (pending or already flown) or a law that returns garbage: whatever the
     session hands the flight is finite and inside every guard, or nothing is flown at all."""
     from ilc_companion import guards
-    from ilc_companion.frames import from_ned
 
     mission, run = flown_then_pending(tmp_path_factory.mktemp("entry"))
     if entry == "learned":
@@ -476,8 +461,7 @@ def test_no_table_that_breaks_the_guards_reaches_the_vehicle_from_any_entry_poin
         if laws_patch:
             laws_patch.undo()
     reference = laws.initial_table(mission.rows)
-    for table_ned in flight.flown:
-        table = from_ned(table_ned, mission.frame)
+    for table in flight.flown:
         assert guards.violations(table, reference, mission.safety, mission.timing.waypoint_rate) == [], table
 
 
@@ -506,7 +490,8 @@ def test_resume_of_a_run_that_flew_all_its_flights_is_refused_before_anything_st
 
 def test_a_vehicle_found_flying_far_from_the_run_s_origin_is_not_flown(tmp_path):
     """Resuming the wrong run while the vehicle hovers: its recorded origin would move the fence."""
-    from ilc_companion.flight import Flight, FlightError
+    from ilc_companion.flight import Flight
+    from ilc_companion.plant import FlightError
     from ilc_companion.link.base import Sample
 
     mission = load_mission("lemniscate")  # fence +-1.6 m, tracking-error limit 1 m
@@ -520,7 +505,7 @@ def test_a_vehicle_found_flying_far_from_the_run_s_origin_is_not_flown(tmp_path)
 
 
 def test_a_lock_file_that_is_a_link_is_never_followed(tmp_path):
-    from ilc_companion.session import run_directory_lock
+    from ilc_companion.run_directory import run_directory_lock
 
     run = new_run_directory(tmp_path, load_mission("lemniscate"))
     precious = tmp_path / "precious.txt"

@@ -1,0 +1,362 @@
+"""A run directory: every path and file format of one learning run, written as it goes and read
+back by `fly --resume` and `report`. Nothing here knows how a table was learned or flown.
+
+    mission.yaml             copy of the mission flown
+    tables/u_000.csv ...     every waypoint table, never overwritten (mission frame, yaw in degrees):
+                             a `start` row (where the vehicle hovers still first), then the timed rows
+    flights/flight_000.mcap  one MCAP recording per flight
+    flights/flight_000.tlog  one MAVLink log per flight
+    flights/flight_000_rows.csv  the positions sampled: at the end of the hover, then of each row
+    flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
+    flights/*.unfinished.*   recordings of a flight that did not finish, set aside when it is flown again
+    flights/*.recovered.mcap a complete, indexed copy of a recording cut short by a kill (--resume, report)
+    summary.json             per-iteration MSE, stop reason, seeds, versions (rewritten atomically)
+    .lock                    held (an OS lock) by the one `fly` that owns the folder, with its PID
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fcntl
+import json
+import math
+import os
+import shutil
+import stat
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CompanionError
+from .missions import Mission
+from .plant import FlightFiles
+from .recorder import recover_unfinished, recovered_path
+
+
+class RunDirectoryError(CompanionError, RuntimeError):
+    pass
+
+
+class RunFileError(RunDirectoryError):
+    """A file of a run directory that cannot be read as one fly wrote: bad input."""
+
+
+class RunDirectoryBusy(RunDirectoryError):
+    pass
+
+
+TABLE_HEADER = "t,x,y,z,yaw_deg"
+
+
+def atomic_write(path: Path, text: str) -> None:
+    """Write, fsync, rename: a crash leaves the old file or the new one, never half of one."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8") as handle:
+        handle.write(text)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+
+
+def write_table(path: Path, times: np.ndarray, table: np.ndarray, frame: str) -> None:
+    """A table (the start, then one row per sample time) as CSV; the start's time reads `start`."""
+    lines = [f"# waypoint table, frame {frame}, yaw in degrees", TABLE_HEADER]
+    for t, (x, y, z, yaw) in zip(["start"] + [f"{t:.6g}" for t in times], table):
+        lines.append(f"{t},{x:.6f},{y:.6f},{z:.6f},{np.degrees(yaw):.4f}")
+    if path.exists():
+        raise FileExistsError(f"{path} exists: tables are never overwritten")
+    atomic_write(path, "\n".join(lines) + "\n")
+
+
+def unused_path(path: Path) -> Path:
+    """`path`, or the first of name.2.ext, name.3.ext, ... that does not exist yet."""
+    candidate, n = path, 1
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}.{n}{path.suffix}")
+    return candidate
+
+
+def read_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(sample times, table with its start row) of a table file. Tables of earlier releases have
+    no start row: their vehicle hovered at the first timed row, which becomes the start."""
+    has_start, data = _read_rows_csv(path, columns=5)
+    table = data[:, 1:5].copy()
+    table[:, 3] = np.radians(table[:, 3])
+    times = data[1:, 0] if has_start else data[:, 0]
+    return times, table if has_start else np.r_[table[:1], table]
+
+
+@contextlib.contextmanager
+def run_directory_lock(run_dir: Path):
+    """Own `run_dir` for as long as the block runs: a second `fly` on it is refused at once, naming
+    the owner. An OS lock (flock), so the kernel lets go of it when its owner exits, even by kill -9."""
+    try:
+        # Never through a link: `.lock` pointing at some other file would have that file emptied.
+        descriptor = os.open(run_dir / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        handle = os.fdopen(descriptor, "r+", encoding="utf-8")
+        if not stat.S_ISREG(os.fstat(descriptor).st_mode):
+            handle.close()
+            raise OSError(0, "RUN/.lock is not a regular file")
+    except OSError as problem:
+        raise RunDirectoryError(f"{run_dir}: cannot take ownership ({problem.strerror or problem}); remove "
+                           f"{run_dir / '.lock'} if it is not a file fly made") from None
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            owner = handle.read().strip() or "unknown"
+            raise RunDirectoryBusy(f"{run_dir} is being flown by another ilc-companion (PID {owner}): one run "
+                                   f"directory has one owner at a time; wait for it to finish or stop it") from None
+        handle.truncate(0)
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        try:
+            yield
+        finally:
+            handle.truncate(0)
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _new_run_directory(out: Path, mission: Mission) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for suffix in [""] + [f"-{i}" for i in range(1, 100)]:
+        run = out / f"{mission.name}-{stamp}{suffix}"
+        try:
+            run.mkdir(parents=True)
+            break
+        except FileExistsError:
+            continue
+    (run / "tables").mkdir()
+    (run / "flights").mkdir()
+    shutil.copyfile(mission.source, run / "mission.yaml")
+    if mission.generator.startswith("csv:"):
+        # The copy must fly (resume) and report on its own: bring the table it names along.
+        table = Path(mission.generator[4:])
+        if not table.is_absolute() and ".." not in table.parts:
+            (run / table).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(mission.source.parent / table, run / table)
+    return run
+
+
+def _write_rows(path: Path, positions: np.ndarray, frame: str) -> None:
+    """Positions sampled in a flight: at the end of the hover (`start`), then of each row's hold."""
+    lines = [f"# reported position at the end of the hover and of each row's hold, frame {frame}", "row,x,y,z"]
+    labels = ["start"] + [str(j) for j in range(len(positions) - 1)]
+    lines += [f"{label},{x:.6f},{y:.6f},{z:.6f}" for label, (x, y, z) in zip(labels, positions)]
+    atomic_write(path, "\n".join(lines) + "\n")
+
+
+def read_rows(path: Path) -> np.ndarray:
+    """The positions `_write_rows` wrote. Files of earlier releases have no start sample: their
+    row 0 stands in for it (the vehicle had hovered at row 0)."""
+    has_start, data = _read_rows_csv(path, columns=4)
+    data = data[:, 1:4]
+    return data if has_start else np.r_[data[:1], data]
+
+
+# A run's file is a few thousand rows; anything far larger is not one (and must not fill the memory).
+RUN_FILE_LIMIT = 16 * 1024 * 1024  # bytes
+
+
+def _read_rows_csv(path: Path, columns: int) -> tuple[bool, np.ndarray]:
+    """(whether the first row is labelled `start`, the numbers) of a table or rows file: two header
+    lines, then one labelled row per line of `columns` finite numbers."""
+    fix = "restore it from a copy (fly writes only whole rows of finite numbers)"
+    try:
+        with open(path, "rb") as handle:
+            raw = handle.read(RUN_FILE_LIMIT + 1)
+        if len(raw) > RUN_FILE_LIMIT:
+            raise RunFileError(f"{path} is over {RUN_FILE_LIMIT // 2**20} MiB: not a file fly wrote; {fix}")
+        text = raw.decode("utf-8")
+    except OSError as problem:
+        raise RunFileError(f"{path}: cannot read: {problem.strerror or problem}") from None
+    except UnicodeDecodeError:
+        raise RunFileError(f"{path} is not text: {fix}") from None
+    rows, has_start = [], False
+    for number, line in enumerate(text.splitlines(), start=1):
+        if number <= 2 or not line or line.startswith("#"):
+            continue
+        cells = line.split(",")
+        start = not rows and cells[0] == "start"  # the start row's label stands where its time would
+        try:
+            values = [math.nan if start else float(cells[0])] + [float(cell) for cell in cells[1:]]
+        except ValueError:
+            values = []
+        if len(values) != columns or not all(math.isfinite(v) for v in values[1 if start else 0:]):
+            raise RunFileError(f"{path}:{number}: expected {columns} finite numbers, got {line[:60]!r}: {fix}")
+        has_start = has_start or start
+        rows.append(values)
+    if not rows:
+        raise RunFileError(f"{path} holds no rows: {fix}")
+    return has_start, np.array(rows)
+
+
+def read_summary(run_dir: Path) -> dict:
+    """A run's summary.json, read bounded: OSError, or ValueError if it is not a JSON object of sane size."""
+    with open(run_dir / "summary.json", "rb") as handle:
+        raw = handle.read(RUN_FILE_LIMIT + 1)
+    if len(raw) > RUN_FILE_LIMIT:
+        raise ValueError(f"summary.json is over {RUN_FILE_LIMIT // 2**20} MiB")
+    summary = json.loads(raw)
+    if not isinstance(summary, dict):
+        raise ValueError("summary.json is not a JSON object")
+    return summary
+
+
+
+
+@dataclass
+class IterationRecord:
+    """One flight's entry in summary.json (`iterations`); paths relative to the run directory."""
+
+    index: int
+    mse: float
+    rms_continuous: float | None = None
+    t0: float = 0.0
+    waypoint_rate: float | None = None
+    table: str = ""
+    flight: str = ""
+    tlog: str = ""
+    rows: str = ""
+    skipped_rows: list = field(default_factory=list)
+    hover_noise: float | None = None
+    others: dict = field(default_factory=dict)  # keys another release wrote: kept as they were
+
+    def to_json(self) -> dict:
+        entry = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "others"}
+        return {**entry, **self.others}
+
+    @classmethod
+    def from_json(cls, entry: dict) -> "IterationRecord":
+        """KeyError, TypeError or ValueError for an entry no fly wrote."""
+        known = {f.name for f in dataclasses.fields(cls)} - {"others"}
+        record = cls(**{k: v for k, v in entry.items() if k in known},
+                     others={k: v for k, v in entry.items() if k not in known})
+        record.index, record.mse = int(record.index), float(record.mse)
+        if not record.table:
+            raise KeyError("table")
+        return record
+
+
+@dataclass
+class FlightsOnDisk:
+    """What a run directory holds of its flights, checked against the mission it flies."""
+
+    summary: dict
+    records: list[IterationRecord]
+    flights: list[tuple[np.ndarray, np.ndarray]]  # (table, positions) of each record, mission frame
+    origin: dict | None  # the mission frame's origin in the autopilot's local frame, once known
+    pending: Path | None  # a table written and not flown yet
+
+
+def _checked_origin(summary: dict) -> dict | None:
+    """The take-off origin a run recorded: a known mode and three finite numbers."""
+    from .missions import ORIGINS
+
+    origin = summary.get("origin")
+    if origin is None:
+        return None
+    local = [float(v) for v in origin["local_ned"]]
+    if len(local) != 3 or not all(math.isfinite(v) for v in local) or origin["mode"] not in ORIGINS:
+        raise ValueError(f"origin {origin!r} is not a mode and three finite numbers")
+    return {"mode": origin["mode"], "local_ned": local}
+
+
+class RunDirectory:
+    """One run's folder: where each file goes, in which format, and reading them back."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    @classmethod
+    def create(cls, out: Path, mission: Mission) -> "RunDirectory":
+        return cls(_new_run_directory(Path(out), mission))
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    def lock(self):
+        return run_directory_lock(self.path)
+
+    def relative(self, path: Path) -> str:
+        return str(path.relative_to(self.path))
+
+    def table_path(self, k: int) -> Path:
+        return self.path / "tables" / f"u_{k:03d}.csv"
+
+    def rows_path(self, k: int) -> Path:
+        return self.path / "flights" / f"flight_{k:03d}_rows.csv"
+
+    def write_table(self, k: int, mission: Mission, table: np.ndarray) -> Path:
+        path = self.table_path(k)
+        write_table(path, mission.times, table, mission.frame)
+        return path
+
+    def write_rows(self, k: int, positions: np.ndarray, frame: str) -> Path:
+        path = self.rows_path(k)
+        _write_rows(path, positions, frame)
+        return path
+
+    def session_log(self, k: int) -> Path:
+        """The link log of one `fly`, from flight k on: a new file per attempt."""
+        return unused_path(self.path / "flights" / f"link_from_{k:03d}.tlog")
+
+    def flight_files(self, k: int) -> FlightFiles:
+        """Flight k's recording and link log. Files an attempt at flight k left when it never
+        finished are kept, set aside as *.unfinished.*, with their recovered copies."""
+        mcap, tlog = (self.path / "flights" / f"flight_{k:03d}{ext}" for ext in (".mcap", ".tlog"))
+        for left in (mcap, tlog):
+            if left.exists():
+                aside = unused_path(left.with_name(f"{left.stem}.unfinished{left.suffix}"))
+                left.rename(aside)
+                if left == mcap and recovered_path(mcap).exists():
+                    recovered_path(mcap).rename(recovered_path(aside))
+        self.recover()
+        return FlightFiles(mcap, tlog)
+
+    def recover(self) -> list[Path]:
+        """Complete, indexed copies of the recordings a kill cut short."""
+        return recover_unfinished(self.path / "flights")
+
+    def table_files(self) -> list[Path]:
+        return sorted((self.path / "tables").glob("u_*.csv"))
+
+    def read_summary(self) -> dict:
+        return read_summary(self.path)
+
+    def write_summary(self, summary: dict) -> None:
+        atomic_write(self.path / "summary.json", json.dumps(summary, indent=2) + "\n")
+
+    def read_flights(self, mission: Mission) -> FlightsOnDisk:
+        """Every flight the summary lists, its table and sampled positions read and checked against
+        `mission`; RunFileError naming the file and the fix for anything a fly did not write."""
+        summary_path = self.path / "summary.json"
+        try:
+            summary = self.read_summary()
+        except (OSError, ValueError) as problem:
+            raise RunFileError(f"{self.path} is not a run directory ({problem}); give the folder 'fly' printed") from None
+        try:
+            records = [IterationRecord.from_json(entry) for entry in summary.get("iterations", [])]
+            origin = _checked_origin(summary)
+        except (AttributeError, KeyError, TypeError, ValueError, OverflowError) as problem:
+            raise RunFileError(f"{summary_path} is not one fly wrote ({type(problem).__name__}: {problem}); "
+                               f"restore it from a copy") from None
+        rows = len(mission.rows) + 1  # the start, then the timed rows
+        flights = []
+        for record in records:
+            table_path, positions_path = self.path / record.table, self.rows_path(record.index)
+            _, table = read_table(table_path)
+            positions = read_rows(positions_path)
+            for path, shape in ((table_path, table.shape[0]), (positions_path, positions.shape[0])):
+                if shape != rows:
+                    raise RunFileError(f"{path} has {shape} rows, the mission {rows} (the start and "
+                                       f"{rows - 1} timed rows): restore it from a copy")
+            flights.append((table, positions))
+        tables = self.table_files()
+        pending = tables[-1] if len(tables) > len(records) else None
+        return FlightsOnDisk(summary, records, flights, origin, pending)

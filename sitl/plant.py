@@ -1,0 +1,146 @@
+"""The bundled SITL as a plant of the companion's learning session, stepped in this process: no
+MAVLink, no wall clock, a whole session in seconds (`ilc-companion fly --plant in-process`).
+
+It flies a table as the MAVLink plant does (hover still at the start by the same settle check, each
+row held for 1 / waypoint_rate, the same in-flight limits, back to the start), but it samples the
+estimate exactly at each row's end, where a link samples reports that arrive on their own schedule
+and interpolates; and setpoints reach the autopilot at every control period, not at the setpoint
+rate. Its figures are those of a perfect link: docs/architecture.md says where they differ.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ilc_companion import guards
+from ilc_companion.flight import SettleDetector
+from ilc_companion.frames import box_to_ned, positions_from_ned, to_ned
+from ilc_companion.learning import FlownTable
+from ilc_companion.link.base import Sample
+from ilc_companion.missions import Mission
+from ilc_companion.plant import FlightAborted, FlightError, FlightFiles, Plant
+from ilc_companion.recorder import FlightRecorder
+
+from .commander import FlightMode
+from .simulator import Simulator
+
+RECORD_EVERY = 4  # control periods between recorded poses (50 Hz at the autopilot's 200 Hz)
+
+
+class InProcessPlant(Plant):
+    def __init__(self, mission: Mission, profile: str = "lab", seed: int = 0):
+        self.mission = mission
+        self.sim = Simulator(profile=profile, seed=seed)
+        self.origin = np.zeros(3)
+        self._recorder: FlightRecorder | None = None
+        self._offboard = False
+        self._steps = 0
+
+    # -- Plant ----------------------------------------------------------------------------------
+    def prepare(self, origin):
+        sim, commander = self.sim, self.sim.commander
+        self._run(1.5)  # the estimator converges on the ground
+        self.origin = sim.estimate.position.copy() if self.mission.origin == "takeoff" else np.zeros(3)
+        armed = commander.request_arm(True)
+        if not armed.ok:
+            raise FlightError(f"the in-process SITL refused to arm: {armed.reason}")
+        altitude = max(0.3, -float(self.mission.rows_ned()[0][2]))
+        took_off = commander.request_takeoff(altitude)
+        if not took_off.ok:
+            raise FlightError(f"the in-process SITL refused to take off to {altitude:.2f} m: {took_off.reason}")
+        self._run(6.0)
+        return self.origin
+
+    def fly(self, index: int, table: np.ndarray, files: FlightFiles | None) -> FlownTable:
+        self._recorder = FlightRecorder(files.recording) if files else None
+        try:
+            return self._fly(to_ned(table, self.mission.frame))
+        finally:
+            if self._recorder:
+                self._recorder.close(self.sim.time)
+                self._recorder = None
+
+    def finish(self):
+        self.sim.commander.request_land()
+        for _ in range(int(60 * self.sim.rate)):
+            if not self.sim.commander.armed:
+                return
+            self.sim.step()
+        raise FlightError("the in-process SITL did not land and disarm within 60 s")
+
+    def abort(self, action):
+        self.left_vehicle = "the in-process SITL was stopped"
+
+    def release(self):
+        self.left_vehicle = "the in-process SITL was stopped"
+
+    def interrupted(self, land):
+        self.left_vehicle = "the in-process SITL was stopped"
+
+    # -- one table ------------------------------------------------------------------------------
+    def _fly(self, table_ned: np.ndarray) -> FlownTable:
+        sim, mission = self.sim, self.mission
+        timing, safety = mission.timing, mission.safety
+        reference = mission.rows_ned()
+        start, rows = table_ned[0], table_ned[1:]
+        if self._recorder:
+            self._recorder.reference_path(sim.time, reference)
+        self._phase("go-to-start")
+        settle = SettleDetector(mission, start[:3], self._sample)
+        deadline = sim.time + timing.settle_timeout
+        while not settle():
+            if sim.time > deadline:
+                raise FlightError(f"the vehicle did not hover still at the start within "
+                                  f"{timing.settle_timeout:.0f} s: {settle.explain()}")
+            self._hold_row(start, 1)
+        self._phase("stream")
+        t0 = sim.time
+        fence_low, fence_high = box_to_ned(safety.fence_min, safety.fence_max, mission.frame)
+        steps_per_row = max(1, int(round(sim.rate / timing.waypoint_rate)))
+        sampled, off = [self._sample().position], []
+        for j, row in enumerate(rows):
+            if self._recorder:
+                self._recorder.waypoint(sim.time, j, len(rows))
+                self._recorder.reference(sim.time, reference[j])
+            for _ in range(steps_per_row):
+                self._hold_row(row, 1)
+                position = self._sample().position
+                off.append(reference[j, :3] - position)
+                broken = guards.broken_in_flight(position, reference[j], j, safety.max_tracking_error,
+                                                 fence_low, fence_high)
+                if broken:
+                    raise FlightAborted(broken)
+            sampled.append(self._sample().position)
+        self._phase("return")
+        self._hold_row(start, max(1, int(round(max(timing.hover_after, 0.1) * sim.rate))))
+        rms = float(np.sqrt(np.mean(np.sum(np.array(off) ** 2, axis=1))))
+        return FlownTable(positions_from_ned(np.array(sampled), mission.frame), t0=t0, rms_continuous=rms,
+                          hover_noise=settle.hover_noise)
+
+    def _sample(self) -> Sample:
+        estimate = self.sim.estimate
+        return Sample(self.sim.time, estimate.position - self.origin, estimate.velocity.copy())
+
+    def _hold_row(self, row: np.ndarray, steps: int) -> None:
+        """Command one row (NED about the origin) for `steps` control periods, offboard from the first."""
+        sim = self.sim
+        for _ in range(steps):
+            sim.commander.offboard_setpoint(row[:3] + self.origin, row[3])
+            if not self._offboard:
+                sim.commander.request_mode(FlightMode.OFFBOARD)
+                self._offboard = True
+            sim.step()
+            self._steps += 1
+            if self._recorder and self._steps % RECORD_EVERY == 0:
+                estimate = sim.estimate
+                self._recorder.vehicle(sim.time, estimate.position - self.origin, estimate.velocity,
+                                       estimate.euler)
+                self._recorder.setpoint(sim.time, row[:3], row[3])
+
+    def _run(self, seconds: float) -> None:
+        for _ in range(int(round(seconds * self.sim.rate))):
+            self.sim.step()
+
+    def _phase(self, phase: str) -> None:
+        if self._recorder:
+            self._recorder.phase(self.sim.time, phase)
