@@ -1,12 +1,12 @@
-"""The seed's learning session flown in-process (no MAVLink, no companion process): a whole
-session in about a second, for tuning laws and for the figures the README gives on what limits
-them.
+"""The seed's learning session flown in-process (`fly --plant in-process`: the bundled SITL stepped
+inside this process, no MAVLink): a whole session in seconds, for tuning laws and for the figures
+docs/learning.md gives on what limits them.
 
     python benchmarks/learning_in_process.py [--flights 6] [--seeds 1]
 
-Each flight hovers still at its table's start (as `fly` does), streams the rows (nose east, as the
-ENU mission asks) and samples the estimated position at the end of each row's hold; the laws are
-those of ilc_companion/laws.py, with the options of benchmarks/reproduce_seed.py. It prints:
+Every session is the one `fly` runs (ilc_companion/session.py: the same loop, guards, settle check
+and stop rules), on the in-process plant, with the laws and options of benchmarks/reproduce_seed.py
+and every flight flown (no stop on the criterion). It prints:
 - the noise floor in-process (spread of 4 flights of the same table, as reproduce_seed measures it);
 - MSE per iteration for each law, and the share of iteration 3's MSE that sits in rows 0-2;
 - the loop's Markov parameters measured directly in `calm` (a 5 cm change of one row);
@@ -17,74 +17,34 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
-import yaml
-from profile_calibration import run
-from reproduce_seed import LAW_SETTINGS
+from reproduce_seed import LAW_SETTINGS, mission_text
 
 from ilc_companion import laws
-from ilc_companion.frames import from_ned, to_ned
 from ilc_companion.missions import load_mission
-from sitl.commander import FlightMode
-from sitl.simulator import Simulator
-
-SETTLE_S = 8.0
-
-
-class Vehicle:
-    """One simulated vehicle in OFFBOARD, flying tables of a mission one after another."""
-
-    def __init__(self, mission, profile: str, seed: int = 0):
-        self.mission = mission
-        self.sim = Simulator(profile=profile, seed=seed)
-        run(self.sim, 1.5)
-        self.sim.commander.request_arm(True)
-        self.sim.commander.request_takeoff(1.0)
-        run(self.sim, 6.0)
-        self.offboard = False
-
-    def fly(self, table: np.ndarray) -> np.ndarray:
-        """Positions (mission frame) sampled at the end of the hover and of each row of `table`
-        (mission frame, its start first)."""
-        sim, frame = self.sim, self.mission.frame
-        rows = to_ned(table, frame)
-        if not self.offboard:
-            sim.commander.offboard_setpoint(rows[0, :3], rows[0, 3])
-            sim.commander.request_mode(FlightMode.OFFBOARD)
-            self.offboard = True
-        for _ in range(int(SETTLE_S * sim.rate)):
-            sim.commander.offboard_setpoint(rows[0, :3], rows[0, 3])
-            sim.step()
-        sampled = [sim.estimate.position.copy()]
-        for row in rows[1:]:
-            for _ in range(int(round(sim.rate / self.mission.timing.waypoint_rate))):
-                sim.commander.offboard_setpoint(row[:3], row[3])
-                sim.step()
-            sampled.append(sim.estimate.position.copy())
-        return from_ned(np.c_[np.array(sampled), np.zeros(len(sampled))], frame)[:, :3]
+from ilc_companion.run_directory import RunDirectory
+from ilc_companion.session import Session
+from sitl.plant import InProcessPlant
 
 
-def session(mission, law: str, gain, options: dict, flights: int, seed: int = 0) -> tuple[list[float], np.ndarray]:
-    """MSE of each flight, and the per-row squared error of each flight (flights x rows)."""
-    reference = mission.rows
-    vehicle = Vehicle(mission, "lab", seed)
-    tables, positions, errors, mse, per_row = [laws.initial_table(reference)], [], [], [], []
-    for k in range(flights):
-        y = vehicle.fly(tables[-1])
-        e = np.c_[reference[:, :3] - y[1:], np.zeros(len(reference))]
-        positions.append(y)
-        errors.append(e)
-        mse.append(float(np.mean(e[:, :3] ** 2)))
-        per_row.append(np.sum(e[:, :3] ** 2, axis=1))
-        if k < flights - 1:
-            tables.append(laws.next_table(law, tables, positions, errors, gain, reference, options)[0])
-    return mse, np.array(per_row)
+def fly_session(text: str, flights: int, seed: int = 0, profile: str = "lab") -> Session:
+    """One learning session of mission `text`, every flight flown, in a scratch run directory."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "mission.yaml"
+        path.write_text(text.replace("stop_on_criterion: true", "stop_on_criterion: false"))
+        mission = load_mission(str(path))
+        session = Session(mission, RunDirectory.create(Path(folder) / "runs", mission), flights - 1)
+        session.fly(InProcessPlant(mission, profile, seed))
+    return session
 
 
-def floor(mission, flights: int = 4) -> float:
-    vehicle = Vehicle(mission, "lab")
-    rows = np.array([vehicle.fly(laws.initial_table(mission.rows))[1:] for _ in range(flights)])
+def floor(rate: float, flights: int = 4) -> float:
+    """Unbiased spread of the row positions over flights of one table (Γ = 0: nothing learned)."""
+    session = fly_session(mission_text(rate, "p-type", "[0, 0, 0, 0]", "{}", flights - 1), flights)
+    rows = np.array([p[1:] for p in session.loop.positions])
     deviation = rows - rows.mean(axis=0)
     return float((deviation ** 2).sum(axis=0).mean() / (flights - 1))
 
@@ -95,9 +55,20 @@ def markov_parameters(mission, count: int = 8) -> np.ndarray:
     table = laws.initial_table(mission.rows)
     changed = table.copy()
     changed[1 + row, 0] += 0.05
-    base = Vehicle(mission, "calm").fly(table)
-    moved = Vehicle(mission, "calm").fly(changed)
-    return (moved - base)[1 + row:1 + row + count, 0] / 0.05
+    flown = []
+    for u in (table, changed):
+        plant = InProcessPlant(mission, "calm")
+        plant.prepare(None)
+        flown.append(plant.fly(0, u, None).positions)
+    return (flown[1] - flown[0])[1 + row:1 + row + count, 0] / 0.05
+
+
+def session_mse(rate: float, law: str, flights: int, seed: int = 0) -> tuple[list[float], np.ndarray]:
+    """MSE of each flight, and the per-row squared error of each flight (flights x rows)."""
+    gain, options = LAW_SETTINGS[law]
+    session = fly_session(mission_text(rate, law, gain, options, flights - 1), flights, seed)
+    per_row = np.array([np.sum(e[:, :3] ** 2, axis=1) for e in session.loop.errors])
+    return session.loop.mse, per_row
 
 
 def main() -> int:
@@ -105,21 +76,18 @@ def main() -> int:
     parser.add_argument("--flights", type=int, default=6, help="flights per session (default 6)")
     parser.add_argument("--seeds", type=int, default=1, help="noise seeds per law (default 1)")
     args = parser.parse_args()
-    for name in ("lemniscate", "lemniscate-slow"):
-        mission = load_mission(name)
-        rate = mission.timing.waypoint_rate
-        noise = floor(mission)
+    for rate in (1.0, 0.5):
+        mission = load_mission("lemniscate" if rate == 1.0 else "lemniscate-slow")
+        noise = floor(rate)
         print(f"{rate:g} waypoint/s: noise floor in-process {noise:.2e} m^2; Markov parameters (calm) "
               + " ".join(f"{h:.2f}" for h in markov_parameters(mission)), flush=True)
-        for law, (gain, options) in LAW_SETTINGS.items():
-            # The settings are the mission-file text reproduce_seed writes.
-            mse, per_row = session(mission, law, yaml.safe_load(gain), yaml.safe_load(options), args.flights)
+        for law in LAW_SETTINGS:
+            mse, per_row = session_mse(rate, law, args.flights)
             third = per_row[min(3, len(per_row) - 1)]
             print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.1e}" for m in mse)
                   + f"; rows 0-2 hold {third[:3].sum() / third.sum():.0%} of iteration 3's", flush=True)
             if args.seeds > 1:
-                ratios = [session(mission, law, yaml.safe_load(gain), yaml.safe_load(options), 4, seed)[0][3] / noise
-                          for seed in range(args.seeds)]
+                ratios = [session_mse(rate, law, 4, seed)[0][3] / noise for seed in range(args.seeds)]
                 print(f"{rate:g} waypoint/s {law:16s} iteration 3 over {args.seeds} seeds: mean {np.mean(ratios):.2f}x "
                       f"the floor, {min(ratios):.2f}x to {max(ratios):.2f}x", flush=True)
     return 0

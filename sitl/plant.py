@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ilc_companion import guards
-from ilc_companion.flight import SettleDetector
+from ilc_companion.settle import SettleDetector
 from ilc_companion.frames import box_to_ned, positions_from_ned, to_ned
 from ilc_companion.learning import FlownTable
 from ilc_companion.link.base import Sample

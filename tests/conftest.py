@@ -7,6 +7,15 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 to the SIT
 import pytest  # noqa: E402
 
 
+NEEDS = ("slow", "sitl", "autopilot")  # what a test needs beyond this process, or its time
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if not any(item.get_closest_marker(need) for need in NEEDS):
+            item.add_marker(pytest.mark.pure)
+
+
 def pytest_configure(config):
     # SITLs keep their signing timestamps in the user's state folder: not the real one in tests.
     import tempfile

@@ -14,6 +14,9 @@ import pytest
 from sitl_process import SitlProcess, free_udp_port
 from test_fly import NO_FAILSAFE_TRIP, REPO, fly, fly_until_row, only_run  # noqa: E402
 
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
+
 LEMNISCATE = (REPO / "missions" / "lemniscate.yaml").read_text()
 
 

@@ -46,12 +46,15 @@ def one_line(err: str, command: str) -> str:
     (["--connect", ""], "empty"),
     (["--out", ""], "--out '': give a folder"),
     (["--iterations", "101"], "--iterations 101 is outside 0..100"),
-    (["--wind", "hurricane"], "argument --wind: invalid choice: 'hurricane'"),
-    (["--speed", "fast"], "--speed must be a number or 'max', not 'fast'"),
-    (["--speed", "0"], "--speed 0.0 is outside 0.01..10000"),
+    # The bundled SITL checks its own --wind and --speed: these start it.
+    pytest.param(["--wind", "hurricane"], "argument --wind: invalid choice: 'hurricane'", marks=pytest.mark.sitl),
+    pytest.param(["--speed", "fast"], "--speed must be a number or 'max', not 'fast'", marks=pytest.mark.sitl),
+    pytest.param(["--speed", "0"], "--speed 0.0 is outside 0.01..10000", marks=pytest.mark.sitl),
     (["--out", "{file}"], "is not a folder"),
     (["--out", "{file}/runs"], "is not a folder"),
     (["--resume", "{tmp}/nothing"], "not a run directory (no summary.json there)"),
+    (["--plant", "in-process", "--connect", "udpin:0.0.0.0:14540"], "--plant in-process flies the bundled SITL inside"),
+    (["--plant", "in-process", "--wind", "hurricane"], "--wind hurricane: unknown disturbance profile 'hurricane'"),
 ])
 @pytest.mark.parametrize("json_output", [False, True])
 def test_bad_fly_arguments_are_one_line_and_exit_2_before_anything_starts(tmp_path, capsys, argv, says, json_output):
@@ -79,6 +82,7 @@ def test_a_read_only_output_folder_is_bad_input(tmp_path, capsys):
     assert code == 2 and "is not writable" in one_line(err, "fly")
 
 
+@pytest.mark.slow  # waits out --timeout
 def test_json_failure_of_a_vehicle_that_never_answers_is_one_json_line_and_no_chatter(tmp_path):
     """Over TCP pymavlink prints "Connection refused sleeping" to stdout, where a script reads JSON."""
     with socket.socket() as probe:
@@ -190,6 +194,7 @@ def test_a_bad_path_is_one_line_and_the_documented_exit_status(bad_paths_dir, ca
     assert not (bad_paths_dir / "runs").exists() or not any((bad_paths_dir / "runs").iterdir())
 
 
+@pytest.mark.slow  # runs the command line as processes
 def test_the_companion_runs_without_the_bundled_sitl(tmp_path):
     """Installed on a vehicle's computer alone (no sitl package): it checks missions and flies
     vehicles; only what needs the bundled SITL says it is not there."""
@@ -219,6 +224,7 @@ def test_the_companion_runs_without_the_bundled_sitl(tmp_path):
 
 
 
+@pytest.mark.sitl  # flies the bundled SITL
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (Linux)")
 def test_a_result_that_cannot_be_printed_is_one_line_and_the_run_is_kept(tmp_path):
     """`fly > /dev/full`: the flight is on disk; the companion says where, instead of a traceback."""

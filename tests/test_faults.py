@@ -16,6 +16,10 @@ from link_proxy import LinkProxy
 from sitl_process import SitlProcess, free_udp_port, read_setpoint_times
 from test_aborts import mode_sequence, settled_end
 from test_fly import fly, fly_until_row, mcap_topics, only_run, tlog_types
+import pytest  # noqa: E402
+
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
 
 mavlink = mavutil.mavlink
 SPEED = 5

@@ -21,6 +21,9 @@ from pymavlink import mavutil  # noqa: E402
 from link_proxy import LinkProxy  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port  # noqa: E402
 
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
+
 REPO = Path(__file__).resolve().parents[1]
 # SITLs these tests start themselves get what `fly` gives its own: 1 s of wall time before the
 # offboard-loss failsafe, whatever the speed (the failsafe itself: tests/test_sitl_failsafe.py).

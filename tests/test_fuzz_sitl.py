@@ -66,6 +66,9 @@ from sitl.mavlink_endpoint import COMPONENT_ID, DEFAULT_STREAM_INTERVALS_US, SYS
 from sitl.parameters import ParameterStore
 from sitl.vehicle import load_vehicle
 
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
+
 TICKS_PER_CASE = 4
 MOTION_LIMIT = 0.1  # m
 TRUSTED_IDENTITY = (245, 190)  # MAVSDK's default system and component

@@ -147,6 +147,7 @@ def test_path_gain_learns_a_loop_whose_gain_changes_along_the_path():
     assert along_the_path[3] < time_invariant[3] / 100
 
 
+@pytest.mark.slow  # hundreds of noisy sessions
 def test_averaging_flights_halves_the_noise_carried_into_the_next_table():
     noise = 0.002
     def settled(average):  # MSE over flights 4-9, 8 noise draws

@@ -14,6 +14,10 @@ from sitl.lockstep import Lockstep
 from sitl_process import SitlProcess, free_udp_port
 from test_aborts import mode_sequence
 from test_fly import fly_until_row, only_run
+import pytest  # noqa: E402
+
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
 
 
 def test_time_waits_for_a_late_setpoint_and_goes_on_when_it_comes():

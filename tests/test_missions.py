@@ -372,6 +372,7 @@ def test_alias_bomb_is_refused_quickly(tmp_path):
     assert "more than" in message
 
 
+@pytest.mark.slow  # nesting thousands deep
 def test_deep_nesting_is_a_mission_error(tmp_path):
     mission_error(write(tmp_path, "x: " + "[" * 5000 + "]" * 5000 + "\n" + T))
 
@@ -674,6 +675,7 @@ def _mutate(data: bytes, rnd: random.Random) -> bytes:
     return data
 
 
+@pytest.mark.slow  # hypothesis cases
 def test_fuzzed_missions_load_or_raise_mission_error(tmp_path):
     rnd = random.Random(0)
     base = LEMNISCATE_TEXT.encode("utf-8")
@@ -912,6 +914,7 @@ def fuzz_dir(tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow  # 500 hypothesis cases
 @settings(max_examples=500, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(case=_mutated_mission())
@@ -1022,6 +1025,7 @@ def _hostile_text(draw):
                                             b"\x1b", b"\r", b"\t"])) + data[i:]
 
 
+@pytest.mark.slow  # 400 hypothesis cases
 @settings(max_examples=400, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(data=_hostile_text())

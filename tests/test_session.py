@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from ilc_companion import laws
 from ilc_companion.errors import CompanionError as SessionError  # every damaged run, whichever part found it
 from ilc_companion.frames import positions_from_ned
-from ilc_companion.learning import FlownTable
+from ilc_companion.learning import FlownTable, LearningLoop, Stop
 from ilc_companion.missions import load_mission
 from ilc_companion.plant import ControlTaken, LinearPlant
 from ilc_companion.recorder import FlightRecorder
@@ -79,6 +79,7 @@ def test_seed_session_flies_every_iteration_and_never_overwrites_a_table(tmp_pat
     # P-type on y = 0.8 u + d leaves (1 - 0.2 * 0.8) of the error per flight: MSE x 0.7056.
     np.testing.assert_allclose(np.array(mse[1:]) / mse[:-1], 0.84 ** 2, rtol=1e-6)
     assert summary["stop_reason"].startswith("iteration limit: 5") and summary["criterion_met_at"] is not None
+    assert summary["stop"] == "iteration limit" and session.stop.kind is Stop.ITERATION_LIMIT
     assert summary["best_iteration"] == 5 and summary["best_table"] == "tables/u_005.csv"
     tables = sorted(p.name for p in (session.run_dir / "tables").iterdir())
     assert tables == [f"u_{k:03d}.csv" for k in range(6)]
@@ -94,6 +95,7 @@ def test_criterion_stops_a_mission_that_asks_for_it(tmp_path):
     session = new_session(tmp_path, mission)
     session.fly(FakeFlight(mission, offset=(0.03, 0.0, 0.0)))
     assert session.stop_reason.startswith("criterion") and len(session.results) == 1
+    assert session.stop.kind is Stop.CRITERION
 
 
 def test_divergence_guard_stops_and_keeps_the_best_table(tmp_path):
@@ -101,7 +103,7 @@ def test_divergence_guard_stops_and_keeps_the_best_table(tmp_path):
     # A disturbance that grows every flight faster than the law removes it: MSE rises.
     session = new_session(tmp_path, mission)
     session.fly(FakeFlight(mission, drift=0.6))
-    assert session.stop_reason.startswith("diverging")
+    assert session.stop_reason.startswith("diverging") and session.stop.kind is Stop.DIVERGING
     mse = [r["mse"] for r in session.results]
     assert mse[-1] > mse[-2] > mse[-3] and len(mse) < 6
     summary = json.loads((session.run_dir / "summary.json").read_text())
@@ -135,6 +137,7 @@ def test_fence_guard_refuses_a_table_that_would_leave_it(tmp_path):
     session.fly(FakeFlight(mission, gain=0.8, offset=(3.0, 0.0, 0.0)))  # learning would push rows out
     # e = -3 m on y each flight: u_1 moves 0.6 m (inside), u_2 another 0.5 m, past the fence at -1.6 m.
     assert session.stop_reason.startswith("fence: table u_002 refused, row")
+    assert session.stop.kind is Stop.TABLE_REFUSED
     assert len(session.results) == 2 and not (session.run_dir / "tables" / "u_002.csv").exists()
 
 
@@ -304,6 +307,7 @@ def test_resume_checks_a_pending_table_against_the_guards_before_take_off(tmp_pa
             Session.resume(run, mission, None).fly(flight)
         summary = json.loads((run / "summary.json").read_text())
         assert summary["stop_reason"].startswith("fence: table tables/u_001.csv refused before it flew")
+        assert summary["stop"] == "unsafe table"
     assert flight.prepared == 0 and flight.flown == []  # no take-off, nothing streamed
 
 
@@ -422,6 +426,7 @@ def test_the_stop_reason_says_what_the_link_saw_not_what_was_planned(tmp_path):
 _BAD_VALUES = [float("nan"), float("inf"), float("-inf"), 1e308, -1e308, 5.0, -3.0, 2.05, 0.0]
 
 
+@pytest.mark.slow  # 80 hypothesis sessions
 @settings(max_examples=80, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(entry=st.sampled_from(["pending", "flown", "learned"]),
@@ -525,3 +530,34 @@ def test_a_law_that_cannot_compute_says_so_in_one_line(tmp_path):
         errors = [np.full((43, 4), 1e300)] * 3
         laws.next_table("norm-optimal", history, positions, errors, (0.5, 0.5, 0.5, 0.0), mission.rows,
                         {"lead": 1})
+
+
+def test_the_loop_alone_learns_without_files_or_a_vehicle():
+    """The pure loop: a table out, positions in, the next table or a typed reason back."""
+    mission = load_mission("lemniscate")  # p-type, Γ = 0.2 on x and y, 5 iterations
+    loop, plant = LearningLoop(mission, iteration_limit=2), LinearPlant(mission.rows, gain=1.0, offset=(0.1, 0, 0))
+    table = loop.first_table()
+    while True:
+        loop.add_flight(table, plant.fly(loop.flights, table, None).positions)
+        stop = loop.stop_after_flight()
+        if stop:
+            break
+        table = loop.next_table()
+    assert stop.kind is Stop.ITERATION_LIMIT and loop.flights == 3
+    np.testing.assert_allclose(loop.mse, [0.01 / 3 * 0.8 ** (2 * k) for k in range(3)], rtol=1e-9)
+    np.testing.assert_allclose(plant.flown[2][1:, 0] - mission.rows[:, 0], -0.1 * (1 - 0.8 ** 2), atol=1e-12)
+
+
+def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
+    from ilc_companion.run_directory import IterationRecord
+
+    entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "t0": 12.5, "waypoint_rate": 1.0,
+             "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": "flights/flight_003.tlog",
+             "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "battery": 0.8}
+    assert IterationRecord.from_json(entry).to_json() == entry
+    assert list(IterationRecord.from_json(entry).to_json()) == list(entry)  # summary.json's key order
+    older = {"index": 0, "mse": 0.01, "table": "tables/u_000.csv"}  # no hover noise, no skipped rows
+    assert IterationRecord.from_json(older).hover_noise is None
+    for broken in ({"mse": 0.01, "table": "t"}, {"index": 0, "mse": "much", "table": "t"}, {"index": 0, "mse": 0.1}):
+        with pytest.raises((KeyError, TypeError, ValueError)):
+            IterationRecord.from_json(broken)

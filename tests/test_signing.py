@@ -16,6 +16,9 @@ from pymavlink import mavutil  # noqa: E402
 from ilc_companion.link.signing import SigningKeyError, load_signing_key  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port  # noqa: E402
 
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
+
 REPO = Path(__file__).resolve().parents[1]
 mavlink = mavutil.mavlink
 

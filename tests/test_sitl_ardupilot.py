@@ -6,6 +6,10 @@ SET_POSITION_TARGET_LOCAL_NED is enough (position targets never time out), LAND 
 import math
 
 from sitl_process import APM_GUIDED, APM_LAND, APM_STABILIZE, mavlink
+import pytest  # noqa: E402
+
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
 
 SPEED = 10
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED

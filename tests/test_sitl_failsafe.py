@@ -9,6 +9,10 @@ All durations are simulated seconds.
 import math
 
 from sitl_process import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_OFFBOARD, mavlink, read_setpoint_times
+import pytest  # noqa: E402
+
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
 
 SPEED = 5
 NAN = math.nan

@@ -24,6 +24,9 @@ import pytest
 
 from sitl_process import PX4_AUTO_LOITER, PX4_OFFBOARD, TYPE_MASK_POSITION_YAW, mavlink
 
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
+
 SPEED = 5
 LOSS_T = float(SPEED)
 HOVER = (0.2, 0.1, -1.0)

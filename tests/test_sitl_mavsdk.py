@@ -15,6 +15,10 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+import pytest  # noqa: E402
+
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
 
 SPEED = 2
 TARGET = PositionNedYaw(1.0, 0.5, -1.0, 30.0)

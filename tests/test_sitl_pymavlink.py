@@ -17,6 +17,9 @@ from sitl_process import (
     mavlink,
 )
 
+
+pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
+
 SPEED = 5
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
