@@ -39,7 +39,7 @@ CONFIGS = {
     "arducopter": (lambda workdir, speed: ArduCopter(workdir, speed=speed), "lemniscate",
                    ("p-type", "norm-optimal")),
 }
-# "mission": the mission's own law; p-type: the seed's, Γ = 0.2; norm-optimal as the README tunes it.
+# "mission": the mission's own law; p-type: the seed's, Γ = 0.2; norm-optimal as benchmarks/reproduce_seed.py tunes it.
 LAWS = {"mission": None, "p-type": ("[0.2, 0.2, 0.0, 0.0]", "{}"), "norm-optimal": LAW_SETTINGS["norm-optimal"]}
 
 

@@ -26,7 +26,7 @@ from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError
 from .session import Session, SessionError
 
 # Fastest SITL speed at which the recorded trajectory is as good as at real time
-# (benchmarks/fly_speed.py measures it; README states the figure).
+# (benchmarks/fly_timing.py measures it; docs/timing.md states the figures).
 DEFAULT_SITL_SPEED = "8"
 
 

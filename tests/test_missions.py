@@ -675,7 +675,7 @@ def _mutate(data: bytes, rnd: random.Random) -> bytes:
     return data
 
 
-@pytest.mark.slow  # hypothesis cases
+@pytest.mark.slow  # thousands of mutated mission files
 def test_fuzzed_missions_load_or_raise_mission_error(tmp_path):
     rnd = random.Random(0)
     base = LEMNISCATE_TEXT.encode("utf-8")

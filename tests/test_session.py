@@ -561,3 +561,25 @@ def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
     for broken in ({"mse": 0.01, "table": "t"}, {"index": 0, "mse": "much", "table": "t"}, {"index": 0, "mse": 0.1}):
         with pytest.raises((KeyError, TypeError, ValueError)):
             IterationRecord.from_json(broken)
+
+
+def test_a_run_directory_of_the_previous_format_reads_back_resumes_and_reports(tmp_path):
+    """tests/data/run-format-0.1: a run `fly --iterations 2` wrote before the loop, the plant and the
+    run directory were parts of their own (its recordings left out, as a copy without them is)."""
+    import shutil
+
+    from ilc_companion.report import write_report
+
+    run = tmp_path / "run"
+    shutil.copytree(Path(__file__).parent / "data" / "run-format-0.1", run)
+    before = json.loads((run / "summary.json").read_text())
+    mission = load_mission(str(run / "mission.yaml"))
+    resumed = Session.resume(run, mission, 3)
+    # From the rows files, written to the micrometre: the MSE the flights recorded, to that precision.
+    assert resumed.loop.mse == pytest.approx([e["mse"] for e in before["iterations"]], rel=1e-5)
+    assert resumed.noise_floor["hover"] == pytest.approx(before["noise_floor"]["hover"], rel=1e-12)
+    resumed.fly(FakeFlight(mission))
+    after = json.loads((run / "summary.json").read_text())
+    assert after["iterations"][:3] == before["iterations"] and len(after["iterations"]) == 4
+    assert after["origin"] == before["origin"] and after["seeds"] == before["seeds"]
+    assert (write_report(run) / "report.md").is_file()
