@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from autopilots import ArduCopter, Px4Sih, ground_truth_heights, missing  # noqa: E402
-from reproduce_seed import LAW_SETTINGS, first_at, mission_text, noise_floor, run_session  # noqa: E402
+from reproduce_seed import first_at, mission_text, noise_floor, run_session  # noqa: E402
 
 from ilc_companion.progress import format_floor, format_mse  # noqa: E402
 
@@ -39,17 +39,16 @@ CONFIGS = {
     "arducopter": (lambda workdir, speed: ArduCopter(workdir, speed=speed), "lemniscate",
                    ("p-type", "norm-optimal")),
 }
-# "mission": the mission's own law; p-type: the seed's, Γ = 0.2; norm-optimal as the README tunes it.
-LAWS = {"mission": None, "p-type": ("[0.2, 0.2, 0.0, 0.0]", "{}"), "norm-optimal": LAW_SETTINGS["norm-optimal"]}
+# "mission": the mission's own law; the others with their tuned defaults (p-type's is the seed's, Γ = 0.2).
+LAWS = ("mission", "p-type", "norm-optimal")
 
 
 def session(folder: Path, config: str, law: str, iterations: int, speed: float, gain: str | None = None):
     start_autopilot, base, _ = CONFIGS[config]
-    settings = LAWS[law] if gain is None else (gain, "{}")
-    text = (REPO_MISSIONS / f"{base}.yaml").read_text() if settings is None else \
-        mission_text(1.0, law, settings[0], settings[1], iterations, base=base)
-    if settings is None:
-        text = text.replace("iterations: 5", f"iterations: {iterations}")
+    if law == "mission":
+        text = (REPO_MISSIONS / f"{base}.yaml").read_text().replace("iterations: 5", f"iterations: {iterations}")
+    else:
+        text = mission_text(1.0, law, iterations, base=base, gain=gain)
     workdir = folder / f"{config}-{time.monotonic_ns()}"
     with start_autopilot(workdir, speed) as autopilot:
         summary, run, wall = run_session(folder, text, "1", ("--connect", autopilot.connect), check=False)

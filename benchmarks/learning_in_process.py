@@ -6,7 +6,7 @@ them.
 
 Each flight hovers still at its table's start (as `fly` does), streams the rows (nose east, as the
 ENU mission asks) and samples the estimated position at the end of each row's hold; the laws are
-those of ilc_companion/laws.py, with the options of benchmarks/reproduce_seed.py. It prints:
+those of ilc_companion/laws/ with their tuned defaults, as benchmarks/reproduce_seed.py flies them. It prints:
 - the noise floor in-process (spread of 4 flights of the same table, as reproduce_seed measures it);
 - MSE per iteration for each law, and the share of iteration 3's MSE that sits in rows 0-2;
 - the loop's Markov parameters measured directly in `calm` (a 5 cm change of one row);
@@ -19,9 +19,7 @@ import argparse
 import sys
 
 import numpy as np
-import yaml
 from profile_calibration import run
-from reproduce_seed import LAW_SETTINGS
 
 from ilc_companion import laws
 from ilc_companion.frames import from_ned, to_ned
@@ -65,9 +63,10 @@ class Vehicle:
         return from_ned(np.c_[np.array(sampled), np.zeros(len(sampled))], frame)[:, :3]
 
 
-def session(mission, law: str, gain, options: dict, flights: int, seed: int = 0) -> tuple[list[float], np.ndarray]:
+def session(mission, law: str, flights: int, seed: int = 0) -> tuple[list[float], np.ndarray]:
     """MSE of each flight, and the per-row squared error of each flight (flights x rows)."""
     reference = mission.rows
+    tuned = laws.create(law)
     vehicle = Vehicle(mission, "lab", seed)
     tables, positions, errors, mse, per_row = [laws.initial_table(reference)], [], [], [], []
     for k in range(flights):
@@ -78,7 +77,7 @@ def session(mission, law: str, gain, options: dict, flights: int, seed: int = 0)
         mse.append(float(np.mean(e[:, :3] ** 2)))
         per_row.append(np.sum(e[:, :3] ** 2, axis=1))
         if k < flights - 1:
-            tables.append(laws.next_table(law, tables, positions, errors, gain, reference, options)[0])
+            tables.append(tuned.next_table(tables, positions, errors, tuned.default_gain, reference)[0])
     return mse, np.array(per_row)
 
 
@@ -111,14 +110,13 @@ def main() -> int:
         noise = floor(mission)
         print(f"{rate:g} waypoint/s: noise floor in-process {noise:.2e} m^2; Markov parameters (calm) "
               + " ".join(f"{h:.2f}" for h in markov_parameters(mission)), flush=True)
-        for law, (gain, options) in LAW_SETTINGS.items():
-            # The settings are the mission-file text reproduce_seed writes.
-            mse, per_row = session(mission, law, yaml.safe_load(gain), yaml.safe_load(options), args.flights)
+        for law in laws.LAWS:
+            mse, per_row = session(mission, law, args.flights)
             third = per_row[min(3, len(per_row) - 1)]
             print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.1e}" for m in mse)
                   + f"; rows 0-2 hold {third[:3].sum() / third.sum():.0%} of iteration 3's", flush=True)
             if args.seeds > 1:
-                ratios = [session(mission, law, yaml.safe_load(gain), yaml.safe_load(options), 4, seed)[0][3] / noise
+                ratios = [session(mission, law, 4, seed)[0][3] / noise
                           for seed in range(args.seeds)]
                 print(f"{rate:g} waypoint/s {law:16s} iteration 3 over {args.seeds} seeds: mean {np.mean(ratios):.2f}x "
                       f"the floor, {min(ratios):.2f}x to {max(ratios):.2f}x", flush=True)

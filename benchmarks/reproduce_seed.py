@@ -26,28 +26,21 @@ from ilc_companion.commands import DEFAULT_SITL_SPEED
 from ilc_companion.session import read_rows
 
 REPO = Path(__file__).resolve().parents[1]
-LAW_SETTINGS = {
-    # law: (gain, options) -- the seed's law exactly as published, then the better ones.
-    "p-type": ("[0.2, 0.2, 0.0, 0.0]", "{}"),
-    "p-type-filtered": ("[0.8, 0.8, 0.0, 0.0]", "{lead: 0, q_bandwidth: 0.3}"),
-    "norm-optimal": ("[0.8, 0.8, 0.0, 0.0]",
-                     "{weight: 0.01, memory: 8, lead: 0, q_bandwidth: 0.3, path_gain: true, average: 3}"),
-}
+LAWS = ("p-type", "p-type-filtered", "norm-optimal")  # the seed's law exactly as published, then the better ones
 
 
-def mission_text(rate: float, law: str, gain: str, options: str, iterations: int, base: str | None = None) -> str:
-    """A bundled lemniscate mission (`base`, or the seed's at this rate) with its law, gain and iterations."""
+def mission_text(rate: float, law: str, iterations: int, base: str | None = None, gain: str | None = None) -> str:
+    """A bundled lemniscate mission (`base`, or the seed's at this rate) flying `law` with its tuned
+    options and gain (ilc_companion/laws: the defaults), or with `gain` if given."""
     base = (REPO / "missions" / (f"{base}.yaml" if base else "lemniscate.yaml" if rate == 1.0
                                  else "lemniscate-slow.yaml")).read_text()
     lines = []
     for line in base.splitlines():
         stripped = line.strip()
-        if stripped.startswith("options:"):
-            continue  # the law's options come with the law below
+        if stripped.startswith(("options:", "gain:")):
+            continue  # the mission's were for its own law
         if stripped.startswith("law:"):
-            line = f"  law: {law}\n  options: {options}"
-        elif stripped.startswith("gain:"):
-            line = f"  gain: {gain}"
+            line = f"  law: {law}" + (f"\n  gain: {gain}" if gain else "")
         elif stripped.startswith("iterations:"):
             line = f"  iterations: {iterations}"
         elif stripped.startswith("waypoint_rate:"):
@@ -90,7 +83,7 @@ def noise_floor(run: Path, summary: dict) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--laws", default=",".join(LAW_SETTINGS))
+    parser.add_argument("--laws", default=",".join(LAWS))
     parser.add_argument("--rates", default="1,0.5")
     parser.add_argument("--floor-flights", type=int, default=4)
     parser.add_argument("--speed", default=DEFAULT_SITL_SPEED, help=f"SITL speed (default {DEFAULT_SITL_SPEED}, fly's)")
@@ -100,7 +93,7 @@ def main() -> int:
         for rate in [float(r) for r in args.rates.split(",")]:
             floor = None
             if args.floor_flights >= 2:
-                text = mission_text(rate, "p-type", "[0.0, 0.0, 0.0, 0.0]", "{}", args.floor_flights - 1)
+                text = mission_text(rate, "p-type", args.floor_flights - 1, gain="[0.0, 0.0, 0.0, 0.0]")
                 summary, run, _ = run_session(folder, text, args.speed)
                 if len(summary["iterations"]) >= 2:
                     floor = noise_floor(run, summary)
@@ -108,8 +101,7 @@ def main() -> int:
                       f"same table) MSE {floor:.2e} m^2" if floor is not None else f"{rate:g} wp/s: floor n/a",
                       flush=True)
             for law in args.laws.split(","):
-                gain, options = LAW_SETTINGS[law]
-                summary, run, wall = run_session(folder, mission_text(rate, law, gain, options, 5), args.speed)
+                summary, run, wall = run_session(folder, mission_text(rate, law, 5), args.speed)
                 mse = [e["mse"] for e in summary["iterations"]]
                 target = first_at(summary, TARGET_MSE)
                 within = f"; 2x floor first at iteration {first_at(summary, 2 * floor)}" if floor else ""

@@ -19,11 +19,8 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
-from . import laws
+from . import laws, shapes
 from .frames import FRAMES, to_ned
-
-
-ORIGINS = ("takeoff", "local")
 
 
 class MissionError(ValueError):
@@ -52,7 +49,7 @@ class Learning:
     gain: tuple[float, float, float, float]  # Γ over (x, y, z, yaw)
     stop_mse: float  # m^2
     iterations: int  # learning iterations after the baseline flight
-    options: dict[str, Any] = field(default_factory=dict)
+    options: dict[str, Any] = field(default_factory=dict)  # as written: the law's defaults fill in the rest
     stop_on_criterion: bool = True  # stop once the MSE is under stop_mse (false: fly all iterations)
 
 
@@ -114,68 +111,133 @@ class Mission:
             "stop_mse": self.learning.stop_mse,
             "iterations": self.learning.iterations,
             "stop_on_criterion": self.learning.stop_on_criterion,
-            "options": self.learning.options,
+            "options": laws.create(self.learning.law, self.learning.options).as_options(),  # what flies
         }
 
 
-# ---- reference generators ---------------------------------------------------------------------
+# ---- the fields of a mission file ------------------------------------------------------------
 
 
-def _lemniscate(t, p):
-    w, a = p["omega"], p["amplitude"]
-    x = p["center"][0] + a * np.sin(w * t)
-    y = p["center"][1] + a * np.sin(w * t) * np.cos(w * t)
-    return np.c_[x, y, np.full_like(t, p["z"]), np.full_like(t, math.radians(p["yaw_deg"]))]
+@dataclass(frozen=True)
+class Field:
+    """One key of a mission file, declared once: the reader checks it against this, `check --fields`
+    prints it, and README.md's table of fields is tested against it. A section is a field of kind
+    `mapping`; `reference.parameters` and `learning.options` hold the shape's parameters and the
+    law's options (ilc_companion/shapes, ilc_companion/laws)."""
+
+    key: str  # its path in the file, e.g. timing.settle.hold
+    kind: str  # a key of _KIND_TEXT
+    default: Any  # None: the mission must give it, unless `default_text` says where the reader finds one
+    unit: str = ""
+    help: str = ""
+    low: float | None = None  # inclusive bounds of a number (of each number of a list)
+    high: float | None = None
+    choices: tuple[str, ...] | Callable[[], tuple[str, ...]] | None = None  # a callable: a registry, read when used
+    default_text: str = ""  # a default the reader works out (the file's name, the law's gain)
+
+    def allowed(self) -> tuple[str, ...] | None:
+        return self.choices() if callable(self.choices) else self.choices
+
+    def default_shown(self) -> str:
+        if self.default_text:
+            return self.default_text
+        if self.default is None:
+            return "required"
+        if isinstance(self.default, bool):
+            return str(self.default).lower()
+        if isinstance(self.default, float):
+            return f"{self.default:g}"
+        return str(self.default) if self.default != {} else "none"
+
+    def bounds_shown(self) -> str:
+        if self.allowed():
+            return "one of: " + ", ".join(self.allowed())
+        text = _KIND_TEXT[self.kind]
+        if self.low is not None and self.high is not None:
+            return f"{text}, {self.low:g} to {self.high:g}"
+        if self.low is not None:
+            return f"{text}, at least {self.low:g}"
+        return f"{text}, at most {self.high:g}" if self.high is not None else text
 
 
-def _circle(t, p):
-    w, r = p["omega"], p["radius"]
-    angle = w * t
-    x = p["center"][0] + r * np.cos(angle)
-    y = p["center"][1] + r * np.sin(angle)
-    if p["face_along_path"]:
-        yaw = angle + math.copysign(math.pi / 2, w)
-    else:
-        yaw = np.full_like(t, math.radians(p["yaw_deg"]))
-    return np.c_[x, y, np.full_like(t, p["z"]), yaw]
+ORIGINS = ("takeoff", "local")
+FIELDS: tuple[Field, ...] = (
+    Field("name", "str", None, help="names the run directories", default_text="the file's name"),
+    Field("description", "str", "", help="what the mission is for, shown by 'ilc-companion missions'"),
+    Field("frame", "str", None, choices=FRAMES, help="x east, y north, z up (enu) or x north, y east, z down (ned)"),
+    Field("origin", "str", "takeoff", choices=ORIGINS,
+          help="positions relative to where the vehicle armed, or the autopilot's local frame as it is"),
+    Field("reference", "mapping", None, help="the path: a shape and its sample times, or a CSV table"),
+    Field("reference.generator", "str", None, choices=lambda: (*shapes.SHAPES, "csv"),
+          help="the shape (its parameters: 'ilc-companion check --fields'), or csv"),
+    Field("reference.file", "str", None, default_text="required with csv",
+          help="the CSV table t,x,y,z[,yaw_deg], relative to the mission file"),
+    Field("reference.parameters", "mapping", None, default_text="required with a shape",
+          help="the shape's parameters; those not given are the shape's defaults"),
+    Field("reference.samples", "mapping", None, default_text="required with a shape",
+          help="sample times t = start, start + step, ... up to stop: one row each"),
+    Field("reference.samples.start", "number", 0.0, "s", "time of the first row"),
+    Field("reference.samples.stop", "number", None, "s", "time of the last row (included when on the step)"),
+    Field("reference.samples.step", "positive", None, "s", "time between rows of the reference"),
+    Field("timing", "mapping", None, help="how fast the table is streamed, and when a hover counts as settled"),
+    Field("timing.waypoint_rate", "positive", None, "rows/s", "each row is held 1/waypoint_rate s", high=50.0),
+    Field("timing.setpoint_rate", "positive", 20.0, "Hz", "the active row is re-sent at this rate", low=2.0,
+          high=100.0),
+    Field("timing.settle", "mapping", {}, help="a flight starts once a hover at the start is this still"),
+    Field("timing.settle.position_tolerance", "positive", 0.05, "m", "spread of the hover", high=1.0),
+    Field("timing.settle.speed_tolerance", "positive", 0.05, "m/s", "every report slower than this", high=1.0),
+    Field("timing.settle.drift_tolerance", "positive", 0.003, "m/s", "mean drift over the window", high=1.0),
+    Field("timing.settle.hold", "number", 2.0, "s", "the window", low=0.0, high=60.0),
+    Field("timing.settle.start_tolerance", "positive", 0.0, "m",
+          "how near the start the hover's mean must be; 0: half max_tracking_error, at least 0.3 m", high=20.0),
+    Field("timing.settle.timeout", "positive", 60.0, "s", "give up settling after this long", high=600.0),
+    Field("timing.hover_after", "number", 2.0, "s", "hover at the first row after the table", low=0.0, high=60.0),
+    Field("learning", "mapping", None, help="the law that rewrites the table between flights, and when to stop"),
+    Field("learning.law", "str", None, choices=lambda: tuple(laws.LAWS), help="the learning law"),
+    Field("learning.gain", "gain", None, "", "Γ over (x, y, z, yaw); its non-zero entries choose the axes learned",
+          low=0.0, high=2.0, default_text="the law's"),
+    Field("learning.options", "mapping", {}, help="the law's options; those not given are the law's tuned defaults"),
+    Field("learning.stop_mse", "positive", None, "m^2", "the criterion: MSE of a flight's rows", high=10.0),
+    Field("learning.iterations", "int", None, "", "learning iterations after the baseline flight", low=0, high=100),
+    Field("learning.stop_on_criterion", "bool", True, help="stop once the MSE is under stop_mse (false: fly all)"),
+    Field("safety", "mapping", None, help="what a table and a flight must stay within"),
+    Field("safety.fence", "mapping", None, help="the box every row and the vehicle stay in"),
+    Field("safety.fence.min", "triple", None, "m", "lowest x, y, z (mission frame)"),
+    Field("safety.fence.max", "triple", None, "m", "highest x, y, z (mission frame)"),
+    Field("safety.max_correction", "positive", 0.5, "m", "a learned row from its reference row", high=10.0),
+    Field("safety.max_step", "positive", 0.5, "m", "between consecutive rows", high=10.0),
+    Field("safety.max_speed", "positive", 2.0, "m/s", "a row step times the waypoint rate", high=20.0),
+    Field("safety.max_tracking_error", "positive", 1.0, "m", "a flight further off its row is aborted", high=20.0),
+    Field("safety.on_violation", "str", "refuse", choices=("refuse", "clip"),
+          help="a learned table over a limit: stop the session, or clip it back inside"),
+    Field("safety.on_abort", "str", "return", choices=("return", "land"),
+          help="after an aborted flight: fly back to the first row and land there, or land where it is"),
+    Field("safety.on_interrupt", "str", "land", choices=("land", "hold"), help="after Ctrl-C or SIGTERM"),
+)
+FIELD = {f.key: f for f in FIELDS}
 
 
-def _rectangle(t, p):
-    """An inspection loop around a width x length box, one lap per `period` seconds, corners included."""
-    w, length = p["width"], p["length"]
-    cx, cy = p["center"]
-    corners = np.array([[-w / 2, -length / 2], [w / 2, -length / 2], [w / 2, length / 2],
-                        [-w / 2, length / 2], [-w / 2, -length / 2]]) + (cx, cy)
-    edges = np.r_[0.0, np.cumsum(np.hypot(*np.diff(corners, axis=0).T))]
-    s = (np.asarray(t) % p["period"]) / p["period"] * edges[-1]
-    x = np.interp(s, edges, corners[:, 0])
-    y = np.interp(s, edges, corners[:, 1])
-    return np.c_[x, y, np.full_like(s, p["z"]), np.full_like(s, math.radians(p["yaw_deg"]))]
-
-
-def _figure_eight_3d(t, p):
-    w, a = p["omega"], p["amplitude"]
-    x = p["center"][0] + a * np.sin(w * t)
-    y = p["center"][1] + 0.5 * a * np.sin(2 * w * t)
-    z = p["z"] + p["z_amplitude"] * np.sin(w * t)
-    yaw = np.radians(p["yaw_amplitude_deg"]) * np.sin(w * t)
-    return np.c_[x, y, z, yaw]
-
-
-_CENTER = ("center", "pair", [0.0, 0.0])
-GENERATORS: dict[str, tuple[Callable, tuple]] = {
-    # name: (function, parameters as (key, kind, default); default None means required)
-    "lemniscate": (_lemniscate, (("amplitude", "positive", 1.0), ("omega", "positive", 0.3), ("z", "number", None),
-                                 ("yaw_deg", "number", 0.0), _CENTER)),
-    "circle": (_circle, (("radius", "positive", 1.0), ("omega", "nonzero", 0.3), ("z", "number", None),
-                         ("yaw_deg", "number", 0.0), ("face_along_path", "bool", False), _CENTER)),
-    "rectangle": (_rectangle, (("width", "positive", 2.0), ("length", "positive", 1.0), ("period", "positive", 20.0),
-                               ("z", "number", None), ("yaw_deg", "number", 0.0), _CENTER)),
-    "figure-eight-3d": (_figure_eight_3d, (("amplitude", "positive", 1.0), ("omega", "positive", 0.3),
-                                           ("z", "number", None), ("z_amplitude", "number", 0.3),
-                                           ("yaw_amplitude_deg", "number", 30.0), _CENTER)),
-}
-LAWS = laws.LAWS  # the laws laws.next_table implements; their options are checked at load time too
+def fields_table() -> list[str]:
+    """The mission's fields, then each shape's parameters and each law's options, as Markdown tables."""
+    lines = ["| field | unit | default | allowed | what |", "|---|---|---|---|---|"]
+    lines += [f"| `{f.key}` | {f.unit} | {f.default_shown()} | {f.bounds_shown()} | {f.help} |" for f in FIELDS]
+    for shape in shapes.SHAPES.values():
+        lines += ["", f"`reference.parameters` of `{shape.name}`: {shape.help}", "",
+                  "| parameter | unit | default | allowed | what |", "|---|---|---|---|---|"]
+        lines += [f"| `{p.name}` | {p.unit} | {Field(p.name, p.kind, p.default).default_shown()} | "
+                  f"{Field(p.name, p.kind, None, low=p.low, high=p.high).bounds_shown()} | {p.help} |"
+                  for p in shape.parameters]
+    for law in laws.LAWS.values():
+        gain = f"; Γ {list(law.default_gain)} unless learning.gain is given" if law.default_gain else ""
+        lines += ["", f"`learning.options` of `{law.name}`{gain}", ""]
+        if not law.options():
+            lines.append("(no options)")
+            continue
+        lines += ["| option | unit | default | allowed | what |", "|---|---|---|---|---|"]
+        lines += [f"| `{o.name}` | {o.unit} | {str(o.default).lower() if o.kind is bool else o.default} | "
+                  f"{'true or false' if o.kind is bool else f'{o.low:g} to {o.high:g}'} | {o.help} |"
+                  for o in law.options()]
+    return lines
 
 
 # ---- validation with line numbers -------------------------------------------------------------
@@ -295,11 +357,24 @@ class _Section:
         self.value = value
         self.used: set[str] = set()
 
-    def section(self, key: str, required: bool = True) -> "_Section":
-        if required and key not in self.value:
+    def section(self, key: str) -> "_Section":
+        """The mapping under `key`, required unless its Field has a default."""
+        if FIELD[self._key(key)].default is None and key not in self.value:
             raise self.doc.error(self.path + (key,), "missing (this section is required)")
         self.used.add(key)
         return _Section(self.doc, self.value.get(key), self.path + (key,))
+
+    def read(self, key: str, default: Any = None) -> Any:
+        """The value of `key`, checked against its Field; `default` for one the reader works out."""
+        spec = FIELD[self._key(key)]
+        return self.get(key, spec.kind, spec.default if default is None else default, spec.low, spec.high,
+                        spec.allowed())
+
+    def parameter(self, spec: "shapes.Parameter") -> Any:
+        return self.get(spec.name, spec.kind, spec.default, spec.low, spec.high)
+
+    def _key(self, key: str) -> str:
+        return ".".join(str(p) for p in self.path + (key,))
 
     def get(self, key: str, kind: str, default: Any = None, low=None, high=None, choices=None) -> Any:
         path = self.path + (key,)
@@ -441,15 +516,15 @@ def parse_mission(text: str, source: Path) -> Mission:
         raise MissionError(f"{source}:1: (top level): the file is empty (write a mission; see the bundled "
                            f"lemniscate.yaml)")
     top = _Section(doc, doc.data, ())
-    name = top.get("name", "str", default=source.stem)
+    name = top.read("name", default=source.stem)
     if not name.strip() or name in (".", "..") or any(c in name for c in "/\\") or not name.isprintable():
         raise doc.error(("name",), f"{name!r} cannot name a run directory (write letters, digits, - or _)")
     if len(name.encode("utf-8")) > MAX_NAME_BYTES:  # run directories add a time stamp; file names stop at 255
         raise doc.error(("name",), f"{len(name)} characters are too long to name a run directory: at most "
                                    f"{MAX_NAME_BYTES} bytes")
-    description = top.get("description", "str", default="")
-    frame = top.get("frame", "str", choices=FRAMES)
-    origin = top.get("origin", "str", default="takeoff", choices=ORIGINS)
+    description = top.read("description")
+    frame = top.read("frame")
+    origin = top.read("origin")
     times, rows, generator = _reference(doc, top.section("reference"), source)
     timing = _timing(top.section("timing"))
     learning = _learning(top.section("learning"))
@@ -461,22 +536,20 @@ def parse_mission(text: str, source: Path) -> Mission:
 
 
 def _reference(doc: _Doc, ref: _Section, source: Path):
-    generator = ref.get("generator", "str", choices=tuple(GENERATORS) + ("csv",))
+    generator = ref.read("generator")
     if generator == "csv":
-        file = ref.get("file", "str")
+        file = ref.read("file")
         ref.finish()
         times, rows = _read_csv(doc, ref.path + ("file",), (source.parent / file))
         return times, rows, f"csv:{file}"
     times = _sample_times(doc, ref.section("samples"))
-    function, spec = GENERATORS[generator]
+    shape = shapes.SHAPES[generator]
     params_section = ref.section("parameters")
-    params = {}
-    for key, kind, default in spec:
-        params[key] = params_section.get(key, kind, default=default)
+    params = {spec.name: params_section.parameter(spec) for spec in shape.parameters}
     params_section.finish()
     ref.finish()
     with np.errstate(all="ignore"):  # huge parameters overflow: refused just below, not warned about
-        rows = function(times, params)
+        rows = shape.rows(times, params)
     bad = np.flatnonzero(~np.all(np.isfinite(rows), axis=1))
     if bad.size:
         raise doc.error(ref.path + ("parameters",), f"reference row {int(bad[0])} is not finite (at t = "
@@ -485,9 +558,9 @@ def _reference(doc: _Doc, ref: _Section, source: Path):
 
 
 def _sample_times(doc: _Doc, samples: _Section) -> np.ndarray:
-    start = samples.get("start", "number", default=0.0)
-    stop = samples.get("stop", "number")
-    step = samples.get("step", "positive")
+    start = samples.read("start")
+    stop = samples.read("stop")
+    step = samples.read("step")
     samples.finish()
     if stop <= start:
         raise doc.error(samples.path + ("stop",), f"must be after start ({start}), got {stop}")
@@ -559,19 +632,19 @@ def _read_csv(doc: _Doc, path: tuple, file: Path):
 
 
 def _timing(s: _Section) -> Timing:
-    waypoint_rate = s.get("waypoint_rate", "positive", high=50.0)
-    setpoint_rate = s.get("setpoint_rate", "positive", default=20.0, low=2.0, high=100.0)
-    settle = s.section("settle", required=False)
+    waypoint_rate = s.read("waypoint_rate")
+    setpoint_rate = s.read("setpoint_rate")
+    settle = s.section("settle")
     timing = Timing(
         waypoint_rate=waypoint_rate,
         setpoint_rate=setpoint_rate,
-        settle_position=settle.get("position_tolerance", "positive", default=0.05, high=1.0),
-        settle_speed=settle.get("speed_tolerance", "positive", default=0.05, high=1.0),
-        settle_drift=settle.get("drift_tolerance", "positive", default=0.003, high=1.0),
-        settle_hold=settle.get("hold", "number", default=2.0, low=0.0, high=60.0),
-        settle_start=settle.get("start_tolerance", "positive", default=0.0, high=20.0),
-        settle_timeout=settle.get("timeout", "positive", default=60.0, high=600.0),
-        hover_after=s.get("hover_after", "number", default=2.0, low=0.0, high=60.0),
+        settle_position=settle.read("position_tolerance"),
+        settle_speed=settle.read("speed_tolerance"),
+        settle_drift=settle.read("drift_tolerance"),
+        settle_hold=settle.read("hold"),
+        settle_start=settle.read("start_tolerance"),
+        settle_timeout=settle.read("timeout"),
+        hover_after=s.read("hover_after"),
     )
     settle.finish()
     s.finish()
@@ -582,31 +655,29 @@ def _timing(s: _Section) -> Timing:
 
 
 def _learning(s: _Section) -> Learning:
-    law = s.get("law", "str", choices=LAWS)
-    gain = s.get("gain", "gain", low=0.0, high=2.0)
-    stop_mse = s.get("stop_mse", "positive", high=10.0)
-    iterations = s.get("iterations", "int", low=0, high=100)
-    stop_on_criterion = s.get("stop_on_criterion", "bool", default=True)
-    options_value = s.value.get("options")
-    s.used.add("options")
-    if options_value is None:
-        options_value = {}
-    if not isinstance(options_value, dict):
-        raise s.doc.error(s.path + ("options",), f"expected a mapping, got {_describe(options_value)}")
-    s.finish()
+    law_name = s.read("law")
+    # Before the gain: without one the mission flies the law's own, and a law may have none.
+    options = s.section("options")
     try:
-        laws.resolve_options(law, options_value)  # unknown or out-of-range options: refuse before flying
+        law = laws.create(law_name, options.value)  # unknown or out-of-range options: refused before flying
     except laws.LawError as problem:
-        unknown = sorted(set(options_value) - set(laws.OPTIONS.get(law, {})))
-        bad = unknown[0] if unknown else next((k for k in options_value if f" {k}" in str(problem)), None)
-        raise s.doc.error(s.path + ("options",) + ((bad,) if bad else ()), str(problem)) from None
-    return Learning(law, gain, stop_mse, iterations, dict(options_value), stop_on_criterion)
+        raise s.doc.error(options.path + ((problem.option,) if problem.option else ()), str(problem)) from None
+    if "gain" in s.value or law.default_gain is None:
+        gain = s.read("gain")
+    else:
+        s.used.add("gain")
+        gain = law.default_gain
+    stop_mse = s.read("stop_mse")
+    iterations = s.read("iterations")
+    stop_on_criterion = s.read("stop_on_criterion")
+    s.finish()
+    return Learning(law_name, gain, stop_mse, iterations, dict(options.value), stop_on_criterion)
 
 
 def _safety(s: _Section) -> Safety:
     fence = s.section("fence")
-    fence_min = fence.get("min", "triple")
-    fence_max = fence.get("max", "triple")
+    fence_min = fence.read("min")
+    fence_max = fence.read("max")
     fence.finish()
     if any(abs(v) > MAX_FENCE for v in fence_min + fence_max):
         raise s.doc.error(fence.path, f"a fence reaches beyond {MAX_FENCE:g} m: no flight room is that large "
@@ -617,13 +688,13 @@ def _safety(s: _Section) -> Safety:
     safety = Safety(
         fence_min=fence_min,
         fence_max=fence_max,
-        max_correction=s.get("max_correction", "positive", default=0.5, high=10.0),
-        max_step=s.get("max_step", "positive", default=0.5, high=10.0),
-        max_speed=s.get("max_speed", "positive", default=2.0, high=20.0),
-        max_tracking_error=s.get("max_tracking_error", "positive", default=1.0, high=20.0),
-        on_violation=s.get("on_violation", "str", default="refuse", choices=("refuse", "clip")),
-        on_abort=s.get("on_abort", "str", default="return", choices=("return", "land")),
-        on_interrupt=s.get("on_interrupt", "str", default="land", choices=("land", "hold")),
+        max_correction=s.read("max_correction"),
+        max_step=s.read("max_step"),
+        max_speed=s.read("max_speed"),
+        max_tracking_error=s.read("max_tracking_error"),
+        on_violation=s.read("on_violation"),
+        on_abort=s.read("on_abort"),
+        on_interrupt=s.read("on_interrupt"),
     )
     s.finish()
     return safety

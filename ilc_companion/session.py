@@ -417,8 +417,8 @@ class Session:
     def _learn(self) -> np.ndarray | None:
         """Write u_{k+1} from every flight so far; None (and the reason) if a guard refuses it."""
         mission = self.mission
-        u, self.model = laws.next_table(mission.learning.law, self.tables, self.positions, self.errors,
-                                        mission.learning.gain, mission.rows, mission.learning.options)
+        u, self.model = laws.create(mission.learning.law, mission.learning.options).next_table(
+            self.tables, self.positions, self.errors, mission.learning.gain, mission.rows)
         k = len(self.results)
         reference = laws.initial_table(mission.rows)  # the start's own reference is the first row
         broken = guards.violations(u, reference, mission.safety, mission.timing.waypoint_rate)

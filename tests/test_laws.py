@@ -60,6 +60,17 @@ class Plant:
         return y
 
 
+# The options these tests were written for, before the laws' defaults became the settings tuned on
+# the bundled SITL: the unfiltered first step, a time-invariant model, no averaging.
+UNTUNED = {"p-type": {}, "p-type-filtered": {"lead": 0, "q_bandwidth": 0.5},
+           "norm-optimal": {"weight": 0.05, "memory": 10, "lead": 1, "q_bandwidth": 0.5, "path_gain": False,
+                            "average": 1}}
+
+
+def untuned(law, options=None):
+    return laws.create(law, {**UNTUNED[law], **(options or {})})
+
+
 def session(plant, law, gain, options=None, flights=6):
     u = laws.initial_table(REFERENCE)
     tables, positions, errors, mse = [], [], [], []
@@ -68,7 +79,7 @@ def session(plant, law, gain, options=None, flights=6):
         e = np.c_[REFERENCE[:, :3] - y[1:], np.zeros(N)]
         tables.append(u), positions.append(y), errors.append(e)
         mse.append(float(np.mean(e[:, :3] ** 2)))
-        u, _ = laws.next_table(law, tables, positions, errors, gain, REFERENCE, options)
+        u, _ = untuned(law, options).next_table(tables, positions, errors, gain, REFERENCE)
     return np.array(mse)
 
 
@@ -186,16 +197,59 @@ def test_zero_phase_filter_keeps_phase_and_cuts_high_frequencies():
     assert np.abs(laws.zero_phase_lowpass(at_cutoff, 0.1)[mid]).max() == pytest.approx(0.5, abs=0.05)
 
 
-def test_options_are_checked():
-    assert laws.resolve_options("norm-optimal", {})["weight"] == 0.05
-    with pytest.raises(laws.LawError, match="no option 'gamma'"):
-        laws.resolve_options("p-type-filtered", {"gamma": 1})
-    with pytest.raises(laws.LawError, match="outside"):
-        laws.resolve_options("p-type-filtered", {"q_bandwidth": 0.9})
-    with pytest.raises(laws.LawError, match="whole number"):
-        laws.resolve_options("p-type-filtered", {"lead": 1.5})
-    with pytest.raises(laws.LawError, match="unknown learning law"):
-        laws.resolve_options("pid", {})
+def test_a_law_without_options_is_the_one_tuned_on_the_bundled_sitl():
+    # The settings the README's seed-reproduction figures were flown with (benchmarks/reproduce_seed.py
+    # wrote them into its missions before they were the laws' defaults).
+    assert laws.create("p-type").as_options() == {} and laws.PType.default_gain == (0.2, 0.2, 0.0, 0.0)
+    assert laws.create("p-type-filtered").as_options() == {"lead": 0, "q_bandwidth": 0.3}
+    assert laws.PTypeFiltered.default_gain == (0.8, 0.8, 0.0, 0.0)
+    assert laws.create("norm-optimal", None).as_options() == {
+        "weight": 0.01, "memory": 8, "lead": 0, "q_bandwidth": 0.3, "path_gain": True, "average": 3,
+        "shared_xy": True}
+    assert laws.NormOptimal.default_gain == (0.8, 0.8, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("law, options, says", [
+    ("p-type-filtered", {"gamma": 1}, "law p-type-filtered has no option 'gamma' (it takes: lead, q_bandwidth)"),
+    ("p-type", {"lead": 1}, "law p-type has no option 'lead' (it takes: none)"),
+    ("p-type-filtered", {"q_bandwidth": 0.9}, "law p-type-filtered option q_bandwidth=0.9 is outside 0.01..0.5 "
+                                              "cycles/row"),
+    ("norm-optimal", {"average": 0}, "law norm-optimal option average=0 is outside 1..10 flights"),
+    ("p-type-filtered", {"lead": 1.5}, "law p-type-filtered option lead: expected a whole number, got 1.5"),
+    ("norm-optimal", {"weight": float("nan")}, "law norm-optimal option weight: expected a finite number, got nan"),
+    ("norm-optimal", {"path_gain": 1}, "law norm-optimal option path_gain: expected true or false, got 1"),
+    ("pid", {}, "unknown learning law 'pid'; choose one of p-type, p-type-filtered, norm-optimal"),
+])
+def test_a_bad_law_or_option_is_one_line_naming_what_is_allowed(law, options, says):
+    with pytest.raises(laws.LawError) as raised:
+        laws.create(law, options)
+    assert str(raised.value) == says
+    assert raised.value.option == (None if law == "pid" else next(iter(options)))
+
+
+def test_a_law_registered_later_is_created_by_name(monkeypatch):
+    from dataclasses import dataclass
+
+    monkeypatch.setattr(laws, "LAWS", dict(laws.LAWS))
+
+    @laws.register
+    @dataclass(frozen=True)
+    class Halving(laws.Law):
+        """u_{k+1} = u_k + Γ e_k / 2."""
+
+        name = "halving"
+        share: float = laws.option(0.5, 0.0, 1.0, "", "share of the P-type step taken")
+
+        def learn(self, tables, positions, errors, gain, reference):
+            return laws.p_type(tables[-1], errors[-1], gain * self.share), {}
+
+    assert laws.create("halving", {"share": 0.25}) == Halving(0.25)
+    with pytest.raises(laws.LawError, match="choose one of p-type, p-type-filtered, norm-optimal, halving$"):
+        laws.create("pid")
+    u = laws.initial_table(REFERENCE)
+    error = np.ones((N, 4))
+    table, _ = laws.create("halving").next_table([u], [], [error], [0.2, 0.2, 0, 0], REFERENCE)
+    np.testing.assert_allclose(table[1:] - u[1:], error * [0.1, 0.1, 0, 0])
 
 
 def history(plant, law, gain, options=None, flights=6):
@@ -205,7 +259,7 @@ def history(plant, law, gain, options=None, flights=6):
     for _ in range(flights):
         y = plant.fly(u)
         tables.append(u), positions.append(y), errors.append(np.c_[REFERENCE[:, :3] - y[1:], np.zeros(N)])
-        u, _ = laws.next_table(law, tables, positions, errors, gain, REFERENCE, options)
+        u, _ = untuned(law, options).next_table(tables, positions, errors, gain, REFERENCE)
     return tables, positions, errors
 
 
@@ -227,7 +281,7 @@ def test_norm_optimal_does_not_trust_a_model_fitted_to_noise():
     gain = [0.5, 0.5, 0, 0]
     options = {"weight": 0.01, "path_gain": True, "lead": 0, "q_bandwidth": 0.3}
     tables, positions, errors = history(plant, "norm-optimal", gain, options, flights=3)
-    step, info = laws.next_table("norm-optimal", tables, positions, errors, gain, REFERENCE, options)
+    step, info = untuned("norm-optimal", options).next_table(tables, positions, errors, gain, REFERENCE)
     safe = laws.p_type_filtered(tables[-1], errors[-1], gain, REFERENCE, lead=0, q_bandwidth=0.3)
     assert any("p-type-filtered step used" in reason for reason in info["rejected"]), info
     np.testing.assert_allclose(step[:, :2], safe[:, :2])
@@ -236,6 +290,6 @@ def test_norm_optimal_does_not_trust_a_model_fitted_to_noise():
 def test_norm_optimal_keeps_a_model_that_explains_the_flights():
     tables, positions, errors = history(Plant(lagged_markov(), noise=0.002), "norm-optimal", [0.8, 0.8, 0, 0],
                                         {"weight": 0.01, "path_gain": True}, flights=3)
-    _, info = laws.next_table("norm-optimal", tables, positions, errors, [0.8, 0.8, 0, 0], REFERENCE,
-                              {"weight": 0.01, "path_gain": True})
+    _, info = untuned("norm-optimal", {"weight": 0.01, "path_gain": True}).next_table(
+        tables, positions, errors, [0.8, 0.8, 0, 0], REFERENCE)
     assert "rejected" not in info and info["explained"]["x/y"] > 0.9, info

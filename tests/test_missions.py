@@ -21,9 +21,9 @@ import yaml
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from ilc_companion import cli, commands, laws
+from ilc_companion import cli, commands, laws, shapes
 from ilc_companion.frames import from_ned, to_ned
-from ilc_companion.missions import GENERATORS, Mission, MissionError, bundled_missions, load_mission
+from ilc_companion.missions import Mission, MissionError, bundled_missions, load_mission
 
 BUNDLED = bundled_missions()
 LEMNISCATE_TEXT = BUNDLED["lemniscate"].read_text(encoding="utf-8")
@@ -721,9 +721,9 @@ _SCHEMA_KEYS = sorted(
      "drift_tolerance", "hold", "timeout", "hover_after", "learning", "law", "gain", "stop_mse", "iterations",
      "stop_on_criterion", "options", "safety", "fence", "min", "max", "max_correction", "max_step", "max_speed",
      "max_tracking_error", "on_violation", "on_abort", "on_interrupt"}
-    | {key for _, spec in GENERATORS.values() for key, _, _ in spec}
-    | {key for spec in laws.OPTIONS.values() for key in spec})
-_WORDS = ["enu", "ned", "csv", *GENERATORS, *laws.LAWS, "refuse", "clip", "return", "land", "hold", "table.csv",
+    | {p.name for shape in shapes.SHAPES.values() for p in shape.parameters}
+    | {o.name for law in laws.LAWS.values() for o in law.options()})
+_WORDS = ["enu", "ned", "csv", *shapes.SHAPES, *laws.LAWS, "refuse", "clip", "return", "land", "hold", "table.csv",
           "missing.csv", "", " ", ".", "..", "a/b", "x\ny", "tab\there", "nul\x00", "2001-13-45", "1e400", "~",
           "!!python/object/apply:os.system", "*alias", "Γ"]
 _SPECIAL_NUMBERS = [0, -0.0, -1, 1, 2, 5e-324, 1e-320, 0.01, 0.5, 1.0, 10, 20, 50, 50.0001, 60, 100, 101, 600, 601,
@@ -890,7 +890,7 @@ def _check_invariants(m: Mission) -> None:
     assert learning.law in laws.LAWS and len(learning.gain) == 4 and all(0 <= g <= 2 for g in learning.gain)
     assert 0 < learning.stop_mse <= 10 and type(learning.iterations) is int and 0 <= learning.iterations <= 100
     assert isinstance(learning.stop_on_criterion, bool)
-    laws.resolve_options(learning.law, learning.options)  # the options the flight will use resolve
+    laws.create(learning.law, learning.options)  # the options the flight will use resolve
     json.dumps(m.summary(), allow_nan=False)
 
 

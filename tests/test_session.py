@@ -159,15 +159,14 @@ def test_correction_guard_refuses_by_default_and_clips_when_asked(tmp_path):
     session = new_session(tmp_path / "clip", clipping, iterations=3)
     flight = FakeFlight(clipping, gain=0.8, offset=(0.0, 0.0, 0.0))
     # A law that asks for one wild row: the guard clips it to the step limit and flies on.
-    spike = lambda law, tables, positions, errors, gain, reference, options: (  # noqa: E731
+    spike = lambda law, tables, positions, errors, gain, reference: (  # noqa: E731
         laws.initial_table(reference) + np.r_[np.zeros((21, 4)), [[0.0, 3.0, 0.0, 0.0]],
                                               np.zeros((len(reference) - 21, 4))], {})
-    import ilc_companion.session as module
-    original, module.laws.next_table = module.laws.next_table, spike
+    original, laws.Law.next_table = laws.Law.next_table, spike
     try:
         session.fly(flight)
     finally:
-        module.laws.next_table = original
+        laws.Law.next_table = original
     assert len(session.results) == 4 and session.stop_reason.startswith("iteration limit")
     summary = json.loads((session.run_dir / "summary.json").read_text())
     assert {c["limit"] for c in summary["clips"]} == {"max_step"}
@@ -449,7 +448,7 @@ def test_no_table_that_breaks_the_guards_reaches_the_vehicle_from_any_entry_poin
 
     mission, run = flown_then_pending(tmp_path_factory.mktemp("entry"))
     if entry == "learned":
-        real = laws.next_table
+        real = laws.Law.next_table
 
         def garbage(*args, **kwargs):
             u, model = real(*args, **kwargs)
@@ -459,7 +458,7 @@ def test_no_table_that_breaks_the_guards_reaches_the_vehicle_from_any_entry_poin
 
         (run / "tables" / "u_001.csv").unlink()  # so the session learns u_001 itself
         laws_patch = pytest.MonkeyPatch()
-        laws_patch.setattr(laws, "next_table", garbage)
+        laws_patch.setattr(laws.Law, "next_table", garbage)
     else:
         laws_patch = None
         path = run / "tables" / ("u_001.csv" if entry == "pending" else "u_000.csv")
@@ -538,5 +537,5 @@ def test_a_law_that_cannot_compute_says_so_in_one_line(tmp_path):
         history = [laws.initial_table(mission.rows) * 1e300] * 3
         positions = [np.full((44, 3), 1e300)] * 3
         errors = [np.full((43, 4), 1e300)] * 3
-        laws.next_table("norm-optimal", history, positions, errors, (0.5, 0.5, 0.5, 0.0), mission.rows,
-                        {"lead": 1})
+        laws.create("norm-optimal", {"lead": 1}).next_table(history, positions, errors, (0.5, 0.5, 0.5, 0.0),
+                                                            mission.rows)
