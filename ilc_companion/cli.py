@@ -49,8 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     listing.set_defaults(handler=commands.missions)
 
     check = sub.add_parser("check", help="validate a mission file and print its summary")
-    check.add_argument("mission", help="mission name or path to a YAML file")
-    check.add_argument("--json", action="store_true", help="print the summary as JSON")
+    commands.add_check_arguments(check)
     check.set_defaults(handler=commands.check)
 
     sitl = sub.add_parser(

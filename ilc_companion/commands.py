@@ -16,11 +16,11 @@ from .link.signing import load_signing_key
 from .embedded import EmbeddedSitl, EmbeddedSitlError, EmbeddedSitlUsageError
 from .flight import Flight, FlightError
 from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
-from .missions import MissionError, bundled_missions, load_mission
+from .missions import Mission, MissionError, bundled_missions, fields_table, load_mission
 from .progress import Progress, format_floor, format_mse, one_line
-from .laws import LawError
+from . import laws
 from .report import ReportError, write_report
-from .session import RunDirectoryBusy, Session, SessionError, new_run_directory, run_directory_lock
+from .session import RunDirectoryBusy, Session, SessionError, new_run_directory, read_summary, run_directory_lock
 
 # Fastest SITL speed at which the recorded trajectory is as good as at real time
 # (benchmarks/fly_speed.py measures it; README states the figure).
@@ -46,8 +46,10 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                              "the reference once (default: the mission's iteration limit)")
     parser.add_argument("--out", default="runs", metavar="DIR", help="where run directories go (default runs/)")
     parser.add_argument("--resume", metavar="RUN_DIR",
-                        help="continue a run directory from its last table (its mission.yaml is flown; "
-                             "--iterations counts from the start of that run; default: the limit it was started with)")
+                        help="continue a run directory from its last table (its mission.yaml is flown, by the law "
+                             "the run was flown with; --iterations counts from the start of that run; default: the "
+                             "limit it was started with)")
+    _add_law_argument(parser)
     parser.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     parser.add_argument("--speed", default=DEFAULT_SITL_SPEED, metavar="F|max",
                         help=f"speed of the bundled SITL (default {DEFAULT_SITL_SPEED}; ignored with --connect)")
@@ -62,6 +64,40 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     output = parser.add_mutually_exclusive_group()
     output.add_argument("--quiet", action="store_true", help="print only the result")
     output.add_argument("--json", action="store_true", help="progress and result as JSON lines (for scripts)")
+
+
+def _add_law_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--law", metavar="NAME",
+                        help=f"fly this learning law instead of the mission's ({', '.join(laws.LAWS)}), with its tuned "
+                             f"gain, and the mission's options if they fit it (else its tuned ones)")
+
+
+def add_check_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", nargs="?", help="mission name or path to a YAML file")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    _add_law_argument(parser)
+    parser.add_argument("--fields", action="store_true",
+                        help="print every key a mission file may hold (unit, default, allowed values), each shape's "
+                             "parameters and each law's options, as Markdown tables")
+
+
+def _mission_to_fly(args: argparse.Namespace) -> Mission:
+    """The mission `fly` (or `check`) is given, flown by --law, or on --resume by the law the run flew."""
+    resume = getattr(args, "resume", None)
+    mission = load_mission(str(Path(resume) / "mission.yaml") if resume else args.mission)
+    law = args.law
+    if law is None and resume:
+        try:
+            law = read_summary(Path(resume)).get("law")
+        except (OSError, ValueError):
+            return mission  # Session.resume says what is wrong with the run
+    if law is None:
+        return mission
+    try:
+        return mission.with_law(law)
+    except laws.LawError:
+        given = f"--law {law!r}" if args.law is not None else f"--resume {resume}: its summary.json names the law {law!r}, which"
+        raise UsageError(f"{given} is not a learning law here; choose one of {', '.join(laws.LAWS)}") from None
 
 
 class Interrupted(KeyboardInterrupt):
@@ -145,7 +181,7 @@ def fly(args: argparse.Namespace) -> int:
         if args.resume and not _is_file(Path(args.resume) / "summary.json"):
             raise UsageError(f"--resume {args.resume}: not a run directory (no summary.json there); give the "
                              f"folder 'fly' printed")
-        mission = load_mission(str(Path(args.resume) / "mission.yaml") if args.resume else args.mission)
+        mission = _mission_to_fly(args)
         _check_fly_arguments(args)
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
         bundled = args.connect is None
@@ -197,7 +233,7 @@ def fly(args: argparse.Namespace) -> int:
             session.fly(flight, progress)
         except EmbeddedSitlUsageError as problem:  # --speed or --wind: refused before anything flew
             return _failed(args, 2, str(problem))
-        except (LinkError, FlightError, EmbeddedSitlError, SessionError, LawError, OSError) as problem:
+        except (LinkError, FlightError, EmbeddedSitlError, SessionError, laws.LawError, OSError) as problem:
             then = f"; {flight.left_vehicle}" if flight and flight.left_vehicle and not bundled else ""
             return _failed(args, 1, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)
         except KeyboardInterrupt as interrupt:
@@ -268,9 +304,14 @@ def missions(args: argparse.Namespace) -> int:
 
 
 def check(args: argparse.Namespace) -> int:
+    if args.fields:
+        print("\n".join(fields_table()))
+        return 0
     try:
-        mission = load_mission(args.mission)
-    except MissionError as problem:
+        if args.mission is None:
+            raise UsageError("give a mission name or path to a YAML file (or --fields for what one may hold)")
+        mission = _mission_to_fly(args)
+    except (MissionError, UsageError) as problem:
         print(f"ilc-companion check: {one_line(str(problem))}", file=sys.stderr)
         return 2
     summary = mission.summary()

@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
@@ -92,6 +92,21 @@ class Mission:
         """The reference as (N, 4) NED rows (x north, y east, z down, yaw from north clockwise)."""
         return to_ned(self.rows, self.frame)
 
+    def with_law(self, name: str) -> "Mission":
+        """The mission flown by the law `name` (fly --law): its options kept if they fit that law,
+        else the law's tuned defaults; and the law's default gain, since the mission's Γ was chosen
+        for its own law (the mission's, if the law has none). LawError for a law there is not."""
+        if name == self.learning.law:
+            return self
+        law_class = type(laws.create(name))  # LawError names the laws there are
+        try:
+            law_class.from_options(self.learning.options)
+            options = dict(self.learning.options)
+        except laws.LawError:
+            options = {}
+        gain = law_class.default_gain or self.learning.gain
+        return replace(self, learning=replace(self.learning, law=name, gain=gain, options=options))
+
     def summary(self) -> dict[str, Any]:
         lo, hi = self.rows[:, :3].min(axis=0), self.rows[:, :3].max(axis=0)
         return {
@@ -147,12 +162,14 @@ class Field:
             return str(self.default).lower()
         if isinstance(self.default, float):
             return f"{self.default:g}"
-        return str(self.default) if self.default != {} else "none"
+        if isinstance(self.default, tuple):
+            return "[" + ", ".join(f"{v:g}" for v in self.default) + "]"
+        return str(self.default) if self.default not in ("", {}) else "none"
 
     def bounds_shown(self) -> str:
         if self.allowed():
             return "one of: " + ", ".join(self.allowed())
-        text = _KIND_TEXT[self.kind]
+        text = _KIND_TEXT["number" if self.kind == "positive" and self.low is not None else self.kind]
         if self.low is not None and self.high is not None:
             return f"{text}, {self.low:g} to {self.high:g}"
         if self.low is not None:
@@ -188,8 +205,8 @@ FIELDS: tuple[Field, ...] = (
     Field("timing.settle.speed_tolerance", "positive", 0.05, "m/s", "every report slower than this", high=1.0),
     Field("timing.settle.drift_tolerance", "positive", 0.003, "m/s", "mean drift over the window", high=1.0),
     Field("timing.settle.hold", "number", 2.0, "s", "the window", low=0.0, high=60.0),
-    Field("timing.settle.start_tolerance", "positive", 0.0, "m",
-          "how near the start the hover's mean must be; 0: half max_tracking_error, at least 0.3 m", high=20.0),
+    Field("timing.settle.start_tolerance", "positive", 0.0, "m", "how near the start the hover's mean must be",
+          high=20.0, default_text="half max_tracking_error, at least 0.3"),
     Field("timing.settle.timeout", "positive", 60.0, "s", "give up settling after this long", high=600.0),
     Field("timing.hover_after", "number", 2.0, "s", "hover at the first row after the table", low=0.0, high=60.0),
     Field("learning", "mapping", None, help="the law that rewrites the table between flights, and when to stop"),
@@ -235,8 +252,7 @@ def fields_table() -> list[str]:
             continue
         lines += ["| option | unit | default | allowed | what |", "|---|---|---|---|---|"]
         lines += [f"| `{o.name}` | {o.unit} | {str(o.default).lower() if o.kind is bool else o.default} | "
-                  f"{'true or false' if o.kind is bool else f'{o.low:g} to {o.high:g}'} | {o.help} |"
-                  for o in law.options()]
+                  f"{o.bounds()} | {o.help} |" for o in law.options()]
     return lines
 
 

@@ -14,6 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from ilc_companion import commands
 from ilc_companion.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,6 +53,7 @@ def one_line(err: str, command: str) -> str:
     (["--out", "{file}"], "is not a folder"),
     (["--out", "{file}/runs"], "is not a folder"),
     (["--resume", "{tmp}/nothing"], "not a run directory (no summary.json there)"),
+    (["--law", "pid"], "--law 'pid' is not a learning law here; choose one of p-type, p-type-filtered, norm-optimal"),
 ])
 @pytest.mark.parametrize("json_output", [False, True])
 def test_bad_fly_arguments_are_one_line_and_exit_2_before_anything_starts(tmp_path, capsys, argv, says, json_output):
@@ -243,3 +245,72 @@ def test_every_package_of_the_source_tree_is_installed():
     found = {".".join(init.parent.relative_to(root).parts) for top in ("ilc_companion", "sitl")
              for init in (root / top).rglob("__init__.py")}
     assert found <= listed, f"add {sorted(found - listed)} to [tool.setuptools] packages in pyproject.toml"
+
+
+def check_json(capsys, *argv) -> dict:
+    code, out, err = run(capsys, "check", *argv, "--json")
+    assert code == 0 and err == "", err
+    return json.loads(out)
+
+
+def test_law_flies_the_mission_by_another_law(capsys):
+    from ilc_companion import laws
+
+    plain = check_json(capsys, "lemniscate")
+    assert (plain["law"], plain["gain"], plain["options"]) == ("p-type", [0.2, 0.2, 0.0, 0.0], {})
+    switched = check_json(capsys, "lemniscate", "--law", "norm-optimal")
+    assert switched["law"] == "norm-optimal" and switched["gain"] == [0.8, 0.8, 0.0, 0.0]
+    assert switched["options"] == laws.create("norm-optimal").as_options()
+    # lemniscate-gps's options (lead 1, q_bandwidth 0.1) fit norm-optimal: kept; p-type has none: dropped.
+    gps = check_json(capsys, "lemniscate-gps", "--law", "norm-optimal")["options"]
+    assert gps == {**laws.create("norm-optimal").as_options(), "lead": 1, "q_bandwidth": 0.1}
+    assert check_json(capsys, "lemniscate-gps", "--law", "p-type")["options"] == {}
+    # The mission's own law: the mission as written.
+    assert check_json(capsys, "lemniscate", "--law", "p-type") == plain
+
+
+def test_a_resumed_run_keeps_the_law_it_was_flown_by(tmp_path, capsys):
+    import argparse
+
+    from ilc_companion.missions import load_mission
+    from ilc_companion.session import Session, new_run_directory
+
+    mission = load_mission("lemniscate")
+    run_dir = new_run_directory(tmp_path, mission)
+    Session(mission.with_law("norm-optimal"), run_dir, 5)._write_summary()  # what fly --law norm-optimal wrote
+    resumed = commands._mission_to_fly(argparse.Namespace(resume=str(run_dir), law=None, mission="lemniscate"))
+    assert resumed.learning == mission.with_law("norm-optimal").learning
+    told = commands._mission_to_fly(argparse.Namespace(resume=str(run_dir), law="p-type", mission="lemniscate"))
+    assert told.learning == mission.learning
+    summary = json.loads((run_dir / "summary.json").read_text())
+    (run_dir / "summary.json").write_text(json.dumps({**summary, "law": "q-type"}))
+    code, _, err = run(capsys, "fly", "--resume", str(run_dir))
+    assert code == 2 and f"--resume {run_dir}: its summary.json names the law 'q-type', which is not a learning law " \
+                         f"here; choose one of p-type" in one_line(err, "fly")
+
+
+def test_a_law_registered_in_a_test_is_one_check_knows(capsys, monkeypatch):
+    from dataclasses import dataclass
+
+    from ilc_companion import laws
+
+    monkeypatch.setattr(laws, "LAWS", dict(laws.LAWS))
+
+    @laws.register
+    @dataclass(frozen=True)
+    class Cautious(laws.PType):
+        name = "cautious"
+        default_gain = (0.1, 0.1, 0.0, 0.0)
+
+    assert check_json(capsys, "lemniscate", "--law", "cautious")["gain"] == [0.1, 0.1, 0.0, 0.0]
+    code, out, err = run(capsys, "check", "lemniscate", "--law", "pid")
+    assert code == 2 and out == "" and one_line(err, "check").endswith(
+        "choose one of p-type, p-type-filtered, norm-optimal, cautious\n")
+    code, out, _ = run(capsys, "check", "--fields")
+    assert code == 0 and "`learning.options` of `cautious`; Γ [0.1, 0.1, 0.0, 0.0]" in out
+    assert "| `learning.law` |  | required | one of: p-type, p-type-filtered, norm-optimal, cautious |" in out
+
+
+def test_check_without_a_mission_says_what_to_give(capsys):
+    code, out, err = run(capsys, "check")
+    assert code == 2 and out == "" and "give a mission name or path to a YAML file" in one_line(err, "check")

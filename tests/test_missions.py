@@ -1157,3 +1157,112 @@ def test_a_mission_file_over_1_mib_is_refused_without_reading_it_all(tmp_path):
     started = time.monotonic()
     assert "over 1 MiB, not a mission" in mission_error(huge)
     assert time.monotonic() - started < 2
+
+
+# ---- laws, shapes and fields each declared once -----------------------------------------------
+
+
+def test_a_mission_naming_only_its_law_flies_the_law_s_tuned_gain_and_options(tmp_path):
+    text = edit(T, "  gain: [0.2, 0.2, 0.0, 0.0]   # Γ over (x, y, z, yaw), seed eq. 18\n", "")
+    m = load_mission(str(write(tmp_path, edit(text, "law: p-type", "law: norm-optimal"), "tuned.yaml")))
+    assert m.learning.gain == (0.8, 0.8, 0.0, 0.0) and m.learning.options == {}
+    assert m.summary()["options"] == laws.create("norm-optimal").as_options()
+    # A gain written is the mission's, whatever the law's own.
+    written = load_mission(str(write(tmp_path, edit(T, "law: p-type", "law: norm-optimal"), "written.yaml")))
+    assert written.learning.gain == (0.2, 0.2, 0.0, 0.0)
+
+
+def test_a_law_without_a_gain_of_its_own_needs_the_mission_s(tmp_path, monkeypatch):
+    monkeypatch.setattr(laws, "LAWS", dict(laws.LAWS))
+    monkeypatch.setattr(laws.PType, "default_gain", None)
+    text = edit(T, "  gain: [0.2, 0.2, 0.0, 0.0]   # Γ over (x, y, z, yaw), seed eq. 18\n", "")
+    message = mission_error(write(tmp_path, text))
+    assert message.endswith("learning.gain: missing (expected a list of 4 numbers (x, y, z, yaw))"), message
+
+
+def test_a_shape_registered_in_one_file_is_a_generator_missions_name(tmp_path, monkeypatch):
+    monkeypatch.setattr(shapes, "SHAPES", dict(shapes.SHAPES))
+
+    @shapes.shape("line", shapes.Parameter("length", "positive", 1.0, "m", "along x", high=3.0), shapes.HEIGHT)
+    def line(t, p):
+        """A line along x, out and back."""
+        x = p["length"] * np.abs(np.sin(0.1 * t))
+        return np.c_[x, np.zeros_like(t), np.full_like(t, p["z"]), np.zeros_like(t)]
+
+    text = edit(T, "generator: lemniscate", "generator: line")
+    m = load_mission(str(write(tmp_path, edit(text, "amplitude: 1.0, omega: 0.3, z: 1.0, yaw_deg: 0.0",
+                                              "length: 1.5, z: 1.0"), "line.yaml")))
+    np.testing.assert_allclose(m.rows[:, 0], 1.5 * np.abs(np.sin(0.1 * m.times)))
+    too_long = write(tmp_path, edit(text, "amplitude: 1.0, omega: 0.3, z: 1.0, yaw_deg: 0.0", "length: 4.0, z: 1"))
+    assert mission_error(too_long).endswith("reference.parameters.length: 4.0 is out of range (expected at most 3.0)")
+    unknown = write(tmp_path, edit(T, "generator: lemniscate", "generator: spiral"))
+    assert "is not one of: lemniscate, circle, rectangle, figure-eight-3d, line, csv" in mission_error(unknown)
+
+
+def test_a_law_registered_in_one_file_is_a_law_missions_name(tmp_path, monkeypatch):
+    from dataclasses import dataclass
+
+    monkeypatch.setattr(laws, "LAWS", dict(laws.LAWS))
+
+    @laws.register
+    @dataclass(frozen=True)
+    class Cautious(laws.PType):
+        name = "cautious"
+        default_gain = (0.1, 0.1, 0.0, 0.0)
+        patience: int = laws.option(2, 1, 5, "flights", "flights between steps")
+
+    text = edit(T, "  gain: [0.2, 0.2, 0.0, 0.0]   # Γ over (x, y, z, yaw), seed eq. 18\n", "")
+    m = load_mission(str(write(tmp_path, edit(text, "law: p-type", "law: cautious"), "cautious.yaml")))
+    assert m.learning.gain == (0.1, 0.1, 0.0, 0.0) and m.summary()["options"] == {"patience": 2}
+    bad = write(tmp_path, edit(text, "law: p-type", "law: cautious\n  options: {patience: 9}"))
+    assert mission_error(bad).endswith("learning.options.patience: law cautious option patience=9 is outside "
+                                       "1..5 flights")
+
+
+def test_every_mission_field_is_declared_once_and_read_from_its_declaration(monkeypatch):
+    from ilc_companion import missions
+
+    table = "\n".join(missions.fields_table())
+    for f in missions.FIELDS:
+        assert f"| `{f.key}` | {f.unit} | {f.default_shown()} |" in table
+    # The readers take defaults and bounds from the declaration: change one and the mission follows.
+    hover = missions.FIELD["timing.hover_after"]
+    monkeypatch.setitem(missions.FIELD, hover.key, missions.Field(hover.key, hover.kind, 7.5, high=60.0))
+    assert load_mission("circle").timing.hover_after == 7.5
+    monkeypatch.setitem(missions.FIELD, hover.key, missions.Field(hover.key, hover.kind, 2.0, high=1.0))
+    with pytest.raises(MissionError, match=r"timing.hover_after: 2.0 is out of range \(expected at most 1.0\)"):
+        load_mission("lemniscate")
+
+
+def _readme_fields_table() -> dict[str, dict[str, str]] | None:
+    """README.md's table of mission fields (a header with `field` or `key`, `default` and `unit`
+    columns, in the Missions section): {key: {column: text}}, or None if it has none."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("### Missions", 1)[-1].split("\n## ", 1)[0].split("\n### ", 1)[0]
+    lines = [line.strip() for line in section.splitlines() if line.strip().startswith("|")]
+    for i, line in enumerate(lines):
+        header = [cell.strip().strip("`").lower() for cell in line.strip("|").split("|")]
+        key = next((c for c in ("field", "key") if c in header), None)
+        if key and "default" in header and "unit" in header:
+            rows = {}
+            for row in lines[i + 2:]:
+                cells = [cell.strip() for cell in row.strip("|").split("|")]
+                if len(cells) != len(header):
+                    break
+                entry = dict(zip(header, cells))
+                rows[entry[key].strip("`")] = {c: entry[c].strip("`") for c in ("default", "unit")}
+            return rows
+    return None
+
+
+def test_the_readme_s_table_of_mission_fields_is_the_declaration():
+    from ilc_companion import missions
+
+    documented = _readme_fields_table()
+    if documented is None:
+        pytest.skip("README.md's Missions section has no table of fields yet (ilc-companion check --fields prints it)")
+    declared = {f.key: {"default": f.default_shown(), "unit": f.unit} for f in missions.FIELDS}
+    assert sorted(set(declared) - set(documented)) == [], "declared, not in README.md's table"
+    assert sorted(set(documented) - set(declared)) == [], "in README.md's table, not declared"
+    differing = {k: (documented[k], declared[k]) for k in declared if documented[k] != declared[k]}
+    assert differing == {}, "README.md's table vs the declaration (default and unit)"
