@@ -1,7 +1,9 @@
 """Mission files: the reference trajectory, its timing, and the learning and safety settings.
 
-A mission is YAML (see missions/lemniscate.yaml). Loading validates every key against the schema
-below and reports the first problem as `file:line: key.path: what is wrong (what to write)`;
+A mission is YAML (see missions/lemniscate.yaml). Loading validates every key against its
+declaration in FIELDS below (the shape's parameters against ilc_companion/shapes, the law's options
+against ilc_companion/laws) and reports the first problem as `file:line: key.path: what is wrong
+(what to write)`;
 nothing flies from a mission that does not load. Values are data only: nothing in a mission file
 is ever evaluated as code.
 """

@@ -1070,7 +1070,7 @@ _TIMES_REPEAT = ("{start: 0.0, stop: 21.0, step: 0.5}", "{start: 1.0e+16, stop: 
                  "too large", id="hex-int-over-4300-digits"),
     pytest.param([("frame: enu", "frame: 0b" + "1" * 15000)], "frame", "frame", "too large",
                  id="binary-int-over-4300-digits"),
-    # laws.resolve_options did int(value) before its range check: int(nan), int(inf) raised
+    # the option check once did int(value) before its range check: int(nan), int(inf) raised
     pytest.param([("law: p-type", "law: norm-optimal\n  options: {lead: .nan}")], "options",
                  "learning.options.lead", "finite", id="nan-int-option"),
     pytest.param([("law: p-type", "law: norm-optimal\n  options: {memory: -.inf}")], "options",
