@@ -5,7 +5,7 @@ docs/learning.md gives on what limits them.
     python benchmarks/learning_in_process.py [--flights 6] [--seeds 1]
 
 Every session is the one `fly` runs (ilc_companion/session.py: the same loop, guards, settle check
-and stop rules), on the in-process plant, with the laws and options of benchmarks/reproduce_seed.py
+and stop rules), on the in-process plant, each law with its tuned defaults (ilc_companion/laws/)
 and every flight flown (no stop on the criterion). It prints:
 - the noise floor in-process (spread of 4 flights of the same table, as reproduce_seed measures it);
 - MSE per iteration for each law, and the share of iteration 3's MSE that sits in rows 0-2;
@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from reproduce_seed import LAW_SETTINGS, mission_text
+from reproduce_seed import mission_text
 
 from ilc_companion import laws
 from ilc_companion.missions import load_mission
@@ -43,7 +43,7 @@ def fly_session(text: str, flights: int, seed: int = 0, profile: str = "lab") ->
 
 def floor(rate: float, flights: int = 4) -> float:
     """Unbiased spread of the row positions over flights of one table (Γ = 0: nothing learned)."""
-    session = fly_session(mission_text(rate, "p-type", "[0, 0, 0, 0]", "{}", flights - 1), flights)
+    session = fly_session(mission_text(rate, "p-type", flights - 1, gain="[0, 0, 0, 0]"), flights)
     rows = np.array([p[1:] for p in session.loop.positions])
     deviation = rows - rows.mean(axis=0)
     return float((deviation ** 2).sum(axis=0).mean() / (flights - 1))
@@ -65,8 +65,7 @@ def markov_parameters(mission, count: int = 8) -> np.ndarray:
 
 def session_mse(rate: float, law: str, flights: int, seed: int = 0) -> tuple[list[float], np.ndarray]:
     """MSE of each flight, and the per-row squared error of each flight (flights x rows)."""
-    gain, options = LAW_SETTINGS[law]
-    session = fly_session(mission_text(rate, law, gain, options, flights - 1), flights, seed)
+    session = fly_session(mission_text(rate, law, flights - 1), flights, seed)
     per_row = np.array([np.sum(e[:, :3] ** 2, axis=1) for e in session.loop.errors])
     return session.loop.mse, per_row
 
@@ -81,7 +80,7 @@ def main() -> int:
         noise = floor(rate)
         print(f"{rate:g} waypoint/s: noise floor in-process {noise:.2e} m^2; Markov parameters (calm) "
               + " ".join(f"{h:.2f}" for h in markov_parameters(mission)), flush=True)
-        for law in LAW_SETTINGS:
+        for law in laws.LAWS:
             mse, per_row = session_mse(rate, law, args.flights)
             third = per_row[min(3, len(per_row) - 1)]
             print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.1e}" for m in mse)

@@ -84,6 +84,10 @@ class LearningLoop:
     clips: list[dict] = field(default_factory=list)  # every row a guard clipped (on_violation: clip)
 
     @property
+    def law(self) -> laws.Law:
+        return laws.create(self.mission.learning.law, self.mission.learning.options)
+
+    @property
     def reference(self) -> np.ndarray:
         return self.mission.rows
 
@@ -135,8 +139,8 @@ class LearningLoop:
         """u_{k+1} from every flight so far, through the guards (clipped if the mission says so), or
         the reason it cannot fly."""
         mission, k = self.mission, self.flights
-        u, self.model = laws.next_table(mission.learning.law, self.tables, self.positions, self.errors,
-                                        mission.learning.gain, self.reference, mission.learning.options)
+        u, self.model = self.law.next_table(self.tables, self.positions, self.errors, mission.learning.gain,
+                                            self.reference)
         broken = self.violations(u)
         if broken and mission.safety.on_violation == "clip":
             try:
