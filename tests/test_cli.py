@@ -279,11 +279,13 @@ def test_a_resumed_run_keeps_the_law_it_was_flown_by(tmp_path, capsys):
     import argparse
 
     from ilc_companion.missions import load_mission
-    from ilc_companion.session import Session, new_run_directory
+    from ilc_companion.run_directory import RunDirectory
+    from ilc_companion.session import Session
 
     mission = load_mission("lemniscate")
-    run_dir = new_run_directory(tmp_path, mission)
-    Session(mission.with_law("norm-optimal"), run_dir, 5)._write_summary()  # what fly --law norm-optimal wrote
+    run_directory = RunDirectory.create(tmp_path, mission)
+    run_dir = run_directory.path
+    Session(mission.with_law("norm-optimal"), run_directory, 5)._write_summary()  # what fly --law norm-optimal wrote
     resumed = commands._mission_to_fly(argparse.Namespace(resume=str(run_dir), law=None, mission="lemniscate"))
     assert resumed.learning == mission.with_law("norm-optimal").learning
     told = commands._mission_to_fly(argparse.Namespace(resume=str(run_dir), law="p-type", mission="lemniscate"))
