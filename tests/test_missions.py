@@ -1238,35 +1238,12 @@ def test_every_mission_field_is_declared_once_and_read_from_its_declaration(monk
         load_mission("lemniscate")
 
 
-def _readme_fields_table() -> dict[str, dict[str, str]] | None:
-    """README.md's table of mission fields (a header with `field` or `key`, `default` and `unit`
-    columns, in the Missions section): {key: {column: text}}, or None if it has none."""
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
-    section = readme.split("### Missions", 1)[-1].split("\n## ", 1)[0].split("\n### ", 1)[0]
-    lines = [line.strip() for line in section.splitlines() if line.strip().startswith("|")]
-    for i, line in enumerate(lines):
-        header = [cell.strip().strip("`").lower() for cell in line.strip("|").split("|")]
-        key = next((c for c in ("field", "key") if c in header), None)
-        if key and "default" in header and "unit" in header:
-            rows = {}
-            for row in lines[i + 2:]:
-                cells = [cell.strip() for cell in row.strip("|").split("|")]
-                if len(cells) != len(header):
-                    break
-                entry = dict(zip(header, cells))
-                rows[entry[key].strip("`")] = {c: entry[c].strip("`") for c in ("default", "unit")}
-            return rows
-    return None
+def test_docs_missions_holds_the_tables_check_fields_prints_from_the_declarations(capsys):
+    """docs/missions.md is what `check --fields` generates: a key, shape parameter or law option
+    declared differently (default, unit, bounds, help) fails here until the page is regenerated."""
+    from ilc_companion.cli import main
 
-
-def test_the_readme_s_table_of_mission_fields_is_the_declaration():
-    from ilc_companion import missions
-
-    documented = _readme_fields_table()
-    if documented is None:
-        pytest.skip("README.md's Missions section has no table of fields yet (ilc-companion check --fields prints it)")
-    declared = {f.key: {"default": f.default_shown(), "unit": f.unit} for f in missions.FIELDS}
-    assert sorted(set(declared) - set(documented)) == [], "declared, not in README.md's table"
-    assert sorted(set(documented) - set(declared)) == [], "in README.md's table, not declared"
-    differing = {k: (documented[k], declared[k]) for k in declared if documented[k] != declared[k]}
-    assert differing == {}, "README.md's table vs the declaration (default and unit)"
+    assert main(["check", "--fields"]) == 0
+    printed = capsys.readouterr().out
+    page = (Path(__file__).resolve().parents[1] / "docs" / "missions.md").read_text(encoding="utf-8")
+    assert printed.strip() in page, "regenerate the tables of docs/missions.md with 'ilc-companion check --fields'"
