@@ -8,7 +8,8 @@ Every session is the one `fly` runs (ilc_companion/session.py: the same loop, gu
 and stop rules), on the in-process plant, each law with its tuned defaults (ilc_companion/laws/)
 and every flight flown (no stop on the criterion). It prints:
 - the noise floor in-process (spread of 4 flights of the same table, as reproduce_seed measures it);
-- MSE per iteration for each law, and the share of iteration 3's MSE that sits in rows 0-2;
+- MSE per iteration for each law, the share of iteration 3's MSE that sits in rows 0-2, and the
+  session's wall time;
 - the loop's Markov parameters measured directly in `calm` (a 5 cm change of one row);
 - with --seeds K > 1, each law's iteration 3 over K noise seeds, as a multiple of the floor.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -63,11 +65,12 @@ def markov_parameters(mission, count: int = 8) -> np.ndarray:
     return (flown[1] - flown[0])[1 + row:1 + row + count, 0] / 0.05
 
 
-def session_mse(rate: float, law: str, flights: int, seed: int = 0) -> tuple[list[float], np.ndarray]:
-    """MSE of each flight, and the per-row squared error of each flight (flights x rows)."""
+def session_mse(rate: float, law: str, flights: int, seed: int = 0) -> tuple[list[float], np.ndarray, float]:
+    """MSE of each flight, the per-row squared error of each flight (flights x rows), wall s."""
+    started = time.monotonic()
     session = fly_session(mission_text(rate, law, flights - 1), flights, seed)
     per_row = np.array([np.sum(e[:, :3] ** 2, axis=1) for e in session.loop.errors])
-    return session.loop.mse, per_row
+    return session.loop.mse, per_row, time.monotonic() - started
 
 
 def main() -> int:
@@ -81,10 +84,11 @@ def main() -> int:
         print(f"{rate:g} waypoint/s: noise floor in-process {noise:.2e} m^2; Markov parameters (calm) "
               + " ".join(f"{h:.2f}" for h in markov_parameters(mission)), flush=True)
         for law in laws.LAWS:
-            mse, per_row = session_mse(rate, law, args.flights)
+            mse, per_row, wall = session_mse(rate, law, args.flights)
             third = per_row[min(3, len(per_row) - 1)]
             print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.1e}" for m in mse)
-                  + f"; rows 0-2 hold {third[:3].sum() / third.sum():.0%} of iteration 3's", flush=True)
+                  + f"; rows 0-2 hold {third[:3].sum() / third.sum():.0%} of iteration 3's; session {wall:.1f} s wall",
+                  flush=True)
             if args.seeds > 1:
                 ratios = [session_mse(rate, law, 4, seed)[0][3] / noise for seed in range(args.seeds)]
                 print(f"{rate:g} waypoint/s {law:16s} iteration 3 over {args.seeds} seeds: mean {np.mean(ratios):.2f}x "
