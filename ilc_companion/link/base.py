@@ -15,6 +15,9 @@ from typing import BinaryIO
 
 import numpy as np
 
+from . import dialects
+from .dialects import Dialect
+
 
 class LinkError(RuntimeError):
     """The vehicle cannot be reached, refused something, or stopped answering. One line, with a fix."""
@@ -31,7 +34,7 @@ class Sample:
 
 @dataclass
 class VehicleStatus:
-    autopilot: str = "unknown"  # px4 | ardupilot | unknown
+    autopilot: str = "unknown"  # the name of the link's dialect: px4 | ardupilot | unknown
     mode: str = "unknown"  # offboard, guided, hold, position, takeoff, land, rtl, manual, other names
     armed: bool = False
     landed: str = "unknown"  # on_ground | in_air | takeoff | landing | unknown
@@ -184,6 +187,8 @@ class VehicleLink(abc.ABC):
         self._tlogs: dict[str, BinaryIO] = {}
         self._tlog_lock = threading.Lock()  # the receiving and the sending threads both write
         self.status = VehicleStatus()
+        # Chosen once, from the first autopilot heartbeat; until then the MAVLink common reading.
+        self.dialect: Dialect = dialects.UNKNOWN
         self.clock = VehicleClock()
         self.last_sample: Sample | None = None
 
@@ -311,8 +316,12 @@ class VehicleLink(abc.ABC):
             raise LinkError(f"the vehicle stopped sending heartbeats {silent:.1f} s ago: check the radio/"
                             f"network link and that the autopilot is running")
 
+    def _use_dialect(self, dialect: Dialect) -> None:
+        self.dialect = dialect
+        self.status.autopilot = dialect.name
+
     def position_control_mode(self) -> str:
-        return "guided" if self.status.autopilot == "ardupilot" else "offboard"
+        return self.dialect.companion_mode
 
     def pump_for(self, seconds: float) -> None:
         """Handle telemetry for `seconds` of wall time (a pause between attempts)."""

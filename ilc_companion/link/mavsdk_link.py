@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common  # noqa: E402
 
+from . import dialects  # noqa: E402
 from .base import LinkError, Sample, VehicleLink  # noqa: E402
 from .connection import Connection  # noqa: E402
 
@@ -128,7 +129,7 @@ class MavsdkLink(VehicleLink):
         if system.autopilot_type() == Autopilot.ARDUPILOT:
             raise LinkError("the MAVSDK backend flies PX4-style vehicles; for ArduPilot use --backend pymavlink")
         self._system = system
-        self.status.autopilot = "px4"
+        self._use_dialect(dialects.named("px4"))  # MAVSDK itself speaks the PX4 dialect
         self.status.last_heartbeat = time.monotonic()
         self._action = Action(system)
         self._offboard = Offboard(system)
@@ -215,7 +216,7 @@ class MavsdkLink(VehicleLink):
         return None
 
     def arm(self, timeout: float) -> None:
-        if self.status.mode == "offboard":  # PX4 landed from offboard returns to it, and will not arm there
+        if self.dialect.mode_before_arming(self.status.mode) == "hold":  # PX4 found in offboard: hold first
             self._call("hold", self._action.hold)
         deadline = time.monotonic() + timeout
         while True:
@@ -237,7 +238,8 @@ class MavsdkLink(VehicleLink):
     def start_position_control(self) -> None:
         self._call("offboard mode", self._offboard.start)
         self._offboard_active = True
-        self.wait_for(lambda: self.status.mode == "offboard", 3.0, "the vehicle to report offboard mode",
+        self.wait_for(lambda: self.status.mode == self.dialect.companion_mode, 3.0,
+                      "the vehicle to report offboard mode",
                       "it accepted offboard but did not switch; check its messages")
 
     def _send_setpoint(self, north: float, east: float, down: float, yaw: float) -> None:

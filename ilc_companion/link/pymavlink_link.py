@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import os
 import threading
 import time
@@ -13,6 +12,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its dialect
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from . import dialects  # noqa: E402
 from .base import LinkError, Sample, VehicleLink  # noqa: E402
 from .connection import Connection  # noqa: E402
 from .signing import verify_signature_before_timestamp  # noqa: E402
@@ -32,46 +32,19 @@ PAUSE_DETECTED = 0.008  # s a select() may overshoot before this process counts 
 COMPANION_SYSID = 255  # as a ground station; the autopilot is addressed by what its heartbeat says
 COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 POSITION_AND_YAW = 0x09F8  # type_mask: use x, y, z and yaw; ignore velocity, acceleration, yaw rate
-FORCE_ARM = 21196
 
-# PX4 custom_mode: main mode << 16 | sub mode << 24.
-_PX4_MAIN = {1: "manual", 2: "altitude", 3: "position", 5: "acro", 6: "offboard", 7: "stabilized"}
-_PX4_AUTO = {1: "ready", 2: "takeoff", 3: "hold", 4: "mission", 5: "rtl", 6: "land"}
-_PX4_SET = {"offboard": (6, 0), "hold": (4, 3), "position": (3, 0), "land": (4, 6), "rtl": (4, 5),
-            "takeoff": (4, 2)}
-# ArduCopter mode numbers.
-_COPTER = {0: "stabilize", 2: "altitude", 3: "auto", 4: "guided", 5: "loiter", 6: "rtl", 9: "land", 16: "poshold",
-           17: "brake"}
-_COPTER_SET = {"guided": 4, "hold": 17, "position": 5, "land": 9, "rtl": 6}
 _LANDED = {1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 # What the companion needs from the vehicle, asked for on connect (Hz of the vehicle's clock): a
-# real autopilot streams what its configuration says, and ArduPilot nothing until asked.
+# real autopilot streams what its configuration says; its dialect may add messages of its own.
 TELEMETRY_HZ = {
     "LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0, "SYS_STATUS": 2.0, "EXTENDED_SYS_STATE": 5.0,
     "GLOBAL_POSITION_INT": 5.0, "HOME_POSITION": 0.5, "DISTANCE_SENSOR": 10.0,
 }
-ARDUPILOT_TELEMETRY_HZ = {"EKF_STATUS_REPORT": 2.0}
-# ArduPilot's legacy stream groups that carry the same messages, for firmware that ignores
-# SET_MESSAGE_INTERVAL: POSITION (LOCAL_POSITION_NED, GLOBAL_POSITION_INT), EXTRA1 (ATTITUDE),
-# EXTENDED_STATUS (SYS_STATUS, EXTENDED_SYS_STATE), EXTRA3 (EKF_STATUS_REPORT).
-ARDUPILOT_STREAM_GROUPS = {mavlink.MAV_DATA_STREAM_POSITION: 50, mavlink.MAV_DATA_STREAM_EXTRA1: 50,
-                           mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: 2, mavlink.MAV_DATA_STREAM_EXTRA3: 2}
 TELEMETRY_REASK = 0.4  # wall s without a position report, while other messages come, before asking again
-# EKF_STATUS_REPORT flags ArduPilot needs for GUIDED flight: attitude, horizontal velocity, relative
-# and absolute horizontal position, absolute vertical position.
-EKF_POSITION_FLAGS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_POS_HORIZ_REL
-                      | mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_POS_VERT_ABS)
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED)  # "not yet": ask again
 
 _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed", 5: "in progress",
             6: "cancelled"}
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    if main == 4:
-        return _PX4_AUTO.get(sub, f"auto-{sub}")
-    return _PX4_MAIN.get(main, f"px4-{main}")
 
 
 class PymavlinkLink(VehicleLink):
@@ -116,18 +89,12 @@ class PymavlinkLink(VehicleLink):
                       "is the vehicle powered and the connection string right? (see --connect)")
         self.request_telemetry()
 
-    def _telemetry_rates(self) -> dict[str, float]:
-        rates = dict(TELEMETRY_HZ)
-        if self.status.autopilot == "ardupilot":
-            rates.update(ARDUPILOT_TELEMETRY_HZ)
-        return rates
-
     def request_telemetry(self, wait_for_answers: bool = True) -> None:
         """Ask for every message the companion needs at its rate (MAV_CMD_SET_MESSAGE_INTERVAL),
-        and on ArduPilot for the stream groups that carry them too (REQUEST_DATA_STREAM), which
-        firmware that ignores message intervals still honours. A refusal is noted, not fatal:
-        whether the messages come is what counts, and `wait_position` checks that."""
-        for name, hz in self._telemetry_rates().items():
+        and for the dialect's stream groups that carry them too (REQUEST_DATA_STREAM, on ArduPilot),
+        which firmware that ignores message intervals still honours. A refusal is noted, not
+        fatal: whether the messages come is what counts, and `wait_position` checks that."""
+        for name, hz in {**TELEMETRY_HZ, **self.dialect.extra_telemetry_hz}.items():
             msgid = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
             params = (msgid, 1e6 / hz)
             if wait_for_answers:
@@ -139,10 +106,9 @@ class PymavlinkLink(VehicleLink):
                 self.telemetry_refused[name] = result not in (mavlink.MAV_RESULT_ACCEPTED, None)
             else:
                 self._send_command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *params)
-        if self.status.autopilot == "ardupilot":
-            with self._send_lock:
-                for stream, hz in ARDUPILOT_STREAM_GROUPS.items():
-                    self._conn.mav.request_data_stream_send(self._target[0], self._target[1], stream, hz, 1)
+        with self._send_lock:
+            for stream, hz in self.dialect.stream_groups.items():
+                self._conn.mav.request_data_stream_send(self._target[0], self._target[1], stream, hz, 1)
         self._telemetry_asked = time.monotonic()
 
     def wait_position(self, timeout: float) -> None:
@@ -152,32 +118,13 @@ class PymavlinkLink(VehicleLink):
         while self.last_sample is None:
             if time.monotonic() >= deadline:
                 raise LinkError(f"timed out after {timeout:.0f} s waiting for a position estimate "
-                                f"(LOCAL_POSITION_NED): {self._why_no_position()}")
+                                f"(LOCAL_POSITION_NED): "
+                                + self.dialect.why_no_position(self._heard, self.status.ekf_flags,
+                                                               self.telemetry_refused))
             if time.monotonic() - self._telemetry_asked >= 1.0:
                 self.request_telemetry(wait_for_answers=False)
             self.pump(0.05)
             self.check_alive()
-
-    def _why_no_position(self) -> str:
-        heard = self._heard
-        flags = self.status.ekf_flags
-        if self.status.autopilot == "ardupilot":
-            if flags is not None and flags & EKF_POSITION_FLAGS != EKF_POSITION_FLAGS:
-                return (f"its EKF has no position yet (EKF_STATUS_REPORT flags 0x{flags:04x}): wait for GPS lock "
-                        f"and the EKF origin, or check its position sources (EK3_SRC1_*)")
-            if heard.get("ATTITUDE") or heard.get("GLOBAL_POSITION_INT"):
-                return ("it sends other telemetry but no local position: its EKF origin is not set (GPS lock, "
-                        "or set one from the ground station)")
-            return ("it sends no telemetry although asked (SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM): set the "
-                    "stream rates of the port the companion is on, e.g. MAV1_POSITION and MAV1_EXTRA1 to 50 "
-                    "(SR1_POSITION/SR1_EXTRA1 before ArduPilot 4.7)")
-        if heard.get("ATTITUDE"):
-            return "the vehicle's estimator has no position yet (GPS/optical flow/motion capture?)"
-        if self.telemetry_refused.get("LOCAL_POSITION_NED"):
-            return ("the vehicle refused to stream it (MAV_CMD_SET_MESSAGE_INTERVAL): on PX4 check this link's "
-                    "MAVLink mode (MAV_n_MODE Onboard) and rate (MAV_n_RATE)")
-        return ("the vehicle sends no telemetry although asked (MAV_CMD_SET_MESSAGE_INTERVAL): check its MAVLink "
-                "stream settings for this link (PX4: MAV_n_MODE, MAV_n_RATE) and the link's bandwidth")
 
     def local_port(self) -> int:
         """The UDP port this end listens on (for udpin connections)."""
@@ -243,12 +190,9 @@ class PymavlinkLink(VehicleLink):
 
     # -- commands -------------------------------------------------------------------------------
     def arm(self, timeout: float) -> None:
-        if self.status.autopilot == "ardupilot" and self.status.mode != "guided":
-            self.set_mode("guided")  # ArduCopter arms for a GUIDED take-off in GUIDED
-        elif self.status.autopilot != "ardupilot" and self.status.mode == "offboard":
-            # PX4 goes back to the mode it landed from (offboard, after the last session) and will not
-            # arm there without a setpoint stream: "temporarily rejected" for ever.
-            self.set_mode("hold")
+        before = self.dialect.mode_before_arming(self.status.mode)
+        if before is not None:
+            self.set_mode(before)
         deadline = time.monotonic() + timeout
         while True:
             result = self._command_result(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
@@ -264,28 +208,16 @@ class PymavlinkLink(VehicleLink):
         self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
 
     def _takeoff(self, altitude: float) -> None:
-        if self.status.autopilot == "ardupilot":
-            self._command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude, what="take-off")
-            return
-        # PX4 reads param7 as altitude above mean sea level: above where the vehicle stands now (its
-        # home moves when it arms, and the HOME_POSITION saying so may still be on its way).
+        # Where the vehicle stands now: its home moves when it arms, and the HOME_POSITION saying so
+        # may still be on its way.
         ground = self.status.altitude_amsl if self.status.altitude_amsl is not None else self.status.home_amsl
-        amsl = ground + altitude if ground is not None else math.nan
-        self._command(mavlink.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan, amsl, what="take-off")
+        self._command(mavlink.MAV_CMD_NAV_TAKEOFF, *self.dialect.takeoff_params(altitude, ground), what="take-off")
 
-    def set_mode(self, mode: str) -> None:
-        if self.status.autopilot == "ardupilot":
-            if mode == "offboard":
-                mode = "guided"
-            self._command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                          _COPTER_SET[mode], what=f"mode {mode}")
-        else:
-            main, sub = _PX4_SET[mode]
-            self._command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
-                          what=f"mode {mode}")
-        # What the vehicle will report: ArduCopter's own names (hold is BRAKE, position LOITER).
-        wanted = _COPTER[_COPTER_SET[mode]] if self.status.autopilot == "ardupilot" else mode
-        self.wait_for(lambda: self.status.mode == wanted, 3.0, f"the vehicle to report mode {wanted}",
+    def set_mode(self, wanted: str) -> None:
+        """Enter the `wanted` mode and wait until the vehicle reports its own name for it."""
+        self._command(mavlink.MAV_CMD_DO_SET_MODE, *self.dialect.set_mode_params(wanted), what=f"mode {wanted}")
+        reported = self.dialect.reported_mode(wanted)
+        self.wait_for(lambda: self.status.mode == reported, 3.0, f"the vehicle to report mode {reported}",
                       "it accepted the mode but did not switch; check its messages")
 
     def start_position_control(self) -> None:
@@ -335,17 +267,11 @@ class PymavlinkLink(VehicleLink):
                 return None
             self._target = (msg.get_srcSystem(), msg.get_srcComponent())
             s = self.status
+            if not s.last_heartbeat:
+                self._use_dialect(dialects.for_autopilot(msg.autopilot))
             s.last_heartbeat = time.monotonic()
             s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            if msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-                s.autopilot = "ardupilot"
-                s.mode = _COPTER.get(msg.custom_mode, f"copter-{msg.custom_mode}")
-            elif msg.autopilot == mavlink.MAV_AUTOPILOT_PX4:
-                s.autopilot = "px4"
-                s.mode = px4_mode_name(msg.custom_mode)
-            else:
-                s.autopilot = "unknown"
-                s.mode = f"custom-{msg.custom_mode}"
+            s.mode = self.dialect.mode_name(msg.custom_mode)
         elif kind == "LOCAL_POSITION_NED":
             t = msg.time_boot_ms / 1000.0
             self.clock.observe(t)
