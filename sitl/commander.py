@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .parameters import ParameterStore
+from .personality import PERSONALITIES
 
 
 class FlightMode(enum.Enum):
@@ -87,9 +88,6 @@ class OffboardSignal:
     received_at: float = -math.inf
 
 
-PERSONALITIES = ("px4", "ardupilot")
-
-
 class MotorState(enum.Enum):
     OFF = "off"  # disarmed: rotors stopped
     IDLE = "idle"  # armed on the ground: rotors at idle, autopilot loops reset
@@ -102,6 +100,9 @@ _LANDED_DEBOUNCE = 0.3  # s of continuous ground contact before "landed"
 _SETPOINT_LIMIT_XY = 1000.0  # m: offboard positions beyond this are refused as nonsense
 _SETPOINT_LIMIT_UP = 120.0  # m above the origin
 _SETPOINT_LIMIT_DOWN = 10.0  # m below the origin
+# Each autopilot flies the setpoint stream in its own mode; the other one it does not have.
+_STREAMED_MODE_REFUSALS = {FlightMode.OFFBOARD: "Offboard mode is a PX4 mode; use GUIDED",
+                        FlightMode.GUIDED: "GUIDED is an ArduPilot mode; use OFFBOARD"}
 
 
 class Commander:
@@ -109,15 +110,17 @@ class Commander:
 
     def __init__(self, parameters: ParameterStore, personality: str = "px4", preflight_time: float = 0.0):
         if personality not in PERSONALITIES:
-            raise ValueError(f"unknown autopilot personality {personality!r}; choose one of {PERSONALITIES}")
+            raise ValueError(f"unknown autopilot personality {personality!r}; choose one of {tuple(PERSONALITIES)}")
         self.parameters = parameters
-        self.personality = personality
+        self.personality = PERSONALITIES[personality]
+        self._streamed_mode = FlightMode(self.personality.dialect.companion_mode)
+        # PX4 climbs in a TAKEOFF mode of its own; ArduCopter takes off in GUIDED and stays there.
+        self._takeoff_mode = FlightMode(self.personality.dialect.takeoff_mode)
         # s after boot during which the pre-arm checks fail although a position is reported (PX4:
         # "heading estimate not stable" until its EKF's yaw has settled).
         self.preflight_time = preflight_time
         self.armed = False
-        # PX4 without an RC boots into Hold; ArduCopter boots into Stabilize.
-        self.mode = FlightMode.HOLD if personality == "px4" else FlightMode.MANUAL
+        self.mode = FlightMode(self.personality.boot_mode)
         self.landed_state = LandedState.ON_GROUND
         self.home: np.ndarray | None = None  # NED of the arming point
         self.home_yaw = 0.0
@@ -154,11 +157,10 @@ class Commander:
         if not force:
             reason = self.arming_check()
             if reason:
-                # As each autopilot answers a failed pre-arm check: PX4 "temporarily rejected",
-                # ArduPilot "failed" with a PreArm text; a client asks again once checks pass.
-                if self.personality == "px4":
-                    return self._refuse(Result.TEMPORARILY_REJECTED, f"Arming denied: {reason}")
-                return self._refuse(Result.FAILED, f"PreArm: {reason}")
+                # As each autopilot answers a failed pre-arm check (PX4 "temporarily rejected",
+                # ArduPilot "failed" with a PreArm text); a client asks again once checks pass.
+                personality = self.personality
+                return self._refuse(Result(personality.prearm_refusal), personality.prearm_text.format(reason))
         self.armed = True
         self._armed_at = self._now
         self._has_flown = False
@@ -173,10 +175,8 @@ class Commander:
     def request_mode(self, mode: FlightMode) -> Outcome:
         if mode == FlightMode.TAKEOFF:
             return self.request_takeoff(None)
-        if mode == FlightMode.OFFBOARD and self.personality != "px4":
-            return self._refuse(Result.UNSUPPORTED, "Offboard mode is a PX4 mode; use GUIDED")
-        if mode == FlightMode.GUIDED and self.personality != "ardupilot":
-            return self._refuse(Result.UNSUPPORTED, "GUIDED is an ArduPilot mode; use OFFBOARD")
+        if mode in _STREAMED_MODE_REFUSALS and mode != self._streamed_mode:
+            return self._refuse(Result.UNSUPPORTED, _STREAMED_MODE_REFUSALS[mode])
         if mode == self.mode:
             return Outcome(Result.ACCEPTED)
         est_ok = self._estimate is not None and self._estimate.position_valid
@@ -200,18 +200,18 @@ class Commander:
             return self._refuse(Result.DENIED, f"Takeoff denied: altitude {altitude:.2f} m outside 0.2..10 m")
         if not self.armed:
             return self._refuse(Result.DENIED, "Takeoff denied: arm first")
-        if self.personality == "ardupilot" and self.mode != FlightMode.GUIDED:
-            return self._refuse(Result.FAILED, "Takeoff denied: switch to GUIDED first")
+        if self._takeoff_mode != FlightMode.TAKEOFF and self.mode != self._takeoff_mode:
+            return self._refuse(Result.FAILED, f"Takeoff denied: switch to {self._takeoff_mode.name} first")
         if self.landed_state != LandedState.ON_GROUND:
             return self._refuse(Result.DENIED, "Takeoff denied: already flying")
         est = self._estimate
         self._target = est.position.copy()
         self._target_yaw = est.euler[2]
         self._climb_to = self.home[2] - altitude
-        if self.personality == "ardupilot":
-            self._guided_takeoff = True
-        else:
+        if self._takeoff_mode == FlightMode.TAKEOFF:
             self._enter(FlightMode.TAKEOFF, keep_target=True)
+        else:
+            self._guided_takeoff = True
         self._say(6, f"Takeoff to {altitude:.2f} m")
         return Outcome(Result.ACCEPTED)
 
@@ -414,7 +414,7 @@ class Commander:
         self._guided_takeoff = False
         self._failsafe_action_at = math.inf
         if self.mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF, FlightMode.OFFBOARD):
-            self.mode = FlightMode.HOLD if self.personality == "px4" else self.mode
+            self.mode = FlightMode.HOLD if self.personality.hold_after_disarm else self.mode
         self._say(6, f"Disarmed: {why}")
 
     def _refuse(self, result: Result, reason: str) -> Outcome:

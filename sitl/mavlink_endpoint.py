@@ -28,6 +28,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .commander import FlightMode, Result
 from .parameters import ParameterError
+from .personality import PERSONALITIES
+from ilc_companion.link.dialects import whole_number
 from ilc_companion.link.signing import verify_signature_before_timestamp
 
 try:
@@ -51,97 +53,13 @@ _MAX_PEERS = 16  # per link: spoofed source addresses must not grow the fan-out 
 _MAX_DATAGRAMS = 256  # per link and service() call, so a flood cannot stall the simulation
 _HOUSEKEEPING_US = 1_000_000
 _UNIX_EPOCH_AT_BOOT_US = 1_704_067_200_000_000  # 2024-01-01T00:00:00Z: SYSTEM_TIME is sim time
-_FORCE_ARM_PX4 = frozenset({21196.0})
-_FORCE_ARM_ARDUPILOT = frozenset({21196.0, 2989.0})  # ArduCopter: 2989 forces arming, 21196 disarming
 _MAX_STATUSTEXT = mavlink.MAVLink_statustext_message.array_lengths[1]  # 50 characters a chunk
 _DISABLED = math.inf
 _UID = 0x494C43  # "ILC": AUTOPILOT_VERSION.uid of every instance of this SITL
 
-# ---- modes ------------------------------------------------------------------------------------
-
-_PX4_MAIN_MANUAL, _PX4_MAIN_POSCTL, _PX4_MAIN_AUTO, _PX4_MAIN_OFFBOARD = 1, 3, 4, 6
-_PX4_AUTO_TAKEOFF, _PX4_AUTO_LOITER, _PX4_AUTO_RTL, _PX4_AUTO_LAND = 2, 3, 5, 6
-
-# (main mode, sub mode) of PX4's DO_SET_MODE; sub modes only matter in AUTO.
-_PX4_MODES = {
-    (_PX4_MAIN_MANUAL, 0): FlightMode.MANUAL,
-    (_PX4_MAIN_POSCTL, 0): FlightMode.POSITION,
-    (_PX4_MAIN_OFFBOARD, 0): FlightMode.OFFBOARD,
-    (_PX4_MAIN_AUTO, _PX4_AUTO_TAKEOFF): FlightMode.TAKEOFF,
-    (_PX4_MAIN_AUTO, _PX4_AUTO_LOITER): FlightMode.HOLD,
-    (_PX4_MAIN_AUTO, _PX4_AUTO_RTL): FlightMode.RTL,
-    (_PX4_MAIN_AUTO, _PX4_AUTO_LAND): FlightMode.LAND,
-}
-_PX4_CUSTOM_MODE = {mode: main << 16 | sub << 24 for (main, sub), mode in _PX4_MODES.items()}
-# The commander refuses GUIDED under PX4; should it ever report it, OFFBOARD is its PX4 twin.
-_PX4_CUSTOM_MODE[FlightMode.GUIDED] = _PX4_CUSTOM_MODE[FlightMode.OFFBOARD]
-
-_COPTER_MODES = {
-    0: FlightMode.MANUAL,  # STABILIZE
-    4: FlightMode.GUIDED,
-    5: FlightMode.POSITION,  # LOITER
-    6: FlightMode.RTL,
-    9: FlightMode.LAND,
-    17: FlightMode.HOLD,  # BRAKE
-}
-_COPTER_CUSTOM_MODE = {mode: number for number, mode in _COPTER_MODES.items()}
-# ArduCopter takes off and flies setpoints in GUIDED; it has no separate modes for them.
-_COPTER_CUSTOM_MODE[FlightMode.OFFBOARD] = _COPTER_CUSTOM_MODE[FlightMode.GUIDED]
-_COPTER_CUSTOM_MODE[FlightMode.TAKEOFF] = _COPTER_CUSTOM_MODE[FlightMode.GUIDED]
-
 _CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-_STABILIZE = mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-_GUIDED = mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-_AUTO = mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-_MANUAL_INPUT = mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
 _ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-
-# HEARTBEAT base_mode as PX4's commander and ArduCopter's GCS_MAVLINK compute it.
-_PX4_BASE_MODE = {mode: _CUSTOM | _AUTO | _GUIDED | _STABILIZE for mode in FlightMode}
-_PX4_BASE_MODE[FlightMode.MANUAL] = _CUSTOM | _MANUAL_INPUT | _STABILIZE
-_PX4_BASE_MODE[FlightMode.POSITION] = _CUSTOM | _MANUAL_INPUT | _STABILIZE | _GUIDED
-_COPTER_BASE_MODE = {mode: _CUSTOM | _MANUAL_INPUT | _STABILIZE | _GUIDED for mode in FlightMode}
-_COPTER_BASE_MODE[FlightMode.MANUAL] = _CUSTOM | _MANUAL_INPUT | _STABILIZE
-
 _FAILSAFE_MODES = (FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL)
-
-_CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-)
-
-
-def _version(major: int, minor: int, patch: int) -> int:
-    return major << 24 | minor << 16 | patch << 8 | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
-
-
-@dataclass(frozen=True)
-class _Dialect:
-    """What differs on the wire between the two autopilots this SITL can pretend to be."""
-
-    autopilot: int
-    custom_mode: dict
-    base_mode: dict
-    force_arm: frozenset
-    params_bytewise: bool  # PX4 puts integer parameters' bits in the float; ArduPilot casts
-    takeoff_amsl: bool  # PX4's NAV_TAKEOFF param7 is AMSL; ArduCopter's is above home
-    capabilities: int
-    flight_sw_version: int
-
-
-_DIALECTS = {
-    "px4": _Dialect(
-        mavlink.MAV_AUTOPILOT_PX4, _PX4_CUSTOM_MODE, _PX4_BASE_MODE, _FORCE_ARM_PX4, True, True,
-        _CAPABILITIES | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, _version(1, 14, 0),
-    ),
-    "ardupilot": _Dialect(
-        mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, _COPTER_CUSTOM_MODE, _COPTER_BASE_MODE, _FORCE_ARM_ARDUPILOT,
-        False, False, _CAPABILITIES | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST, _version(4, 5, 0),
-    ),
-}
 
 # Bytewise parameter encoding: an integer's bytes sit at the start of the float field.
 _BYTEWISE_FORMATS = {
@@ -212,19 +130,23 @@ DEFAULT_STREAM_INTERVALS_US = {
 # schedules its streams apart; sent in the same tick, the two 50 Hz streams would tell a client
 # the vehicle's time only every 20 ms (and every client's clock is blind between two stamps).
 STREAM_PHASES_US = {_ATTITUDE.id: 10_000, _ATTITUDE_QUATERNION.id: 10_000}
-# The streams the ArduPilot personality sends before anyone asks for telemetry.
-ARDUPILOT_UNASKED = {_HEARTBEAT.id, _SYSTEM_TIME.id}
+# The streams a personality that streams when asked sends before anyone asks (ArduPilot).
+UNASKED = {_HEARTBEAT.id, _SYSTEM_TIME.id}
 
 
 def _centidegrees(angle: float) -> int:
     return int(round(math.degrees(angle) * 100.0)) % 36000
 
 
-def _as_int(value: float) -> int | None:
-    """A command parameter that must be a whole number; None if it is not (NaN, inf, 2.5)."""
-    if not math.isfinite(value) or value != int(value):
-        return None
-    return int(value)
+def _flight_modes_by_name(dialect) -> dict:
+    """The commander's mode for each of the dialect's own mode names. Where several report one
+    name (ArduCopter's OFFBOARD, TAKEOFF and GUIDED are all GUIDED), the mode of that name wins."""
+    modes = {}
+    for mode in FlightMode:
+        reported = dialect.reported_mode(mode.value)
+        if reported == mode.value or reported not in modes:
+            modes[reported] = mode
+    return modes
 
 
 def _param_name(raw) -> str:
@@ -276,8 +198,9 @@ class MavlinkEndpoint:
         self._commander = sim.commander
         self.setpoint_stamp_listener = None  # called with time_boot_ms of every accepted local setpoint
         self._parameters = sim.parameters
-        self._dialect = _DIALECTS[sim.personality]
-        self._ardupilot = sim.personality == "ardupilot"
+        self._personality = PERSONALITIES[sim.personality]
+        self._dialect = self._personality.dialect
+        self._flight_modes = _flight_modes_by_name(self._dialect)
         self._now = sim.time_us
         self.stats = {"packets": 0, "bad": 0, "unknown": 0, "ignored": 0, "errors": 0, "send_errors": 0}
         self._warned: set[str] = set()
@@ -420,7 +343,7 @@ class MavlinkEndpoint:
             verify_signature_before_timestamp(mav)
         # ArduPilot streams nothing but its heartbeat until a client asks (its SRn_/MAVn_ rates
         # are 0 on a port no ground station configured).
-        unasked = ARDUPILOT_UNASKED if self._ardupilot else DEFAULT_STREAM_INTERVALS_US
+        unasked = UNASKED if self._personality.streams_when_asked else DEFAULT_STREAM_INTERVALS_US
         streams = [
             _Stream(msgid, self._crc_extras[msgid], self._builders[msgid],
                     interval if msgid in unasked else _DISABLED, STREAM_PHASES_US.get(msgid, 0))
@@ -605,9 +528,8 @@ class MavlinkEndpoint:
 
     def _heartbeat(self) -> bytes:
         commander = self._commander
-        dialect = self._dialect
         mode = commander.mode
-        base_mode = dialect.base_mode[mode]
+        base_mode = self._personality.heartbeat_base_mode(mode.value)
         if commander.armed:
             base_mode |= _ARMED
             if commander.failsafe_reason and mode in _FAILSAFE_MODES:
@@ -617,14 +539,16 @@ class MavlinkEndpoint:
         else:
             status = mavlink.MAV_STATE_STANDBY
         return _HEARTBEAT.unpacker.pack(
-            dialect.custom_mode[mode], mavlink.MAV_TYPE_QUADROTOR, dialect.autopilot, base_mode, status, 3
+            self._dialect.custom_mode(mode.value), mavlink.MAV_TYPE_QUADROTOR, self._dialect.autopilots[0], base_mode,
+            status, 3
         )
 
     def _armable(self) -> bool:
         # PX4's pre-arm verdict is for the current mode (no RC: manual fails); ArduPilot's is not
         # (whether the mode can arm is checked when arming, so a client switches to GUIDED then).
         commander = self._commander
-        return not (commander.preflight_check() if self._ardupilot else commander.arming_check())
+        return not (commander.arming_check() if self._personality.prearm_verdict_per_mode
+                    else commander.preflight_check())
 
     def _sys_status(self) -> bytes:
         if not self._sim.estimate.position_valid:
@@ -730,10 +654,10 @@ class MavlinkEndpoint:
         return _SYSTEM_TIME.unpacker.pack(_UNIX_EPOCH_AT_BOOT_US + self._now, self._boot_ms())
 
     def _autopilot_version(self) -> bytes:
-        dialect = self._dialect
+        personality = self._personality
         no_version_hashes = (0,) * (8 + 8 + 8 + 18)
         return _AUTOPILOT_VERSION.unpacker.pack(
-            dialect.capabilities, _UID, dialect.flight_sw_version, 0, 0, 0, 0, 0, *no_version_hashes
+            personality.capabilities, _UID, personality.flight_sw_version, 0, 0, 0, 0, 0, *no_version_hashes
         )
 
     # ---- message handlers ---------------------------------------------------------------------
@@ -762,7 +686,7 @@ class MavlinkEndpoint:
     def _on_set_mode(self, link, message, address) -> None:
         mode = self._mode_from_custom(message.base_mode, message.custom_mode)
         result = Result.DENIED if mode is None else self._commander.request_mode(mode).result
-        if self._ardupilot:
+        if self._personality.acks_set_mode:
             # ArduPilot answers SET_MODE with a COMMAND_ACK whose command is the message id.
             ack = link.mav.command_ack_encode(
                 mavlink.MAVLINK_MSG_ID_SET_MODE, int(result), 0, 0, message.get_srcSystem(), message.get_srcComponent()
@@ -794,7 +718,7 @@ class MavlinkEndpoint:
             self.stats["ignored"] += 1
             return
         try:
-            if self._dialect.params_bytewise and message.param_type != param.param_type:
+            if self._personality.params_bytewise and message.param_type != param.param_type:
                 # PX4 reads the value's bytes by the parameter's own type: a mismatch is refused.
                 raise ParameterError(f"{name}: param types mismatch (sent {message.param_type}, "
                                      f"is {param.param_type})")
@@ -812,13 +736,13 @@ class MavlinkEndpoint:
 
     def _encode_param(self, value: float, param_type: int) -> float:
         fmt = _BYTEWISE_FORMATS.get(param_type)
-        if fmt is None or not self._dialect.params_bytewise:
+        if fmt is None or not self._personality.params_bytewise:
             return value
         return _FLOAT.unpack(struct.pack(fmt, int(value)).ljust(4, b"\0"))[0]
 
     def _decode_param(self, value: float, param_type: int) -> float:
         fmt = _BYTEWISE_FORMATS.get(param_type)
-        if fmt is None or not self._dialect.params_bytewise:
+        if fmt is None or not self._personality.params_bytewise:
             return value
         return float(struct.unpack_from(fmt, _FLOAT.pack(value))[0])
 
@@ -883,7 +807,7 @@ class MavlinkEndpoint:
         arm, force = params[0], params[1]
         if arm not in (0.0, 1.0):
             return Result.DENIED
-        return self._commander.request_arm(arm == 1.0, force in self._dialect.force_arm).result
+        return self._commander.request_arm(arm == 1.0, force in self._personality.force_arm).result
 
     def _cmd_set_mode(self, link, address, params, frame) -> Result:
         mode = self._mode_from_command(params)
@@ -900,7 +824,7 @@ class MavlinkEndpoint:
         elif frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
             amsl = False
         else:
-            amsl = self._dialect.takeoff_amsl
+            amsl = self._dialect.takeoff_altitude_amsl
         if amsl:
             home = self._commander.home
             reference = home if home is not None else self._sim.estimate.position
@@ -914,7 +838,7 @@ class MavlinkEndpoint:
         return self._commander.request_return().result
 
     def _cmd_request_message(self, link, address, params, frame) -> Result:
-        msgid = _as_int(params[0])
+        msgid = whole_number(params[0])
         if msgid == _AUTOPILOT_VERSION.id:
             self._send_now(link, msgid, self._autopilot_version_payload, address)
             return Result.ACCEPTED
@@ -944,7 +868,7 @@ class MavlinkEndpoint:
         return Result.ACCEPTED
 
     def _cmd_set_interval(self, link, address, params, frame) -> Result:
-        msgid, interval = _as_int(params[0]), params[1]
+        msgid, interval = whole_number(params[0]), params[1]
         stream = link.stream_by_id.get(msgid)
         if stream is None or not math.isfinite(interval):
             return Result.DENIED
@@ -965,25 +889,14 @@ class MavlinkEndpoint:
     # ---- mode numbers -------------------------------------------------------------------------
 
     def _mode_from_command(self, params) -> FlightMode | None:
-        """DO_SET_MODE: param1 base mode (custom bit set), param2 main or copter mode, param3 sub."""
-        base_mode, main = _as_int(params[0]), _as_int(params[1])
-        if base_mode is None or main is None or not base_mode & _CUSTOM:
-            return None
-        if self._ardupilot:
-            return _COPTER_MODES.get(main)
-        if main != _PX4_MAIN_AUTO:
-            return _PX4_MODES.get((main, 0))
-        sub = _as_int(params[2])
-        return None if sub is None else _PX4_MODES.get((main, sub))
+        """DO_SET_MODE param1..3, as the dialect encodes them."""
+        return self._flight_modes.get(self._dialect.mode_from_set_mode(params[:3]))
 
     def _mode_from_custom(self, base_mode: int, custom_mode: int) -> FlightMode | None:
         """SET_MODE: custom_mode as it appears in HEARTBEAT."""
         if not base_mode & _CUSTOM:
             return None
-        if self._ardupilot:
-            return _COPTER_MODES.get(custom_mode)
-        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        return _PX4_MODES.get((main, sub if main == _PX4_MAIN_AUTO else 0))
+        return self._flight_modes.get(self._dialect.mode_name(custom_mode))
 
 
 def _radio_status_only(mav, msgid: int) -> bool:

@@ -15,8 +15,9 @@ from ilc_companion.link.signing import load_signing_key
 from ilc_companion.progress import one_line
 
 from .clock import Pacer, parse_speed
-from .commander import PERSONALITIES, FlightMode
+from .commander import FlightMode
 from .lockstep import Lockstep
+from .personality import PERSONALITIES
 from .profiles import PROFILES
 from .signing import SigningState
 
@@ -24,11 +25,6 @@ API_REMOTE_BASE = 14540  # PX4 SITL: the offboard/API link sends to 14540 + inst
 API_LOCAL_BASE = 14580
 GCS_REMOTE = 14550  # the ground-station link sends to 14550, where QGroundControl listens
 GCS_LOCAL_BASE = 18570
-# The EKF needs time for its first good fixes before it reports a position (ArduCopter is slower).
-ESTIMATOR_CONVERGENCE_S = {"px4": 1.0, "ardupilot": 3.0}
-# PX4 reports a position before its pre-arm checks pass (its yaw estimate settles about 5 s after
-# boot) and answers an early arm "temporarily rejected"; the SYS_STATUS pre-arm bit tells when.
-PREFLIGHT_S = {"px4": 5.0, "ardupilot": 0.0}
 PARENT_CHECK_PERIOD = 0.2  # wall s between checks that the starting program still runs (--exit-with-parent)
 
 
@@ -40,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="disturbance profile (default lab; see README)")
     parser.add_argument("--instance", type=int, default=0, metavar="N",
                         help="shift all ports by N so several vehicles can run side by side (default 0)")
-    parser.add_argument("--autopilot", default="px4", choices=PERSONALITIES,
+    parser.add_argument("--autopilot", default="px4", choices=tuple(PERSONALITIES),
                         help="MAVLink personality: PX4 modes/offboard or ArduCopter modes/GUIDED (default px4)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S simulated seconds (default: run until Ctrl-C)")
@@ -139,10 +135,11 @@ def main(args: argparse.Namespace) -> int:
         return 2
     Simulator.warm_up()
     try:
+        personality = PERSONALITIES[args.autopilot]
         sim = Simulator(profile=args.wind, seed=args.seed, personality=args.autopilot,
                         parameter_overrides=overrides,
-                        estimator_convergence_time=ESTIMATOR_CONVERGENCE_S[args.autopilot],
-                        preflight_time=PREFLIGHT_S[args.autopilot])
+                        estimator_convergence_time=personality.estimator_convergence_time,
+                        preflight_time=personality.preflight_time)
     except ValueError as problem:
         print(f"ilc-companion sitl: {one_line(str(problem))}", file=sys.stderr)
         return 2
