@@ -79,7 +79,7 @@ POSITION_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MAX_SILENCE_US = {HEARTBEAT_ID: DEFAULT_STREAM_INTERVALS_US[HEARTBEAT_ID],
                   POSITION_ID: DEFAULT_STREAM_INTERVALS_US[POSITION_ID]}
 
-# What the endpoint implements (sitl/mavlink_endpoint.py, MavlinkEndpoint._commands). Any other
+# What the endpoint implements (sitl/endpoint_handlers.py, Handlers._commands). Any other
 # command must be answered UNSUPPORTED; should the endpoint learn a new one, the fuzz will show
 # it ACCEPTED from random parameters and it needs classifying here.
 IMPLEMENTED_COMMANDS = frozenset({
