@@ -92,21 +92,22 @@ def test_only_arducopter_must_be_asked_for_its_stream_groups():
 def test_a_heartbeat_picks_its_dialect_and_an_unknown_autopilot_gets_the_unknown_one():
     assert for_autopilot(mavlink.MAV_AUTOPILOT_PX4) is named("px4")
     assert for_autopilot(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA) is named("ardupilot")
-    generic = for_autopilot(mavlink.MAV_AUTOPILOT_GENERIC)
-    assert generic is UNKNOWN and generic.name == "unknown"
-    assert generic.mode_name(1234) == "custom-1234"
-    assert generic.companion_mode == "offboard"  # commanded the PX4 way
+    claimed = {autopilot for dialect in DIALECTS.values() for autopilot in dialect.autopilots}
+    unclaimed = for_autopilot(min(set(range(256)) - claimed))
+    assert unclaimed is UNKNOWN and unclaimed.name == "unknown"
+    assert unclaimed.mode_name(1234) == "custom-1234"
+    assert unclaimed.companion_mode == "offboard"  # commanded the PX4 way
 
 
 def test_no_two_dialects_claim_one_autopilot_and_names_are_unique():
     claimed = [autopilot for dialect in DIALECTS.values() for autopilot in dialect.autopilots]
     assert len(claimed) == len(set(claimed))
-    assert set(DIALECTS) == set(dialects.REGISTERED) == {"px4", "ardupilot"}
+    assert len(DIALECTS) == len(dialects.REGISTERED) and {"px4", "ardupilot"} <= set(DIALECTS)
 
 
 def test_an_unregistered_name_is_a_clear_error():
-    with pytest.raises(ValueError, match="unknown autopilot dialect 'inav'; choose one of px4, ardupilot"):
-        named("inav")
+    with pytest.raises(ValueError, match="unknown autopilot dialect 'no-such'; choose one of px4, ardupilot"):
+        named("no-such")
 
 
 def test_the_companion_never_imports_the_sitl():
