@@ -102,7 +102,7 @@ _SETPOINT_LIMIT_UP = 120.0  # m above the origin
 _SETPOINT_LIMIT_DOWN = 10.0  # m below the origin
 # Each autopilot flies the setpoint stream in its own mode; the other one it does not have.
 _STREAMED_MODE_REFUSALS = {FlightMode.OFFBOARD: "Offboard mode is a PX4 mode; use GUIDED",
-                        FlightMode.GUIDED: "GUIDED is an ArduPilot mode; use OFFBOARD"}
+                           FlightMode.GUIDED: "GUIDED is an ArduPilot mode; use OFFBOARD"}
 
 
 class Commander:
