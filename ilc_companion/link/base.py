@@ -177,7 +177,12 @@ FLOAT32_MAX = 3.4028234e38  # what a MAVLink float field can carry
 
 
 class VehicleLink(abc.ABC):
-    """A connected vehicle. Methods raise LinkError with a one-line reason and fix."""
+    """A connected vehicle. Methods raise LinkError with a one-line reason and fix.
+
+    A backend implements the abstract methods and reports what it hears only through the
+    `_heard_*` hooks below: they keep `last_sample`, the vehicle clock, the attitude queue the
+    recorder drains and the heartbeat watchdog consistent whichever MAVLink library is underneath.
+    It chooses the autopilot's dialect once, with `_use_dialect`, from the first heartbeat."""
 
     backend = "abstract"
     heartbeat_timeout = 3.5  # s of wall time without a heartbeat before the vehicle counts as lost
@@ -305,10 +310,24 @@ class VehicleLink(abc.ABC):
             for handle in self._tlogs.values():
                 handle.write(record)
 
-    # -- shared helpers -------------------------------------------------------------------------
-    def _attitude_report(self, t: float, attitude: np.ndarray) -> None:
+    # -- what a backend reports ------------------------------------------------------------------
+    def _heard_position(self, t: float, position, velocity) -> Sample:
+        """A position report of the estimator, stamped `t` on the vehicle's clock."""
+        self.clock.observe(t)
+        self.last_sample = Sample(t, np.asarray(position, dtype=float), np.asarray(velocity, dtype=float))
+        return self.last_sample
+
+    def _heard_attitude(self, t: float, attitude: np.ndarray, on_vehicle_clock: bool = True) -> None:
+        """An attitude report (roll, pitch, yaw); its stamp tells the vehicle's time if it is on its clock."""
+        if on_vehicle_clock:
+            self.clock.observe(t)
         self.status.attitude = attitude
         self.status.attitudes.append((t, attitude))
+
+    def _heard_heartbeat(self) -> None:
+        self.status.last_heartbeat = time.monotonic()
+
+    # -- shared helpers -------------------------------------------------------------------------
 
     def check_alive(self) -> None:
         silent = time.monotonic() - self.status.last_heartbeat

@@ -11,20 +11,17 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import queue
 import threading
 import time
 
-os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
+from pymavlink.dialects.v20 import common
 
-import numpy as np  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common  # noqa: E402
-
-from . import dialects  # noqa: E402
-from .base import LinkError, Sample, VehicleLink  # noqa: E402
-from .connection import Connection  # noqa: E402
+from . import dialects
+from .base import LinkError, Sample, VehicleLink
+from .connection import Connection
+from .mavlink2 import mavutil
 
 try:
     from mavsdk import Autopilot, ComponentType, Configuration, LogLevel, Mavsdk, MavsdkError, log_subscribe
@@ -130,7 +127,7 @@ class MavsdkLink(VehicleLink):
             raise LinkError("the MAVSDK backend flies PX4-style vehicles; for ArduPilot use --backend pymavlink")
         self._system = system
         self._use_dialect(dialects.named("px4"))  # MAVSDK itself speaks the PX4 dialect
-        self.status.last_heartbeat = time.monotonic()
+        self._heard_heartbeat()
         self._action = Action(system)
         self._offboard = Offboard(system)
         self._telemetry = Telemetry(system)
@@ -163,14 +160,13 @@ class MavsdkLink(VehicleLink):
         s = self.status
         if kind == "position":
             f = json.loads(value)
-            t = f["time_boot_ms"] / 1000.0
-            self.clock.observe(t)
-            self.last_sample = Sample(t, np.array([f["x"], f["y"], f["z"]]), np.array([f["vx"], f["vy"], f["vz"]]))
-            return self.last_sample
+            return self._heard_position(f["time_boot_ms"] / 1000.0, (f["x"], f["y"], f["z"]), (f["vx"], f["vy"], f["vz"]))
         if kind == "attitude":
-            self._attitude_report(value.timestamp_us / 1e6, np.radians([value.roll_deg, value.pitch_deg, value.yaw_deg]))
+            # MAVSDK stamps attitudes on its own clock: they tell nothing of the vehicle's time.
+            self._heard_attitude(value.timestamp_us / 1e6, np.radians([value.roll_deg, value.pitch_deg, value.yaw_deg]),
+                                 on_vehicle_clock=False)
         elif kind == "heartbeat":
-            s.last_heartbeat = time.monotonic()
+            self._heard_heartbeat()
         elif kind == "mode":
             s.mode = _MODES.get(value, value.name.lower())
         elif kind == "armed":

@@ -3,21 +3,16 @@
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its dialect
+import numpy as np
 
-import numpy as np  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-
-from . import dialects  # noqa: E402
-from .base import LinkError, Sample, VehicleLink  # noqa: E402
-from .connection import Connection  # noqa: E402
-from .signing import verify_signature_before_timestamp  # noqa: E402
-
-mavlink = mavutil.mavlink
+from . import dialects
+from .base import LinkError, Sample, VehicleLink
+from .connection import Connection
+from .mavlink2 import mavlink, mavutil
+from .signing import verify_signature_before_timestamp
 
 
 def _pymavlink_says(*parts, **_) -> None:
@@ -269,17 +264,13 @@ class PymavlinkLink(VehicleLink):
             s = self.status
             if not s.last_heartbeat:
                 self._use_dialect(dialects.for_autopilot(msg.autopilot))
-            s.last_heartbeat = time.monotonic()
+            self._heard_heartbeat()
             s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             s.mode = self.dialect.mode_name(msg.custom_mode)
         elif kind == "LOCAL_POSITION_NED":
-            t = msg.time_boot_ms / 1000.0
-            self.clock.observe(t)
-            self.last_sample = Sample(t, np.array([msg.x, msg.y, msg.z]), np.array([msg.vx, msg.vy, msg.vz]))
-            return self.last_sample
+            return self._heard_position(msg.time_boot_ms / 1000.0, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif kind == "ATTITUDE":
-            self.clock.observe(msg.time_boot_ms / 1000.0)
-            self._attitude_report(msg.time_boot_ms / 1000.0, np.array([msg.roll, msg.pitch, msg.yaw]))
+            self._heard_attitude(msg.time_boot_ms / 1000.0, np.array([msg.roll, msg.pitch, msg.yaw]))
         elif kind == "COMMAND_ACK":
             self._acks[msg.command] = msg.result
         elif kind == "EXTENDED_SYS_STATE":

@@ -32,14 +32,9 @@ from __future__ import annotations
 
 import importlib
 import math
-import os
 from typing import Sequence
 
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its dialect
-
-from pymavlink import mavutil  # noqa: E402
-
-mavlink = mavutil.mavlink
+from ..mavlink2 import mavlink
 
 CUSTOM_MODE = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from . import CUSTOM_MODE, Dialect, mavlink, mavutil, whole_number
+from ..mavlink2 import mavutil
+from . import CUSTOM_MODE, Dialect, mavlink, whole_number
 
 _MODES = {number: name.lower() for number, name in mavutil.mode_mapping_acm.items()}
 _NUMBERS = {name: number for number, name in _MODES.items()}

@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from . import CUSTOM_MODE, Dialect, mavlink, mavutil, whole_number
+from ..mavlink2 import mavutil
+from . import CUSTOM_MODE, Dialect, mavlink, whole_number
 
 _AUTO = mavutil.PX4_CUSTOM_MAIN_MODE_AUTO
 # pymavlink's names for PX4's modes (px4_map), where the companion says it otherwise.
