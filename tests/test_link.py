@@ -150,3 +150,21 @@ def test_a_setpoint_that_is_not_finite_never_reaches_the_wire(position, yaw):
             assert setpoints and all((m.x, m.y, m.z, m.yaw) == (0.0, 0.0, -1.0, 0.0) for m in setpoints), heard
         finally:
             link.close()
+
+
+@pytest.mark.slow  # a fresh interpreter
+def test_the_links_speak_mavlink_2_whoever_imported_pymavlink_first():
+    """A program (a benchmark, a user's script) that imported pymavlink before the companion, without
+    MAVLINK20 set, still gets MAVLink 2 and ArduPilot's messages on every link."""
+    import os
+    import subprocess
+    import sys
+
+    script = ("from pymavlink import mavutil\n"
+              "assert mavutil.mavlink.WIRE_PROTOCOL_VERSION == '1.0'\n"
+              "from ilc_companion.link import pymavlink_link, mavsdk_link\n"
+              "assert mavutil.mavlink.WIRE_PROTOCOL_VERSION == '2.0', mavutil.mavlink\n"
+              "assert pymavlink_link.mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT\n")
+    env = {k: v for k, v in os.environ.items() if k != "MAVLINK20"}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
