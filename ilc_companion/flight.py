@@ -1,11 +1,12 @@
 """The MAVLink plant: one repetition of a mission over a vehicle link: go to the table's start,
 settle, stream its rows, return.
 
-A table is the start (the point to hover still at) and then N timed rows (ilc_companion/laws.py).
+A table is the start (the point to hover still at) and then N timed rows (ilc_companion/learning.py).
 Every time here is the vehicle's clock (seconds): row j becomes active at t0 + j / waypoint_rate and
 the active row is re-sent at the setpoint rate, so a SITL running 50x faster than real time is flown
-50x faster by the same code. The error of row j is the reference row minus the reported position at
-the end of row j's hold interval (interpolated between the two reports around it).
+50x faster by the same code. What a flight returns is the reported position at the end of the hover
+and of each row's hold interval (interpolated between the two reports around it); the session
+turns it into row errors (learning.row_errors). docs/architecture.md draws one flight.
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ directory (run_directory.py: every file). `fly`, the benchmarks and the tests al
 from __future__ import annotations
 
 import platform
+from pathlib import Path
 
 import numpy as np
 
@@ -14,9 +15,9 @@ from . import __version__
 from .errors import CompanionError
 from .learning import FlownTable, LearningLoop, Stop, StopReason
 from .missions import Mission
-from .plant import ControlTaken, FlightAborted, Plant
-from .plant import FlightFiles
+from .plant import ControlTaken, FlightAborted, FlightFiles, Plant
 from .run_directory import IterationRecord, RunDirectory, RunFileError, read_table
+
 
 class SessionError(CompanionError, RuntimeError):
     pass
@@ -64,7 +65,7 @@ class Session:
         return self.loop.noise_floor
 
     @classmethod
-    def resume(cls, run: RunDirectory, mission: Mission, iterations: int | None) -> "Session":
+    def resume(cls, run: RunDirectory | Path, mission: Mission, iterations: int | None) -> "Session":
         """Continue a run: its flights so far become the history, and its last table is flown next."""
         run = run if isinstance(run, RunDirectory) else RunDirectory(run)
         on_disk = run.read_flights(mission)

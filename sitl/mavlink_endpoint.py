@@ -5,8 +5,8 @@ default) or ArduCopter, and with the modules it is made of is the only part of t
 knows MAVLink numbers: this one owns the sockets, peers, dispatch and sending;
 `endpoint_streams` the telemetry streams and their payloads, `endpoint_handlers` what each
 message and command does, `endpoint_params` the parameter encoding and `endpoint_framing` the
-packets and their signing. What it answers and streams is listed in the README (The bundled
-SITL: Connecting to it, What it models).
+packets and their signing. What it answers and streams is listed in docs/sitl-model.md
+(Connecting to it, What it models).
 
 Each link is one UDP socket with its own pymavlink parser, sequence numbers, stream rates and
 peers. Telemetry goes to every peer of a link; replies go to whoever asked. `service()` runs
