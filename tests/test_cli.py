@@ -173,6 +173,7 @@ def bad_paths_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("bad-paths")
 
 
+@pytest.mark.slow  # every command x every kind of bad path x 4 names: hundreds of cases
 @pytest.mark.parametrize("command, kind", _CASES)
 @settings(max_examples=4, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
