@@ -61,8 +61,11 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                              "limit it was started with)")
     _add_law_argument(parser)
     parser.add_argument("--no-report", action="store_true", help="do not write the report at the end")
-    parser.add_argument("--speed", default=DEFAULT_SITL_SPEED, metavar="F|max",
-                        help=f"speed of the bundled SITL (default {DEFAULT_SITL_SPEED}; ignored with --connect)")
+    parser.add_argument("--speed", default=None, metavar="F|max",
+                        help="pace of the bundled SITL: by default it runs in exact lockstep with the companion, "
+                             "as fast as the two go and the same run every time; a factor (1 = real time) also "
+                             f"paces it to the wall clock, for watching in a ground station; with --backend mavsdk "
+                             f"(no lockstep) the default is {DEFAULT_SITL_SPEED}; ignored with --connect")
     parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab; the profiles: "
                                                       "ilc-companion sitl --help)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bundled SITL's noise (default 0)")
@@ -269,20 +272,24 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
     unless --connect. The vehicle first: one that never answers, or that this backend cannot fly,
     leaves no run directory behind."""
     bundled = args.connect is None
-    link = open_link(connection, args.backend, signing_key)
+    # With its own SITL and pymavlink, the vehicle's time moves only as the companion grants it.
+    exact = bundled and args.backend == "pymavlink"
+    speed = args.speed or ("max" if exact else DEFAULT_SITL_SPEED)
+    link = open_link(connection, args.backend, signing_key, exact_lockstep=exact)
     stack.callback(link.close)
     seeds = {}
     vehicle = {"connect": "bundled SITL" if bundled else args.connect, "backend": args.backend,
                "signed": signing_key is not None}
     if bundled:
         port = link.local_port() if connection.port == 0 else connection.port
-        lockstep = args.backend == "pymavlink"  # MAVSDK stamps setpoints with its own clock
-        sitl = stack.enter_context(EmbeddedSitl(port, args.speed, args.wind, args.seed,
+        lockstep = "exact" if exact else "off"  # MAVSDK keeps its own time: no lockstep through it
+        sitl = stack.enter_context(EmbeddedSitl(port, speed, args.wind, args.seed,
                                                 signing_key=signing_key, lockstep=lockstep))
         seeds = {"sitl_noise": args.seed}
-        vehicle.update({"sitl_speed": args.speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
+        vehicle.update({"sitl_speed": speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
                         "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})
-        progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, speed {args.speed})")
+        progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, "
+                         + ("exact lockstep" if exact else "free-running") + f", speed {speed})")
     progress.message("connecting" if bundled else f"waiting for the vehicle on {connection}")
     link.connect(args.timeout)
     return Flight(link, mission, progress, connect_timeout=args.timeout), vehicle, seeds

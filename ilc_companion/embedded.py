@@ -45,14 +45,16 @@ def _sitl_installed() -> bool:
 
 class EmbeddedSitl:
     def __init__(self, api_port: int, speed: str, wind: str, seed: int, autopilot: str = "px4",
-                 signing_key: bytes | None = None, lockstep: bool = False):
-        self.offboard_loss_timeout = offboard_loss_timeout(speed)
+                 signing_key: bytes | None = None, lockstep: str = "off"):
+        # In exact lockstep the vehicle waits for the companion, which keeps the stream alive on the
+        # vehicle's clock: the failsafe keeps a real vehicle's 1 s.
+        self.offboard_loss_timeout = 1.0 if lockstep == "exact" else offboard_loss_timeout(speed)
         self.command = [sys.executable, "-m", "sitl", "--api-port", str(api_port), "--gcs-port", "0",
                         "--speed", speed, "--wind", wind, "--seed", str(seed), "--autopilot", autopilot,
                         "--param", f"COM_OF_LOSS_T={self.offboard_loss_timeout:g}", "--ready-json",
                         "--exit-with-parent"]
-        if lockstep:
-            self.command.append("--lockstep")
+        if lockstep != "off":
+            self.command.append({"bounded": "--lockstep", "exact": "--exact-lockstep"}[lockstep])
         self.environment = dict(os.environ)
         if signing_key is not None:
             self.environment[KEY_VARIABLE] = signing_key.hex()

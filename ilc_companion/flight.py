@@ -315,12 +315,16 @@ class Flight(Plant):
             return sample
         return Sample(sample.time, sample.position - self.origin, sample.velocity)
 
-    def _pump(self, timeout: float) -> list[Sample]:
-        new = [self._relative(sample) for sample in self.link.pump(timeout)]
+    def _pump(self, timeout: float, until: float | None = None) -> list[Sample]:
+        """Handle telemetry for `timeout` s (or, under exact lockstep, until vehicle time `until`)."""
+        received = self.link.pump(timeout) if until is None else self.link.pump_until(until)
+        new = [self._relative(sample) for sample in received]
         self.link.check_alive()
         now = time.monotonic()
         # The link's newest report, also one its own waits (ACKs, mode changes) consumed.
-        if self.link.last_sample is not self._newest:
+        if self.link.lockstep:
+            pass  # the vehicle's time moves only with this link's: its reports cannot stall apart from it
+        elif self.link.last_sample is not self._newest:
             self._newest = self.link.last_sample
             self._last_report = now
         elif (self._last_report and now - self._last_report > self.telemetry_timeout
@@ -348,6 +352,8 @@ class Flight(Plant):
         the pause: a fresh report, waited for briefly, says whether the vehicle's time really came
         (a simulator on the same machine paused too)."""
         clock = self.link.clock
+        if self.link.lockstep:  # the vehicle stops exactly there
+            return self._pump(0.0, until=vehicle_time) if vehicle_time > self._now() else []
         new: list[Sample] = []
         patience = None
         while True:

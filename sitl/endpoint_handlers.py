@@ -17,6 +17,7 @@ from .commander import FlightMode, Result
 from .endpoint_params import decode_param, encode_param, param_name
 from .endpoint_streams import AUTOPILOT_VERSION, DEFAULT_STREAM_INTERVALS_US, DISABLED
 from .parameters import ParameterError
+from ilc_companion.link import lockstep
 from ilc_companion.link.dialects import CUSTOM_MODE, whole_number
 
 
@@ -50,6 +51,7 @@ class Handlers:
             mavlink.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
             mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_position_target_local,
             mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._on_position_target_global,
+            mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT: self._on_named_value_int,
             # REQUEST_DATA_STREAM (ArduPilot's legacy stream groups) is left unhandled and counted
             # as ignored: every stream here is on by default and tuned with SET_MESSAGE_INTERVAL.
         }
@@ -189,6 +191,12 @@ class Handlers:
             self.stats["ignored"] += 1
         elif self.setpoint_stamp_listener is not None:
             self.setpoint_stamp_listener(message.time_boot_ms)
+
+    def _on_named_value_int(self, link, message, address) -> None:
+        if self.lockstep_grant_listener is None or not lockstep.is_lockstep(message):
+            self.stats["ignored"] += 1
+            return
+        self.lockstep_grant_listener(link, address, message.value)
 
     def _on_position_target_global(self, link, message, address) -> None:
         self.stats["ignored"] += 1

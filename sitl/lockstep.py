@@ -72,3 +72,35 @@ class Lockstep:
                 on_input()
         self.held_wall += time.monotonic() - started
         return True
+
+
+class ExactLockstep:
+    """`--exact-lockstep`: simulated time runs only up to what the companion granted
+    (ilc_companion/link/lockstep.py has the protocol). Between grants the vehicle stands still at a
+    tick, and only there does it read its links, so every message is handled at a known tick and
+    a run is repeated exactly by the same inputs."""
+
+    def __init__(self, endpoint):
+        self.granted_us = 0
+        self._unanswered: list = []  # (link, address) of grants not answered yet
+        self._endpoint = endpoint
+        endpoint.lockstep_grant_listener = self._grant
+        self.waits = 0
+        self.waited_wall = 0.0  # wall s spent standing still for the companion
+
+    def _grant(self, link, address, granted_ms: int) -> None:
+        self.granted_us = max(self.granted_us, int(granted_ms) * 1000)
+        self._unanswered.append((link, address))
+
+    def may_step(self, time_us: int) -> bool:
+        return time_us < self.granted_us
+
+    def stand(self, time_us: int, timeout: float) -> None:
+        """At a granted time: answer every grant, then wait up to `timeout` wall s for the next."""
+        for link, address in self._unanswered:
+            self._endpoint.lockstep_reached(link, address)
+        self._unanswered.clear()
+        started = time.monotonic()
+        self._endpoint.wait_for_input(timeout)
+        self.waits += 1
+        self.waited_wall += time.monotonic() - started

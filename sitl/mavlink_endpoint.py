@@ -25,6 +25,8 @@ from types import MethodType
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ilc_companion.link import lockstep
+
 from .endpoint_framing import COMPONENT_ID, SYSTEM_ID, crc_extra, frame, pack, sign
 from .endpoint_handlers import Handlers
 from .endpoint_streams import AUTOPILOT_VERSION, DEFAULT_STREAM_INTERVALS_US, DISABLED, STREAMS, Telemetry
@@ -82,6 +84,7 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self._sim = sim
         self._commander = sim.commander
         self.setpoint_stamp_listener = None  # called with time_boot_ms of every accepted local setpoint
+        self.lockstep_grant_listener = None  # called with (link, address, granted ms) of every LOCKSTEP grant
         self._parameters = sim.parameters
         self._personality = PERSONALITIES[sim.personality]
         self._dialect = self._personality.dialect
@@ -126,6 +129,26 @@ class MavlinkEndpoint(Telemetry, Handlers):
             self._receive(readable, now)
         if self._commander.messages:
             self._drain_status_messages()
+
+    def transmit(self) -> None:
+        """Send whatever is due at the simulated time, reading nothing (exact lockstep reads only
+        where the vehicle stands still, so every message is handled at a known tick)."""
+        self._now = self._sim.time_us
+        if self._commander.messages:
+            self._drain_status_messages()
+        if self._now >= self._next_due:
+            self._send_due(self._now)
+
+    def wait_for_input(self, timeout: float) -> None:
+        """Block up to `timeout` wall s for a datagram, then handle every pending one."""
+        if select.select(self._sockets, (), (), timeout)[0]:
+            self.receive()
+
+    def lockstep_reached(self, link: _Link, address) -> None:
+        """Tell the companion that granted time the tick the vehicle stands at (after its telemetry)."""
+        ms = self._sim.time_us // 1000
+        message = link.mav.named_value_int_encode(ms & 0xFFFFFFFF, lockstep.NAME, ms)
+        self._reply(link, message, address)
 
     def sockets(self) -> list[socket.socket]:
         return list(self._sockets)

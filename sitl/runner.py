@@ -16,7 +16,7 @@ from ilc_companion.progress import one_line
 
 from .clock import Pacer, parse_speed
 from .commander import FlightMode
-from .lockstep import Lockstep
+from .lockstep import ExactLockstep, Lockstep
 from .personality import PERSONALITIES
 from .profiles import PROFILES
 from .signing import SigningState
@@ -58,6 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "to a key file; for env: keys ~/.local/state/ilc-companion/)")
     parser.add_argument("--lockstep", action="store_true",
                         help="hold simulated time for a streaming companion that fell behind (see sitl/lockstep.py)")
+    parser.add_argument("--exact-lockstep", action="store_true",
+                        help="advance simulated time only as far as the companion grants "
+                             "(ilc_companion/link/lockstep.py): what `fly` uses with its own SITL, the same run "
+                             "every time; --speed then only caps the pace, for watching")
     parser.add_argument("--exit-with-parent", action="store_true",
                         help="stop when the process that started it is gone (for programs that start the SITL)")
     parser.add_argument("--ready-json", action="store_true",
@@ -105,6 +109,8 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         speed = parse_speed(args.speed)
+        if args.lockstep and args.exact_lockstep:
+            raise ValueError("--lockstep and --exact-lockstep: choose one (exact is what fly uses)")
         overrides = _parse_params(args.param)
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
         signing_state = None
@@ -172,6 +178,9 @@ def main(args: argparse.Namespace) -> int:
         if args.setpoint_log else None
     sockets = endpoint.sockets()
     lockstep = Lockstep(speed=speed or 1.0) if args.lockstep else None
+    exact = ExactLockstep(endpoint) if args.exact_lockstep else None
+    if exact:
+        endpoint.transmit()  # the first heartbeat tells the companion where the vehicle is
     if lockstep:
         endpoint.setpoint_stamp_listener = lambda stamp_ms: lockstep.setpoint(stamp_ms, sim.time)
     end_us = None if args.duration is None else int(args.duration * 1e6)
@@ -190,6 +199,17 @@ def main(args: argparse.Namespace) -> int:
             if signing_state and wall - signing_saved > SigningState.SAVE_PERIOD:
                 signing_saved = wall
                 _save_signing_state(signing_state, endpoint)
+            if exact:
+                if not exact.may_step(sim.time_us):
+                    exact.stand(sim.time_us, PARENT_CHECK_PERIOD)
+                    pacer.restart(sim.time)  # stood for the companion: no sprint to catch up
+                    continue
+                sim.step()
+                if truth:
+                    truth.record(sim)
+                pacer.wait(sim.time, [], None)  # a pace cap only: input waits for the next stand
+                endpoint.transmit()
+                continue
             sim.step()
             if truth:
                 truth.record(sim)
@@ -209,6 +229,9 @@ def main(args: argparse.Namespace) -> int:
                 log.close()
     wall = time.monotonic() - wall_start
     held = f"; held {lockstep.holds} times, {lockstep.held_wall:.1f} s, for the companion" if lockstep else ""
+    if exact:
+        held = (f"; exact lockstep: stood {exact.waits} times, {exact.waited_wall:.2f} s wall waiting for the "
+                f"companion, {wall - exact.waited_wall:.2f} s stepping")
     print(f"SITL stopped at {sim.time:.1f} s simulated after {wall:.1f} s wall "
           f"({sim.time / max(wall, 1e-9):.1f}x real time){held}", file=sys.stderr, flush=True)
     return 0

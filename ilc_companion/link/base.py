@@ -11,7 +11,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import BinaryIO
+from typing import BinaryIO, Callable
 
 import numpy as np
 
@@ -34,6 +34,8 @@ class Sample:
 
 @dataclass
 class VehicleStatus:
+    # The link's clock for every stamp below: the wall's, or the vehicle's under exact lockstep.
+    now: Callable[[], float] = time.monotonic
     autopilot: str = "unknown"  # the name of the link's dialect: px4 | ardupilot | unknown
     mode: str = "unknown"  # offboard, guided, hold, position, takeoff, land, rtl, manual, other names
     armed: bool = False
@@ -43,7 +45,8 @@ class VehicleStatus:
     attitudes: deque = field(default_factory=lambda: deque(maxlen=1000))
     home_amsl: float | None = None  # m
     altitude_amsl: float | None = None  # m, the vehicle's own now
-    last_heartbeat: float = 0.0  # wall monotonic, s
+    last_heartbeat: float = 0.0  # s on `now`, of the newest heartbeat
+    heartbeats: int = 0  # heard so far: whether the vehicle has answered at all
     # The vehicle's own pre-arm verdict (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK): None while it has
     # not reported one (old firmware, or no SYS_STATUS yet), then whether its checks pass.
     prearm_ok: bool | None = None
@@ -56,18 +59,18 @@ class VehicleStatus:
 
     def height_above_ground(self, max_age: float = 1.0) -> float | None:
         """The rangefinder's height, if it reported in the last `max_age` wall seconds."""
-        if self.rangefinder is None or time.monotonic() - self.rangefinder[0] > max_age:
+        if self.rangefinder is None or self.now() - self.rangefinder[0] > max_age:
             return None
         return self.rangefinder[1]
     messages: deque = field(default_factory=lambda: deque(maxlen=50))  # (wall s, STATUSTEXT) from the vehicle
 
     def said(self, text: str) -> None:
-        self.messages.append((time.monotonic(), text))
+        self.messages.append((self.now(), text))
 
     def recent_messages(self, seconds: float = 5.0) -> list[str]:
         """What the vehicle said in the last `seconds` of wall time, oldest first: only these explain
         what it just did (a text from half a minute ago is about something else)."""
-        since = time.monotonic() - seconds
+        since = self.now() - seconds
         return [text for at, text in self.messages if at >= since]
 
     def last_words(self, seconds: float = 5.0) -> str:
@@ -173,6 +176,36 @@ class VehicleClock:
         return bool(samples) and samples[-1][0] < self._resumed
 
 
+class LockstepClock:
+    """The vehicle's clock under exact lockstep (link/lockstep.py): the time it said it stands at,
+    exactly; it moves only when the companion grants time and the vehicle reports reaching it."""
+
+    speed = 1.0  # vehicle s per s of the companion's waiting: what its waits are counted in
+    interval = 0.0
+
+    def __init__(self):
+        self.reached: float | None = None
+
+    def reach(self, vehicle_time: float) -> None:
+        self.reached = vehicle_time if self.reached is None else max(self.reached, vehicle_time)
+
+    def observe(self, vehicle_time: float, wall: float | None = None) -> None:
+        pass  # telemetry stamps tell nothing the reached reports do not
+
+    def paused(self, resumed: float) -> None:
+        pass  # a pause of this process costs the vehicle no time
+
+    @property
+    def valid(self) -> bool:
+        return self.reached is not None
+
+    def now(self) -> float:
+        return 0.0 if self.reached is None else self.reached
+
+    def stale(self) -> bool:
+        return False
+
+
 FLOAT32_MAX = 3.4028234e38  # what a MAVLink float field can carry
 
 
@@ -188,13 +221,18 @@ class VehicleLink(abc.ABC):
     heartbeat_timeout = 3.5  # s of wall time without a heartbeat before the vehicle counts as lost
     arm_retry = 1.0  # wall s between arming attempts the vehicle turned down for now
 
-    def __init__(self):
+    def __init__(self, lockstep: bool = False):
         self._tlogs: dict[str, BinaryIO] = {}
         self._tlog_lock = threading.Lock()  # the receiving and the sending threads both write
         self.status = VehicleStatus()
         # Chosen once, from the first autopilot heartbeat; until then the MAVLink common reading.
         self.dialect: Dialect = dialects.UNKNOWN
-        self.clock = VehicleClock()
+        # Exact lockstep (the bundled SITL only): the vehicle's time moves when this link grants it,
+        # and every wait and stamp of the link counts on that clock instead of the wall's.
+        self.lockstep = lockstep
+        self.clock = LockstepClock() if lockstep else VehicleClock()
+        self.now: Callable[[], float] = self.clock.now if lockstep else time.monotonic
+        self.status.now = self.now
         self.last_sample: Sample | None = None
 
     # -- connection -----------------------------------------------------------------------------
@@ -215,10 +253,10 @@ class VehicleLink(abc.ABC):
         for its first seconds while it already reports a position, ArduPilot until its EKF and GPS
         are happy. A vehicle that reports no verdict is taken as ready: arming tells. `on_wait()`
         is called once if it has to wait."""
-        start = time.monotonic()
+        start = self.now()
         told = False
         while not self.status.prearm_ok:
-            now = time.monotonic()
+            now = self.now()
             if self.status.prearm_ok is None and now - start >= self.prearm_report_wait:
                 return
             if now - start >= timeout:
@@ -236,6 +274,10 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     def pump(self, timeout: float = 0.0) -> list[Sample]:
         """Handle incoming telemetry for up to `timeout` s; return the new position samples."""
+
+    def pump_until(self, vehicle_time: float) -> list[Sample]:
+        """Exact lockstep only: let the vehicle run to `vehicle_time`; the new position samples."""
+        raise LinkError(f"the {self.backend} backend has no exact lockstep: it waits on the wall clock")
 
     @abc.abstractmethod
     def close(self) -> None:
@@ -325,13 +367,14 @@ class VehicleLink(abc.ABC):
         self.status.attitudes.append((t, attitude))
 
     def _heard_heartbeat(self) -> None:
-        self.status.last_heartbeat = time.monotonic()
+        self.status.last_heartbeat = self.now()
+        self.status.heartbeats += 1
 
     # -- shared helpers -------------------------------------------------------------------------
 
     def check_alive(self) -> None:
-        silent = time.monotonic() - self.status.last_heartbeat
-        if self.status.last_heartbeat and silent > self.heartbeat_timeout:
+        silent = self.now() - self.status.last_heartbeat
+        if self.status.heartbeats and silent > self.heartbeat_timeout:
             raise LinkError(f"the vehicle stopped sending heartbeats {silent:.1f} s ago: check the radio/"
                             f"network link and that the autopilot is running")
 
@@ -344,16 +387,16 @@ class VehicleLink(abc.ABC):
 
     def pump_for(self, seconds: float) -> None:
         """Handle telemetry for `seconds` of wall time (a pause between attempts)."""
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.pump(min(0.05, end - time.monotonic()))
+        end = self.now() + seconds
+        while self.now() < end:
+            self.pump(min(0.05, end - self.now()))
             self.check_alive()
 
     def wait_for(self, condition, timeout: float, what: str, fix: str) -> None:
         """Pump until condition() is true, or raise LinkError naming `what` and `fix`."""
-        deadline = time.monotonic() + timeout
+        deadline = self.now() + timeout
         while not condition():
-            remaining = deadline - time.monotonic()
+            remaining = deadline - self.now()
             if remaining <= 0:
                 raise LinkError(f"timed out after {timeout:.0f} s waiting for {what}: {fix}")
             self.pump(min(remaining, 0.05))

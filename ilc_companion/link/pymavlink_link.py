@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 
 import numpy as np
 
-from . import dialects
+from . import dialects, lockstep
 from .base import LinkError, Sample, VehicleLink
 from .connection import Connection
 from .mavlink2 import mavlink, mavutil
@@ -48,8 +49,12 @@ class PymavlinkLink(VehicleLink):
     command_attempts = 3
     keepalive_period = 0.1  # vehicle s: the longest the setpoint stream may pause (PX4 wants >= 2 Hz)
 
-    def __init__(self, connection: Connection, signing_key: bytes | None = None):
-        super().__init__()
+    # Wall s without a lockstep answer after which the vehicle counts as gone (it steps a few ms of
+    # its time per grant, far below this on any machine).
+    lockstep_patience = 5.0
+
+    def __init__(self, connection: Connection, signing_key: bytes | None = None, exact_lockstep: bool = False):
+        super().__init__(lockstep=exact_lockstep)
         self.connection = connection
         device, baud = connection.pymavlink()
         try:
@@ -68,19 +73,20 @@ class PymavlinkLink(VehicleLink):
         self._heard: dict[str, float] = {}  # message type -> wall time it last came from the vehicle
         self.telemetry_refused: dict[str, bool] = {}
         self._telemetry_asked = 0.0
-        self._last_heartbeat_sent = 0.0
+        self._last_heartbeat_sent = -math.inf
         self._setpoint: tuple[float, float, float, float] | None = None
         self._setpoint_sent = 0.0  # wall s
         self._send_lock = threading.RLock()  # pymavlink's sequence numbers are not thread-safe
         self._stopping = threading.Event()
         self._sender = threading.Thread(target=self._keep_alive, name="mavlink-keepalive", daemon=True)
-        self._sender.start()
+        if not self.lockstep:  # in lockstep the vehicle's time waits for this link: it keeps the stream itself
+            self._sender.start()
 
     # -- connection -----------------------------------------------------------------------------
     def connect(self, timeout: float) -> None:
-        if self.status.last_heartbeat:
+        if self.status.heartbeats:
             return
-        self.wait_for(lambda: self.status.last_heartbeat > 0, timeout, f"a heartbeat on {self.connection}",
+        self.wait_for(lambda: self.status.heartbeats > 0, timeout, f"a heartbeat on {self.connection}",
                       "is the vehicle powered and the connection string right? (see --connect)")
         self.request_telemetry()
 
@@ -104,19 +110,19 @@ class PymavlinkLink(VehicleLink):
         with self._send_lock:
             for stream, hz in self.dialect.stream_groups.items():
                 self._conn.mav.request_data_stream_send(self._target[0], self._target[1], stream, hz, 1)
-        self._telemetry_asked = time.monotonic()
+        self._telemetry_asked = self.now()
 
     def wait_position(self, timeout: float) -> None:
         """Wait for the first position report, asking again every second; when none comes, say
         which of the vehicle's settings or states keeps it from sending one."""
-        deadline = time.monotonic() + timeout
+        deadline = self.now() + timeout
         while self.last_sample is None:
-            if time.monotonic() >= deadline:
+            if self.now() >= deadline:
                 raise LinkError(f"timed out after {timeout:.0f} s waiting for a position estimate "
                                 f"(LOCAL_POSITION_NED): "
                                 + self.dialect.why_no_position(self._heard, self.status.ekf_flags,
                                                                self.telemetry_refused))
-            if time.monotonic() - self._telemetry_asked >= 1.0:
+            if self.now() - self._telemetry_asked >= 1.0:
                 self.request_telemetry(wait_for_answers=False)
             self.pump(0.05)
             self.check_alive()
@@ -127,7 +133,8 @@ class PymavlinkLink(VehicleLink):
 
     def close(self) -> None:
         self._stopping.set()
-        self._sender.join(timeout=1.0)
+        if self._sender.is_alive():
+            self._sender.join(timeout=1.0)
         self.stop_tlog()
         try:
             self._conn.close()
@@ -135,6 +142,8 @@ class PymavlinkLink(VehicleLink):
             pass
 
     def pump(self, timeout: float = 0.0) -> list[Sample]:
+        if self.lockstep and self._heard:  # once the vehicle is heard it has an address to grant to
+            return self.pump_until(self.clock.now() + timeout)
         samples: list[Sample] = []
         deadline = time.monotonic() + timeout
         while True:
@@ -154,11 +163,56 @@ class PymavlinkLink(VehicleLink):
             if sample is not None:
                 samples.append(sample)
             elif (self.last_sample is not None
-                  and time.monotonic() - max(self._heard.get("LOCAL_POSITION_NED", 0.0), self._telemetry_asked)
+                  and self.now() - max(self._heard.get("LOCAL_POSITION_NED", 0.0), self._telemetry_asked)
                   > TELEMETRY_REASK):
                 # The position stream stopped while the vehicle lives (a reboot of its MAVLink, a
                 # ground station that changed the rates): ask again before anyone calls it a stall.
                 self.request_telemetry(wait_for_answers=False)
+
+    def pump_until(self, vehicle_time: float) -> list[Sample]:
+        """Exact lockstep: let the vehicle run to `vehicle_time` (at least one tick) and handle
+        everything it sent on the way; the stream's keepalive and the companion's heartbeat go out
+        on the vehicle's clock, so the run does not depend on this machine's speed."""
+        samples: list[Sample] = []
+        target = max(math.ceil(vehicle_time * 1000 - 1e-6), round(self.clock.now() * 1000) + 1)
+        while True:
+            now_ms = round(self.clock.now() * 1000)
+            if now_ms >= target:
+                return samples
+            grant = target
+            with self._send_lock:
+                if now_ms - self._last_heartbeat_sent >= 1000 or not self._last_heartbeat_sent:
+                    self._last_heartbeat_sent = now_ms
+                    self._send_heartbeat()
+                if self._setpoint is not None:
+                    keepalive = round(self.keepalive_period * 1000)
+                    if now_ms - self._setpoint_sent >= keepalive:
+                        self._transmit_setpoint()
+                    grant = min(grant, self._setpoint_sent + keepalive)
+                self._conn.mav.named_value_int_send(now_ms & 0xFFFFFFFF, lockstep.NAME, grant)
+            samples += self._receive_until(grant)
+
+    def _receive_until(self, grant_ms: int) -> list[Sample]:
+        """Handle what the vehicle sends until it says it stands at `grant_ms`."""
+        samples: list[Sample] = []
+        waited_since = time.monotonic()
+        while round(self.clock.now() * 1000) < grant_ms:
+            msg = self._conn.recv_msg()
+            if msg is None:
+                if time.monotonic() - waited_since > self.lockstep_patience:
+                    raise LinkError(f"the bundled SITL stopped answering the lockstep for "
+                                    f"{self.lockstep_patience:.0f} s at {self.clock.now():.3f} s of its time: "
+                                    f"it may have crashed (its messages are above)")
+                self._conn.select(0.01)
+                continue
+            sample = self._handle(msg)
+            if sample is not None:
+                samples.append(sample)
+        return samples
+
+    def _send_heartbeat(self) -> None:
+        self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                      mavlink.MAV_STATE_ACTIVE)
 
     def _keep_alive(self) -> None:
         """Sender thread: the companion's heartbeat at 1 Hz, and the last setpoint re-sent whenever
@@ -173,8 +227,7 @@ class PymavlinkLink(VehicleLink):
                 now_wall = time.monotonic()
                 if now_wall - self._last_heartbeat_sent >= 1.0:
                     self._last_heartbeat_sent = now_wall
-                    self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                                  mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+                    self._send_heartbeat()
                 if self._setpoint is not None and self.clock.valid:
                     # On the wall clock: the vehicle clock stops when telemetry does, the uplink may not.
                     period = self.keepalive_period / self.clock.speed
@@ -188,12 +241,12 @@ class PymavlinkLink(VehicleLink):
         before = self.dialect.mode_before_arming(self.status.mode)
         if before is not None:
             self.set_mode(before)
-        deadline = time.monotonic() + timeout
+        deadline = self.now() + timeout
         while True:
             result = self._command_result(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
             if result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
                 break
-            if result not in RETRYABLE or time.monotonic() + self.arm_retry >= deadline:
+            if result not in RETRYABLE or self.now() + self.arm_retry >= deadline:
                 said = self.status.last_words()
                 raise LinkError(f"the vehicle refused arming ({_RESULTS.get(result, result)})"
                                 + (f" for {timeout:.0f} s" if result in RETRYABLE else "")
@@ -237,7 +290,8 @@ class PymavlinkLink(VehicleLink):
 
     def _transmit_setpoint(self) -> None:
         n, e, d, yaw = self._setpoint
-        self._setpoint_sent = time.monotonic()
+        # When it went: on the wall for the keepalive thread, in vehicle ms under exact lockstep.
+        self._setpoint_sent = round(self.clock.now() * 1000) if self.lockstep else time.monotonic()
         stamp = self.clock.now() if self.clock.valid else 0.0  # vehicle time: what --lockstep reads
         self._conn.mav.set_position_target_local_ned_send(
             int(stamp * 1000) & 0xFFFFFFFF, self._target[0], self._target[1], mavlink.MAV_FRAME_LOCAL_NED,
@@ -253,16 +307,16 @@ class PymavlinkLink(VehicleLink):
         if kind == "BAD_DATA":
             return None
         self._tlog_write(msg.get_msgbuf())
-        if msg.get_srcSystem() != self._target[0] and self.status.last_heartbeat:
+        if msg.get_srcSystem() != self._target[0] and self.status.heartbeats:
             return None
-        self._heard[kind] = time.monotonic()
+        self._heard[kind] = self.now()
         if kind == "HEARTBEAT":
             if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type in (mavlink.MAV_TYPE_GCS,
                                                                                mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
                 return None
             self._target = (msg.get_srcSystem(), msg.get_srcComponent())
             s = self.status
-            if not s.last_heartbeat:
+            if not s.heartbeats:
                 self._use_dialect(dialects.for_autopilot(msg.autopilot))
             self._heard_heartbeat()
             s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -271,6 +325,8 @@ class PymavlinkLink(VehicleLink):
             return self._heard_position(msg.time_boot_ms / 1000.0, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif kind == "ATTITUDE":
             self._heard_attitude(msg.time_boot_ms / 1000.0, np.array([msg.roll, msg.pitch, msg.yaw]))
+        elif kind == "NAMED_VALUE_INT" and self.lockstep and lockstep.is_lockstep(msg):
+            self.clock.reach(msg.value / 1000.0)
         elif kind == "COMMAND_ACK":
             self._acks[msg.command] = msg.result
         elif kind == "EXTENDED_SYS_STATE":
@@ -288,7 +344,7 @@ class PymavlinkLink(VehicleLink):
             self.status.ekf_flags = msg.flags
         elif kind == "DISTANCE_SENSOR" and msg.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270:
             if msg.min_distance <= msg.current_distance <= msg.max_distance:  # out of range reads max + 1
-                self.status.rangefinder = (time.monotonic(), msg.current_distance / 100.0)
+                self.status.rangefinder = (self.now(), msg.current_distance / 100.0)
         elif kind == "STATUSTEXT":
             self.status.said(msg.text)
         return None
@@ -303,8 +359,8 @@ class PymavlinkLink(VehicleLink):
         for _ in range(attempts or self.command_attempts):
             self._acks.pop(command, None)
             self._send_command(command, *params)
-            deadline = time.monotonic() + self.command_timeout
-            while command not in self._acks and time.monotonic() < deadline:
+            deadline = self.now() + self.command_timeout
+            while command not in self._acks and self.now() < deadline:
                 self.pump(0.02)
             if command in self._acks:
                 return self._acks[command]

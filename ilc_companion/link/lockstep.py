@@ -1,0 +1,23 @@
+"""Exact lockstep between `fly` and the bundled SITL: simulated time advances only as far as the
+companion has said it is done with, so every run with the same seed is the same run, on any
+machine and under any load, and the SITL runs as fast as the two processes allow.
+
+The protocol is two uses of NAMED_VALUE_INT named LOCKSTEP (a real autopilot ignores them; only a
+SITL started with --exact-lockstep answers):
+- a *grant*, companion to vehicle: value = the vehicle time (ms) the vehicle may run to. Whatever
+  the companion sent before it (setpoints, commands) is handled at the time the vehicle stands at.
+- a *reached*, vehicle to companion: time_boot_ms = value = the vehicle time (ms) it now stands at,
+  sent after that tick's telemetry. The companion's clock is this time, exactly.
+The vehicle answers every grant with a reached, also one it had already reached. The companion
+grants the time of its next action (a row switch, the next re-send of the setpoint, the end of a
+wait), so each action lands on its scheduled tick.
+"""
+
+from __future__ import annotations
+
+NAME = b"LOCKSTEP"  # NAMED_VALUE_INT.name, char[10]
+
+
+def is_lockstep(message) -> bool:
+    name = message.name
+    return (name.encode() if isinstance(name, str) else bytes(name)).rstrip(b"\x00") == NAME
