@@ -1,11 +1,12 @@
 """Setpoint timing of `ilc-companion fly`, measured where it matters: on the vehicle.
 
-    python benchmarks/fly_timing.py [--speeds 1,8] [--clocks free,lockstep] [--mission lemniscate]
+    python benchmarks/fly_timing.py [--speeds 1,8] [--clocks free,lockstep,exact] [--mission lemniscate]
 
-For each speed (and clock: free-running like a real vehicle, or --lockstep as `fly` runs its own
-SITL) it runs the bundled SITL with `--setpoint-log` (every setpoint the vehicle accepts, stamped
-with the simulated time it arrived) and flies the mission through it with `--connect`, `--flights`
-times (learning between them).
+For each speed and clock (free-running like a real vehicle; --lockstep, the bounded hold; or
+--exact-lockstep, as `fly` runs its own SITL, where `max` is its default speed) it runs the bundled
+SITL with `--setpoint-log` (every setpoint the vehicle accepts, stamped with the simulated time it
+arrived) and flies the mission through it with `--connect`, `--flights` times (learning between
+them).
 A row switch is the first arrival of the next row's setpoint; its error is that arrival time minus
 the schedule t0 + j / waypoint_rate (t0 from the run's summary). The stream gap is the longest
 interval between arrivals while the table streams. The SITL stamps each arrival with its clock at
@@ -56,21 +57,25 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
-def fly(speed: str, lockstep: bool, mission: str, flights: int, folder: Path) -> tuple[list[dict], np.ndarray]:
+CLOCK_FLAGS = {"free": [], "lockstep": ["--lockstep"], "exact": ["--exact-lockstep"]}
+
+
+def fly(speed: str, clock: str, mission: str, flights: int, folder: Path) -> tuple[list[dict], np.ndarray]:
     port = free_port()
-    name = f"{speed}{'-lockstep' if lockstep else ''}"
+    name = f"{speed}-{clock}"
     log = folder / f"setpoints-{name}.csv"
-    loss = max(1.0, float(speed))  # as `fly` sets for its own SITL: 1 s of the companion's time
+    # As `fly` sets for its own SITL: 1 s of the companion's time (exact lockstep: of the vehicle's).
+    loss = 1.0 if clock == "exact" else max(1.0, 100.0 if speed == "max" else float(speed))
     sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--speed", speed, "--api-port", str(port),
                              "--gcs-port", "0", "--ready-json", "--setpoint-log", str(log),
-                             "--param", f"COM_OF_LOSS_T={loss:g}"] + (["--lockstep"] if lockstep else []),
+                             "--param", f"COM_OF_LOSS_T={loss:g}"] + CLOCK_FLAGS[clock],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         json.loads(sitl.stdout.readline())
         out = folder / f"runs-{name}"
         subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", mission,
-                        "--iterations", str(flights - 1),
-                        "--connect", f"udpin:127.0.0.1:{port}", "--out", str(out), "--quiet", "--no-report"],
+                        "--iterations", str(flights - 1), "--connect", f"udpin:127.0.0.1:{port}", "--out", str(out),
+                        "--quiet", "--no-report"] + (["--exact-lockstep"] if clock == "exact" else []),
                        check=True, cwd=REPO, stdout=subprocess.DEVNULL)
     finally:
         sitl.terminate()
@@ -116,7 +121,8 @@ def main() -> int:
                         help=f"SITL speeds to measure (default 1,{DEFAULT_SITL_SPEED}: real time and fly's default)")
     parser.add_argument("--clocks", default="free,lockstep",
                         help="free: the SITL keeps its pace whatever the companion does (a real vehicle); "
-                             "lockstep: --lockstep, as `fly` runs its own SITL (default both)")
+                             "lockstep: --lockstep, the bounded hold; exact: --exact-lockstep, as `fly` runs its "
+                             "own SITL (default free,lockstep)")
     parser.add_argument("--mission", default="lemniscate")
     parser.add_argument("--flights", type=int, default=3, help="flights per speed and clock (default 3)")
     args = parser.parse_args()
@@ -127,9 +133,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for speed in args.speeds.split(","):
             for clock in args.clocks.split(","):
-                r = analyse(*fly(speed, clock == "lockstep", args.mission, args.flights, Path(tmp)),
+                r = analyse(*fly(speed, clock, args.mission, args.flights, Path(tmp)),
                             rows=len(mission.rows_ned()))
-                print(f"speed {speed}x {clock}: {r['switches']} row switches in {r['flights']} flights, "
+                print(f"speed {speed}{'' if speed == 'max' else 'x'} {clock}: {r['switches']} row switches in {r['flights']} flights, "
                       f"{r['within10']} within 10 ms of schedule ({r['early']} of the rest early); median "
                       f"{r['median']:+.1f} ms (+ late); |error| p50 {r['p50']:.1f} ms, "
                       f"p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; return to row 0 at most {r['return']:.1f} ms "

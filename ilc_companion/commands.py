@@ -66,6 +66,10 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                              "as fast as the two go and the same run every time; a factor (1 = real time) also "
                              f"paces it to the wall clock, for watching in a ground station; with --backend mavsdk "
                              f"(no lockstep) the default is {DEFAULT_SITL_SPEED}; ignored with --connect")
+    parser.add_argument("--exact-lockstep", action="store_true",
+                        help="with --connect: the vehicle is a bundled SITL you started with --exact-lockstep, whose "
+                             "time moves only as fly grants it (for timing studies; never a real vehicle, which "
+                             "waits for nobody). Without --connect it is how fly always runs its own SITL")
     parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab; the profiles: "
                                                       "ilc-companion sitl --help)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bundled SITL's noise (default 0)")
@@ -172,6 +176,8 @@ def _check_fly_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--timeout {args.timeout:g}: give a positive number of seconds (default 60)")
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
+    if args.exact_lockstep and args.backend != "pymavlink":
+        raise UsageError("--exact-lockstep needs --backend pymavlink: MAVSDK keeps its own time")
     if args.plant == "in-process" and (args.connect is not None or args.backend != "pymavlink"):
         raise UsageError("--plant in-process flies the bundled SITL inside this process, without MAVLink: it takes "
                          "no --connect or --backend")
@@ -273,7 +279,7 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
     leaves no run directory behind."""
     bundled = args.connect is None
     # With its own SITL and pymavlink, the vehicle's time moves only as the companion grants it.
-    exact = bundled and args.backend == "pymavlink"
+    exact = args.backend == "pymavlink" and (bundled or args.exact_lockstep)
     speed = args.speed or ("max" if exact else DEFAULT_SITL_SPEED)
     link = open_link(connection, args.backend, signing_key, exact_lockstep=exact)
     stack.callback(link.close)
@@ -283,8 +289,8 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
     if bundled:
         port = link.local_port() if connection.port == 0 else connection.port
         lockstep = "exact" if exact else "off"  # MAVSDK keeps its own time: no lockstep through it
-        sitl = stack.enter_context(EmbeddedSitl(port, speed, args.wind, args.seed,
-                                                signing_key=signing_key, lockstep=lockstep))
+        sitl = stack.enter_context(EmbeddedSitl(port, speed, args.wind, args.seed, signing_key=signing_key,
+                                                lockstep=lockstep, on_stop=progress.message))
         seeds = {"sitl_noise": args.seed}
         vehicle.update({"sitl_speed": speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
                         "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})

@@ -45,7 +45,7 @@ def _sitl_installed() -> bool:
 
 class EmbeddedSitl:
     def __init__(self, api_port: int, speed: str, wind: str, seed: int, autopilot: str = "px4",
-                 signing_key: bytes | None = None, lockstep: str = "off"):
+                 signing_key: bytes | None = None, lockstep: str = "off", on_stop=lambda line: None):
         # In exact lockstep the vehicle waits for the companion, which keeps the stream alive on the
         # vehicle's clock: the failsafe keeps a real vehicle's 1 s.
         self.offboard_loss_timeout = 1.0 if lockstep == "exact" else offboard_loss_timeout(speed)
@@ -62,6 +62,8 @@ class EmbeddedSitl:
         self.process: subprocess.Popen | None = None
         self.info: dict = {}
         self._stderr: list[str] = []
+        self._on_stop = on_stop  # given the SITL's closing line (time simulated, wall, the lockstep's split)
+        self._collector: threading.Thread | None = None
 
     def __enter__(self) -> "EmbeddedSitl":
         if not _sitl_installed():
@@ -72,7 +74,7 @@ class EmbeddedSitl:
         self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, text=True, env=self.environment,
                                         start_new_session=True)
-        collector = threading.Thread(target=self._collect_stderr, daemon=True)
+        self._collector = collector = threading.Thread(target=self._collect_stderr, daemon=True)
         collector.start()
         line = self.process.stdout.readline()  # the first start compiles the kernels: allow it its time
         try:
@@ -104,3 +106,8 @@ class EmbeddedSitl:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+        if self._collector:
+            self._collector.join(timeout=2)
+        closing = [line.strip() for line in self._stderr if line.startswith("SITL stopped at")]
+        if closing:
+            self._on_stop(closing[-1])

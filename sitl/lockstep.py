@@ -80,6 +80,8 @@ class ExactLockstep:
     tick, and only there does it read its links, so every message is handled at a known tick and
     a run is repeated exactly by the same inputs."""
 
+    announce_period = 1.0  # wall s
+
     def __init__(self, endpoint):
         self.granted_us = 0
         self._unanswered: list = []  # (link, address) of grants not answered yet
@@ -87,6 +89,7 @@ class ExactLockstep:
         endpoint.lockstep_grant_listener = self._grant
         self.waits = 0
         self.waited_wall = 0.0  # wall s spent standing still for the companion
+        self._announced = time.monotonic()  # the runner sends the first heartbeat at tick 0
 
     def _grant(self, link, address, granted_ms: int) -> None:
         self.granted_us = max(self.granted_us, int(granted_ms) * 1000)
@@ -96,11 +99,15 @@ class ExactLockstep:
         return time_us < self.granted_us
 
     def stand(self, time_us: int, timeout: float) -> None:
-        """At a granted time: answer every grant, then wait up to `timeout` wall s for the next."""
+        """At a granted time: answer every grant, then wait up to `timeout` wall s for the next.
+        Until a first grant came, the heartbeat goes out again every `announce_period` wall s."""
         for link, address in self._unanswered:
             self._endpoint.lockstep_reached(link, address)
         self._unanswered.clear()
         started = time.monotonic()
+        if not self.granted_us and started - self._announced >= self.announce_period:
+            self._announced = started
+            self._endpoint.announce()
         self._endpoint.wait_for_input(timeout)
         self.waits += 1
         self.waited_wall += time.monotonic() - started

@@ -144,6 +144,15 @@ class MavlinkEndpoint(Telemetry, Handlers):
         if select.select(self._sockets, (), (), timeout)[0]:
             self.receive()
 
+    def announce(self) -> None:
+        """The heartbeat again, to every peer, at the time the vehicle stands at: how a vehicle that
+        waits for its companion's first grant is found by one that started after it."""
+        payload = self._build(self._builders[mavlink.MAVLINK_MSG_ID_HEARTBEAT])
+        if payload is not None:
+            for link in self._links:
+                self._broadcast(link, frame(link.mav, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+                                            self._crc_extras[mavlink.MAVLINK_MSG_ID_HEARTBEAT], payload))
+
     def lockstep_reached(self, link: _Link, address) -> None:
         """Tell the companion that granted time the tick the vehicle stands at (after its telemetry)."""
         ms = self._sim.time_us // 1000
