@@ -37,6 +37,7 @@ FRESH_REPORT_WAIT = 0.05  # wall s at most that a due action waits for a report 
 FINAL_APPROACH = 0.002
 TAKEOFF_TOLERANCE = 0.15  # m from the take-off height at which the climb counts as done
 TAKEOFF_SHARE = 0.7  # of the take-off height climbed, with the autopilot's take-off over: done too
+TICK_EPSILON = 1e-6  # s: a vehicle clock counts milliseconds
 
 
 Progress = Callable[[dict], None]
@@ -248,7 +249,9 @@ class Flight(Plant):
         fence_lo, fence_hi = box_to_ned(safety.fence_min, safety.fence_max, self.mission.frame)
         floor_height = self._ground_z - fence_hi[2]  # the fence's lowest point, above the take-off ground
         while True:
-            now = self._now()
+            # Within TICK_EPSILON of a due time is at it: under exact lockstep the clock stands exactly
+            # on the tick that was asked for, which float sums of periods miss by an ulp.
+            now = self._now() + TICK_EPSILON
             if now >= end:
                 break
             row = min(int((now - t0) / period), n - 1) if now >= t0 else 0
@@ -353,7 +356,7 @@ class Flight(Plant):
         (a simulator on the same machine paused too)."""
         clock = self.link.clock
         if self.link.lockstep:  # the vehicle stops exactly there
-            return self._pump(0.0, until=vehicle_time) if vehicle_time > self._now() else []
+            return self._pump(0.0, until=vehicle_time) if vehicle_time > self._now() + TICK_EPSILON else []
         new: list[Sample] = []
         patience = None
         while True:

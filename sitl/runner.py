@@ -26,6 +26,7 @@ API_LOCAL_BASE = 14580
 GCS_REMOTE = 14550  # the ground-station link sends to 14550, where QGroundControl listens
 GCS_LOCAL_BASE = 18570
 PARENT_CHECK_PERIOD = 0.2  # wall s between checks that the starting program still runs (--exit-with-parent)
+STAND_WAIT = 0.05  # wall s a lockstep stand waits for input at a time: how soon a stop is noticed
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -201,7 +202,7 @@ def main(args: argparse.Namespace) -> int:
                 _save_signing_state(signing_state, endpoint)
             if exact:
                 if not exact.may_step(sim.time_us):
-                    exact.stand(sim.time_us, PARENT_CHECK_PERIOD)
+                    exact.stand(sim.time_us, STAND_WAIT)
                     pacer.restart(sim.time)  # stood for the companion: no sprint to catch up
                     continue
                 sim.step()

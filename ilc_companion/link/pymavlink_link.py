@@ -36,6 +36,9 @@ TELEMETRY_HZ = {
     "LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0, "SYS_STATUS": 2.0, "EXTENDED_SYS_STATE": 5.0,
     "GLOBAL_POSITION_INT": 5.0, "HOME_POSITION": 0.5, "DISTANCE_SENSOR": 10.0,
 }
+# Under exact lockstep every message the SITL sends costs the companion's turn: the ones it streams
+# unasked and the companion never reads are turned off there (a real vehicle's are left as they are).
+UNREAD_IN_LOCKSTEP = ("ATTITUDE_QUATERNION", "GPS_RAW_INT", "BATTERY_STATUS", "SYSTEM_TIME")
 TELEMETRY_REASK = 0.4  # wall s without a position report, while other messages come, before asking again
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED)  # "not yet": ask again
 
@@ -95,9 +98,12 @@ class PymavlinkLink(VehicleLink):
         and for the dialect's stream groups that carry them too (REQUEST_DATA_STREAM, on ArduPilot),
         which firmware that ignores message intervals still honours. A refusal is noted, not
         fatal: whether the messages come is what counts, and `wait_position` checks that."""
-        for name, hz in {**TELEMETRY_HZ, **self.dialect.extra_telemetry_hz}.items():
+        wanted = {**TELEMETRY_HZ, **self.dialect.extra_telemetry_hz}
+        if self.lockstep:
+            wanted.update(dict.fromkeys(UNREAD_IN_LOCKSTEP, 0.0))
+        for name, hz in wanted.items():
             msgid = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
-            params = (msgid, 1e6 / hz)
+            params = (msgid, 1e6 / hz if hz else -1)  # an interval of -1 turns a message off
             if wait_for_answers:
                 try:
                     result = self._command_result(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *params,
