@@ -8,6 +8,8 @@ Rows are (x, y, z, yaw in radians); positions are (x, y, z); every function take
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 FRAMES = ("enu", "ned")
@@ -64,25 +66,26 @@ def box_to_ned(low, high, frame: str) -> tuple[np.ndarray, np.ndarray]:
     return corners.min(axis=0), corners.max(axis=0)
 
 
+# The three below run for every report a recording keeps (thousands a flight): plain floats, no arrays.
 def enu_point(position_ned) -> dict:
-    """A NED position as the {x, y, z} ENU point Foxglove draws."""
-    x, y, z = swap_positions(position_ned)
-    return {"x": float(x), "y": float(y), "z": float(z)}
+    """A NED position as the {x, y, z} ENU point Foxglove draws (the swap above, for one point)."""
+    north, east, down = position_ned
+    return {"x": float(east), "y": float(north), "z": -float(down)}
 
 
 def enu_yaw_quaternion(yaw_ned: float) -> dict:
     """A NED yaw as the ENU orientation quaternion of a level body."""
-    yaw = np.pi / 2 - yaw_ned
-    return {"x": 0.0, "y": 0.0, "z": float(np.sin(yaw / 2)), "w": float(np.cos(yaw / 2))}
+    yaw = math.pi / 2 - float(yaw_ned)
+    return {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
 
 
 def enu_attitude_quaternion(roll: float, pitch: float, yaw: float) -> dict:
     """NED/FRD Euler angles to the ENU/FLU orientation quaternion Foxglove expects."""
     # ENU/FLU: roll about forward unchanged, pitch and the yaw direction flip.
-    r, p, y = roll, -pitch, np.pi / 2 - yaw
-    cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
-    return {"x": float(sr * cp * cy - cr * sp * sy), "y": float(cr * sp * cy + sr * cp * sy),
-            "z": float(cr * cp * sy - sr * sp * cy), "w": float(cr * cp * cy + sr * sp * sy)}
+    r, p, y = float(roll) / 2, -float(pitch) / 2, (math.pi / 2 - float(yaw)) / 2
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return {"x": sr * cp * cy - cr * sp * sy, "y": cr * sp * cy + sr * cp * sy,
+            "z": cr * cp * sy - sr * sp * cy, "w": cr * cp * cy + sr * sp * sy}
 
 
 def enu_to_frame(point_enu, frame: str) -> tuple[float, float, float]:
