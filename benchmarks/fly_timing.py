@@ -31,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ilc_companion.commands import DEFAULT_SITL_SPEED
 from ilc_companion.missions import load_mission
 
 REPO = Path(__file__).resolve().parents[1]
@@ -117,8 +116,8 @@ def analyse(entries: list[dict], arrivals: np.ndarray, rows: int) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--speeds", default=f"1,{DEFAULT_SITL_SPEED}",
-                        help=f"SITL speeds to measure (default 1,{DEFAULT_SITL_SPEED}: real time and fly's default)")
+    parser.add_argument("--speeds", default="1,8",
+                        help="SITL speeds to measure (default 1,8; `max` with the exact clock is how fly flies its own)")
     parser.add_argument("--clocks", default="free,lockstep",
                         help="free: the SITL keeps its pace whatever the companion does (a real vehicle); "
                              "lockstep: --lockstep, the bounded hold; exact: --exact-lockstep, as `fly` runs its "

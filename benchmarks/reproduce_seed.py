@@ -1,7 +1,7 @@
 """Reproduce the seed paper's experiment on the bundled SITL (`lab` profile) and compare laws.
 
     python benchmarks/reproduce_seed.py [--laws p-type,p-type-filtered,norm-optimal] [--rates 1,0.5]
-                                        [--floor-flights 4] [--speed 7]
+                                        [--floor-flights 4] [--speed F]
 
 For each waypoint rate and law it runs a whole `ilc-companion fly` session (the seed's lemniscate,
 5 learning iterations, all of them flown) and prints the MSE of the autopilot alone (iteration 0)
@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ilc_companion.commands import DEFAULT_SITL_SPEED
 from ilc_companion.run_directory import read_rows
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,7 +48,8 @@ def mission_text(rate: float, law: str, iterations: int, base: str | None = None
     return "\n".join(lines) + "\n"
 
 
-def run_session(folder: Path, text: str, speed: str, extra: tuple = (), check: bool = True) -> tuple[dict, Path, float]:
+def run_session(folder: Path, text: str, speed: str | None, extra: tuple = (),
+                check: bool = True) -> tuple[dict, Path, float]:
     """One `fly` session of mission `text`: (summary, run directory, wall s). With check=False a
     session that stopped early (exit 1) is returned too: its summary says why."""
     path = folder / f"mission-{time.monotonic_ns()}.yaml"
@@ -59,7 +59,7 @@ def run_session(folder: Path, text: str, speed: str, extra: tuple = (), check: b
     before = set(out.iterdir())
     started = time.monotonic()
     subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", str(path), "--out", str(out),
-                    "--speed", speed, "--quiet", "--no-report", *extra], check=check, cwd=REPO,
+                    *(("--speed", speed) if speed else ()), "--quiet", "--no-report", *extra], check=check, cwd=REPO,
                    stdout=subprocess.DEVNULL)
     wall = time.monotonic() - started
     run = (set(out.iterdir()) - before).pop()
@@ -86,7 +86,8 @@ def main() -> int:
     parser.add_argument("--laws", default=",".join(LAWS))
     parser.add_argument("--rates", default="1,0.5")
     parser.add_argument("--floor-flights", type=int, default=4)
-    parser.add_argument("--speed", default=DEFAULT_SITL_SPEED, help=f"SITL speed (default {DEFAULT_SITL_SPEED}, fly's)")
+    parser.add_argument("--speed", default=None,
+                        help="pace of the bundled SITL (default fly's: exact lockstep, as fast as it goes)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -107,7 +108,8 @@ def main() -> int:
                 within = f"; 2x floor first at iteration {first_at(summary, 2 * floor)}" if floor else ""
                 print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.2e}" for m in mse)
                       + f"  (last {mse[-1]:.2e} m^2; {TARGET_MSE:g} first at iteration {target}{within}; "
-                        f"session {wall:.0f} s wall at {args.speed}x); stop: {summary['stop_reason']}", flush=True)
+                        f"session {wall:.0f} s wall at {f'{args.speed}x' if args.speed else 'exact lockstep'}); stop: "
+                        f"{summary['stop_reason']}", flush=True)
     return 0
 
 

@@ -25,9 +25,9 @@ from .plant import FlightError
 from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError
 from .session import Session, SessionError
 
-# Fastest SITL speed at which the recorded trajectory is as good as at real time
-# (benchmarks/fly_timing.py measures it; docs/timing.md states the figures).
-DEFAULT_SITL_SPEED = "8"
+# The bundled SITL's pace under the MAVSDK backend, which cannot lockstep: the fastest at which the
+# recorded trajectory is as good as at real time (benchmarks/fly_timing.py; docs/timing.md).
+MAVSDK_SITL_SPEED = "8"
 
 
 PLANTS = ("mavlink", "in-process")
@@ -65,7 +65,7 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pace of the bundled SITL: by default it runs in exact lockstep with the companion, "
                              "as fast as the two go and the same run every time; a factor (1 = real time) also "
                              f"paces it to the wall clock, for watching in a ground station; with --backend mavsdk "
-                             f"(no lockstep) the default is {DEFAULT_SITL_SPEED}; ignored with --connect")
+                             f"(no lockstep) the default is {MAVSDK_SITL_SPEED}; ignored with --connect")
     parser.add_argument("--exact-lockstep", action="store_true",
                         help="with --connect: the vehicle is a bundled SITL you started with --exact-lockstep, whose "
                              "time moves only as fly grants it (for timing studies; never a real vehicle, which "
@@ -280,7 +280,7 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
     bundled = args.connect is None
     # With its own SITL and pymavlink, the vehicle's time moves only as the companion grants it.
     exact = args.backend == "pymavlink" and (bundled or args.exact_lockstep)
-    speed = args.speed or ("max" if exact else DEFAULT_SITL_SPEED)
+    speed = args.speed or ("max" if exact else MAVSDK_SITL_SPEED)
     link = open_link(connection, args.backend, signing_key, exact_lockstep=exact)
     stack.callback(link.close)
     seeds = {}

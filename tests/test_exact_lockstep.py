@@ -1,0 +1,97 @@
+"""Exact lockstep (ilc_companion/link/lockstep.py): the vehicle's time moves only as the companion
+grants it, every row switch lands on its tick, and the same seed is the same run."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+from sitl_process import SitlProcess, free_udp_port  # noqa: E402
+
+from ilc_companion.link import lockstep  # noqa: E402
+
+pytestmark = pytest.mark.sitl
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def fly(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--quiet", "--no-report", *argv],
+                          cwd=REPO, capture_output=True, text=True, timeout=240)
+
+
+def run_of(out: Path) -> Path:
+    return next(out.iterdir())
+
+
+def test_the_vehicle_runs_to_the_granted_time_and_stands_there():
+    port = free_udp_port()
+    client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    try:
+        with SitlProcess(api_port=port, speed="max", extra_args=["--exact-lockstep"]):
+            assert client.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
+            stamps = []
+            for granted in (5, 1000, 1000, 2300):  # 1000 twice: an already reached grant is answered too
+                client.mav.named_value_int_send(0, lockstep.NAME, granted)
+                while True:
+                    message = client.recv_match(blocking=True, timeout=5)
+                    assert message is not None, f"no answer to the grant of {granted} ms"
+                    if message.get_type() == "NAMED_VALUE_INT":
+                        assert lockstep.is_lockstep(message)
+                        break
+                    if hasattr(message, "time_boot_ms"):
+                        stamps.append(message.time_boot_ms)
+                assert message.time_boot_ms == message.value == granted  # on the tick, 5 ms each
+                assert max(stamps) <= granted
+            time.sleep(0.5)  # half a second of the wall: the vehicle's time stands
+            late = client.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.3)
+            assert late is None or late.time_boot_ms <= 2300
+    finally:
+        client.close()
+
+
+def test_the_same_seed_is_the_same_run_and_another_seed_is_not(tmp_path):
+    runs = {}
+    for name, seed in (("first", "0"), ("again", "0"), ("other", "1")):
+        done = fly("--mission", "lemniscate", "--iterations", "1", "--seed", seed, "--out", str(tmp_path / name))
+        assert done.returncode == 0, done.stderr
+        run = run_of(tmp_path / name)
+        runs[name] = (json.loads((run / "summary.json").read_text()),
+                      {p.name: p.read_bytes() for p in (run / "tables").iterdir()})
+    mse = {name: [entry["mse"] for entry in summary["iterations"]] for name, (summary, _) in runs.items()}
+    assert mse["first"] == mse["again"] and runs["first"][1] == runs["again"][1]  # every digit, every table
+    assert mse["other"] != mse["first"]
+    assert runs["first"][0]["vehicle"]["sitl_lockstep"] == "exact"
+
+
+def test_every_row_switch_lands_on_its_tick_and_the_stream_never_pauses(tmp_path):
+    port, log = free_udp_port(), tmp_path / "setpoints.csv"
+    with SitlProcess(api_port=port, speed="max", wind="lab", params={"COM_OF_LOSS_T": 1.0},
+                     extra_args=["--exact-lockstep", "--setpoint-log", str(log)]):
+        done = fly("--mission", "lemniscate", "--iterations", "0", "--connect", f"udpin:127.0.0.1:{port}",
+                   "--exact-lockstep", "--out", str(tmp_path / "runs"))
+    assert done.returncode == 0, done.stderr
+    entry = json.loads((run_of(tmp_path / "runs") / "summary.json").read_text())["iterations"][0]
+    arrivals = np.loadtxt(log, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
+    t0, rate, rows = entry["t0"], entry["waypoint_rate"], 43
+    streaming = arrivals[(arrivals[:, 0] >= t0 - 1e-9) & (arrivals[:, 0] <= t0 + rows / rate + 1e-9)]
+    changed = np.r_[True, np.any(np.abs(np.diff(streaming[:, 1:], axis=0)) > 1e-6, axis=1)]
+    switches = streaming[changed, 0][1:rows]  # rows 1..42 becoming active (row 0 follows the start)
+    np.testing.assert_allclose(switches, t0 + np.arange(1, rows) / rate, atol=1e-9)
+    assert np.diff(streaming[:, 0]).max() <= 2 / 20 + 1e-9  # 2 / setpoint_rate
+
+
+def test_exact_lockstep_is_refused_where_it_cannot_be(capsys):
+    bounded_too = subprocess.run([sys.executable, "-m", "sitl", "--lockstep", "--exact-lockstep"], cwd=REPO,
+                                 capture_output=True, text=True, timeout=60)
+    assert bounded_too.returncode == 2 and "choose one" in bounded_too.stderr
+    mavsdk = fly("--exact-lockstep", "--backend", "mavsdk", "--connect", "udpin://0.0.0.0:14999")
+    assert mavsdk.returncode == 2 and "--exact-lockstep needs --backend pymavlink" in mavsdk.stderr
