@@ -35,6 +35,12 @@ def fly(*args, timeout=240) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout)
 
 
+# A SITL of the test's own in exact lockstep with the fly the test starts (`fly --exact-lockstep`): as
+# fast as the two processes go, and the same run on any machine. Tests of what a vehicle does while
+# its companion is slow, silent or gone keep a free-running SITL: a real vehicle waits for nobody.
+EXACT = {"speed": "max", "extra_args": ["--exact-lockstep"]}
+
+
 def only_run(out: Path) -> Path:
     runs = list(out.iterdir())
     assert len(runs) == 1, runs
@@ -99,9 +105,9 @@ def test_fly_with_the_mavsdk_backend(tmp_path):
 
 def test_fly_an_ardupilot_vehicle_in_guided(tmp_path):
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=6, wind="lab", autopilot="ardupilot"):
+    with SitlProcess(api_port=port, wind="lab", autopilot="ardupilot", **EXACT):
         result = fly("--mission", "lemniscate", "--iterations", "0", "--connect", f"udpin:127.0.0.1:{port}",
-                     "--out", str(tmp_path), "--quiet")
+                     "--exact-lockstep", "--out", str(tmp_path), "--quiet")
     assert result.returncode == 0, result.stderr
     summary = check_flight_files(only_run(tmp_path))
     assert 0.005 <= summary["iterations"][0]["mse"] <= 0.05
