@@ -39,7 +39,7 @@ TELEMETRY_HZ = {
 # Under exact lockstep every message the SITL sends costs the companion's turn: the ones it streams
 # unasked and the companion never reads are turned off there (a real vehicle's are left as they are).
 UNREAD_IN_LOCKSTEP = ("ATTITUDE_QUATERNION", "GPS_RAW_INT", "BATTERY_STATUS", "SYSTEM_TIME")
-TELEMETRY_REASK = 0.4  # wall s without a position report, while other messages come, before asking again
+TELEMETRY_REASK = 0.4  # s (link clock) without a position report, while other messages come, before asking again
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED)  # "not yet": ask again
 
 _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed", 5: "in progress",
@@ -73,12 +73,12 @@ class PymavlinkLink(VehicleLink):
         self._conn.mav.set_send_callback(self._on_send)
         self._target = (1, 1)
         self._acks: dict[int, int] = {}
-        self._heard: dict[str, float] = {}  # message type -> wall time it last came from the vehicle
+        self._heard: dict[str, float] = {}  # message type -> when (link clock) it last came from the vehicle
         self.telemetry_refused: dict[str, bool] = {}
         self._telemetry_asked = 0.0
         self._last_heartbeat_sent = -math.inf
         self._setpoint: tuple[float, float, float, float] | None = None
-        self._setpoint_sent = 0.0  # wall s
+        self._setpoint_sent = 0.0  # wall s (the keepalive thread's); vehicle ms under exact lockstep
         self._send_lock = threading.RLock()  # pymavlink's sequence numbers are not thread-safe
         self._stopping = threading.Event()
         self._sender = threading.Thread(target=self._keep_alive, name="mavlink-keepalive", daemon=True)
