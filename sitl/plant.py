@@ -24,7 +24,9 @@ from ilc_companion.recorder import FlightRecorder
 from .commander import FlightMode
 from .simulator import Simulator
 
-RECORD_EVERY = 4  # control periods between recorded poses (50 Hz at the autopilot's 200 Hz)
+# Control periods between the reports this plant looks at (settle check, in-flight limits) and
+# records: 50 Hz at the autopilot's 200 Hz, the rate the MAVLink plant gets LOCAL_POSITION_NED at.
+REPORT_EVERY = 4
 
 
 class InProcessPlant(Plant):
@@ -92,7 +94,7 @@ class InProcessPlant(Plant):
             if sim.time > deadline:
                 raise FlightError(f"the vehicle did not hover still at the start within "
                                   f"{timing.settle_timeout:.0f} s: {settle.explain()}")
-            self._hold_row(start, 1)
+            self._hold_row(start, REPORT_EVERY)
         self._phase("stream")
         t0 = sim.time
         fence_low, fence_high = box_to_ned(safety.fence_min, safety.fence_max, mission.frame)
@@ -102,8 +104,8 @@ class InProcessPlant(Plant):
             if self._recorder:
                 self._recorder.waypoint(sim.time, j, len(rows))
                 self._recorder.reference(sim.time, reference[j])
-            for _ in range(steps_per_row):
-                self._hold_row(row, 1)
+            for done in range(0, steps_per_row, REPORT_EVERY):
+                self._hold_row(row, min(REPORT_EVERY, steps_per_row - done))
                 position = self._sample().position
                 off.append(reference[j, :3] - position)
                 broken = guards.broken_in_flight(position, reference[j], j, safety.max_tracking_error,
@@ -131,7 +133,7 @@ class InProcessPlant(Plant):
                 self._offboard = True
             sim.step()
             self._steps += 1
-            if self._recorder and self._steps % RECORD_EVERY == 0:
+            if self._recorder and self._steps % REPORT_EVERY == 0:
                 estimate = sim.estimate
                 self._recorder.vehicle(sim.time, estimate.position - self.origin, estimate.velocity,
                                        estimate.euler)
