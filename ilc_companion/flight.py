@@ -318,7 +318,7 @@ class Flight(Plant):
             return sample
         return Sample(sample.time, sample.position - self.origin, sample.velocity)
 
-    def _pump(self, timeout: float, until: float | None = None) -> list[Sample]:
+    def _pump(self, timeout: float = 0.0, until: float | None = None) -> list[Sample]:
         """Handle telemetry for `timeout` s (or, under exact lockstep, until vehicle time `until`)."""
         received = self.link.pump(timeout) if until is None else self.link.pump_until(until)
         new = [self._relative(sample) for sample in received]
@@ -356,7 +356,7 @@ class Flight(Plant):
         (a simulator on the same machine paused too)."""
         clock = self.link.clock
         if self.link.lockstep:  # the vehicle stops exactly there
-            return self._pump(0.0, until=vehicle_time) if vehicle_time > self._now() + TICK_EPSILON else []
+            return self._pump(until=vehicle_time) if vehicle_time > self._now() + TICK_EPSILON else []
         new: list[Sample] = []
         patience = None
         while True:

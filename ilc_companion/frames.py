@@ -52,11 +52,6 @@ def positions_from_ned(ned: np.ndarray, frame: str) -> np.ndarray:
     return ned.copy() if frame == "ned" else swap_positions(ned)
 
 
-def positions_to_ned(positions: np.ndarray, frame: str) -> np.ndarray:
-    """(N, 3) mission-frame positions to NED."""
-    return positions_from_ned(positions, frame)
-
-
 def box_to_ned(low, high, frame: str) -> tuple[np.ndarray, np.ndarray]:
     """A box (its low and high corner in the mission frame) as NED low and high corners."""
     low, high = np.array(low, dtype=float), np.array(high, dtype=float)

@@ -5,7 +5,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from ilc_companion.frames import (box_to_ned, enu_attitude_quaternion, enu_point, enu_to_frame, enu_yaw_quaternion,
-                                  positions_from_ned, positions_to_ned, to_ned)
+                                  positions_from_ned, to_ned)
 
 coordinate = st.floats(-100, 100)
 point = st.tuples(coordinate, coordinate, coordinate)
@@ -17,7 +17,7 @@ def test_a_point_inside_a_box_stays_inside_it_in_ned(a, b, inside_share):
     inside = low + (high - low) * (np.array(inside_share) + 100) / 200
     for frame in ("enu", "ned"):
         lo, hi = box_to_ned(low, high, frame)
-        p = positions_to_ned(inside[None, :], frame)[0]
+        p = positions_from_ned(inside[None, :], frame)[0]  # the swap is its own inverse
         assert np.all(lo <= p + 1e-9) and np.all(p <= hi + 1e-9)
         assert np.all(lo <= hi)
 
