@@ -51,7 +51,7 @@ class Flight(Plant):
     mission: Mission
     progress: Progress = lambda info: None
     connect_timeout: float = 30.0  # s to wait for the vehicle's heartbeat, its position, its readiness
-    telemetry_timeout: float = 1.0  # s of wall time without a position report, once they flow: a stall
+    telemetry_timeout: float = 1.0  # s on the link's clock without a position report, once they flow: a stall
     # The mission frame's origin in the autopilot's local NED frame: where the vehicle stood when it
     # armed (origin: takeoff), or the autopilot's own origin (origin: local). Everything above the
     # link (rows, fence, errors, checks, recordings) is relative to it; only sent setpoints and
@@ -64,7 +64,7 @@ class Flight(Plant):
     _phase: str = ""
     _samples: list[Sample] = field(default_factory=list)
     _newest: Sample | None = None  # the newest position report seen
-    _last_report: float = 0.0  # wall time it was seen
+    _last_report: float = 0.0  # on the link's clock, when it was seen
 
     # -- whole-session steps --------------------------------------------------------------------
     def prepare(self, origin: np.ndarray | None = None) -> np.ndarray:
@@ -323,11 +323,9 @@ class Flight(Plant):
         received = self.link.pump(timeout) if until is None else self.link.pump_until(until)
         new = [self._relative(sample) for sample in received]
         self.link.check_alive()
-        now = time.monotonic()
+        now = self.link.now()  # wall time, or the vehicle's under exact lockstep (it stands while we wait)
         # The link's newest report, also one its own waits (ACKs, mode changes) consumed.
-        if self.link.lockstep:
-            pass  # the vehicle's time moves only with this link's: its reports cannot stall apart from it
-        elif self.link.last_sample is not self._newest:
+        if self.link.last_sample is not self._newest:
             self._newest = self.link.last_sample
             self._last_report = now
         elif (self._last_report and now - self._last_report > self.telemetry_timeout

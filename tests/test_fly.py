@@ -229,12 +229,29 @@ def turn_positions_off(sitl) -> None:
         other.close()
 
 
+# Exact lockstep paced to 20x real time: a command from the test's own client lands mid-stream.
+EXACT_PACED = {"speed": 20, "extra_args": ["--exact-lockstep"]}
+
+
+def position_gaps(tlog: Path) -> list[float]:
+    """Gaps over 0.3 s of vehicle time without a LOCAL_POSITION_NED report in a flight's tlog,
+    up to the last ATTITUDE in it (a stream that never came back is a gap too)."""
+    log = mavutil.mavlink_connection(str(tlog))
+    stamps, end = [], 0.0
+    while (msg := log.recv_match(type=["LOCAL_POSITION_NED", "ATTITUDE"])) is not None:
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            stamps.append(msg.time_boot_ms / 1000)
+        end = msg.time_boot_ms / 1000
+    stamps.append(end)
+    return [later - earlier for earlier, later in zip(stamps, stamps[1:]) if later - earlier > 0.3]
+
+
 def test_a_position_stream_turned_off_is_asked_for_again(tmp_path):
     """A ground station switches LOCAL_POSITION_NED off once mid-flight: the companion asks for it
     again and flies on (it used to stop with 'telemetry stalled')."""
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=3, wind="lab", params=NO_FAILSAFE_TRIP) as sitl:
-        process = fly_until_row(port, tmp_path / "runs", 3)
+    with SitlProcess(api_port=port, wind="lab", params=NO_FAILSAFE_TRIP, **EXACT_PACED) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3, "--exact-lockstep")
         try:
             turn_positions_off(sitl)
             _, stderr = process.communicate(timeout=120)
@@ -242,17 +259,21 @@ def test_a_position_stream_turned_off_is_asked_for_again(tmp_path):
             if process.poll() is None:
                 process.kill()
     assert process.returncode == 0, stderr
-    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    run = only_run(tmp_path / "runs")
+    summary = json.loads((run / "summary.json").read_text())
     assert summary["iterations"][0]["skipped_rows"] == []
+    # Off for a moment after each of the client's commands, and back: asked for again within 0.6 s.
+    gaps = position_gaps(run / "flights" / "flight_000.tlog")
+    assert 1 <= len(gaps) <= 3 and max(gaps) < 0.6, gaps
 
 
 def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
     """Heartbeats go on but positions stop: the link loses every LOCAL_POSITION_NED, however often
     the companion asks for it again (a radio starved of bandwidth)."""
     port = free_udp_port()
-    with LinkProxy(port) as proxy, SitlProcess(api_port=proxy.vehicle_port, speed=3, wind="lab",
-                                               truth_log=tmp_path / "truth.csv", params=NO_FAILSAFE_TRIP) as sitl:
-        process = fly_until_row(port, tmp_path / "runs", 3)
+    with LinkProxy(port) as proxy, SitlProcess(api_port=proxy.vehicle_port, wind="lab", truth_log=tmp_path / "truth.csv",
+                                               params=NO_FAILSAFE_TRIP, **EXACT) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3, "--exact-lockstep")
         try:
             proxy.dropped_down = {"LOCAL_POSITION_NED"}
             _, stderr = process.communicate(timeout=60)

@@ -168,12 +168,16 @@ class PymavlinkLink(VehicleLink):
             sample = self._handle(msg)
             if sample is not None:
                 samples.append(sample)
-            elif (self.last_sample is not None
-                  and self.now() - max(self._heard.get("LOCAL_POSITION_NED", 0.0), self._telemetry_asked)
-                  > TELEMETRY_REASK):
-                # The position stream stopped while the vehicle lives (a reboot of its MAVLink, a
-                # ground station that changed the rates): ask again before anyone calls it a stall.
-                self.request_telemetry(wait_for_answers=False)
+            else:
+                self._reask_if_positions_stopped()
+
+    def _reask_if_positions_stopped(self) -> None:
+        """The position stream stopped while the vehicle lives (a reboot of its MAVLink, a ground
+        station that changed the rates): ask again before anyone calls it a stall."""
+        if (self.last_sample is not None
+                and self.now() - max(self._heard.get("LOCAL_POSITION_NED", 0.0), self._telemetry_asked)
+                > TELEMETRY_REASK):
+            self.request_telemetry(wait_for_answers=False)
 
     def pump_until(self, vehicle_time: float) -> list[Sample]:
         """Exact lockstep: let the vehicle run to `vehicle_time` (at least one tick) and handle
@@ -214,6 +218,8 @@ class PymavlinkLink(VehicleLink):
             sample = self._handle(msg)
             if sample is not None:
                 samples.append(sample)
+            else:
+                self._reask_if_positions_stopped()
         return samples
 
     def _send_heartbeat(self) -> None:
