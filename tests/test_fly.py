@@ -95,8 +95,8 @@ def test_fly_one_iteration_on_the_bundled_sitl(tmp_path):
 
 
 def test_fly_with_the_mavsdk_backend(tmp_path):
-    # MAVSDK's own 20 Hz re-send timer is wall-clock: a slower SITL keeps its offboard stream safe.
-    result = fly("--mission", "lemniscate", "--iterations", "0", "--backend", "mavsdk", "--speed", "3",
+    # At the speed `fly` gives a MAVSDK flight its bundled SITL (MAVSDK's timers are wall-clock: no lockstep).
+    result = fly("--mission", "lemniscate", "--iterations", "0", "--backend", "mavsdk", "--speed", "8",
                  "--out", str(tmp_path), "--quiet")
     assert result.returncode == 0, result.stderr
     summary = check_flight_files(only_run(tmp_path))

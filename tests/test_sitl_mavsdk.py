@@ -3,7 +3,8 @@ land, Telemetry (position_velocity_ned, attitude, armed, flight_mode, health, la
 Offboard set_position_ned / start / stop.
 
 MAVSDK's own timeouts are wall-clock (0.5 s per command ACK, 3 s without heartbeat drops the
-vehicle), so the SITL runs at 2x real time here; pytest-asyncio is not needed: asyncio.run().
+vehicle; its offboard re-send is 20 Hz of wall time), so the SITL runs at 4x real time here;
+pytest-asyncio is not needed: asyncio.run().
 """
 
 import asyncio
@@ -20,7 +21,7 @@ import pytest  # noqa: E402
 
 pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
 
-SPEED = 2
+SPEED = 4
 TARGET = PositionNedYaw(1.0, 0.5, -1.0, 30.0)
 
 
@@ -80,7 +81,7 @@ async def fly(port: int) -> dict:
                           20, "climbed to about 1 m")
         await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10, "Hold after take-off")
         await first(telemetry.subscribe_landed_state(), lambda s: s == LandedState.IN_AIR, 10, "in air")
-        await asyncio.sleep(1.0)
+        await asyncio.sleep(2.0 / SPEED)  # 2 s simulated
         pvn = await telemetry.position_velocity_ned()
         facts["after_takeoff"] = pvn
         euler = await first(telemetry.subscribe_attitude_euler(), lambda e: True, 5, "attitude euler")
@@ -94,7 +95,7 @@ async def fly(port: int) -> dict:
         facts["offboard_active"] = await offboard.is_active()
         pvn = await first(telemetry.subscribe_position_velocity_ned(), lambda p: distance(p, TARGET) < 0.15,
                           20, f"within 0.15 m of {TARGET}")
-        await asyncio.sleep(4.0)  # 8 s simulated: settle
+        await asyncio.sleep(8.0 / SPEED)  # 8 s simulated: settle
         facts["offboard_settled"] = await telemetry.position_velocity_ned()
         facts["offboard_attitude"] = await telemetry.attitude_euler()
         facts["mode_in_offboard"] = await telemetry.flight_mode()
@@ -102,7 +103,7 @@ async def fly(port: int) -> dict:
         await offboard.stop()  # MAVSDK puts the vehicle in Hold
         await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5, "Hold after stop")
         facts["offboard_active_after_stop"] = await offboard.is_active()
-        await asyncio.sleep(1.5)
+        await asyncio.sleep(3.0 / SPEED)  # 3 s simulated
         facts["held"] = await telemetry.position_velocity_ned()
 
         await action.land()
