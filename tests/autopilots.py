@@ -8,6 +8,7 @@ another copy.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
 import signal
@@ -62,8 +63,10 @@ class Autopilot:
         self.process: subprocess.Popen | None = None
         self.output: list[str] = []
         self._ready = threading.Event()
+        self._turn = None  # the lock file held while this autopilot runs
 
     def start(self, timeout: float = 30.0) -> "Autopilot":
+        self._take_turn()
         self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                         stderr=subprocess.STDOUT, text=True, errors="replace",
                                         start_new_session=True)
@@ -81,8 +84,13 @@ class Autopilot:
                 self._ready.set()
 
     def stop(self) -> None:
-        if self.process is None or self.process.poll() is not None:
-            return
+        try:
+            if self.process is not None and self.process.poll() is None:
+                self._terminate()
+        finally:
+            self._end_turn()
+
+    def _terminate(self) -> None:
         try:
             os.killpg(self.process.pid, signal.SIGTERM)
             self.process.wait(timeout=10)
@@ -91,6 +99,18 @@ class Autopilot:
             self.process.wait()
         except ProcessLookupError:
             pass
+
+    # One autopilot at a time on this machine: their ports are fixed (PX4's 14540 above all, where
+    # MAVSDK users connect) and the test workers run in parallel (pytest-xdist).
+    def _take_turn(self) -> None:
+        if self._turn is None:
+            self._turn = open(Path(tempfile.gettempdir()) / f"ilc-autopilots-{os.getuid()}.lock", "w")
+            fcntl.flock(self._turn, fcntl.LOCK_EX)
+
+    def _end_turn(self) -> None:
+        if self._turn is not None:
+            self._turn.close()  # closing the file releases the lock
+            self._turn = None
 
     def __enter__(self) -> "Autopilot":
         return self.start()

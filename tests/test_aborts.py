@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from sitl_process import SitlProcess, free_udp_port
-from test_fly import NO_FAILSAFE_TRIP, REPO, fly, fly_until_row, only_run  # noqa: E402
+from test_fly import EXACT, NO_FAILSAFE_TRIP, REPO, fly, fly_until_row, only_run  # noqa: E402
 
 
 pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
@@ -57,10 +57,10 @@ def test_tracking_error_over_the_limit_aborts_then_lands_or_returns(tmp_path, ac
     # 0.15 m limit must abort the first repetition within its first rows.
     path = mission(tmp_path, max_tracking_error=0.15, on_abort=action)
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=5, wind="lab", truth_log=tmp_path / "truth.csv",
-                     params=NO_FAILSAFE_TRIP) as sitl:
-        result = fly("--connect", f"udpin:127.0.0.1:{port}", "--mission", str(path), "--iterations", "0",
-                     "--out", str(tmp_path / "runs"), "--quiet", timeout=180)
+    with SitlProcess(api_port=port, wind="lab", truth_log=tmp_path / "truth.csv", params=NO_FAILSAFE_TRIP,
+                     **EXACT) as sitl:
+        result = fly("--connect", f"udpin:127.0.0.1:{port}", "--exact-lockstep", "--mission", str(path),
+                     "--iterations", "0", "--out", str(tmp_path / "runs"), "--quiet", timeout=180)
         final = settled_end(sitl)
     assert result.returncode == 1
     assert "over the mission's max_tracking_error 0.15 m" in result.stderr.strip().splitlines()[-1]
