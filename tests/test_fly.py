@@ -306,23 +306,30 @@ def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_
 
 
 def test_a_gps_class_vehicle_is_flown_at_its_height_above_the_take_off_point(tmp_path):
-    """The bundled SITL's `gps` profile: the estimate wanders tens of cm and the ground reads 0.7 m
-    above the local frame's z = 0. The path is flown relative to where the vehicle armed, so its
-    true height during the stream is the mission's 1.5 m (it used to be 0.8 m: absolute heights)."""
+    """The bundled SITL's `gps` profile: the estimate wanders 0.15 m (tau 3 s) and the ground reads
+    0.7 m above the local frame's z = 0. The path is flown relative to where the vehicle armed:
+    1.5 m above that point in the autopilot's frame (it used to be 0.8 m: absolute heights), and so
+    1.5 m above the real ground give or take the estimate's wander."""
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=6, wind="gps", truth_log=tmp_path / "truth.csv",
-                     params=NO_FAILSAFE_TRIP) as sitl:
+    with SitlProcess(api_port=port, wind="gps", truth_log=tmp_path / "truth.csv", params=NO_FAILSAFE_TRIP,
+                     **EXACT) as sitl:
         result = fly("--mission", "lemniscate-gps", "--iterations", "0", "--connect", f"udpin:127.0.0.1:{port}",
-                     "--out", str(tmp_path / "runs"), "--quiet")
+                     "--exact-lockstep", "--out", str(tmp_path / "runs"), "--quiet")
         truth = sitl.read_truth()
     assert result.returncode == 0, result.stderr
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
-    assert summary["origin"]["local_ned"][2] < -0.4  # the ground, as the autopilot's local frame has it
+    origin_d = summary["origin"]["local_ned"][2]
+    assert origin_d < -0.4  # the ground, as the autopilot's local frame has it
     ground = truth[0]["true_d"]
     t0 = summary["iterations"][0]["t0"]
-    heights = [ground - row["true_d"] for row in truth if t0 <= row["time_s"] <= t0 + 43]
-    assert len(heights) > 40 * 43
-    assert abs(sum(heights) / len(heights) - 1.5) < 0.15 and min(heights) > 1.0, (min(heights), max(heights))
+    stream = [row for row in truth if t0 <= row["time_s"] <= t0 + 43]
+    assert len(stream) > 40 * 43
+    estimated = [origin_d - row["est_d"] for row in stream]
+    true = [ground - row["true_d"] for row in stream]
+    assert abs(sum(estimated) / len(estimated) - 1.5) < 0.05, sum(estimated) / len(estimated)
+    # The mean of a 0.15 m, 3 s wander over the stream, plus its value when the origin was taken:
+    # about 0.16 m of spread, so three of it.
+    assert abs(sum(true) / len(true) - 1.5) < 0.45 and min(true) > 0.8, (min(true), max(true))
 
 
 def test_a_serial_link_that_is_not_there_names_the_device(tmp_path):
