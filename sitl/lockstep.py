@@ -21,6 +21,8 @@ import statistics
 import time
 from collections import deque
 
+from ilc_companion.link import lockstep
+
 # A stamp further than this from simulated time is not on the vehicle's clock.
 _STAMP_WINDOW_S = 0.5
 
@@ -78,12 +80,14 @@ class ExactLockstep:
     """`--exact-lockstep`: simulated time runs only up to what the companion granted
     (ilc_companion/link/lockstep.py has the protocol). Between grants the vehicle stands still at a
     tick, and only there does it read its links, so every message is handled at a known tick and
-    a run is repeated exactly by the same inputs."""
+    a run is repeated exactly by the same inputs. Released (the companion closed its link), time
+    runs on its own until the next grant."""
 
     announce_period = 1.0  # wall s
 
     def __init__(self, endpoint):
         self.granted_us = 0
+        self.released = False
         self._unanswered: list = []  # (link, address) of grants not answered yet
         self._endpoint = endpoint
         endpoint.lockstep_grant_listener = self._grant
@@ -92,6 +96,9 @@ class ExactLockstep:
         self._announced = time.monotonic()  # the runner sends the first heartbeat at tick 0
 
     def _grant(self, link, address, granted_ms: int) -> None:
+        self.released = granted_ms == lockstep.RELEASE
+        if self.released:
+            return
         self.granted_us = max(self.granted_us, int(granted_ms) * 1000)
         self._unanswered.append((link, address))
 

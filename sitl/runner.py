@@ -200,7 +200,7 @@ def main(args: argparse.Namespace) -> int:
             if signing_state and wall - signing_saved > SigningState.SAVE_PERIOD:
                 signing_saved = wall
                 _save_signing_state(signing_state, endpoint)
-            if exact:
+            if exact and not exact.released:
                 if not exact.may_step(sim.time_us):
                     exact.stand(sim.time_us, STAND_WAIT)
                     pacer.restart(sim.time)  # stood for the companion: no sprint to catch up

@@ -77,9 +77,9 @@ def test_tracking_error_over_the_limit_aborts_then_lands_or_returns(tmp_path, ac
 
 def test_ctrl_c_holds_then_lands(tmp_path):
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=5, wind="lab", truth_log=tmp_path / "truth.csv",
-                     params=NO_FAILSAFE_TRIP) as sitl:
-        process = fly_until_row(port, tmp_path / "runs", 3)
+    with SitlProcess(api_port=port, wind="lab", truth_log=tmp_path / "truth.csv", params=NO_FAILSAFE_TRIP,
+                     **EXACT) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3, "--exact-lockstep")
         process.send_signal(signal.SIGINT)
         _, stderr = process.communicate(timeout=60)
         final = settled_end(sitl)

@@ -58,6 +58,38 @@ def test_the_vehicle_runs_to_the_granted_time_and_stands_there():
         client.close()
 
 
+def reached_after(client, granted: int) -> int:
+    """Grant `granted` ms and return the tick the vehicle says it stands at."""
+    client.mav.named_value_int_send(0, lockstep.NAME, granted)
+    while True:
+        message = client.recv_match(type="NAMED_VALUE_INT", blocking=True, timeout=5)
+        assert message is not None, f"no answer to the grant of {granted} ms"
+        if lockstep.is_lockstep(message):
+            return message.value
+
+
+def test_a_released_vehicle_runs_on_its_own_until_it_is_granted_again():
+    port = free_udp_port()
+    client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    try:
+        with SitlProcess(api_port=port, speed=20, extra_args=["--exact-lockstep"]):
+            assert client.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
+            assert reached_after(client, 1000) == 1000
+            client.mav.named_value_int_send(0, lockstep.NAME, lockstep.RELEASE)  # the companion leaves
+            end, stamps = time.monotonic() + 0.5, []  # 10 s of vehicle time at 20x, waiting for nobody
+            while time.monotonic() < end:  # read as it comes: a full socket would drop the answer below
+                message = client.recv_match(blocking=True, timeout=0.1)
+                if message is not None and hasattr(message, "time_boot_ms"):
+                    stamps.append(message.time_boot_ms)
+            assert max(stamps) > 5000, max(stamps)
+            ran_to = reached_after(client, 0)  # a grant behind it: answered where it stands
+            assert ran_to >= max(stamps), (ran_to, max(stamps))
+            time.sleep(0.3)  # in lockstep again: it stands there
+            assert reached_after(client, 0) == ran_to
+    finally:
+        client.close()
+
+
 def test_the_same_seed_is_the_same_run_and_another_seed_is_not(tmp_path):
     runs = {}
     for name, seed in (("first", "0"), ("again", "0"), ("other", "1")):

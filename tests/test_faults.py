@@ -15,7 +15,7 @@ from pymavlink import mavutil
 from link_proxy import LinkProxy
 from sitl_process import SitlProcess, free_udp_port, read_setpoint_times
 from test_aborts import mode_sequence, settled_end
-from test_fly import fly, fly_until_row, mcap_topics, only_run, tlog_types
+from test_fly import EXACT_PACED, fly, fly_until_row, mcap_topics, only_run, tlog_types
 import pytest  # noqa: E402
 
 
@@ -120,9 +120,10 @@ def test_pilot_takes_over_and_the_companion_lets_go(tmp_path):
     the companion stops streaming, commands nothing more, and says so."""
     setpoint_log = tmp_path / "setpoints.csv"
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=SPEED, wind="lab", truth_log=tmp_path / "truth.csv",
-                     params=FAILSAFE_AT_SPEED, extra_args=["--setpoint-log", str(setpoint_log)]) as sitl:
-        process = fly_until_row(port, tmp_path / "runs", 3)
+    with SitlProcess(api_port=port, speed=EXACT_PACED["speed"], wind="lab", truth_log=tmp_path / "truth.csv",
+                     params=FAILSAFE_AT_SPEED,
+                     extra_args=[*EXACT_PACED["extra_args"], "--setpoint-log", str(setpoint_log)]) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3, "--exact-lockstep")
         pilot = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=240)
         try:
             pilot.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
@@ -132,7 +133,7 @@ def test_pilot_takes_over_and_the_companion_lets_go(tmp_path):
             pilot.close()
             if process.poll() is None:
                 process.kill()
-        time.sleep(2.0)  # 10 s of vehicle time after the companion exits: it must not act later
+        time.sleep(0.5)  # 10 s of vehicle time after the companion exits and releases it: it must not act later
         sitl.stop()
         truth = sitl.read_truth()
     assert process.returncode == 1

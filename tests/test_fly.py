@@ -39,6 +39,9 @@ def fly(*args, timeout=240) -> subprocess.CompletedProcess:
 # fast as the two processes go, and the same run on any machine. Tests of what a vehicle does while
 # its companion is slow, silent or gone keep a free-running SITL: a real vehicle waits for nobody.
 EXACT = {"speed": "max", "extra_args": ["--exact-lockstep"]}
+# Paced to 20x real time: a command from the test's own client lands mid-stream. When `fly` exits
+# it releases the vehicle, whose time then runs on its own (at 20x, or as fast as it goes for EXACT).
+EXACT_PACED = {"speed": 20, "extra_args": ["--exact-lockstep"]}
 
 
 def only_run(out: Path) -> Path:
@@ -117,8 +120,8 @@ def test_fly_an_ardupilot_vehicle_in_guided(tmp_path):
 def test_ctrl_c_on_an_ardupilot_vehicle_holds_in_brake_then_lands(tmp_path):
     """ArduCopter holds in BRAKE and reports "brake": the hold is seen taken, not "not taken"."""
     port = free_udp_port()
-    with SitlProcess(api_port=port, speed=5, wind="lab", autopilot="ardupilot", params=NO_FAILSAFE_TRIP):
-        process = fly_until_row(port, tmp_path, 3)
+    with SitlProcess(api_port=port, wind="lab", autopilot="ardupilot", params=NO_FAILSAFE_TRIP, **EXACT):
+        process = fly_until_row(port, tmp_path, 3, "--exact-lockstep")
         process.send_signal(signal.SIGINT)
         _, stderr = process.communicate(timeout=60)
     assert process.returncode == 130
@@ -227,10 +230,6 @@ def turn_positions_off(sitl) -> None:
             time.sleep(0.05)
     finally:
         other.close()
-
-
-# Exact lockstep paced to 20x real time: a command from the test's own client lands mid-stream.
-EXACT_PACED = {"speed": 20, "extra_args": ["--exact-lockstep"]}
 
 
 def position_gaps(tlog: Path) -> list[float]:
@@ -350,7 +349,7 @@ def test_a_terminal_ctrl_c_lands_the_bundled_sitl_before_it_stops(tmp_path, pres
     """A terminal sends SIGINT to the whole foreground process group: the bundled SITL must not die
     of it before the companion has told its vehicle to hold and land; nor may an impatient second
     Ctrl-C cut that short."""
-    process = fly_until_row(None, tmp_path, 3, "--speed", "5", start_new_session=True)
+    process = fly_until_row(None, tmp_path, 3, "--speed", "20", start_new_session=True)
     try:
         for press in range(presses):
             os.killpg(process.pid, signal.SIGINT)
@@ -366,7 +365,7 @@ def test_a_terminal_ctrl_c_lands_the_bundled_sitl_before_it_stops(tmp_path, pres
 
 
 def test_kill_9_of_fly_takes_its_bundled_sitl_with_it(tmp_path):
-    process = fly_until_row(None, tmp_path, 2, "--speed", "5")
+    process = fly_until_row(None, tmp_path, 2, "--speed", "20")
     (sitl,) = children(process.pid)
     process.kill()
     process.wait(timeout=10)
@@ -382,6 +381,7 @@ def test_kill_9_of_fly_takes_its_bundled_sitl_with_it(tmp_path):
 
 
 def test_resume_of_a_run_another_fly_is_flying_is_refused_at_once(tmp_path):
+    # Paced to 5x: the first fly is still streaming (9 s of wall) when the second has started.
     first = fly_until_row(None, tmp_path, 2, "--speed", "5")
     try:
         run = only_run(tmp_path)

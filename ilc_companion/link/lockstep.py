@@ -11,11 +11,16 @@ SITL started with --exact-lockstep answers):
 The vehicle answers every grant with a reached, also one it had already reached. The companion
 grants the time of its next action (a row switch, the next re-send of the setpoint, the end of a
 wait), so each action lands on its scheduled tick.
+- a *release*, companion to vehicle: a grant of RELEASE when the companion closes the link. The
+  vehicle then runs on its own clock (at its --speed), as a real one does when its companion is
+  gone: its failsafes, a landing it was told to make, a ground station's commands go on. A later
+  grant takes it back into lockstep at the tick it has reached.
 """
 
 from __future__ import annotations
 
 NAME = b"LOCKSTEP"  # NAMED_VALUE_INT.name, char[10]
+RELEASE = -1  # the grant that lets the vehicle's time run on its own
 
 
 def is_lockstep(message) -> bool:

@@ -141,6 +141,12 @@ class PymavlinkLink(VehicleLink):
         self._stopping.set()
         if self._sender.is_alive():
             self._sender.join(timeout=1.0)
+        if self.lockstep and self._heard:
+            try:  # the vehicle goes on without this companion, as a real one would
+                self._conn.mav.named_value_int_send(round(self.clock.now() * 1000) & 0xFFFFFFFF, lockstep.NAME,
+                                                    lockstep.RELEASE)
+            except OSError:
+                pass
         self.stop_tlog()
         try:
             self._conn.close()
