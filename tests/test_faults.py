@@ -44,9 +44,9 @@ def arm_acks(tlog) -> int:
 def test_arming_never_acknowledged(tmp_path):
     companion_port = free_udp_port()
     with LinkProxy(companion_port) as proxy, \
-            SitlProcess(api_port=proxy.vehicle_port, speed=SPEED, truth_log=tmp_path / "truth.csv") as sitl:
+            SitlProcess(api_port=proxy.vehicle_port, truth_log=tmp_path / "truth.csv", **EXACT_PACED) as sitl:
         proxy.dropped_commands = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM}
-        result = fly("--connect", f"udpin:127.0.0.1:{companion_port}", "--iterations", "0",
+        result = fly("--connect", f"udpin:127.0.0.1:{companion_port}", "--exact-lockstep", "--iterations", "0",
                      "--out", str(tmp_path / "runs"), "--quiet", timeout=120)
         truth = sitl.read_truth()
     assert result.returncode == 1
@@ -68,11 +68,11 @@ def test_offboard_denied_leaves_the_vehicle_holding(tmp_path):
     holds where its take-off left it."""
     companion_port = free_udp_port()
     with LinkProxy(companion_port) as proxy, \
-            SitlProcess(api_port=proxy.vehicle_port, speed=SPEED, truth_log=tmp_path / "truth.csv") as sitl:
+            SitlProcess(api_port=proxy.vehicle_port, truth_log=tmp_path / "truth.csv", **EXACT_PACED) as sitl:
         proxy.dropped_types = {"SET_POSITION_TARGET_LOCAL_NED"}
-        result = fly("--connect", f"udpin:127.0.0.1:{companion_port}", "--iterations", "0",
+        result = fly("--connect", f"udpin:127.0.0.1:{companion_port}", "--exact-lockstep", "--iterations", "0",
                      "--out", str(tmp_path / "runs"), "--quiet", timeout=120)
-        time.sleep(1.0)  # 5 s of vehicle time: nothing more happens
+        time.sleep(0.25)  # 5 s of vehicle time, released: nothing more happens
         truth = sitl.read_truth()
     assert result.returncode == 1
     error = last_line(result.stderr)
