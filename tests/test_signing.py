@@ -124,20 +124,33 @@ def test_a_packet_signed_with_a_wrong_key_cannot_lock_the_real_sender_out():
         assert [m.get_type() for m in vehicle.parse_buffer(genuine) or [] if m.get_type() != "BAD_DATA"] == heard
 
 
-def _replay_arms(client, packet: bytes, seconds: float = 3.0) -> bool:
+REPLAY_SPEED = 20  # the SITLs of the replay test; its waits count the vehicle's time, not the wall's
+
+
+def _vehicle_time(client, until_ms: int | None = None) -> int:
+    """The vehicle's time (ms) from its telemetry: the next stamp, or the first at `until_ms` or later."""
+    while True:
+        msg = client.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=10)
+        assert msg is not None, "the vehicle's telemetry stopped"
+        if until_ms is None or msg.time_boot_ms >= until_ms:
+            return msg.time_boot_ms
+
+
+def _replay_arms(client, packet: bytes) -> bool:
     """Once the vehicle could arm (PX4's pre-arm checks take 5 simulated seconds), send the captured
-    bytes; whether it then reports armed. (A second copy would be a replay to any vehicle.)"""
+    bytes; whether it then reports armed within 20 simulated seconds. (A second copy would be a
+    replay to any vehicle.)"""
     assert client.wait_heartbeat(timeout=20) is not None
-    end = time.monotonic() + 2.0  # 10 s simulated at 5x
-    while time.monotonic() < end:
-        client.recv_match(blocking=True, timeout=0.1)
+    _vehicle_time(client, until_ms=10_000)
     client.write(packet)
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        msg = client.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
-        if msg is not None and msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+    until = _vehicle_time(client) + 20_000
+    while True:
+        msg = client.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=10)
+        assert msg is not None, "the vehicle's telemetry stopped"
+        if msg.get_type() == "HEARTBEAT" and msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
             return True
-    return False
+        if msg.get_type() == "LOCAL_POSITION_NED" and msg.time_boot_ms >= until:
+            return False
 
 
 def test_a_signed_command_captured_before_a_restart_is_refused_after_it(tmp_path):
@@ -152,14 +165,14 @@ def test_a_signed_command_captured_before_a_restart_is_refused_after_it(tmp_path
     signed = ["--signing-key", f"file:{key_file}"]
     try:
         captured = arm.pack(client.mav)  # what an eavesdropper records of the genuine ARM
-        with SitlProcess(api_port=port, speed=5, extra_args=signed):
+        with SitlProcess(api_port=port, speed=REPLAY_SPEED, extra_args=signed):
             assert _replay_arms(client, captured)  # the genuine packet, obeyed
         assert (tmp_path / "key.timestamps.json").is_file()
-        with SitlProcess(api_port=port, speed=5, extra_args=signed):  # restarted, same key
+        with SitlProcess(api_port=port, speed=REPLAY_SPEED, extra_args=signed):  # restarted, same key
             assert not _replay_arms(client, captured)
         # A vehicle that forgot (a fresh state file) is what the replay fools: the test can fail.
         forgetful = signed + ["--signing-state", str(tmp_path / "fresh.json")]
-        with SitlProcess(api_port=port, speed=5, extra_args=forgetful):
+        with SitlProcess(api_port=port, speed=REPLAY_SPEED, extra_args=forgetful):
             assert _replay_arms(client, captured)
     finally:
         client.close()
