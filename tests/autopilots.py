@@ -51,6 +51,36 @@ def _px4_tree() -> Path:
     return tree
 
 
+# A real autopilot flies with the machine to itself. Its ports are fixed (PX4's 14540 above all,
+# where MAVSDK users connect), and PX4 SIH at 5x starved of CPU by the other test workers' SITLs
+# loses its baro and compass and lands ("Failsafe: blind land", seen in CI). So each autopilot holds
+# a lock exclusively while it runs, and every other test holds it shared (conftest.py). The
+# turnstile lets a waiting autopilot in before tests that asked after it: Linux's flock would
+# otherwise grant shared locks to the other workers forever.
+_LOCK = Path(tempfile.gettempdir()) / f"ilc-autopilots-{os.getuid()}"
+
+
+def _locked(name: str, mode: int):
+    handle = open(f"{_LOCK}.{name}.lock", "w")
+    fcntl.flock(handle, mode)
+    return handle
+
+
+def machine_alone():
+    """Wait until no other test runs, and hold the machine: the open lock file (close it to release)."""
+    turnstile = _locked("turnstile", fcntl.LOCK_EX)
+    try:
+        return _locked("machine", fcntl.LOCK_EX)
+    finally:
+        turnstile.close()
+
+
+def machine_shared():
+    """Wait until no real autopilot runs, and hold a share of the machine (close it to release)."""
+    with _locked("turnstile", fcntl.LOCK_EX):
+        return _locked("machine", fcntl.LOCK_SH)
+
+
 class Autopilot:
     """One autopilot process (its own process group), stopped with SIGTERM then SIGKILL."""
 
@@ -100,12 +130,9 @@ class Autopilot:
         except ProcessLookupError:
             pass
 
-    # One autopilot at a time on this machine: their ports are fixed (PX4's 14540 above all, where
-    # MAVSDK users connect) and the test workers run in parallel (pytest-xdist).
     def _take_turn(self) -> None:
         if self._turn is None:
-            self._turn = open(Path(tempfile.gettempdir()) / f"ilc-autopilots-{os.getuid()}.lock", "w")
-            fcntl.flock(self._turn, fcntl.LOCK_EX)
+            self._turn = machine_alone()
 
     def _end_turn(self) -> None:
         if self._turn is not None:

@@ -23,6 +23,26 @@ def pytest_configure(config):
     os.environ.setdefault("XDG_STATE_HOME", tempfile.mkdtemp(prefix="ilc-test-state-"))
 
 
+HOLDS_A_SHARE = "ILC_TEST_HOLDS_A_SHARE"  # set while a test holds its share: a pytest it runs needs none
+
+
+@pytest.fixture(autouse=True)
+def _no_real_autopilot_beside(request, monkeypatch):
+    """Every test but a real autopilot's shares the machine; an autopilot takes it alone
+    (tests/autopilots.py says why)."""
+    if request.node.get_closest_marker("autopilot") or os.environ.get(HOLDS_A_SHARE):
+        yield
+        return
+    from autopilots import machine_shared
+
+    share = machine_shared()
+    monkeypatch.setenv(HOLDS_A_SHARE, "1")
+    try:
+        yield
+    finally:
+        share.close()
+
+
 @pytest.fixture
 def mavlink_sitl(tmp_path):
     """Factory: start(speed=10, truth_log=False, **SitlProcess options) -> (MavClient, SitlProcess).

@@ -80,10 +80,10 @@ def test_the_readme_s_law_shape_and_dialect_work_as_written(tmp_path):
                            timeout=300)
     assert flown.returncode == 0, flown.stderr[-3000:]
     assert flown.stdout.splitlines()[-1].startswith("p-type-damped [0.2, 0.2, 0.0, 0.0]")
-    dialect_tests = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+    dialect_tests = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider",
                                     "tests/test_dialects.py"], cwd=root, env=env, capture_output=True, text=True,
                                    timeout=300)
     assert dialect_tests.returncode == 0, dialect_tests.stdout[-3000:]
-    assert "px4-generic" in subprocess.run([sys.executable, "-m", "pytest", "-q", "--collect-only",
+    assert "px4-generic" in subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "--collect-only",
                                              "tests/test_dialects.py"], cwd=root, env=env, capture_output=True,
                                             text=True, timeout=300).stdout
