@@ -88,19 +88,41 @@ class ExactLockstep:
     def __init__(self, endpoint):
         self.granted_us = 0
         self.released = False
+        self._holder = None  # (link, address) of the newest grant: the companion time waits for
         self._unanswered: list = []  # (link, address) of grants not answered yet
         self._endpoint = endpoint
         endpoint.lockstep_grant_listener = self._grant
         self.waits = 0
         self.waited_wall = 0.0  # wall s spent standing still for the companion
+        self._released_at: float | None = None
+        self._released_wall = 0.0  # wall s run on its own after releases ended
         self._announced = time.monotonic()  # the runner sends the first heartbeat at tick 0
 
     def _grant(self, link, address, granted_ms: int) -> None:
-        self.released = granted_ms == lockstep.RELEASE
-        if self.released:
+        peer = (link, address)
+        if granted_ms == lockstep.RELEASE:
+            # Only the companion time waits for lets it go: another peer that closes its link must
+            # not set the vehicle running between two of that companion's grants.
+            if peer == self._holder and not self.released:
+                self._answer()  # nobody is left waiting for an answer that would never come
+                self.released, self._released_at = True, time.monotonic()
             return
+        if self.released:
+            self.released = False
+            self._released_wall += time.monotonic() - self._released_at
+        self._holder = peer
         self.granted_us = max(self.granted_us, int(granted_ms) * 1000)
-        self._unanswered.append((link, address))
+        self._unanswered.append(peer)
+
+    def released_seconds(self) -> float:
+        """Wall s the vehicle ran on its own after a release, until now."""
+        running = time.monotonic() - self._released_at if self.released else 0.0
+        return self._released_wall + running
+
+    def _answer(self) -> None:
+        for link, address in self._unanswered:
+            self._endpoint.lockstep_reached(link, address)
+        self._unanswered.clear()
 
     def may_step(self, time_us: int) -> bool:
         return time_us < self.granted_us
@@ -108,9 +130,7 @@ class ExactLockstep:
     def stand(self, time_us: int, timeout: float) -> None:
         """At a granted time: answer every grant, then wait up to `timeout` wall s for the next.
         Until a first grant came, the heartbeat goes out again every `announce_period` wall s."""
-        for link, address in self._unanswered:
-            self._endpoint.lockstep_reached(link, address)
-        self._unanswered.clear()
+        self._answer()
         started = time.monotonic()
         if not self.granted_us and started - self._announced >= self.announce_period:
             self._announced = started

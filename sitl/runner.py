@@ -231,8 +231,10 @@ def main(args: argparse.Namespace) -> int:
     wall = time.monotonic() - wall_start
     held = f"; held {lockstep.holds} times, {lockstep.held_wall:.1f} s, for the companion" if lockstep else ""
     if exact:
+        released = exact.released_seconds()
         held = (f"; exact lockstep: stood {exact.waits} times, {exact.waited_wall:.2f} s wall waiting for the "
-                f"companion, {wall - exact.waited_wall:.2f} s stepping")
+                f"companion, {wall - exact.waited_wall - released:.2f} s stepping"
+                + (f", {released:.2f} s running on its own once released" if released else ""))
     print(f"SITL stopped at {sim.time:.1f} s simulated after {wall:.1f} s wall "
           f"({sim.time / max(wall, 1e-9):.1f}x real time){held}", file=sys.stderr, flush=True)
     return 0

@@ -3,6 +3,7 @@ grants it, every row switch lands on its tick, and the same seed is the same run
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -15,6 +16,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port  # noqa: E402
+from test_fly import fly_until_row  # noqa: E402
 
 from ilc_companion.link import lockstep  # noqa: E402
 
@@ -72,7 +74,7 @@ def test_a_released_vehicle_runs_on_its_own_until_it_is_granted_again():
     port = free_udp_port()
     client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
     try:
-        with SitlProcess(api_port=port, speed=20, extra_args=["--exact-lockstep"]):
+        with SitlProcess(api_port=port, speed=20, extra_args=["--exact-lockstep"]) as sitl:
             assert client.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
             assert reached_after(client, 1000) == 1000
             client.mav.named_value_int_send(0, lockstep.NAME, lockstep.RELEASE)  # the companion leaves
@@ -86,8 +88,34 @@ def test_a_released_vehicle_runs_on_its_own_until_it_is_granted_again():
             assert ran_to >= max(stamps), (ran_to, max(stamps))
             time.sleep(0.3)  # in lockstep again: it stands there
             assert reached_after(client, 0) == ran_to
+            sitl.stop()
+        # The free run is told apart from the stepping in lockstep.
+        closing = sitl.stderr_text().strip().splitlines()[-1]
+        free_run = re.search(r"s stepping, ([\d.]+) s running on its own once released", closing)
+        assert free_run and 0.4 < float(free_run.group(1)) < 5, closing
     finally:
         client.close()
+
+
+def test_another_peer_s_release_leaves_the_companion_in_lockstep(tmp_path):
+    """A second client that closes its link (a release) while fly streams: the vehicle keeps waiting
+    for fly's grants. It used to run free: fly's pending grant went unanswered and the flight was lost."""
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed="max", wind="lab", extra_args=["--exact-lockstep"]) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 5, "--exact-lockstep")
+        other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=254)
+        try:
+            for _ in range(20):
+                other.mav.named_value_int_send(0, lockstep.NAME, lockstep.RELEASE)
+                time.sleep(0.05)
+            _, stderr = process.communicate(timeout=120)
+        finally:
+            other.close()
+            if process.poll() is None:
+                process.kill()
+    assert process.returncode == 0, stderr
+    entry = json.loads((run_of(tmp_path / "runs") / "summary.json").read_text())["iterations"][0]
+    assert entry["skipped_rows"] == []
 
 
 def test_the_same_seed_is_the_same_run_and_another_seed_is_not(tmp_path):

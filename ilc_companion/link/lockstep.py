@@ -14,7 +14,8 @@ wait), so each action lands on its scheduled tick.
 - a *release*, companion to vehicle: a grant of RELEASE when the companion closes the link. The
   vehicle then runs on its own clock (at its --speed), as a real one does when its companion is
   gone: its failsafes, a landing it was told to make, a ground station's commands go on. A later
-  grant takes it back into lockstep at the tick it has reached.
+  grant takes it back into lockstep at the tick it has reached. Only the peer whose grant came
+  last can release it: another one closing its link leaves time waiting for that companion.
 """
 
 from __future__ import annotations
