@@ -37,7 +37,7 @@ def fly(*args, timeout=240) -> subprocess.CompletedProcess:
 
 # A SITL of the test's own in exact lockstep with the fly the test starts (`fly --exact-lockstep`): as
 # fast as the two processes go, and the same run on any machine. Tests of what a vehicle does while
-# its companion is slow, silent or gone keep a free-running SITL: a real vehicle waits for nobody.
+# its companion is frozen, killed or cut off keep a free-running SITL: a real vehicle waits for nobody.
 EXACT = {"speed": "max", "extra_args": ["--exact-lockstep"]}
 # Paced to 20x real time: a command from the test's own client lands mid-stream. When `fly` exits
 # it releases the vehicle, whose time then runs on its own (at 20x, or as fast as it goes for EXACT).
