@@ -171,11 +171,16 @@ class PymavlinkLink(VehicleLink):
                 if after - before > wait + PAUSE_DETECTED:
                     self.clock.paused(after)
                 continue
-            sample = self._handle(msg)
-            if sample is not None:
-                samples.append(sample)
-            else:
-                self._reask_if_positions_stopped()
+            self._take(msg, samples)
+
+    def _take(self, msg, samples: list[Sample]) -> None:
+        """Handle one message: a position report joins `samples`; any other is the moment to notice
+        that the position stream stopped."""
+        sample = self._handle(msg)
+        if sample is not None:
+            samples.append(sample)
+        else:
+            self._reask_if_positions_stopped()
 
     def _reask_if_positions_stopped(self) -> None:
         """The position stream stopped while the vehicle lives (a reboot of its MAVLink, a ground
@@ -221,11 +226,7 @@ class PymavlinkLink(VehicleLink):
                                     f"it may have crashed (its messages are above)")
                 self._conn.select(0.01)
                 continue
-            sample = self._handle(msg)
-            if sample is not None:
-                samples.append(sample)
-            else:
-                self._reask_if_positions_stopped()
+            self._take(msg, samples)
         return samples
 
     def _send_heartbeat(self) -> None:
