@@ -116,8 +116,7 @@ class MavlinkEndpoint(Telemetry, Handlers):
     def service(self) -> None:
         """Handle every pending datagram, then send whatever is due at the simulated time."""
         self.receive()
-        if self._now >= self._next_due:
-            self._send_due(self._now)
+        self.transmit()
 
     def receive(self) -> None:
         """Handle every pending datagram (and answer it), sending no telemetry: while the runner

@@ -58,17 +58,17 @@ class VehicleStatus:
     rangefinder: tuple[float, float] | None = None
 
     def height_above_ground(self, max_age: float = 1.0) -> float | None:
-        """The rangefinder's height, if it reported in the last `max_age` wall seconds."""
+        """The rangefinder's height, if it reported in the last `max_age` s (on `now`)."""
         if self.rangefinder is None or self.now() - self.rangefinder[0] > max_age:
             return None
         return self.rangefinder[1]
-    messages: deque = field(default_factory=lambda: deque(maxlen=50))  # (wall s, STATUSTEXT) from the vehicle
+    messages: deque = field(default_factory=lambda: deque(maxlen=50))  # (s on `now`, STATUSTEXT) from the vehicle
 
     def said(self, text: str) -> None:
         self.messages.append((self.now(), text))
 
     def recent_messages(self, seconds: float = 5.0) -> list[str]:
-        """What the vehicle said in the last `seconds` of wall time, oldest first: only these explain
+        """What the vehicle said in the last `seconds` (on `now`), oldest first: only these explain
         what it just did (a text from half a minute ago is about something else)."""
         since = self.now() - seconds
         return [text for at, text in self.messages if at >= since]
@@ -218,8 +218,8 @@ class VehicleLink(abc.ABC):
     It chooses the autopilot's dialect once, with `_use_dialect`, from the first heartbeat."""
 
     backend = "abstract"
-    heartbeat_timeout = 3.5  # s of wall time without a heartbeat before the vehicle counts as lost
-    arm_retry = 1.0  # wall s between arming attempts the vehicle turned down for now
+    heartbeat_timeout = 3.5  # s on the link's clock without a heartbeat before the vehicle counts as lost
+    arm_retry = 1.0  # s (link clock) between arming attempts the vehicle turned down for now
 
     def __init__(self, lockstep: bool = False):
         self._tlogs: dict[str, BinaryIO] = {}
@@ -386,7 +386,7 @@ class VehicleLink(abc.ABC):
         return self.dialect.companion_mode
 
     def pump_for(self, seconds: float) -> None:
-        """Handle telemetry for `seconds` of wall time (a pause between attempts)."""
+        """Handle telemetry for `seconds` on the link's clock (a pause between attempts)."""
         end = self.now() + seconds
         while self.now() < end:
             self.pump(min(0.05, end - self.now()))
