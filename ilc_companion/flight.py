@@ -24,7 +24,7 @@ from .frames import box_to_ned, positions_from_ned, to_ned
 from .learning import FlownTable
 from .link.base import LinkError, Sample, VehicleLink
 from .missions import Mission
-from .plant import ControlTaken, FlightAborted, FlightError, FlightFiles, Plant
+from .plant import ControlTaken, FlightAborted, FlightError, FlightFiles, Plant, VehicleDisarmed
 from .recorder import FlightRecorder
 from .settle import SettleDetector
 
@@ -38,6 +38,7 @@ FINAL_APPROACH = 0.002
 TAKEOFF_TOLERANCE = 0.15  # m from the take-off height at which the climb counts as done
 TAKEOFF_SHARE = 0.7  # of the take-off height climbed, with the autopilot's take-off over: done too
 TICK_EPSILON = 1e-6  # s: a vehicle clock counts milliseconds
+ARM_ANSWER_WAIT = 1.0  # s (link clock) an interrupted arming waits to hear whether the vehicle armed
 
 
 Progress = Callable[[dict], None]
@@ -123,6 +124,7 @@ class Flight(Plant):
         """At the take-off height, or, on a vehicle whose height estimate wanders (GPS/baro), in the air
         with its own take-off finished and most of the height climbed; by its rangefinder too, if it
         has one (a GPS-class estimate and the land detector can both say "flying" on the ground)."""
+        self._check_armed()
         status = self.link.status
         z = self._latest_sample().position[2]
         measured = status.height_above_ground()
@@ -178,7 +180,8 @@ class Flight(Plant):
     def release(self) -> None:
         """Stop streaming and command nothing: whoever took over keeps the vehicle."""
         self.link.release()
-        self.left_vehicle = "the vehicle was left to whoever took over"
+        self.left_vehicle = ("the vehicle was left to whoever took over" if self.link.status.armed
+                             else "nothing more was commanded")
 
     def _land_now(self) -> None:
         """Command a landing and do not wait for it (after Ctrl-C the user wants the prompt back)."""
@@ -187,6 +190,11 @@ class Flight(Plant):
 
     def _if_armed(self, command, outcome: str) -> None:
         """A last-resort command: only to an armed vehicle, and a refusal leaves it as it is."""
+        if self._phase == "arm" and not self.link.status.armed:
+            # Stopped while arming: the vehicle's answer to an ARM on its way decides whether it
+            # needs telling.
+            with contextlib.suppress(LinkError):
+                self.link.wait_for(lambda: self.link.status.armed, ARM_ANSWER_WAIT, "", "")
         if not self.link.status.armed:
             if self._armed_by_companion:  # it landed, or its autopilot disarmed it (a failsafe, the ground)
                 self.left_vehicle = "the vehicle had disarmed by itself"
@@ -264,7 +272,9 @@ class Flight(Plant):
                         recorder.reference(now, reference[row])
                 self._send(rows[row], now)
                 next_send = max(next_send + send_period, now + 0.5 * send_period)
-            for sample in self._pump_until(min(next_send, t0 + (active + 1) * period, end)):
+            samples = self._pump_until(min(next_send, t0 + (active + 1) * period, end))
+            self._check_in_control()  # a disarm or a takeover explains what the samples show: first
+            for sample in samples:
                 error = reference[active, :3] - sample.position
                 if recorder:
                     recorder.error(sample.time, error)
@@ -278,7 +288,6 @@ class Flight(Plant):
                                         f"below the fence's floor {floor_height:.2f} m")
                 self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
                                "error": float(np.linalg.norm(error))})
-            self._check_in_control()
         # Back to the start on schedule; the reports just after `end`, needed to interpolate the
         # last row, come in while the vehicle returns.
         self._set_phase("return")
@@ -403,12 +412,21 @@ class Flight(Plant):
         self._stream_until(row, lambda: self._now() >= end, seconds + 1.0)
 
     def _check_in_control(self) -> None:
+        self._check_armed()
         mode = self.link.status.mode
         if mode != self.link.position_control_mode():
             said = self.link.status.last_words()
             raise ControlTaken(f"the vehicle left {self.link.position_control_mode()} mode (now {mode}"
                               + (f", it said '{said}'" if said else "") + "): someone or a failsafe took over; "
                               "the companion stopped streaming and does not fight it")
+
+    def _check_armed(self) -> None:
+        status = self.link.status
+        if self._armed_by_companion and not status.armed:
+            by = status.armed_by
+            raise VehicleDisarmed(f"the vehicle disarmed in flight ({'its heartbeat says so' if by == 'heartbeat' else by})"
+                                  f": a kill switch, a ground station or a failsafe stopped its motors; the companion "
+                                  f"stopped streaming and commands nothing more: check the vehicle where it came down")
 
     def _wait_vehicle(self, condition: Callable[[], bool], vehicle_seconds: float, what: str, fix: str) -> None:
         start = self._now()

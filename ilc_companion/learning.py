@@ -28,6 +28,7 @@ class Stop(enum.Enum):
     UNSAFE_TABLE = "unsafe table"  # a table about to fly (resumed, edited) breaks the guards
     ABORTED = "aborted"  # a safety limit stopped a flight
     CONTROL_TAKEN = "control taken"  # the pilot or a failsafe took the vehicle
+    DISARMED = "disarmed"  # the vehicle disarmed in flight (a kill switch, a ground station, a failsafe)
     INTERRUPTED = "interrupted"  # Ctrl-C, SIGTERM, SIGHUP
     FAILED = "failed"  # the vehicle, the link or the disk failed
 

@@ -36,6 +36,11 @@ class ControlTaken(FlightError):
     """The vehicle left the companion's mode: the pilot or a failsafe flies it now."""
 
 
+class VehicleDisarmed(ControlTaken):
+    """The vehicle disarmed while the companion flew it (a kill switch, a ground station, a failsafe):
+    nothing it is sent can help now."""
+
+
 @dataclass(frozen=True)
 class FlightFiles:
     """Where a plant may record one flight (the run directory names them)."""

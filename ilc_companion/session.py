@@ -15,7 +15,7 @@ from . import __version__
 from .errors import CompanionError
 from .learning import FlownTable, LearningLoop, Stop, StopReason
 from .missions import Mission
-from .plant import ControlTaken, FlightAborted, FlightFiles, Plant
+from .plant import ControlTaken, FlightAborted, FlightFiles, Plant, VehicleDisarmed
 from .run_directory import IterationRecord, RunDirectory, RunFileError, read_table
 
 
@@ -148,7 +148,8 @@ class Session:
             self._say_what_the_vehicle_did(plant)
             raise
         except ControlTaken as problem:
-            self._stopped(StopReason(Stop.CONTROL_TAKEN, f"stopped: {problem}"))
+            kind = Stop.DISARMED if isinstance(problem, VehicleDisarmed) else Stop.CONTROL_TAKEN
+            self._stopped(StopReason(kind, f"stopped: {problem}"))
             plant.release()
             raise
         except BaseException as problem:

@@ -31,6 +31,10 @@ class LinkProxy:
         self.dropped_commands: set[int] = set()  # MAV_CMD ids not passed up (COMMAND_LONG/INT)
         self.dropped_types: set[str] = set()  # message types not passed up
         self.dropped_down: set[str] = set()  # message types not passed down to the companion
+        # Called with every message passed down to the companion / up to the vehicle, before it goes
+        # (in the relay's thread).
+        self.on_down = None
+        self.on_up = None
         self._down_parser = mavlink.MAVLink(None)
         self._down_parser.robust_parsing = True
         self.dropped: list[str] = []  # what was held back, by message type
@@ -56,12 +60,20 @@ class LinkProxy:
             if kind in ("COMMAND_LONG", "COMMAND_INT") and message.command in self.dropped_commands:
                 self.dropped.append(f"{kind} {message.command}")
                 return False
+            if self.on_up is not None:
+                self.on_up(message)
         return True
 
     def _passes_down(self, data: bytes) -> bool:
-        if not self.dropped_down:
+        if not self.dropped_down and self.on_down is None:
             return True
-        return not any(m.get_type() in self.dropped_down for m in self._down_parser.parse_buffer(data) or ())
+        messages = self._down_parser.parse_buffer(data) or ()
+        if any(m.get_type() in self.dropped_down for m in messages):
+            return False
+        for message in messages:
+            if self.on_down is not None:
+                self.on_down(message)
+        return True
 
     def _relay(self) -> None:
         sockets = [self._vehicle_side, self._companion_side]

@@ -8,6 +8,10 @@ vehicle never hears, a setpoint stream it never gets (so it denies offboard), a 
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import threading
 import time
 
 from pymavlink import mavutil
@@ -15,7 +19,7 @@ from pymavlink import mavutil
 from link_proxy import LinkProxy
 from sitl_process import SitlProcess, free_udp_port, read_setpoint_times
 from test_aborts import mode_sequence, settled_end
-from test_fly import EXACT_PACED, fly, fly_until_row, mcap_topics, only_run, tlog_types
+from test_fly import EXACT_PACED, REPO, fly, fly_until_row, mcap_topics, only_run, tlog_types
 import pytest  # noqa: E402
 
 
@@ -146,3 +150,89 @@ def test_pilot_takes_over_and_the_companion_lets_go(tmp_path):
     assert read_setpoint_times(setpoint_log)[-1] - took_over < 1.2
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
     assert "left offboard mode" in summary["stop_reason"]
+
+
+def test_ctrl_c_right_after_the_vehicle_accepted_arm_holds_and_lands(tmp_path):
+    """SIGINT the moment the vehicle's ACCEPTED answer to ARM reaches the companion, before any
+    heartbeat says armed (they come once a second): the vehicle is armed, and it is told to hold
+    and land like any other, not left armed with "nothing was commanded"."""
+    companion_port = free_udp_port()
+    with LinkProxy(companion_port) as proxy, \
+            SitlProcess(api_port=proxy.vehicle_port, truth_log=tmp_path / "truth.csv", **EXACT_PACED) as sitl:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{companion_port}",
+             "--exact-lockstep", "--iterations", "0", "--out", str(tmp_path / "runs"), "--quiet"],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        accepted = threading.Event()
+
+        def interrupt_on_arm_accepted(message):
+            if (message.get_type() == "COMMAND_ACK" and message.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+                    and message.result == mavlink.MAV_RESULT_ACCEPTED and not accepted.is_set()):
+                accepted.set()
+                proxy.dropped_down = {"HEARTBEAT"}  # no armed heartbeat before the signal lands
+                process.send_signal(signal.SIGINT)
+
+        def heartbeats_again_once_it_commands(message):
+            if accepted.is_set() and message.get_type() == "COMMAND_LONG":
+                proxy.dropped_down = set()  # it must see the modes it asks for take hold
+
+        proxy.on_down = interrupt_on_arm_accepted
+        proxy.on_up = heartbeats_again_once_it_commands
+        try:
+            assert accepted.wait(60), "the vehicle never accepted arming"
+            _, stderr = process.communicate(timeout=60)
+        finally:
+            if process.poll() is None:
+                process.kill()
+        time.sleep(0.5)  # the vehicle, released, goes on landing
+        truth = sitl.read_truth()
+    assert process.returncode == 130
+    assert "interrupted; the vehicle was told to hold, then to land" in last_line(stderr), stderr
+    assert "not armed" not in stderr
+    modes = mode_sequence(truth)
+    assert "land" in modes and "offboard" not in modes, modes
+
+
+def test_a_vehicle_disarmed_in_the_air_is_its_own_stop_and_is_told_nothing_more(tmp_path):
+    """A ground station force-disarms the vehicle mid-table (a pilot's kill switch does the same): the
+    companion stops streaming at once, commands nothing more (no hold, no land to a falling vehicle)
+    and says it disarmed, not that a fence or the tracking error stopped it."""
+    setpoint_log = tmp_path / "setpoints.csv"
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=EXACT_PACED["speed"], wind="lab", truth_log=tmp_path / "truth.csv",
+                     params=FAILSAFE_AT_SPEED,
+                     extra_args=[*EXACT_PACED["extra_args"], "--setpoint-log", str(setpoint_log)]) as sitl:
+        process = fly_until_row(port, tmp_path / "runs", 3, "--exact-lockstep")
+        pilot = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=240)
+        try:
+            pilot.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
+            _, stderr = process.communicate(timeout=60)
+        finally:
+            pilot.close()
+            if process.poll() is None:
+                process.kill()
+        sitl.stop()
+        truth = sitl.read_truth()
+        commands = commands_after_disarm(only_run(tmp_path / "runs") / "flights" / "flight_000.tlog")
+    assert process.returncode == 1
+    error = last_line(stderr)
+    assert "the vehicle disarmed in flight (it said 'Disarmed" in error and "nothing more was commanded" in error, error
+    armed_at = next(i for i, row in enumerate(truth) if row["armed"] == 1)
+    disarmed = next(row["time_s"] for row in truth[armed_at:] if row["armed"] == 0)
+    assert read_setpoint_times(setpoint_log)[-1] - disarmed < 0.2  # the stream stopped within a few ticks
+    assert commands == [], commands  # no hold or land commanded after the disarm
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert summary["stop"] == "disarmed" and "disarmed in flight" in summary["stop_reason"]
+
+
+def commands_after_disarm(tlog) -> list[int]:
+    """The commands the companion sent after the vehicle said it disarmed (the tlog keeps the order)."""
+    log = mavutil.mavlink_connection(str(tlog))
+    commands, disarmed = [], False
+    for msg in iter(lambda: log.recv_match(type=["COMMAND_LONG", "STATUSTEXT"]), None):
+        if msg.get_type() == "STATUSTEXT":
+            disarmed = disarmed or msg.text.startswith("Disarmed")
+        elif disarmed and msg.get_srcSystem() == 255 and msg.command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            commands.append(msg.command)
+    assert disarmed, "the tlog has no disarm"
+    return commands

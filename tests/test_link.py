@@ -2,7 +2,7 @@
 
 import pytest
 
-from ilc_companion.link.base import LinkError, VehicleClock
+from ilc_companion.link.base import LinkError, VehicleClock, VehicleStatus
 from ilc_companion.link.connection import ConnectionStringError, parse_connection
 
 
@@ -168,3 +168,49 @@ def test_the_links_speak_mavlink_2_whoever_imported_pymavlink_first():
     env = {k: v for k, v in os.environ.items() if k != "MAVLINK20"}
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+@pytest.mark.parametrize("text, armed", [
+    ("Armed by external command", True), ("[cmd] Disarmed by RC", False),  # PX4
+    ("Arming motors", True), ("Disarming motors", False), ("ARMING MOTORS", True),  # ArduCopter
+    ("Armed", True), ("Disarmed: auto-disarmed after landing", False),  # the bundled SITL
+])
+def test_a_vehicle_that_says_it_armed_or_disarmed_is_believed_at_once(text, armed):
+    status = VehicleStatus(now=lambda: 0.0)
+    status.heard_heartbeat_armed(not armed)
+    status.said(text)
+    assert status.armed is armed and text in status.armed_by
+
+
+@pytest.mark.parametrize("text", ["Arming denied: not landed", "PreArm: Throttle too high", "Arm: check GPS",
+                                  "Disarming denied: vehicle is in the air", "Preflight Fail: armed state unknown"])
+def test_texts_about_arming_that_change_nothing_are_not_arming(text):
+    status = VehicleStatus(now=lambda: 0.0)
+    status.said(text)
+    assert not status.armed and status.armed_by == "heartbeat"
+
+
+def test_an_accepted_arm_outlives_the_one_heartbeat_sent_before_it_but_not_two():
+    status = VehicleStatus(now=lambda: 0.0)
+    status.heard_heartbeat_armed(False)
+    status.heard_armed(True, "it accepted arming")
+    assert status.armed and not status.armed_confirmed
+    status.heard_heartbeat_armed(False)  # composed before the vehicle published its new state
+    assert status.armed
+    status.heard_heartbeat_armed(False)  # the vehicle's word since: it did not arm after all
+    assert not status.armed and status.armed_by == "heartbeat"
+    status.heard_armed(True, "it accepted arming")
+    status.heard_heartbeat_armed(True)
+    assert status.armed_confirmed
+
+
+def test_a_disarm_in_the_air_is_not_undone_by_the_land_detector_or_a_late_heartbeat():
+    status = VehicleStatus(now=lambda: 0.0)
+    status.heard_landed("on_ground")
+    status.heard_landed("in_air")  # leaving the ground: armed, whatever the heartbeat has not said yet
+    assert status.armed and status.armed_by == "it took off"
+    status.heard_heartbeat_armed(True)
+    status.said("Disarmed by external command")
+    status.heard_heartbeat_armed(True)  # on its way before the disarm
+    status.heard_landed("in_air")  # the land detector lags a falling vehicle
+    assert not status.armed

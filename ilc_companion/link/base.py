@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import abc
 import math
+import re
 import struct
 import threading
 import time
@@ -32,13 +33,23 @@ class Sample:
     velocity: np.ndarray  # NED, m/s
 
 
+# What autopilots say when they arm or disarm (PX4 "Armed by external command", "[cmd] Disarmed by
+# RC"; ArduCopter "Arming motors", "Disarming motors"; the bundled SITL "Armed", "Disarmed: why").
+# "Arming denied", "PreArm: ..." and "Disarming denied" say nothing changed.
+ARMING_TEXT = re.compile(r"^(?:\[\w+\]\s*)?(?:(?P<armed>armed\b|arming motors\b)|(?P<disarmed>disarmed\b|disarming motors\b))",
+                         re.IGNORECASE)
+
+
 @dataclass
 class VehicleStatus:
     # The link's clock for every stamp below: the wall's, or the vehicle's under exact lockstep.
     now: Callable[[], float] = time.monotonic
     autopilot: str = "unknown"  # the name of the link's dialect: px4 | ardupilot | unknown
     mode: str = "unknown"  # offboard, guided, hold, position, takeoff, land, rtl, manual, other names
+    # Whether it is armed, by the newest word of it from any source (heard_armed); `armed_by` says
+    # which. The heartbeat alone is a second late: a vehicle that accepted ARM is armed now.
     armed: bool = False
+    armed_by: str = "heartbeat"
     landed: str = "unknown"  # on_ground | in_air | takeoff | landing | unknown
     attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))  # roll, pitch, yaw, rad
     # Attitude reports (time, roll/pitch/yaw) not yet taken by a recorder: every one of them.
@@ -64,8 +75,43 @@ class VehicleStatus:
         return self.rangefinder[1]
     messages: deque = field(default_factory=lambda: deque(maxlen=50))  # (s on `now`, STATUSTEXT) from the vehicle
 
+    # Heartbeats still to come that may have left the vehicle before the event heard_armed was told
+    # of (PX4 acknowledges ARM before it publishes its new state): one, as they come at 1 Hz.
+    _heartbeats_behind: int = 0
+    heartbeat_armed: bool = False  # what the newest heartbeat said
+
+    def heard_armed(self, armed: bool, source: str) -> None:
+        """An event that says the vehicle (dis)armed just now: its acknowledgement of our ARM, its
+        own text, its take-off."""
+        self.armed, self.armed_by, self._heartbeats_behind = armed, source, 1
+
+    def heard_heartbeat_armed(self, armed: bool) -> None:
+        """A heartbeat's armed flag: the vehicle's steady word, believed unless it contradicts an
+        event heard since the heartbeat before it (then the next one decides)."""
+        self.heartbeat_armed = armed
+        if armed != self.armed and self._heartbeats_behind:
+            self._heartbeats_behind -= 1
+            return
+        if armed != self.armed:
+            self.armed, self.armed_by = armed, "heartbeat"
+        self._heartbeats_behind = 0
+
+    @property
+    def armed_confirmed(self) -> bool:
+        """Armed, and its heartbeat says so too (the state an autopilot checks a take-off against)."""
+        return self.armed and self.heartbeat_armed
+
+    def heard_landed(self, landed: str) -> None:
+        """EXTENDED_SYS_STATE's landed state; leaving the ground says it is armed."""
+        if self.landed == "on_ground" and landed in ("takeoff", "in_air") and not self.armed:
+            self.heard_armed(True, "it took off")
+        self.landed = landed
+
     def said(self, text: str) -> None:
         self.messages.append((self.now(), text))
+        arming = ARMING_TEXT.match(text.strip())
+        if arming:
+            self.heard_armed(bool(arming["armed"]), f"it said '{text.strip()}'")
 
     def recent_messages(self, seconds: float = 5.0) -> list[str]:
         """What the vehicle said in the last `seconds` (on `now`), oldest first: only these explain

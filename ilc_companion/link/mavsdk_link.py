@@ -170,9 +170,9 @@ class MavsdkLink(VehicleLink):
         elif kind == "mode":
             s.mode = _MODES.get(value, value.name.lower())
         elif kind == "armed":
-            s.armed = bool(value)
+            s.heard_heartbeat_armed(bool(value))  # MAVSDK's armed is its heartbeat's flag
         elif kind == "landed":
-            s.landed = _LANDED.get(value, "unknown")
+            s.heard_landed(_LANDED.get(value, "unknown"))
         elif kind == "text":
             s.said(value)
         elif kind == "armable":
@@ -218,6 +218,7 @@ class MavsdkLink(VehicleLink):
         while True:
             try:
                 self._call("arming", self._action.arm)
+                self.status.heard_armed(True, "it accepted arming")
                 break
             except LinkError as refusal:
                 # MAVSDK reports PX4's "temporarily rejected" as denied: ask again until the deadline.
@@ -225,7 +226,8 @@ class MavsdkLink(VehicleLink):
                     raise LinkError(f"{refusal} for {timeout:.0f} s; fix what it reports, or allow it longer with "
                                     f"--timeout") from None
             self.pump_for(self.arm_retry)
-        self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
+        self.wait_for(lambda: self.status.armed_confirmed, 5.0, "the vehicle to report armed",
+                      "check its pre-arm messages")
 
     def _takeoff(self, altitude: float) -> None:
         self._call("setting the take-off altitude", self._action.set_takeoff_altitude, float(altitude))

@@ -272,7 +272,8 @@ class PymavlinkLink(VehicleLink):
                                 + (f": it said '{said}'" if said else "")
                                 + "; fix what it reports, or allow it longer with --timeout")
             self.pump_for(self.arm_retry)
-        self.wait_for(lambda: self.status.armed, 5.0, "the vehicle to report armed", "check its pre-arm messages")
+        self.wait_for(lambda: self.status.armed_confirmed, 5.0, "the vehicle to report armed",
+                      "check its pre-arm messages")
 
     def _takeoff(self, altitude: float) -> None:
         # Where the vehicle stands now: its home moves when it arms, and the HOME_POSITION saying so
@@ -338,7 +339,7 @@ class PymavlinkLink(VehicleLink):
             if not s.heartbeats:
                 self._use_dialect(dialects.for_autopilot(msg.autopilot))
             self._heard_heartbeat()
-            s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            s.heard_heartbeat_armed(bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
             s.mode = self.dialect.mode_name(msg.custom_mode)
         elif kind == "LOCAL_POSITION_NED":
             return self._heard_position(msg.time_boot_ms / 1000.0, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
@@ -347,9 +348,13 @@ class PymavlinkLink(VehicleLink):
         elif kind == "NAMED_VALUE_INT" and self.lockstep and lockstep.is_lockstep(msg):
             self.clock.reach(msg.value / 1000.0)
         elif kind == "COMMAND_ACK":
+            if getattr(msg, "target_system", 0) not in (0, COMPANION_SYSID):
+                return None  # another ground station's answer
             self._acks[msg.command] = msg.result
+            if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and msg.result == mavlink.MAV_RESULT_ACCEPTED:
+                self.status.heard_armed(True, "it accepted arming")  # the companion never disarms
         elif kind == "EXTENDED_SYS_STATE":
-            self.status.landed = _LANDED.get(msg.landed_state, "unknown")
+            self.status.heard_landed(_LANDED.get(msg.landed_state, "unknown"))
         elif kind == "HOME_POSITION":
             self.status.home_amsl = msg.altitude / 1000.0
         elif kind == "GLOBAL_POSITION_INT":
