@@ -10,6 +10,7 @@ import math
 import os
 import signal
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from .link.signing import load_signing_key
@@ -125,22 +126,45 @@ class Interrupted(KeyboardInterrupt):
         self.exit_code = 128 + signum
 
 
-def _interrupt_on_signals() -> None:
+class Signals:
     """SIGINT (Ctrl-C), SIGTERM (a service manager, `kill`) and SIGHUP (the terminal or the SSH
-    session closed) stop the run in order: hold, then land or hold as the mission says. Installed
-    explicitly: a process started in the background by a script inherits SIGINT ignored, and a
-    flight must still stop when told to. Only the first one interrupts: a second Ctrl-C while the
-    companion tells the vehicle to hold and land must not cut that short."""
-    stopping = []
+    session closed) stop the run in order: while it flies, the first one raises Interrupted and the
+    vehicle is told to hold, then land or hold as the mission says. Installed explicitly: a process
+    started in the background by a script inherits SIGINT ignored, and a flight must still stop
+    when told to. Only the first one counts: a second Ctrl-C while the companion tells the vehicle
+    to hold and land must not cut that short.
 
-    def interrupt(signum, frame):
-        if stopping:
+    Once the session is over (`hold`), a signal is only noted: nothing may cut short the shutdown
+    of the link and the bundled SITL, or the one result line; the report, which can be written
+    again, is the one step it may stop (`interruptible`)."""
+
+    def __init__(self):
+        self.received: int | None = None
+        self._holding = False
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(signum, self._on_signal)
+
+    def _on_signal(self, signum, frame):
+        if self.received is not None:
             return
-        stopping.append(signum)
-        raise Interrupted(signum)
+        self.received = signum
+        if not self._holding:
+            raise Interrupted(signum)
 
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, interrupt)
+    def hold(self) -> None:
+        self._holding = True
+
+    @contextlib.contextmanager
+    def interruptible(self):
+        self._holding = False
+        try:
+            yield
+        finally:
+            self._holding = True
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.received
 
 
 def _is_file(path: Path) -> bool:
@@ -196,9 +220,58 @@ def _failed(args: argparse.Namespace, code: int, message: str, run_dir: Path | N
     return code
 
 
+@dataclass
+class Outcome:
+    """How `fly` ended, said once everything it started has shut down: 0 with the session, or
+    an exit code and its one-line message."""
+
+    code: int
+    message: str = ""
+    run_dir: Path | None = None
+    session: Session | None = None
+
+
 def fly(args: argparse.Namespace) -> int:
-    _interrupt_on_signals()
+    signals = Signals()
     progress = Progress("quiet" if args.quiet else "json" if args.json else "auto")
+    try:
+        outcome = _fly(args, progress, signals)
+    except Interrupted as interrupt:  # before there was a vehicle to tell anything
+        signals.hold()
+        outcome = Outcome(interrupt.exit_code, "interrupted before a vehicle answered; nothing was commanded")
+    if outcome.code:
+        return _failed(args, outcome.code, outcome.message, outcome.run_dir)
+    run_dir = outcome.run_dir
+    rerun = _report_later(run_dir)
+    if signals.received is not None:  # while the link and the bundled SITL shut down
+        return _failed(args, signals.exit_code, f"interrupted after the last flight; {rerun}", run_dir)
+    if not args.no_report:
+        try:
+            with signals.interruptible():
+                report_dir = write_report(run_dir)
+            progress.message(f"report: {report_dir / 'report.md'}")
+        except ReportError as problem:
+            print(f"ilc-companion fly: no report: {one_line(str(problem))}", file=sys.stderr)
+        except Interrupted as interrupt:
+            return _failed(args, interrupt.exit_code, f"interrupted while writing the report; {rerun}", run_dir)
+    try:
+        _report(outcome.session, run_dir, args)
+    except BrokenPipeError:
+        raise  # the reader left: cli.main ends quietly
+    except OSError as problem:  # stdout is a full disk, a closed file: the run itself is safe
+        print(f"ilc-companion fly: cannot print the result ({problem.strerror or problem}); it is in "
+              f"{run_dir / 'summary.json'}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _report_later(run_dir: Path) -> str:
+    return f"the run is complete in {run_dir}: write its report with 'ilc-companion report {run_dir}'"
+
+
+def _fly(args: argparse.Namespace, progress: Progress, signals: Signals) -> Outcome:
+    """Fly the session; once it is over, whatever the reason, signals are held while the link and
+    the bundled SITL shut down (the ExitStack)."""
     try:
         if args.resume and not _is_file(Path(args.resume) / "summary.json"):
             raise UsageError(f"--resume {args.resume}: not a run directory (no summary.json there); give the "
@@ -212,20 +285,28 @@ def fly(args: argparse.Namespace) -> int:
             # MAVSDK listens on its own port; the SITL is pointed at it.
             connection = Connection("udpin", "127.0.0.1", _free_udp_port())
     except (MissionError, ConnectionStringError, ValueError) as problem:
-        return _failed(args, 2, str(problem))
-    iterations = mission.learning.iterations if args.iterations is None else args.iterations
-    run_dir = plant = None
+        return Outcome(2, str(problem))
     with contextlib.ExitStack() as stack:
-        if args.resume:  # owned and read before anything starts: another fly may be flying it
-            run = RunDirectory(Path(args.resume))
-            run_dir = run.path
-            try:
-                stack.enter_context(run.lock())
-                session = Session.resume(run, mission, args.iterations)
-            except RunDirectoryBusy as problem:
-                return _failed(args, 1, str(problem), run_dir)
-            except (SessionError, RunDirectoryError) as problem:  # damaged, or its next table unsafe: bad input
-                return _failed(args, 2, f"{problem} (run kept in {run_dir})", run_dir)
+        try:
+            return _fly_session(args, progress, signals, stack, mission, connection, signing_key)
+        finally:
+            signals.hold()  # before the stack shuts the link and the bundled SITL down
+
+
+def _fly_session(args, progress, signals, stack, mission, connection, signing_key) -> Outcome:
+    iterations = mission.learning.iterations if args.iterations is None else args.iterations
+    run_dir = plant = session = None
+    if args.resume:  # owned and read before anything starts: another fly may be flying it
+        run = RunDirectory(Path(args.resume))
+        run_dir = run.path
+        try:
+            stack.enter_context(run.lock())
+            session = Session.resume(run, mission, args.iterations)
+        except RunDirectoryBusy as problem:
+            return Outcome(1, str(problem), run_dir)
+        except (SessionError, RunDirectoryError) as problem:  # damaged, or its next table unsafe: bad input
+            return Outcome(2, f"{problem} (run kept in {run_dir})", run_dir)
+    try:
         try:
             if args.plant == "in-process":
                 plant, vehicle, seeds = _in_process_plant(args, mission)
@@ -241,36 +322,29 @@ def fly(args: argparse.Namespace) -> int:
                 progress.message(f"run directory {run_dir}")
                 session = Session(mission, run, iterations, seeds=seeds, vehicle=vehicle)
             session.fly(plant, progress)
-        except EmbeddedSitlUsageError as problem:  # --speed or --wind: refused before anything flew
-            return _failed(args, 2, str(problem))
-        except (LinkError, FlightError, EmbeddedSitlError, SessionError, RunDirectoryError, laws.LawError,
-                OSError) as problem:
-            bundled = args.connect is None
-            then = f"; {plant.left_vehicle}" if plant and plant.left_vehicle and not bundled else ""
-            return _failed(args, 1, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)
-        except KeyboardInterrupt as interrupt:
-            if plant and plant.left_vehicle:
-                what = plant.left_vehicle
-            elif isinstance(plant, Flight) and plant.link.status.armed:
-                what = "the vehicle is armed and was told nothing: watch it"
-            else:
-                what = "the vehicle was not armed, so nothing was commanded"
-            return _failed(args, getattr(interrupt, "exit_code", 130), f"interrupted; {what}"
-                           + (f"; resume with --resume {run_dir}" if run_dir else ""), run_dir)
-    try:
-        _report(session, run_dir, args)
-    except BrokenPipeError:
-        raise  # the reader left: cli.main ends quietly
-    except OSError as problem:  # stdout is a full disk, a closed file: the run itself is safe
-        print(f"ilc-companion fly: cannot print the result ({problem.strerror or problem}); it is in "
-              f"{run_dir / 'summary.json'}", file=sys.stderr)
-        return 1
-    if not args.no_report:
-        try:
-            progress.message(f"report: {write_report(run_dir) / 'report.md'}")
-        except ReportError as problem:
-            print(f"ilc-companion fly: no report: {one_line(str(problem))}", file=sys.stderr)
-    return 0
+        finally:
+            signals.hold()
+    except EmbeddedSitlUsageError as problem:  # --speed or --wind: refused before anything flew
+        return Outcome(2, str(problem))
+    except (LinkError, FlightError, EmbeddedSitlError, SessionError, RunDirectoryError, laws.LawError,
+            OSError) as problem:
+        bundled = args.connect is None
+        then = f"; {plant.left_vehicle}" if plant and plant.left_vehicle and not bundled else ""
+        return Outcome(1, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)
+    except KeyboardInterrupt as interrupt:
+        code = getattr(interrupt, "exit_code", 130)
+        if session is not None and session.flown_to_its_end:  # while it landed, or just after
+            what = f"; {plant.left_vehicle}" if plant.left_vehicle else ""
+            return Outcome(code, f"interrupted after the last flight{what}; {_report_later(run_dir)}", run_dir)
+        if plant and plant.left_vehicle:
+            what = plant.left_vehicle
+        elif isinstance(plant, Flight) and plant.link.status.armed:
+            what = "the vehicle is armed and was told nothing: watch it"
+        else:
+            what = "the vehicle was not armed, so nothing was commanded"
+        return Outcome(code, f"interrupted; {what}" + (f"; resume with --resume {run_dir}" if run_dir else ""),
+                       run_dir)
+    return Outcome(0, run_dir=run_dir, session=session)
 
 
 def _mavlink_plant(args, mission, stack, connection, signing_key, progress):

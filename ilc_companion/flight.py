@@ -158,6 +158,14 @@ class Flight(Plant):
         self._after_abort(action)
 
     def interrupted(self, land: bool) -> None:
+        if self._phase in ("land", "landed") and not self.link.status.armed:
+            self.left_vehicle = "the vehicle had landed"
+            return
+        if self._phase == "land" and self.link.status.mode == self.link.dialect.reported_mode("land"):
+            # Already landing as told: a hold would stop it in the air, and a landing is what follows.
+            self.link.release()
+            self.left_vehicle = "the vehicle was left landing"
+            return
         self._hold()
         if land:
             self._land_now()

@@ -27,6 +27,9 @@ class UnsafeTableError(SessionError):
     """A table about to fly breaks the mission's guards."""
 
 
+FLOWN_TO_ITS_END = (Stop.CRITERION, Stop.DIVERGING, Stop.ITERATION_LIMIT, Stop.TABLE_REFUSED)
+
+
 class Session:
     """Learning iterations over one run directory; `resume` rebuilds one from what it holds."""
 
@@ -55,6 +58,12 @@ class Session:
     @property
     def stop_reason(self) -> str:
         return str(self.stop) if self.stop else ""
+
+    @property
+    def flown_to_its_end(self) -> bool:
+        """The loop stopped on its own (criterion, limit, divergence, a refused table): no flight
+        is left to resume, whatever happened while the vehicle landed after it."""
+        return self.stop is not None and self.stop.kind in FLOWN_TO_ITS_END
 
     @property
     def results(self) -> list[dict]:

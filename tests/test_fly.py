@@ -397,3 +397,95 @@ def test_resume_of_a_run_another_fly_is_flying_is_refused_at_once(tmp_path):
     finally:
         first.send_signal(signal.SIGINT)
         first.communicate(timeout=60)
+
+
+SHORT_MISSION = """name: short
+description: a quarter circle in 4 s, for tests of what happens around a flight
+frame: enu
+reference:
+  generator: circle
+  parameters: {radius: 0.5, omega: 0.4, z: 1.0}
+  samples: {start: 0.0, stop: 4.0, step: 0.5}
+timing: {waypoint_rate: 2.0, setpoint_rate: 20}
+learning: {law: p-type, gain: [0.2, 0.2, 0.0, 0.0], stop_mse: 0.0001, iterations: 0}
+safety:
+  fence: {min: [-1.5, -1.5, 0.4], max: [1.5, 1.5, 2.0]}
+"""
+
+
+def fly_until_phase(out: Path, phase: str, *extra: str) -> tuple[subprocess.Popen, list[str]]:
+    """Start `fly --json` on its bundled SITL; return once it reports `phase`, with the stdout lines so far."""
+    mission = out / "short.yaml"
+    out.mkdir(parents=True, exist_ok=True)
+    mission.write_text(SHORT_MISSION)
+    process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", str(mission),
+                                "--out", str(out / "runs"), "--json", *extra],
+                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in process.stderr:
+        try:
+            event = json.loads(line)
+        except ValueError:
+            continue
+        if event.get("phase") == phase:
+            return process
+    raise AssertionError(f"fly ended before the {phase} phase: exit {process.wait()}")
+
+
+def test_ctrl_c_while_the_last_landing_is_under_way_leaves_it_landing(tmp_path):
+    """The session is over and the vehicle lands as told: Ctrl-C must not switch it to hold in the
+    air and land it again, and the message must not suggest a --resume that would be refused."""
+    process = fly_until_phase(tmp_path, "land", "--speed", "2")
+    time.sleep(0.5)  # the vehicle is in its land mode now (about 1 s of its time)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    error = stderr.strip().splitlines()[-1]
+    assert "interrupted after the last flight; the vehicle was left landing" in error, error
+    assert "--resume" not in error and "ilc-companion report" in error, error
+    assert [json.loads(line)["exit_code"] for line in stdout.splitlines()] == [130]  # one result line
+    run = only_run(tmp_path / "runs")
+    modes = list(iter_modes(run / "flights" / "link_from_000.tlog"))
+    assert modes[-1] == "land" and "hold" not in modes[modes.index("land"):], modes
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["stop"] == "iteration limit" and "while landing" in summary["stop_reason"]
+
+
+def iter_modes(tlog: Path):
+    """The modes the companion commanded of the bundled SITL (as PX4), in order."""
+    from ilc_companion.link import dialects
+
+    log = mavutil.mavlink_connection(str(tlog))
+    for msg in iter(lambda: log.recv_match(type="COMMAND_LONG"), None):
+        if msg.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE and msg.get_srcSystem() == 255:
+            yield dialects.named("px4").mode_from_set_mode((msg.param1, msg.param2, msg.param3))
+
+
+@pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_as_the_vehicle_lands_gives_one_result_line_and_the_sitl_s_closing_line(tmp_path, signum, status):
+    process = fly_until_phase(tmp_path, "landed")
+    process.send_signal(signum)
+    stdout, stderr = process.communicate(timeout=60)
+    assert process.returncode == status, stderr
+    assert "Traceback" not in stderr
+    assert [json.loads(line)["exit_code"] for line in stdout.splitlines()] == [status]
+    error = stderr.strip().splitlines()[-1]
+    assert error.startswith("ilc-companion fly: interrupted after the last flight") and "ilc-companion report" in error
+    assert "SITL stopped at" in stderr  # it shut down in order, not cut short
+
+
+def test_a_signal_while_the_report_is_written_says_so_and_how_to_write_it_again(tmp_path):
+    process = fly_until_phase(tmp_path, "landed")
+    for line in process.stderr:  # the report starts once the SITL has stopped
+        if "SITL stopped at" in line:
+            break
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    assert [json.loads(line)["exit_code"] for line in stdout.splitlines()] == [130]
+    error = stderr.strip().splitlines()[-1]
+    assert "interrupted while writing the report" in error or "interrupted after the last flight" in error, error
+    run = only_run(tmp_path / "runs")
+    assert f"ilc-companion report {run}" in error
+    report = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "report", str(run)], cwd=REPO,
+                            capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0 and (run / "report" / "report.md").is_file()
