@@ -349,8 +349,8 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
 
 def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
     """(Flight over a connected link, vehicle facts, seeds); the bundled SITL's process started first
-    unless --connect. The vehicle first: one that never answers, or that this backend cannot fly,
-    leaves no run directory behind."""
+    unless --connect. The vehicle first: one that never answers or reports no position, or that
+    this backend cannot fly, leaves no run directory behind."""
     bundled = args.connect is None
     # With its own SITL and pymavlink, the vehicle's time moves only as the companion grants it.
     exact = args.backend == "pymavlink" and (bundled or args.exact_lockstep)
@@ -372,6 +372,7 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
                          + ("exact lockstep" if exact else "free-running") + f", speed {speed})")
     progress.message("connecting" if bundled else f"waiting for the vehicle on {connection}")
     link.connect(args.timeout)
+    link.wait_position(args.timeout)  # a vehicle that cannot tell where it is leaves no run directory
     return Flight(link, mission, progress, connect_timeout=args.timeout), vehicle, seeds
 
 
