@@ -145,7 +145,8 @@ class LearningLoop:
         broken = self.violations(u)
         if broken and mission.safety.on_violation == "clip":
             try:
-                u, broken = guards.clip(u, self.first_table(), mission.safety, mission.timing.waypoint_rate)
+                u, broken = guards.clip(u, self.first_table(), mission.safety, mission.timing.waypoint_rate,
+                                       mission.timing.interpolation)
                 self.clips += [{"table": f"u_{k:03d}", **v.as_dict()} for v in broken]
                 broken = []
             except ValueError:
@@ -158,7 +159,8 @@ class LearningLoop:
 
     def violations(self, table: np.ndarray) -> list:
         """What in `table` breaks the mission's guards (the start's own reference is the first row)."""
-        return guards.violations(table, self.first_table(), self.mission.safety, self.mission.timing.waypoint_rate)
+        return guards.violations(table, self.first_table(), self.mission.safety, self.mission.timing.waypoint_rate,
+                                 self.mission.timing.interpolation)
 
     @property
     def best_iteration(self) -> int | None:

@@ -21,7 +21,7 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
-from . import laws, shapes
+from . import guards, laws, shapes, trajectory
 from .frames import FRAMES, to_ned
 
 
@@ -43,6 +43,8 @@ class Timing:
     settle_start: float  # m: ... with its mean this close to the start (0: half max_tracking_error, at least 0.3 m)
     settle_timeout: float  # s: give up settling after this long
     hover_after: float  # s hovering at the first row after the table ends
+    interpolation: str = "hold"  # hold | linear | spline: the path between rows (trajectory.py)
+    feed_forward: str = "none"  # none | velocity | velocity+acceleration: the path's motion, sent with it
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,7 @@ class Safety:
     on_violation: str  # refuse | clip
     on_abort: str  # return | land: after an aborted repetition (fence left, error over the limit)
     on_interrupt: str  # land | hold: after Ctrl-C or SIGTERM
+    max_acceleration: float = 5.0  # m/s^2 a moving path (linear, spline) may ask of the vehicle
 
 
 @dataclass(frozen=True)
@@ -211,6 +214,11 @@ FIELDS: tuple[Field, ...] = (
           high=20.0, default_text="half max_tracking_error, at least 0.3"),
     Field("timing.settle.timeout", "positive", 60.0, "s", "give up settling after this long", high=600.0),
     Field("timing.hover_after", "number", 2.0, "s", "hover at the first row after the table", low=0.0, high=60.0),
+    Field("timing.interpolation", "str", "hold", choices=trajectory.INTERPOLATIONS,
+          help="the setpoint between rows: hold each row (a staircase), linear, or a spline through them"),
+    Field("timing.feed_forward", "str", "none", choices=trajectory.FEED_FORWARDS,
+          help="the path's motion sent with each setpoint (needs linear or spline): the autopilot then need "
+               "not lag to move"),
     Field("learning", "mapping", None, help="the law that rewrites the table between flights, and when to stop"),
     Field("learning.law", "str", None, choices=lambda: tuple(laws.LAWS), help="the learning law"),
     Field("learning.gain", "gain", None, "", "Γ over (x, y, z, yaw); its non-zero entries choose the axes learned",
@@ -226,6 +234,8 @@ FIELDS: tuple[Field, ...] = (
     Field("safety.max_correction", "positive", 0.5, "m", "a learned row from its reference row", high=10.0),
     Field("safety.max_step", "positive", 0.5, "m", "between consecutive rows", high=10.0),
     Field("safety.max_speed", "positive", 2.0, "m/s", "a row step times the waypoint rate", high=20.0),
+    Field("safety.max_acceleration", "positive", 5.0, "m/s^2", "what a moving path (linear, spline) asks of the "
+          "vehicle", high=50.0),
     Field("safety.max_tracking_error", "positive", 1.0, "m", "a flight further off its row is aborted", high=20.0),
     Field("safety.on_violation", "str", "refuse", choices=("refuse", "clip"),
           help="a learned table over a limit: stop the session, or clip it back inside"),
@@ -663,12 +673,17 @@ def _timing(s: _Section) -> Timing:
         settle_start=settle.read("start_tolerance"),
         settle_timeout=settle.read("timeout"),
         hover_after=s.read("hover_after"),
+        interpolation=s.read("interpolation"),
+        feed_forward=s.read("feed_forward"),
     )
     settle.finish()
     s.finish()
     if setpoint_rate < waypoint_rate:
         raise s.doc.error(s.path + ("setpoint_rate",),
                           f"{setpoint_rate} Hz is below the waypoint rate {waypoint_rate}: every row must be sent")
+    if timing.feed_forward != "none" and timing.interpolation == "hold":
+        raise s.doc.error(s.path + ("feed_forward",), f"{timing.feed_forward}: a held row does not move; set "
+                                                      f"timing.interpolation to spline (or linear)")
     return timing
 
 
@@ -713,6 +728,7 @@ def _safety(s: _Section) -> Safety:
         on_violation=s.read("on_violation"),
         on_abort=s.read("on_abort"),
         on_interrupt=s.read("on_interrupt"),
+        max_acceleration=s.read("max_acceleration"),
     )
     s.finish()
     return safety
@@ -752,3 +768,10 @@ def _check_mission(doc: _Doc, m: Mission) -> None:
         j = int(steps.argmax())
         raise doc.error(("safety", "max_step"), f"rows {j}->{j + 1} are {steps[j]:.3f} m apart, over max_step "
                                                 f"{m.safety.max_step}")
+    reference = np.vstack([m.rows[:1], m.rows])  # the first table: the start at the first row
+    too_fast = guards.acceleration_violation(reference, m.safety, m.timing.waypoint_rate, m.timing.interpolation)
+    if too_fast:
+        raise doc.error(("safety", "max_acceleration"),
+                        f"the reference flown as a {m.timing.interpolation} path asks {too_fast.value:.2f} m/s^2 at "
+                        f"{too_fast.where}, over max_acceleration {m.safety.max_acceleration:g}: slow the path or "
+                        f"raise the limit if the vehicle can")

@@ -1,0 +1,134 @@
+"""The path a table makes in time: what each streamed setpoint is, and what the vehicle is judged
+against at every instant. Pure numpy.
+
+A table's knots are its start at t0 and its row j at t0 + (j + 1) / waypoint_rate: the instant
+the flown position is sampled for row j (flight.py), so a row's sample meets the setpoint that
+asked for it. Between knots the table is interpolated (`timing.interpolation`):
+
+- hold: the staircase. Row j is held from t0 + j / rate until the next one comes; no motion is
+  sent with it. How the seed paper flies, and the default.
+- linear: straight from knot to knot at constant speed; the velocity jumps at each knot.
+- spline: a cubic spline through every knot, continuous in velocity and acceleration, at rest at
+  its first and last knot (the vehicle hovers still before the table and comes back after it).
+
+Yaw is interpolated the same way after unwrapping, so a path that turns through ±180° turns the
+short way at each step. Velocity, acceleration and yaw rate are the path's own derivatives:
+whatever a table's rows are (the reference, a learned table), what it streams is kinematically
+consistent, as PX4 asks of a trajectory setpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+INTERPOLATIONS = ("hold", "linear", "spline")
+FEED_FORWARDS = ("none", "velocity", "velocity+acceleration")
+
+
+@dataclass(frozen=True)
+class PathPoint:
+    position: np.ndarray  # (3,), the table's frame, m
+    yaw: float  # rad, in (-pi, pi]
+    velocity: np.ndarray  # (3,) m/s
+    acceleration: np.ndarray  # (3,) m/s^2
+    yaw_rate: float  # rad/s
+
+
+def wrap_angle(angle):
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class TablePath:
+    """A table (start, then N rows; x, y, z, yaw) as a function of time."""
+
+    def __init__(self, table: np.ndarray, t0: float, period: float, interpolation: str):
+        if interpolation not in INTERPOLATIONS:
+            raise ValueError(f"unknown interpolation {interpolation!r}; choose one of {', '.join(INTERPOLATIONS)}")
+        knots = np.array(table, dtype=float)
+        if knots.ndim != 2 or knots.shape[1] != 4 or len(knots) < 2:
+            raise ValueError("a table path needs a start and at least one row of x, y, z, yaw")
+        knots[:, 3] = np.unwrap(knots[:, 3])
+        self.knots = knots
+        self.t0, self.period, self.interpolation = float(t0), float(period), interpolation
+        self.end = self.t0 + (len(knots) - 1) * self.period
+        if interpolation == "spline":
+            self._curvature = _clamped_spline_curvature(knots, self.period)
+
+    def evaluate(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(values, velocities, accelerations) at `times`, each (len(times), 4): x, y, z, yaw (yaw
+        unwrapped; `at` wraps it). Before t0 and after the last knot the path rests at its ends."""
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        knots, h = self.knots, self.period
+        n = len(knots) - 1
+        if self.interpolation == "hold":
+            row = np.clip(np.floor((times - self.t0) / h).astype(int), 0, n - 1) + 1
+            zeros = np.zeros((len(times), 4))
+            return knots[row], zeros, zeros.copy()
+        s = np.clip(times - self.t0, 0.0, n * h)
+        k = np.clip(np.floor(s / h).astype(int), 0, n - 1)
+        u = (s - k * h)[:, None]
+        resting = ((times < self.t0) | (times > self.end))[:, None]
+        y0, y1 = knots[k], knots[k + 1]
+        if self.interpolation == "linear":
+            slope = (y1 - y0) / h
+            return y0 + slope * u, np.where(resting, 0.0, slope), np.zeros((len(times), 4))
+        m0, m1 = self._curvature[k], self._curvature[k + 1]
+        b = (y1 - y0) / h - h * (2.0 * m0 + m1) / 6.0
+        jerk = (m1 - m0) / h
+        values = y0 + u * (b + u * (m0 / 2.0 + u * jerk / 6.0))
+        velocities = b + u * (m0 + u * jerk / 2.0)
+        accelerations = m0 + u * jerk
+        return values, np.where(resting, 0.0, velocities), np.where(resting, 0.0, accelerations)
+
+    def at(self, t: float) -> PathPoint:
+        values, velocities, accelerations = (a[0] for a in self.evaluate([t]))
+        return PathPoint(values[:3], float(wrap_angle(values[3])), velocities[:3], accelerations[:3],
+                         float(velocities[3]))
+
+    def positions(self, times) -> np.ndarray:
+        """(len(times), 3) positions."""
+        return self.evaluate(times)[0][:, :3]
+
+    def peak_acceleration(self) -> tuple[float, int]:
+        """The largest acceleration (m/s^2) the path asks for, and the knot where it is: a spline's is
+        linear between knots, so its largest is at one; a linear path's velocity jumps at each
+        knot, by (change of velocity) / period over one row; a staircase asks nothing itself."""
+        if self.interpolation == "hold":
+            return 0.0, 0
+        if self.interpolation == "spline":
+            norms = np.linalg.norm(self._curvature[:, :3], axis=1)
+        else:
+            velocity = np.diff(self.knots[:, :3], axis=0) / self.period
+            jumps = np.diff(np.vstack([np.zeros(3), velocity, np.zeros(3)]), axis=0)
+            norms = np.linalg.norm(jumps, axis=1) / self.period
+        k = int(np.argmax(norms))
+        return float(norms[k]), k
+
+
+def _clamped_spline_curvature(knots: np.ndarray, h: float) -> np.ndarray:
+    """Second derivatives at the knots of the cubic spline through `knots` (uniform spacing h) with
+    zero velocity at both ends: the tridiagonal system solved by the Thomas algorithm, O(N)."""
+    y = knots
+    n = len(y) - 1
+    rhs = np.empty_like(y)
+    rhs[0] = 6.0 / h ** 2 * (y[1] - y[0])
+    rhs[n] = -6.0 / h ** 2 * (y[n] - y[n - 1])
+    rhs[1:n] = 6.0 / h ** 2 * (y[:-2] - 2.0 * y[1:-1] + y[2:])
+    diagonal = np.full(n + 1, 4.0)
+    diagonal[0] = diagonal[n] = 2.0
+    # Forward sweep (sub- and super-diagonals are 1), then back substitution.
+    c = np.empty(n + 1)
+    d = np.empty_like(rhs)
+    c[0] = 1.0 / diagonal[0]
+    d[0] = rhs[0] / diagonal[0]
+    for i in range(1, n + 1):
+        pivot = diagonal[i] - c[i - 1]
+        c[i] = 1.0 / pivot
+        d[i] = (rhs[i] - d[i - 1]) / pivot
+    curvature = np.empty_like(rhs)
+    curvature[n] = d[n]
+    for i in range(n - 1, -1, -1):
+        curvature[i] = d[i] - c[i] * curvature[i + 1]
+    return curvature

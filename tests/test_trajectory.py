@@ -1,0 +1,70 @@
+"""The path a table makes in time (ilc_companion/trajectory.py): pure."""
+
+import numpy as np
+import pytest
+
+from ilc_companion.trajectory import TablePath, wrap_angle
+
+
+def circle_table(omega=1.0, radius=1.0, period=0.1, n=200):
+    t = period * np.arange(n + 1)
+    table = np.column_stack([radius * np.cos(omega * t), radius * np.sin(omega * t), np.full_like(t, -1.0),
+                             wrap_angle(omega * t + np.pi / 2)])
+    return t, table
+
+
+def test_every_interpolation_passes_through_the_knots_at_their_sample_instants():
+    _, table = circle_table(n=50)
+    for interpolation in ("hold", "linear", "spline"):
+        path = TablePath(table, t0=3.0, period=0.1, interpolation=interpolation)
+        knot_times = 3.0 + 0.1 * np.arange(1, 51)
+        assert np.allclose(path.positions(knot_times - (1e-9 if interpolation == "hold" else 0)), table[1:, :3],
+                           atol=1e-9), interpolation
+
+
+def test_the_staircase_holds_row_j_from_its_switch_and_sends_no_motion():
+    _, table = circle_table(n=5)
+    path = TablePath(table, t0=0.0, period=0.5, interpolation="hold")
+    point = path.at(1.26)  # row 2 became active at 1.0
+    assert np.array_equal(point.position, table[3, :3]) and point.yaw == pytest.approx(table[3, 3])
+    assert not point.velocity.any() and not point.acceleration.any() and point.yaw_rate == 0.0
+
+
+def test_the_spline_s_motion_is_the_path_s_own_derivatives():
+    omega, radius = 1.0, 1.0
+    t, table = circle_table(omega, radius, period=0.1, n=300)
+    path = TablePath(table, t0=0.0, period=0.1, interpolation="spline")
+    mid = np.linspace(5.0, 25.0, 97)  # away from the ends, which start and end at rest
+    values, velocity, acceleration = path.evaluate(mid)
+    assert np.allclose(velocity[:, 0], -radius * omega * np.sin(omega * mid), atol=2e-4)
+    assert np.allclose(acceleration[:, 1], -radius * omega ** 2 * np.sin(omega * mid), atol=2e-3)
+    assert np.allclose(velocity[:, 3], omega, atol=1e-3)  # the yaw rate, through the ±pi wrap
+    # Consistent: the velocity is the position's numerical derivative.
+    dt = 1e-5
+    numerical = (path.positions(mid + dt) - path.positions(mid - dt)) / (2 * dt)
+    assert np.allclose(numerical, velocity[:, :3], atol=1e-6)
+
+
+def test_the_spline_starts_and_ends_at_rest_and_rests_outside():
+    _, table = circle_table(n=40)
+    path = TablePath(table, t0=1.0, period=0.1, interpolation="spline")
+    for t in (1.0, path.end, 0.5, path.end + 1.0):
+        point = path.at(t)
+        assert np.allclose(point.velocity, 0.0, atol=1e-12), t
+    assert np.allclose(path.at(0.5).position, table[0, :3]) and np.allclose(path.at(99.0).position, table[-1, :3])
+
+
+def test_linear_moves_at_constant_speed_and_its_implied_acceleration_is_the_jump_per_row():
+    table = np.array([[0, 0, -1, 0], [0.1, 0, -1, 0], [0.2, 0, -1, 0], [0.2, 0.1, -1, 0]], dtype=float)
+    path = TablePath(table, t0=0.0, period=0.1, interpolation="linear")
+    assert np.allclose(path.at(0.15).velocity, [1.0, 0.0, 0.0])
+    peak, knot = path.peak_acceleration()
+    assert peak == pytest.approx(np.sqrt(2) / 0.1) and knot == 2  # the turn: 1 m/s east to 1 m/s north
+
+
+def test_the_spline_s_peak_acceleration_is_the_largest_anywhere():
+    _, table = circle_table(omega=1.5, radius=1.0, period=0.1, n=100)
+    path = TablePath(table, t0=0.0, period=0.1, interpolation="spline")
+    peak, _ = path.peak_acceleration()
+    dense = np.linalg.norm(path.evaluate(np.linspace(0, path.end, 20001))[2][:, :3], axis=1)
+    assert peak == pytest.approx(dense.max(), rel=1e-6)
