@@ -233,6 +233,7 @@ def fly(args: argparse.Namespace) -> int:
             else:
                 plant, vehicle, seeds = _mavlink_plant(args, mission, stack, connection, signing_key, progress)
             if args.resume:
+                session.vehicle, session.seeds = vehicle, seeds  # what flies from here: each flight keeps its own
                 progress.message(f"resuming {run_dir} after {len(session.records)} flights")
             else:
                 run = RunDirectory.create(Path(args.out), mission)

@@ -82,6 +82,25 @@ def noise_floor_sentence(summary: dict) -> str:
             f"Learning cannot bring the MSE much below it.")
 
 
+def _learned_by(entry: dict, summary: dict) -> str:
+    """The law, Γ and options that learned a flight's table, as the report says it. Entries of
+    releases that did not record them have the run's own (what that release knew)."""
+    if entry.get("law") is None:
+        entry = summary
+    options = entry.get("options")
+    return f"**{entry['law']}**, Γ = {entry['gain']}" + (f", options {options}" if options else "")
+
+
+def _plant(entry: dict, summary: dict) -> str:
+    """What flew a flight, in a few words: the plant or connection, then the backend, wind and seed."""
+    vehicle = entry.get("vehicle") or summary.get("vehicle") or {}
+    seeds = entry.get("seeds") or summary.get("seeds") or {}
+    words = [vehicle.get("plant") or vehicle.get("connect") or "not recorded", vehicle.get("backend"),
+             f"wind {vehicle['sitl_wind']}" if "sitl_wind" in vehicle else None,
+             f"seed {seeds['sitl_noise']}" if "sitl_noise" in seeds else None]
+    return ", ".join(str(word) for word in words if word is not None)
+
+
 def write_report(run_dir: Path) -> Path:
     import matplotlib
 
@@ -112,6 +131,8 @@ def write_report(run_dir: Path) -> Path:
         chosen = sorted({index[0], best, index[-1]})
         errors = {k: _row_errors(run_dir, k, reference) for k in chosen}
         paths = {k: _flown_path(run_dir / entries[index.index(k)]["flight"], mission.frame) for k in chosen}
+        learned_by = [_learned_by(entry, summary) for entry in entries]
+        plants = [_plant(entry, summary) for entry in entries]
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError, OSError) as problem:
         raise ReportError(f"{run_dir / 'summary.json'} is not one fly wrote ({type(problem).__name__}: {problem}); "
                           f"restore it from a copy") from None
@@ -121,7 +142,9 @@ def write_report(run_dir: Path) -> Path:
 
     # Figure 9: MSE per iteration.
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.semilogy(index, mse, "o-", label=f"{summary['law']} (this run)")
+    one_law = len(set(learned_by)) == 1
+    first_law = entries[0].get("law") or summary["law"]
+    ax.semilogy(index, mse, "o-", label=f"{first_law} (this run)" if one_law else "this run")
     ax.axhline(mission.learning.stop_mse, color="tab:red", ls="--", label=f"stop criterion {mission.learning.stop_mse}")
     ax.set_xlabel("iteration k")
     ax.set_ylabel("MSE of row errors [m²]")
@@ -180,18 +203,26 @@ def write_report(run_dir: Path) -> Path:
     fig.savefig(out / "axes.png", dpi=120)
     plt.close(fig)
 
+    # A resume may have changed the law or the plant: then the table says each flight's.
+    one_plant = len(set(plants)) == 1
+    laws_line = f"Law {learned_by[0]}" if one_law else "Laws: each table's below, the first learned by " + learned_by[0]
     lines = [
         f"# {mission.name}: learning report", "",
-        f"Law **{summary['law']}**, Γ = {summary['gain']}, stop criterion {mission.learning.stop_mse} m², "
+        f"{laws_line}; stop criterion {mission.learning.stop_mse} m², "
         f"{mission.timing.waypoint_rate:g} waypoint/s, {len(reference)} rows.", "",
         f"Stopped by {summary['stop_reason']}. Best iteration: {best} "
         f"(table `{summary.get('best_table')}`).", "",
         noise_floor_sentence(summary), "",
-        "| iteration | MSE [m²] | continuous RMS [m] | table |", "|---:|---:|---:|---|",
+        "| iteration | MSE [m²] | continuous RMS [m] | table |" + ("" if one_law else " law |")
+        + ("" if one_plant else " plant |"),
+        "|---:|---:|---:|---|" + ("" if one_law else "---|") + ("" if one_plant else "---|"),
     ]
     lines += [f"| {e['index']} | {format_mse(e['mse'])} | {e['rms_continuous']:.4f} | `{e['table']}` |"
-              for e in entries]
-    lines += ["", f"Vehicle: {summary.get('vehicle', {})}; seeds: {summary.get('seeds', {})}.", "",
+              + ("" if one_law else f" {law} |") + ("" if one_plant else f" {plant} |")
+              for e, law, plant in zip(entries, learned_by, plants)]
+    vehicle = entries[-1].get("vehicle") or summary.get("vehicle", {})
+    seeds = entries[-1].get("seeds") or summary.get("seeds", {})
+    lines += ["", f"Vehicle{'' if one_plant else ' of the last flight'}: {vehicle}; seeds: {seeds}.", "",
               "![MSE per iteration](mse.png)", "", "![Top view](top_view.png)", "", "![Per axis](axes.png)", ""]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
     return out

@@ -10,7 +10,8 @@ back by `fly --resume` and `report`. Nothing here knows how a table was learned 
     flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
     flights/*.unfinished.*   recordings of a flight that did not finish, set aside when it is flown again
     flights/*.recovered.mcap a complete, indexed copy of a recording cut short by a kill (--resume, report)
-    summary.json             per-iteration MSE, stop reason, seeds, versions (rewritten atomically)
+    summary.json             per flight: MSE, its files, the law that learned its table and the plant
+                             that flew it; the stop reason, seeds, versions (rewritten atomically)
     .lock                    held (an OS lock) by the one `fly` that owns the folder, with its PID
 """
 
@@ -225,6 +226,13 @@ class IterationRecord:
     rows: str = ""
     skipped_rows: list = field(default_factory=list)
     hover_noise: float | None = None
+    # What learned the table (the first table is the reference, flown by the run's law) and what
+    # flew it: a resume may change either. None in entries of releases that did not record them.
+    law: str | None = None
+    gain: list | None = None
+    options: dict | None = None
+    vehicle: dict | None = None
+    seeds: dict | None = None
     others: dict = field(default_factory=dict)  # keys another release wrote: kept as they were
 
     def to_json(self) -> dict:
@@ -240,6 +248,9 @@ class IterationRecord:
         record.index, record.mse = int(record.index), float(record.mse)
         if not record.table:
             raise KeyError("table")
+        for name, kind in (("law", str), ("gain", list), ("options", dict), ("vehicle", dict), ("seeds", dict)):
+            if not isinstance(getattr(record, name), (kind, type(None))):
+                raise TypeError(f"{name} is not a {kind.__name__}")
         return record
 
 

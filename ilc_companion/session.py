@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, laws
 from .errors import CompanionError
 from .learning import FlownTable, LearningLoop, Stop, StopReason
-from .missions import Mission
+from .missions import Mission, load_mission
 from .plant import ControlTaken, FlightAborted, FlightFiles, Plant
 from .run_directory import IterationRecord, RunDirectory, RunFileError, read_table
 
@@ -43,6 +43,15 @@ class Session:
         self.pending_table: np.ndarray | None = None  # next_table_path's table, read by `resume`
         # The mission frame's origin in the autopilot's local frame ({"mode", "local_ned"}), once known.
         self.origin: dict | None = None
+        self.next_table_learned_by: dict | None = None  # next_table_path's law, gain and options
+        self.kept: dict = {}  # the summary a resumed run had: keys this release does not write are kept
+
+    @property
+    def learned_by(self) -> dict:
+        """The law, gain and options this session learns tables by (a flight's entry says its own):
+        every option the law flies with, its defaults included, as a release may change those."""
+        learning = self.mission.learning
+        return {"law": learning.law, "gain": list(learning.gain), "options": self.loop.law.as_options()}
 
     @property
     def iterations(self) -> int:
@@ -82,12 +91,21 @@ class Session:
             raise RunFileError(f"{run.path / 'summary.json'} is not one fly wrote ({type(problem).__name__}: "
                                f"{problem}); restore it from a copy") from None
         session.origin = on_disk.origin
+        session.kept = summary
         if len(on_disk.records) > session.iterations:
             raise RunFileError(f"{run.path} has flown all {len(on_disk.records)} flights of its limit "
                                f"({session.iterations} learning iterations): give --iterations "
                                f"{len(on_disk.records)} or more to fly on")
         for record, (table, positions) in zip(on_disk.records, on_disk.flights):
             session.loop.add_flight(table, positions, record.hover_noise)
+        # What an earlier release said of the whole run is what it knew of each flight: written into
+        # each entry now, before this session's law and plant take the run's own keys.
+        recorded = _learned_by_as_recorded(summary, run)
+        for record in on_disk.records:
+            if record.law is None:
+                record.law, record.gain, record.options = recorded["law"], recorded["gain"], recorded["options"]
+            if record.vehicle is None:
+                record.vehicle, record.seeds = (_if_a(dict, summary.get(key)) for key in ("vehicle", "seeds"))
         session.records = on_disk.records
         try:
             run.recover()
@@ -101,6 +119,10 @@ class Session:
                                    f"delete it to learn it again from the flights")
             session._check_before_flight(pending)  # it was written by whoever had the folder
             session.pending_table = pending
+            written = summary.get("next_table")
+            learned = written if isinstance(written, dict) and written.get("table") == run.relative(on_disk.pending) \
+                else recorded  # an earlier release: the law the run had when it wrote the table
+            session.next_table_learned_by = {key: learned.get(key) for key in ("law", "gain", "options")}
         return session
 
     # -- flying --------------------------------------------------------------------------------
@@ -111,6 +133,7 @@ class Session:
         elif not self.records:
             u = self.loop.first_table()
             self.next_table_path = self.run.write_table(0, self.mission, u)
+            self.next_table_learned_by = self.learned_by
         else:
             u = self._learn()
             if u is None:  # a guard refused the next table: nothing to fly (the stop reason says why)
@@ -180,12 +203,14 @@ class Session:
         loop = self.loop
         mse = loop.add_flight(table, flown.positions, flown.hover_noise)
         rows = self.run.write_rows(k, flown.positions, self.mission.frame)
+        learned_by = self.next_table_learned_by or self.learned_by
         self.records.append(IterationRecord(
             index=k, mse=mse, rms_continuous=flown.rms_continuous, t0=flown.t0,
             waypoint_rate=self.mission.timing.waypoint_rate, table=self.run.relative(self.next_table_path),
             flight=self.run.relative(files.recording), tlog=self.run.relative(files.link_log),
-            rows=self.run.relative(rows), skipped_rows=flown.skipped_rows, hover_noise=flown.hover_noise))
-        self.next_table_path = None
+            rows=self.run.relative(rows), skipped_rows=flown.skipped_rows, hover_noise=flown.hover_noise,
+            **learned_by, vehicle=dict(self.vehicle), seeds=dict(self.seeds)))
+        self.next_table_path = self.next_table_learned_by = None
         progress({"phase": "iteration", "index": k, "mse": mse, "rms_continuous": flown.rms_continuous,
                   "noise_floor": loop.noise_floor})
         self.stop = loop.stop_after_flight()
@@ -198,6 +223,7 @@ class Session:
             self.stop = u
             return None
         self.next_table_path = self.run.write_table(self.loop.flights, self.mission, u)
+        self.next_table_learned_by = self.learned_by
         self._write_summary()
         return u
 
@@ -216,11 +242,13 @@ class Session:
 
     def _write_summary(self) -> None:
         loop, best = self.loop, self.loop.best_iteration
-        self.run.write_summary({
+        next_table = None
+        if self.next_table_path is not None:  # written, not flown yet: what learned it, for a resume
+            next_table = {"table": self.run.relative(self.next_table_path), **(self.next_table_learned_by or {})}
+        summary = {
             "mission": self.mission.name,
             "mission_file": "mission.yaml",
-            "law": self.mission.learning.law,
-            "gain": list(self.mission.learning.gain),
+            **self.learned_by,  # what learns the run's next tables: the law of its latest fly
             "stop_mse": self.mission.learning.stop_mse,
             "iteration_limit": self.iterations,
             "iterations": self.results,
@@ -233,9 +261,30 @@ class Session:
             "origin": self.origin,
             "model": loop.model,
             "clips": loop.clips,
-            "seeds": self.seeds,
+            "next_table": next_table,
+            "seeds": self.seeds,  # of the latest fly's plant; each flight's entry says its own
             "vehicle": self.vehicle,
             "versions": {"ilc-companion": __version__, "python": platform.python_version(),
                          "numpy": np.__version__},
-        })
+        }
+        self.run.write_summary({**summary, **{k: v for k, v in self.kept.items() if k not in summary}})
+
+
+def _learned_by_as_recorded(summary: dict, run: RunDirectory) -> dict:
+    """The law, gain and options a run's own keys say its latest tables were learned by. Releases
+    that recorded no options flew the law with those its mission.yaml gives it (`fly --law`)."""
+    law, gain = _if_a(str, summary.get("law")), _if_a(list, summary.get("gain"))
+    options = _if_a(dict, summary.get("options"))
+    if options is None and law is not None:
+        try:
+            learning = load_mission(str(run.path / "mission.yaml")).with_law(law).learning
+            options = laws.create(learning.law, learning.options).as_options()
+        except (CompanionError, OSError, ValueError):  # unknown then: the entries say so (None)
+            options = None
+    return {"law": law, "gain": gain, "options": options}
+
+
+def _if_a(kind: type, value):
+    """`value` if it is a `kind`, else None: what a damaged summary says is not recorded."""
+    return value if isinstance(value, kind) else None
 

@@ -29,3 +29,24 @@ def test_the_in_process_plant_flies_the_session_fly_flies(tmp_path, capsys):
     again = main(["fly", "--plant", "in-process", "--resume", str(run), "--iterations", "3", "--quiet"])
     assert again == 0
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 4
+
+
+def test_a_bundled_sitl_run_resumed_in_process_says_which_plant_flew_each_flight(tmp_path, capsys):
+    """tests/data/run-format-0.1 was flown over MAVLink by the bundled SITL's process."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(Path(__file__).parent / "data" / "run-format-0.1", run)
+    before = json.loads((run / "summary.json").read_text())
+    code = main(["fly", "--plant", "in-process", "--resume", str(run), "--iterations", "3", "--quiet", "--no-report",
+                 "--seed", "4"])
+    _, err = capsys.readouterr()
+    assert code == 0, err
+    summary = json.loads((run / "summary.json").read_text())
+    entries = summary["iterations"]
+    assert [(e["vehicle"], e["seeds"]) for e in entries[:3]] == [(before["vehicle"], before["seeds"])] * 3
+    assert entries[3]["vehicle"]["plant"] == "in-process SITL" and entries[3]["seeds"] == {"sitl_noise": 4}
+    assert (summary["vehicle"], summary["seeds"]) == (entries[3]["vehicle"], entries[3]["seeds"])  # the latest fly's
+    assert main(["report", str(run)]) == 0
+    text = (run / "report" / "report.md").read_text()
+    assert "in-process SITL" in text and "bundled SITL" in text

@@ -47,3 +47,21 @@ def test_a_damaged_run_directory_is_one_line_naming_the_file(run, capsys, damage
     code, out, err = report(run, capsys)
     assert code == 2 and out == "" and says in err, err
     assert err.count("\n") == 1 and err.startswith("ilc-companion report: ")
+
+
+def test_the_report_says_the_law_of_each_flight_where_they_differ(tmp_path, capsys):
+    from ilc_companion.session import Session
+
+    mission = load_mission("lemniscate")
+    session = new_session(tmp_path, mission, iterations=1)
+    session.fly(FakeFlight(mission))
+    code, _, err = report(session.run_dir, capsys)
+    alike = (session.run_dir / "report" / "report.md").read_text()
+    assert code == 0 and "| law |" not in alike and "norm-optimal" not in alike, err
+    other = mission.with_law("norm-optimal")
+    Session.resume(session.run_dir, other, 3).fly(FakeFlight(other))
+    code, _, err = report(session.run_dir, capsys)
+    text = (session.run_dir / "report" / "report.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert code == 0 and len(rows) == 4, err
+    assert [("norm-optimal" in row, "p-type" in row) for row in rows] == [(False, True)] * 2 + [(True, False)] * 2

@@ -553,12 +553,17 @@ def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
 
     entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "t0": 12.5, "waypoint_rate": 1.0,
              "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": "flights/flight_003.tlog",
-             "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "battery": 0.8}
+             "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "law": "p-type",
+             "gain": [0.2, 0.2, 0.0, 0.0], "options": {}, "vehicle": {"plant": "in-process SITL"},
+             "seeds": {"sitl_noise": 0}, "battery": 0.8}
     assert IterationRecord.from_json(entry).to_json() == entry
     assert list(IterationRecord.from_json(entry).to_json()) == list(entry)  # summary.json's key order
     older = {"index": 0, "mse": 0.01, "table": "tables/u_000.csv"}  # no hover noise, no skipped rows
     assert IterationRecord.from_json(older).hover_noise is None
-    for broken in ({"mse": 0.01, "table": "t"}, {"index": 0, "mse": "much", "table": "t"}, {"index": 0, "mse": 0.1}):
+    assert IterationRecord.from_json(older).law is None  # not recorded: never made up here
+    for broken in ({"mse": 0.01, "table": "t"}, {"index": 0, "mse": "much", "table": "t"}, {"index": 0, "mse": 0.1},
+                   {"index": 0, "mse": 0.1, "table": "t", "law": 3},
+                   {"index": 0, "mse": 0.1, "table": "t", "vehicle": []}):
         with pytest.raises((KeyError, TypeError, ValueError)):
             IterationRecord.from_json(broken)
 
@@ -580,6 +585,75 @@ def test_a_run_directory_of_the_previous_format_reads_back_resumes_and_reports(t
     assert resumed.noise_floor["hover"] == pytest.approx(before["noise_floor"]["hover"], rel=1e-12)
     resumed.fly(FakeFlight(mission))
     after = json.loads((run / "summary.json").read_text())
-    assert after["iterations"][:3] == before["iterations"] and len(after["iterations"]) == 4
+    assert len(after["iterations"]) == 4
+    for old, entry in zip(before["iterations"], after["iterations"]):  # kept, and the run's law and vehicle added
+        assert {key: entry[key] for key in old} == old
+        assert (entry["law"], entry["gain"], entry["vehicle"]) == (before["law"], before["gain"], before["vehicle"])
     assert after["origin"] == before["origin"] and after["seeds"] == before["seeds"]
+    assert (write_report(run) / "report.md").is_file()
+
+
+def learned_by(mission) -> dict:
+    """What a flight's entry says of the law that learned its table, for `mission`'s law."""
+    learning = mission.learning
+    return {"law": learning.law, "gain": list(learning.gain),
+            "options": laws.create(learning.law, learning.options).as_options()}  # what flew, defaults included
+
+
+def test_a_resume_by_another_law_keeps_the_law_each_table_was_learned_by(tmp_path):
+    """Resumed with another law, the flights before it (and the table written and not flown yet)
+    still say the law that learned them; only the tables learned from then on say the new one."""
+    mission = load_mission("lemniscate")  # p-type
+    other = mission.with_law("norm-optimal")
+    assert learned_by(other) != learned_by(mission)
+    flight = FakeFlight(mission)
+    flight.fail_at = (2, RuntimeError("battery low"))  # u_002 learned by p-type, never flown
+    session = new_session(tmp_path, mission, iterations=3)
+    with pytest.raises(RuntimeError):
+        session.fly(flight)
+    resumed = Session.resume(session.run_dir, other, iterations=4)
+    resumed.fly(FakeFlight(other))
+    summary = json.loads((session.run_dir / "summary.json").read_text())
+    entries = summary["iterations"]
+    assert [e["index"] for e in entries] == [0, 1, 2, 3, 4]
+    assert [{key: e[key] for key in ("law", "gain", "options")} for e in entries] == \
+        [learned_by(mission)] * 3 + [learned_by(other)] * 2
+    # The run's own keys say the law that learns its next tables: the one it was last flown by.
+    assert (summary["law"], summary["gain"]) == (other.learning.law, list(other.learning.gain))
+
+
+def old_run(tmp_path, name: str) -> Path:
+    """A copy of tests/data/NAME: a run directory an earlier release wrote."""
+    import shutil
+
+    run = tmp_path / name
+    shutil.copytree(Path(__file__).parent / "data" / name, run)
+    return run
+
+
+def test_a_run_directory_of_the_c961c0f_format_resumes_by_another_law_and_reports(tmp_path):
+    """tests/data/run-format-c961c0f: `fly --plant in-process --iterations 1` as c961c0f wrote it (its
+    recordings left out): no law or plant per flight, no mission digest, and a link log listed it never wrote."""
+    from ilc_companion.report import write_report
+
+    run = old_run(tmp_path, "run-format-c961c0f")
+    summary = json.loads((run / "summary.json").read_text())
+    # Keys another release may write, at the top and in a flight's entry: kept as they were.
+    summary["operator"] = {"name": "someone"}
+    summary["iterations"][0]["battery"] = 0.8
+    (run / "summary.json").write_text(json.dumps(summary, indent=2))
+    assert (write_report(run) / "report.md").is_file()
+    mission = load_mission(str(run / "mission.yaml"))
+    other = mission.with_law("norm-optimal")
+    resumed = Session.resume(run, other, 3)
+    assert resumed.loop.mse == pytest.approx([e["mse"] for e in summary["iterations"]], rel=1e-5)
+    resumed.fly(FakeFlight(other))
+    after = json.loads((run / "summary.json").read_text())
+    assert len(after["iterations"]) == 4 and after["operator"] == summary["operator"]
+    for before, entry in zip(summary["iterations"], after["iterations"]):
+        assert {key: entry[key] for key in before} == before
+        # What the run's own keys said of its flights is theirs now.
+        assert (entry["law"], entry["gain"], entry["vehicle"]) == (summary["law"], summary["gain"], summary["vehicle"])
+        assert entry["options"] == learned_by(mission.with_law(summary["law"]))["options"]  # as that fly flew it
+    assert [e["law"] for e in after["iterations"][2:]] == ["norm-optimal"] * 2
     assert (write_report(run) / "report.md").is_file()
