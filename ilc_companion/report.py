@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import CompanionError
 from .frames import enu_to_frame
 from .missions import MissionError, load_mission
 from .progress import format_floor, format_mse
@@ -17,16 +18,21 @@ from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, re
 _REPORT_DIR = "report"
 
 
-class ReportError(RuntimeError):
+class ReportError(CompanionError, RuntimeError):
     pass
 
 
 def _load(run_dir: Path):
+    run = RunDirectory(run_dir)
     try:
-        summary = RunDirectory(run_dir).read_summary()
+        summary = run.read_summary()
         mission = load_mission(str(run_dir / "mission.yaml"))
     except (OSError, ValueError, MissionError) as problem:
         raise ReportError(f"{run_dir} is not a readable run directory ({problem})") from None
+    try:
+        run.check_mission(summary, mission)  # another mission's figures under this one's title: none
+    except RunDirectoryError as problem:
+        raise ReportError(str(problem)) from None
     if not summary.get("iterations"):
         raise ReportError(f"{run_dir} has no completed flight to report on")
     return summary, mission
@@ -56,11 +62,11 @@ def _row_errors(run_dir: Path, k: int, reference: np.ndarray) -> np.ndarray:
     return row_errors(reference, samples)
 
 
-def _flown_path(mcap_path: Path, frame: str) -> tuple[np.ndarray, np.ndarray]:
+def _flown_path(mcap_path: Path | None, frame: str) -> tuple[np.ndarray, np.ndarray]:
     """(times, positions in the mission frame) of the vehicle while the table streamed; none if the
     recording is missing."""
     times, points = [], []
-    if not mcap_path.is_file():
+    if mcap_path is None or not mcap_path.is_file():
         return np.zeros(0), np.zeros((0, 3))
     streaming = False
     for topic, t, data in read_messages(mcap_path, topics=["/phase", "/vehicle/pose"]):
@@ -130,7 +136,8 @@ def write_report(run_dir: Path) -> Path:
         best = int(summary["best_iteration"])
         chosen = sorted({index[0], best, index[-1]})
         errors = {k: _row_errors(run_dir, k, reference) for k in chosen}
-        paths = {k: _flown_path(run_dir / entries[index.index(k)]["flight"], mission.frame) for k in chosen}
+        recordings = {k: entries[index.index(k)].get("flight") for k in chosen}
+        paths = {k: _flown_path(run_dir / recordings[k] if recordings[k] else None, mission.frame) for k in chosen}
         learned_by = [_learned_by(entry, summary) for entry in entries]
         plants = [_plant(entry, summary) for entry in entries]
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError, OSError) as problem:

@@ -10,8 +10,9 @@ back by `fly --resume` and `report`. Nothing here knows how a table was learned 
     flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
     flights/*.unfinished.*   recordings of a flight that did not finish, set aside when it is flown again
     flights/*.recovered.mcap a complete, indexed copy of a recording cut short by a kill (--resume, report)
-    summary.json             per flight: MSE, its files, the law that learned its table and the plant
-                             that flew it; the stop reason, seeds, versions (rewritten atomically)
+    summary.json             per flight: MSE, the files it wrote, the law that learned its table and the
+                             plant that flew it; the stop reason, seeds, versions, and the digest of the
+                             mission it belongs to (rewritten atomically)
     .lock                    held (an OS lock) by the one `fly` that owns the folder, with its PID
 """
 
@@ -20,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
+import hashlib
 import json
 import math
 import os
@@ -135,13 +137,19 @@ def _new_run_directory(out: Path, mission: Mission) -> Path:
     (run / "tables").mkdir()
     (run / "flights").mkdir()
     shutil.copyfile(mission.source, run / "mission.yaml")
-    if mission.generator.startswith("csv:"):
-        # The copy must fly (resume) and report on its own: bring the table it names along.
-        table = Path(mission.generator[4:])
-        if not table.is_absolute() and ".." not in table.parts:
-            (run / table).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(mission.source.parent / table, run / table)
+    table = _table_brought_along(mission)
+    if table:  # the copy must fly (resume) and report on its own
+        (run / table).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(mission.source.parent / table, run / table)
     return run
+
+
+def _table_brought_along(mission: Mission) -> Path | None:
+    """The CSV table a mission names that its run directory holds a copy of (one beside the mission)."""
+    if not mission.generator.startswith("csv:"):
+        return None
+    table = Path(mission.generator[4:])
+    return None if table.is_absolute() or ".." in table.parts else table
 
 
 def _write_rows(path: Path, positions: np.ndarray, frame: str) -> None:
@@ -213,7 +221,8 @@ def read_summary(run_dir: Path) -> dict:
 
 @dataclass
 class IterationRecord:
-    """One flight's entry in summary.json (`iterations`); paths relative to the run directory."""
+    """One flight's entry in summary.json (`iterations`); paths relative to the run directory, None
+    for a file the plant did not write (the in-process SITL has no link to log)."""
 
     index: int
     mse: float
@@ -221,8 +230,8 @@ class IterationRecord:
     t0: float = 0.0
     waypoint_rate: float | None = None
     table: str = ""
-    flight: str = ""
-    tlog: str = ""
+    flight: str | None = None
+    tlog: str | None = None
     rows: str = ""
     skipped_rows: list = field(default_factory=list)
     hover_noise: float | None = None
@@ -343,6 +352,34 @@ class RunDirectory:
     def write_summary(self, summary: dict) -> None:
         atomic_write(self.path / "summary.json", json.dumps(summary, indent=2) + "\n")
 
+    def mission_digest(self, mission: Mission) -> str:
+        """What summary.json records of the mission it belongs to: the sha256 of this folder's
+        mission.yaml and of the CSV table it brought along, if any. OSError if one cannot be read."""
+        digest = hashlib.sha256()
+        table = _table_brought_along(mission)
+        for path in [self.path / "mission.yaml"] + ([self.path / table] if table else []):
+            with open(path, "rb") as handle:
+                for block in iter(lambda: handle.read(1 << 16), b""):
+                    digest.update(block)
+        return f"sha256:{digest.hexdigest()}"
+
+    def check_mission(self, summary: dict, mission: Mission) -> None:
+        """RunFileError unless `summary` was written for this folder's mission.yaml; summaries of
+        earlier releases recorded no digest and are not checked."""
+        recorded = summary.get("mission_digest")
+        if recorded is None:
+            return
+        try:
+            digest = self.mission_digest(mission)
+        except OSError as problem:
+            raise RunFileError(f"{self.path}: cannot read its mission ({problem.strerror or problem}); restore "
+                               f"mission.yaml from a copy of this run") from None
+        if recorded != digest:
+            raise RunFileError(f"{self.path / 'summary.json'} was not written for {self.path / 'mission.yaml'} "
+                               f"(it records the mission {str(recorded)[:19]}..., the file is {digest[:19]}...): "
+                               f"they are not of one run, or the mission was edited after it flew; put back the one "
+                               f"replaced or edited from a copy of this run")
+
     def read_flights(self, mission: Mission) -> FlightsOnDisk:
         """Every flight the summary lists, its table and sampled positions read and checked against
         `mission`; RunFileError naming the file and the fix for anything a fly did not write."""
@@ -351,6 +388,7 @@ class RunDirectory:
             summary = self.read_summary()
         except (OSError, ValueError) as problem:
             raise RunFileError(f"{self.path} is not a run directory ({problem}); give the folder 'fly' printed") from None
+        self.check_mission(summary, mission)
         try:
             records = [IterationRecord.from_json(entry) for entry in summary.get("iterations", [])]
             origin = _checked_origin(summary)

@@ -44,6 +44,11 @@ class Session:
         # The mission frame's origin in the autopilot's local frame ({"mode", "local_ned"}), once known.
         self.origin: dict | None = None
         self.next_table_learned_by: dict | None = None  # next_table_path's law, gain and options
+        try:
+            self.mission_digest = run.mission_digest(mission)
+        except OSError as problem:
+            raise RunFileError(f"{run.path / 'mission.yaml'}: cannot read it ({problem.strerror or problem}); "
+                               f"restore it from a copy of this run") from None
         self.kept: dict = {}  # the summary a resumed run had: keys this release does not write are kept
 
     @property
@@ -203,11 +208,14 @@ class Session:
         loop = self.loop
         mse = loop.add_flight(table, flown.positions, flown.hover_noise)
         rows = self.run.write_rows(k, flown.positions, self.mission.frame)
+        # Files left by an earlier attempt were set aside before it flew: what exists, it wrote.
+        written = {path: self.run.relative(path) if path.exists() else None
+                   for path in (files.recording, files.link_log)}
         learned_by = self.next_table_learned_by or self.learned_by
         self.records.append(IterationRecord(
             index=k, mse=mse, rms_continuous=flown.rms_continuous, t0=flown.t0,
             waypoint_rate=self.mission.timing.waypoint_rate, table=self.run.relative(self.next_table_path),
-            flight=self.run.relative(files.recording), tlog=self.run.relative(files.link_log),
+            flight=written[files.recording], tlog=written[files.link_log],
             rows=self.run.relative(rows), skipped_rows=flown.skipped_rows, hover_noise=flown.hover_noise,
             **learned_by, vehicle=dict(self.vehicle), seeds=dict(self.seeds)))
         self.next_table_path = self.next_table_learned_by = None
@@ -248,6 +256,7 @@ class Session:
         summary = {
             "mission": self.mission.name,
             "mission_file": "mission.yaml",
+            "mission_digest": self.mission_digest,
             **self.learned_by,  # what learns the run's next tables: the law of its latest fly
             "stop_mse": self.mission.learning.stop_mse,
             "iteration_limit": self.iterations,

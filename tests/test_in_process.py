@@ -25,6 +25,7 @@ def test_the_in_process_plant_flies_the_session_fly_flies(tmp_path, capsys):
     for entry in summary["iterations"]:  # the files fly writes, a recording the report can read included
         for key in ("table", "rows", "flight"):
             assert (run / entry[key]).is_file(), key
+        assert entry["tlog"] is None  # no link, no link log: none listed
     assert (run / "report" / "report.md").is_file()
     again = main(["fly", "--plant", "in-process", "--resume", str(run), "--iterations", "3", "--quiet"])
     assert again == 0

@@ -49,6 +49,28 @@ def test_a_damaged_run_directory_is_one_line_naming_the_file(run, capsys, damage
     assert err.count("\n") == 1 and err.startswith("ilc-companion report: ")
 
 
+def swap_in_another_mission_s_summary(tmp_path, run):
+    """`run`'s summary.json replaced by one of lemniscate-slow: as many rows, another timing, other MSEs."""
+    other = load_mission("lemniscate-slow")
+    session = new_session(tmp_path / "other", other, iterations=1)
+    session.fly(FakeFlight(other, offset=(0.3, 0.0, 0.0)))
+    (run / "summary.json").write_bytes((session.run_dir / "summary.json").read_bytes())
+
+
+@pytest.mark.parametrize("command", ["report", "fly --resume"])
+def test_a_summary_from_another_mission_is_one_line_naming_the_file_and_the_fix(tmp_path, run, capsys, command):
+    swap_in_another_mission_s_summary(tmp_path, run)
+    swapped = (run / "summary.json").read_bytes()
+    argv = ["report", str(run)] if command == "report" else ["fly", "--resume", str(run), "--plant", "in-process",
+                                                                       "--iterations", "4", "--quiet"]
+    code = main(argv)
+    out, err = capsys.readouterr()
+    name = argv[0]
+    assert code == 2 and err.count("\n") == 1 and err.startswith(f"ilc-companion {name}: "), err
+    assert f"{run / 'summary.json'}" in err and "mission.yaml" in err and "from a copy" in err, err
+    assert not (run / "report").exists() and (run / "summary.json").read_bytes() == swapped  # nothing written
+
+
 def test_the_report_says_the_law_of_each_flight_where_they_differ(tmp_path, capsys):
     from ilc_companion.session import Session
 

@@ -552,7 +552,7 @@ def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
     from ilc_companion.run_directory import IterationRecord
 
     entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "t0": 12.5, "waypoint_rate": 1.0,
-             "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": "flights/flight_003.tlog",
+             "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": None,
              "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "law": "p-type",
              "gain": [0.2, 0.2, 0.0, 0.0], "options": {}, "vehicle": {"plant": "in-process SITL"},
              "seeds": {"sitl_noise": 0}, "battery": 0.8}
@@ -622,6 +622,28 @@ def test_a_resume_by_another_law_keeps_the_law_each_table_was_learned_by(tmp_pat
     assert (summary["law"], summary["gain"]) == (other.learning.law, list(other.learning.gain))
 
 
+def test_a_flight_lists_only_the_files_its_plant_wrote(tmp_path):
+    """A plant without a link (the in-process SITL) writes no link log: none is listed."""
+    mission = load_mission("lemniscate")
+    flight = FakeFlight(mission)
+    fly_with_log = flight.fly
+
+    def fly_without_a_link_log(index, table, files):
+        flown = fly_with_log(index, table, files)
+        files.link_log.unlink()
+        return flown
+
+    flight.fly = fly_without_a_link_log
+    session = new_session(tmp_path, mission, iterations=1)
+    session.fly(flight)
+    entries = json.loads((session.run_dir / "summary.json").read_text())["iterations"]
+    assert len(entries) == 2
+    for entry in entries:
+        assert entry["tlog"] is None
+        for key in ("table", "rows", "flight"):
+            assert (session.run_dir / entry[key]).is_file(), key
+
+
 def old_run(tmp_path, name: str) -> Path:
     """A copy of tests/data/NAME: a run directory an earlier release wrote."""
     import shutil
@@ -656,4 +678,21 @@ def test_a_run_directory_of_the_c961c0f_format_resumes_by_another_law_and_report
         assert (entry["law"], entry["gain"], entry["vehicle"]) == (summary["law"], summary["gain"], summary["vehicle"])
         assert entry["options"] == learned_by(mission.with_law(summary["law"]))["options"]  # as that fly flew it
     assert [e["law"] for e in after["iterations"][2:]] == ["norm-optimal"] * 2
+    assert after["mission_digest"] == RunDirectory(run).mission_digest(mission)  # checked from now on
     assert (write_report(run) / "report.md").is_file()
+
+
+def test_the_mission_digest_covers_the_csv_table_a_run_brought_along(tmp_path):
+    from test_missions import GOOD_CSV, csv_mission, write
+
+    from ilc_companion.run_directory import RunFileError
+
+    (tmp_path / "table.csv").write_text(GOOD_CSV)
+    mission = load_mission(str(write(tmp_path, csv_mission(), "csv.yaml")))
+    run = RunDirectory.create(tmp_path / "runs", mission)
+    summary = {"mission_digest": run.mission_digest(mission)}
+    run.check_mission(summary, mission)
+    table = run.path / "table.csv"
+    table.write_text(GOOD_CSV.replace("0.3,0.1,1.2", "0.3,0.1,1.3"))  # another reference, same mission.yaml
+    with pytest.raises(RunFileError, match="summary.json was not written for .*mission.yaml"):
+        run.check_mission(summary, mission)
