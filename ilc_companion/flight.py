@@ -27,6 +27,7 @@ from .missions import Mission
 from .plant import ControlTaken, FlightAborted, FlightError, FlightFiles, Plant, VehicleDisarmed
 from .recorder import FlightRecorder
 from .settle import SettleDetector
+from .trajectory import PathPoint, TablePath, continuous_rms
 
 
 LAST_COMMAND_REFUSED = "the vehicle did not take the companion's last command: watch it"
@@ -253,6 +254,10 @@ class Flight(Plant):
         t0 = math.ceil(self._now() * 10) / 10  # a round start time makes logs easier to read
         self._set_phase("stream")
         period = 1.0 / timing.waypoint_rate
+        path = TablePath(table_ned, t0, period, timing.interpolation)
+        # What the vehicle is judged against at each instant: the smooth path the reference rows sample.
+        reference_path = TablePath(np.vstack([reference[:1], reference]), t0, period, "spline")
+        moving = timing.interpolation != "hold"
         n = len(rows)
         end = t0 + n * period
         send_period = 1.0 / timing.setpoint_rate
@@ -278,15 +283,20 @@ class Flight(Plant):
                     if recorder:
                         recorder.waypoint(now, row, n)
                         recorder.reference(now, reference[row])
-                self._send(rows[row], now)
+                if moving:
+                    self._send_point(path.at(now), now)
+                else:
+                    self._send(rows[row], now)
                 next_send = max(next_send + send_period, now + 0.5 * send_period)
             samples = self._pump_until(min(next_send, t0 + (active + 1) * period, end))
             self._check_in_control()  # a disarm or a takeover explains what the samples show: first
             for sample in samples:
-                error = reference[active, :3] - sample.position
+                # A staircase is judged against its active row; a moving path against where it is now.
+                expected = reference_path.positions([sample.time])[0] if moving else reference[active, :3]
+                error = expected - sample.position
                 if recorder:
                     recorder.error(sample.time, error)
-                broken = guards.broken_in_flight(sample.position, reference[active], active, limit, fence_lo, fence_hi)
+                broken = guards.broken_in_flight(sample.position, expected, active, limit, fence_lo, fence_hi)
                 if broken:
                     raise FlightAborted(broken)
                 measured = self.link.status.height_above_ground()
@@ -306,10 +316,7 @@ class Flight(Plant):
         sample_times = t0 + period * np.arange(0, n + 1)  # the hover's end, then each row's
         sampled = np.column_stack([np.interp(sample_times, times, positions[:, i]) for i in range(3)])
         in_stream = (times >= t0) & (times <= end)
-        # RMS over every report of (active reference row - position).
-        active_rows = np.clip(np.floor((times[in_stream] - t0) * timing.waypoint_rate).astype(int), 0, n - 1)
-        off = reference[active_rows, :3] - positions[in_stream]
-        rms = float(np.sqrt(np.mean(np.sum(off ** 2, axis=1)))) if len(off) else float("nan")
+        rms = continuous_rms(reference_path, times[in_stream], positions[in_stream])
         return FlownTable(positions_from_ned(sampled, self.mission.frame), t0=t0, rms_continuous=rms,
                           skipped_rows=skipped, hover_noise=settle.hover_noise)
 
@@ -392,6 +399,16 @@ class Flight(Plant):
         self.link.send_setpoint(row[:3] + self.origin, row[3])
         if self._recorder:
             self._recorder.setpoint(now, row[:3], row[3])
+
+    def _send_point(self, point: PathPoint, now: float) -> None:
+        """A moving path's point, with as much of its motion as the mission sends as feed-forward."""
+        feed_forward = self.mission.timing.feed_forward
+        self.link.send_setpoint(point.position + self.origin, point.yaw,
+                                velocity_ned=point.velocity if feed_forward != "none" else None,
+                                acceleration_ned=point.acceleration if feed_forward == "velocity+acceleration" else None,
+                                yaw_rate=point.yaw_rate if feed_forward != "none" else None)
+        if self._recorder:
+            self._recorder.setpoint(now, point.position, point.yaw)
 
     def _settle_detector(self, row: np.ndarray) -> "SettleDetector":
         return SettleDetector(self.mission, row[:3], self._latest_sample)

@@ -132,3 +132,13 @@ def _clamped_spline_curvature(knots: np.ndarray, h: float) -> np.ndarray:
     for i in range(n - 1, -1, -1):
         curvature[i] = d[i] - c[i] * curvature[i + 1]
     return curvature
+
+
+def continuous_rms(reference_path: TablePath, times: np.ndarray, positions: np.ndarray) -> float:
+    """RMS distance of every reported position to the reference path at the same instant (NaN if
+    none): what a staircase's lag or a smooth path's tracking costs between the rows, not only at
+    them."""
+    if not len(times):
+        return float("nan")
+    off = reference_path.positions(times) - np.asarray(positions, dtype=float)
+    return float(np.sqrt(np.mean(np.sum(off ** 2, axis=1))))

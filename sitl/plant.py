@@ -20,6 +20,7 @@ from ilc_companion.link.base import Sample
 from ilc_companion.missions import Mission
 from ilc_companion.plant import FlightAborted, FlightError, FlightFiles, Plant
 from ilc_companion.recorder import FlightRecorder
+from ilc_companion.trajectory import TablePath, continuous_rms
 
 from .commander import FlightMode
 from .simulator import Simulator
@@ -99,23 +100,34 @@ class InProcessPlant(Plant):
         t0 = sim.time
         fence_low, fence_high = box_to_ned(safety.fence_min, safety.fence_max, mission.frame)
         steps_per_row = max(1, int(round(sim.rate / timing.waypoint_rate)))
-        sampled, off = [self._sample().position], []
+        period = steps_per_row / sim.rate
+        path = TablePath(table_ned, t0, period, timing.interpolation)
+        reference_path = TablePath(np.vstack([reference[:1], reference]), t0, period, "spline")
+        moving = timing.interpolation != "hold"
+        sampled, times, positions = [self._sample().position], [], []
         for j, row in enumerate(rows):
             if self._recorder:
                 self._recorder.waypoint(sim.time, j, len(rows))
                 self._recorder.reference(sim.time, reference[j])
             for done in range(0, steps_per_row, REPORT_EVERY):
-                self._hold_row(row, min(REPORT_EVERY, steps_per_row - done))
-                position = self._sample().position
-                off.append(reference[j, :3] - position)
-                broken = guards.broken_in_flight(position, reference[j], j, safety.max_tracking_error,
+                steps = min(REPORT_EVERY, steps_per_row - done)
+                if moving:
+                    self._follow(path, steps)
+                else:
+                    self._hold_row(row, steps)
+                sample = self._sample()
+                times.append(sample.time)
+                positions.append(sample.position)
+                # A staircase is judged against its active row; a moving path against where it is now.
+                expected = reference_path.positions([sample.time])[0] if moving else reference[j, :3]
+                broken = guards.broken_in_flight(sample.position, expected, j, safety.max_tracking_error,
                                                  fence_low, fence_high)
                 if broken:
                     raise FlightAborted(broken)
             sampled.append(self._sample().position)
         self._phase("return")
         self._hold_row(start, max(1, int(round(max(timing.hover_after, 0.1) * sim.rate))))
-        rms = float(np.sqrt(np.mean(np.sum(np.array(off) ** 2, axis=1))))
+        rms = continuous_rms(reference_path, np.array(times), np.array(positions))
         return FlownTable(positions_from_ned(np.array(sampled), mission.frame), t0=t0, rms_continuous=rms,
                           hover_noise=settle.hover_noise)
 
@@ -138,6 +150,27 @@ class InProcessPlant(Plant):
                 self._recorder.vehicle(sim.time, estimate.position - self.origin, estimate.velocity,
                                        estimate.euler)
                 self._recorder.setpoint(sim.time, row[:3], row[3])
+
+    def _follow(self, path: TablePath, steps: int) -> None:
+        """Command a moving path's point at every control period for `steps` periods, with the
+        motion the mission sends as feed-forward."""
+        feed_forward = self.mission.timing.feed_forward
+        sim = self.sim
+        for _ in range(steps):
+            point = path.at(sim.time)
+            motion = {}
+            if feed_forward != "none":
+                motion = {"velocity": point.velocity, "yaw_rate": point.yaw_rate}
+            if feed_forward == "velocity+acceleration":
+                motion["acceleration"] = point.acceleration
+            sim.commander.offboard_setpoint(point.position + self.origin, point.yaw, **motion)
+            sim.step()
+            self._steps += 1
+            if self._recorder and self._steps % REPORT_EVERY == 0:
+                estimate = sim.estimate
+                self._recorder.vehicle(sim.time, estimate.position - self.origin, estimate.velocity,
+                                       estimate.euler)
+                self._recorder.setpoint(sim.time, point.position, point.yaw)
 
     def _run(self, seconds: float) -> None:
         for _ in range(int(round(seconds * self.sim.rate))):

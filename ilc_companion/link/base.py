@@ -349,18 +349,28 @@ class VehicleLink(abc.ABC):
     def start_position_control(self) -> None:
         """Hand control to the setpoint stream: PX4 offboard, ArduPilot GUIDED. Stream first."""
 
-    def send_setpoint(self, position_ned: np.ndarray, yaw: float) -> None:
-        """Stream one position setpoint (local NED, m; yaw rad). The last line of defence: a value
-        that is not finite never reaches the wire, whatever table it came from."""
-        n, e, d, yaw = values = (*(float(v) for v in np.asarray(position_ned, dtype=float).reshape(3)), float(yaw))
+    def send_setpoint(self, position_ned: np.ndarray, yaw: float, velocity_ned: np.ndarray | None = None,
+                      acceleration_ned: np.ndarray | None = None, yaw_rate: float | None = None) -> None:
+        """Stream one setpoint (local NED, m; yaw rad), with the path's motion where given (m/s,
+        m/s^2, rad/s) as feed-forward. The last line of defence: a value that is not finite never
+        reaches the wire, whatever table it came from."""
+        parts = {"NED": position_ned, "velocity": velocity_ned, "acceleration": acceleration_ned}
+        vectors = {name: None if v is None else tuple(float(x) for x in np.asarray(v, dtype=float).reshape(3))
+                   for name, v in parts.items()}
+        scalars = {"yaw": float(yaw), "yaw rate": None if yaw_rate is None else float(yaw_rate)}
+        values = [x for v in vectors.values() if v for x in v] + [x for x in scalars.values() if x is not None]
         if not all(math.isfinite(v) and abs(v) < FLOAT32_MAX for v in values):  # MAVLink carries float32
-            raise LinkError(f"refused to send a setpoint that is not a finite float32 (NED {n:g}, {e:g}, {d:g}, yaw "
-                            f"{yaw:g}): nothing was sent; the table it came from is corrupt")
-        self._send_setpoint(n, e, d, yaw)
+            shown = ", ".join(f"{name} {' '.join(f'{x:g}' for x in v)}" for name, v in vectors.items() if v)
+            raise LinkError(f"refused to send a setpoint that is not a finite float32 ({shown}, yaw {yaw:g}"
+                            + (f", yaw rate {yaw_rate:g}" if yaw_rate is not None else "")
+                            + "): nothing was sent; the table it came from is corrupt")
+        self._send_setpoint(vectors["NED"], scalars["yaw"], vectors["velocity"], vectors["acceleration"],
+                            scalars["yaw rate"])
 
     @abc.abstractmethod
-    def _send_setpoint(self, north: float, east: float, down: float, yaw: float) -> None:
-        ...
+    def _send_setpoint(self, position: tuple, yaw: float, velocity: tuple | None, acceleration: tuple | None,
+                       yaw_rate: float | None) -> None:
+        """Stream the checked setpoint; a motion part that is None is not sent (ignored by the vehicle)."""
 
     @abc.abstractmethod
     def hold(self) -> None:

@@ -27,7 +27,7 @@ try:
     from mavsdk import Autopilot, ComponentType, Configuration, LogLevel, Mavsdk, MavsdkError, log_subscribe
     from mavsdk.plugins.action import Action, ActionError
     from mavsdk.plugins.mavlink_direct import MavlinkDirect
-    from mavsdk.plugins.offboard import Offboard, OffboardError, PositionNedYaw
+    from mavsdk.plugins.offboard import AccelerationNed, Offboard, OffboardError, PositionNedYaw, VelocityNedYaw
     from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 except ImportError as missing:  # pragma: no cover - mavsdk is a declared dependency
     raise LinkError(f"the MAVSDK backend needs the mavsdk 4.x package ({missing}); pip install 'mavsdk>=4.1'") \
@@ -240,8 +240,16 @@ class MavsdkLink(VehicleLink):
                       "the vehicle to report offboard mode",
                       "it accepted offboard but did not switch; check its messages")
 
-    def _send_setpoint(self, north: float, east: float, down: float, yaw: float) -> None:
-        self._offboard.set_position_ned(PositionNedYaw(north, east, down, math.degrees(yaw)))
+    def _send_setpoint(self, position, yaw, velocity, acceleration, yaw_rate) -> None:
+        # MAVSDK's calls carry no yaw rate: the yaw alone steers the nose.
+        target = PositionNedYaw(*position, math.degrees(yaw))
+        if velocity is None:
+            self._offboard.set_position_ned(target)
+        elif acceleration is None:
+            self._offboard.set_position_velocity_ned(target, VelocityNedYaw(*velocity, math.degrees(yaw)))
+        else:
+            self._offboard.set_position_velocity_acceleration_ned(target, VelocityNedYaw(*velocity, math.degrees(yaw)),
+                                                                  AccelerationNed(*acceleration))
 
     def hold(self) -> None:
         self._stop_offboard()

@@ -27,7 +27,13 @@ mavutil.print = _pymavlink_says  # shadows the builtin in that one module only
 PAUSE_DETECTED = 0.008  # s a select() may overshoot before this process counts as having been paused
 COMPANION_SYSID = 255  # as a ground station; the autopilot is addressed by what its heartbeat says
 COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-POSITION_AND_YAW = 0x09F8  # type_mask: use x, y, z and yaw; ignore velocity, acceleration, yaw rate
+# SET_POSITION_TARGET_LOCAL_NED type_mask bits of what is not sent.
+IGNORE_VELOCITY = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                   | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+IGNORE_ACCELERATION = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+IGNORE_YAW_RATE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+POSITION_AND_YAW = IGNORE_VELOCITY | IGNORE_ACCELERATION | IGNORE_YAW_RATE  # 0x09F8: the seed's setpoint
 
 _LANDED = {1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 # What the companion needs from the vehicle, asked for on connect (Hz of the vehicle's clock): a
@@ -299,9 +305,12 @@ class PymavlinkLink(VehicleLink):
         self.release()
         self.set_mode("land")
 
-    def _send_setpoint(self, north: float, east: float, down: float, yaw: float) -> None:
+    def _send_setpoint(self, position, yaw, velocity, acceleration, yaw_rate) -> None:
+        mask = ((IGNORE_VELOCITY if velocity is None else 0) | (IGNORE_ACCELERATION if acceleration is None else 0)
+                | (IGNORE_YAW_RATE if yaw_rate is None else 0))
         with self._send_lock:
-            self._setpoint = (north, east, down, yaw)
+            self._setpoint = (mask, *position, *(velocity or (0.0,) * 3), *(acceleration or (0.0,) * 3), yaw,
+                              yaw_rate or 0.0)
             self._transmit_setpoint()
 
     def release(self) -> None:
@@ -309,13 +318,13 @@ class PymavlinkLink(VehicleLink):
             self._setpoint = None
 
     def _transmit_setpoint(self) -> None:
-        n, e, d, yaw = self._setpoint
+        mask, *fields = self._setpoint
         # When it went: on the wall for the keepalive thread, in vehicle ms under exact lockstep.
         self._setpoint_sent = round(self.clock.now() * 1000) if self.lockstep else time.monotonic()
         stamp = self.clock.now() if self.clock.valid else 0.0  # vehicle time: what --lockstep reads
         self._conn.mav.set_position_target_local_ned_send(
             int(stamp * 1000) & 0xFFFFFFFF, self._target[0], self._target[1], mavlink.MAV_FRAME_LOCAL_NED,
-            POSITION_AND_YAW, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0)
+            mask, *fields)
 
     # -- recording ------------------------------------------------------------------------------
     def _on_send(self, msg, *args) -> None:
