@@ -444,9 +444,10 @@ def _number(doc, path, value) -> float:
         if number is not None and not math.isfinite(number):
             raise doc.error(path, f"expected a finite number, got {value!r} (text to YAML; and NaN or infinity "
                                   f"cannot fly)")
-        if number is not None:  # YAML 1.1 reads 1e9 as text: its exponent needs a dot, 1.0e9
+        if number is not None:  # YAML 1.1 reads 1e9 as text: its exponent needs a dot and a sign, 1.0e+9
             raise doc.error(path, f"expected a number, got {value!r}, which YAML reads as text: write "
-                                  f"{number!r} (an exponent needs a dot before it, e.g. 1.0e9)")
+                                  f"{yaml_float(number)} (an exponent needs a dot before it and a sign, "
+                                  f"e.g. 1.0e+9)")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise doc.error(path, f"expected a number, got {_describe(value)}")
     try:
@@ -456,6 +457,19 @@ def _number(doc, path, value) -> float:
     if not math.isfinite(number):
         raise doc.error(path, f"expected a finite number, got {value}")
     return number
+
+
+def yaml_float(number: float) -> str:
+    """`number` written as YAML 1.1 (PyYAML) reads it back, as a float: Python writes 1e-300 and
+    1e+20, which YAML reads as text; its floats need a dot in the mantissa and a sign on the
+    exponent (1.0e-300, 1.0e+20)."""
+    text = repr(float(number))
+    mantissa, e, exponent = text.partition("e")
+    if not e:
+        return text  # 5000.0, 0.0002: Python already writes the dot
+    if "." not in mantissa:
+        mantissa += ".0"
+    return f"{mantissa}e{exponent if exponent[0] in '+-' else '+' + exponent}"
 
 
 def _coerce(doc, path, value, kind, choices):

@@ -1247,3 +1247,19 @@ def test_docs_missions_holds_the_tables_check_fields_prints_from_the_declaration
     printed = capsys.readouterr().out
     page = (Path(__file__).resolve().parents[1] / "docs" / "missions.md").read_text(encoding="utf-8")
     assert printed.strip() in page, "regenerate the tables of docs/missions.md with 'ilc-companion check --fields'"
+
+
+# ---- the YAML exponent hint (issue 19, item 12) -------------------------------------------------
+
+
+@pytest.mark.parametrize("written", ["1e-300", "5e3", "2E-4", "-3e2", "1e20", "7e-12", "1.5e300"])
+def test_the_exponent_hint_suggests_a_form_yaml_reads_as_the_same_number(tmp_path, written):
+    text = edit(LEMNISCATE_TEXT, "stop_mse: 0.01 ", f"stop_mse: {written} ")
+    message = assert_error(write(tmp_path, text), line_of(text, "stop_mse:"), "learning.stop_mse",
+                           f"'{written}', which YAML reads as text")
+    suggested = re.search(r"write (\S+) ", message).group(1)
+    assert suggested != written
+    value = yaml.safe_load(suggested)
+    assert type(value) is float and value == float(written), (suggested, value)
+    example = re.search(r"e\.g\. (\S+?)\)", message).group(1)  # the rule's own example parses too
+    assert type(yaml.safe_load(example)) is float, example
