@@ -209,11 +209,13 @@ FIELDS: tuple[Field, ...] = (
     Field("timing.settle.hold", "number", 2.0, "s", "the window", low=0.0, high=60.0),
     Field("timing.settle.start_tolerance", "positive", 0.0, "m", "how near the start the hover's mean must be",
           high=20.0, default_text="half max_tracking_error, at least 0.3"),
-    Field("timing.settle.timeout", "positive", 60.0, "s", "give up settling after this long", high=600.0),
+    Field("timing.settle.timeout", "positive", 60.0, "s", "give up settling after this long; longer than the hold",
+          high=600.0),
     Field("timing.hover_after", "number", 2.0, "s", "hover at the first row after the table", low=0.0, high=60.0),
     Field("learning", "mapping", None, help="the law that rewrites the table between flights, and when to stop"),
     Field("learning.law", "str", None, choices=lambda: tuple(laws.LAWS), help="the learning law"),
-    Field("learning.gain", "gain", None, "", "Γ over (x, y, z, yaw); its non-zero entries choose the axes learned",
+    Field("learning.gain", "gain", None, "",
+          "Γ over (x, y, z, yaw); its non-zero entries choose the axes learned (yaw is not learned yet: its entry is 0)",
           low=0.0, high=2.0, default_text="the law's"),
     Field("learning.options", "mapping", {}, help="the law's options; those not given are the law's tuned defaults"),
     Field("learning.stop_mse", "positive", None, "m^2", "the criterion: MSE of a flight's rows", high=10.0),
@@ -683,6 +685,10 @@ def _timing(s: _Section) -> Timing:
     if setpoint_rate < waypoint_rate:
         raise s.doc.error(s.path + ("setpoint_rate",),
                           f"{setpoint_rate} Hz is below the waypoint rate {waypoint_rate}: every row must be sent")
+    if timing.settle_timeout <= timing.settle_hold:  # the hold's window fills no sooner than `hold` s
+        raise s.doc.error(settle.path + ("timeout",),
+                          f"{timing.settle_timeout} s is not longer than the hold {timing.settle_hold} s, so "
+                          f"settling would always time out: write a timeout longer than the hold (default 60)")
     return timing
 
 
@@ -699,6 +705,9 @@ def _learning(s: _Section) -> Learning:
     else:
         s.used.add("gain")
         gain = law.default_gain
+    if gain[3] != 0:  # row_errors has no yaw error: a yaw gain would be silently ignored
+        where = s.path + ("gain", 3) if "gain" in s.value else s.path + ("law",)
+        raise s.doc.error(where, f"{gain[3]:g}: yaw is not learned yet (only x, y and z are): write 0 for yaw")
     stop_mse = s.read("stop_mse")
     iterations = s.read("iterations")
     stop_on_criterion = s.read("stop_on_criterion")

@@ -880,7 +880,7 @@ def _check_invariants(m: Mission) -> None:
     t = m.timing
     assert 0 < t.waypoint_rate <= 50 and 2 <= t.setpoint_rate <= 100 and t.setpoint_rate >= t.waypoint_rate
     assert 0 < t.settle_position <= 1 and 0 < t.settle_speed <= 1 and 0 < t.settle_drift <= 1
-    assert 0 <= t.settle_hold <= 60 and 0 < t.settle_timeout <= 600 and 0 <= t.hover_after <= 60
+    assert 0 <= t.settle_hold <= 60 and t.settle_hold < t.settle_timeout <= 600 and 0 <= t.hover_after <= 60
     assert math.isfinite(m.duration) and m.duration > 0
     steps = np.linalg.norm(np.diff(rows[:, :3], axis=0), axis=1)
     assert steps.size == 0 or (steps.max() <= s.max_step and steps.max() * t.waypoint_rate <= s.max_speed)
@@ -890,6 +890,7 @@ def _check_invariants(m: Mission) -> None:
                                                             for a in ("return", "land") for i in ("land", "hold")]
     learning = m.learning
     assert learning.law in laws.LAWS and len(learning.gain) == 4 and all(0 <= g <= 2 for g in learning.gain)
+    assert learning.gain[3] == 0, "a yaw gain loaded, and yaw is not learned"
     assert 0 < learning.stop_mse <= 10 and type(learning.iterations) is int and 0 <= learning.iterations <= 100
     assert isinstance(learning.stop_on_criterion, bool)
     laws.create(learning.law, learning.options)  # the options the flight will use resolve
@@ -1247,6 +1248,59 @@ def test_docs_missions_holds_the_tables_check_fields_prints_from_the_declaration
     printed = capsys.readouterr().out
     page = (Path(__file__).resolve().parents[1] / "docs" / "missions.md").read_text(encoding="utf-8")
     assert printed.strip() in page, "regenerate the tables of docs/missions.md with 'ilc-companion check --fields'"
+
+
+# ---- what check accepts, fly can fly (issue 19, item 9) ----------------------------------------
+
+
+@pytest.mark.parametrize("hold, timeout", [("5.0", "3"), ("2.0", "2"), ("60.0", "0.5")])
+def test_a_settle_timeout_not_longer_than_the_hold_is_refused(tmp_path, hold, timeout):
+    # The settle check needs `hold` seconds of still reports before a flight starts: a timeout that
+    # is not longer than that always expires first, so fly would fail every time.
+    text = edit(T, "hold: 2.0, timeout: 60}", f"hold: {hold}, timeout: {timeout}}}")
+    message = assert_error(write(tmp_path, text), line_of(text, "settle:"), "timing.settle.timeout",
+                           f"{float(timeout)} s", f"hold {float(hold)} s", "longer")
+    assert "\n" not in message
+
+
+def test_a_settle_timeout_just_longer_than_the_hold_loads(tmp_path):
+    m = load_mission(str(write(tmp_path, edit(T, "hold: 2.0, timeout: 60}", "hold: 2.0, timeout: 2.5}"))))
+    assert (m.timing.settle_hold, m.timing.settle_timeout) == (2.0, 2.5)
+
+
+@pytest.mark.parametrize("law", list(laws.LAWS))
+def test_a_yaw_gain_is_refused_because_yaw_is_not_learned_yet(tmp_path, law):
+    text = edit(T, "law: p-type", f"law: {law}")
+    text = edit(text, "gain: [0.2, 0.2, 0.0, 0.0]", "gain: [0.2, 0.2, 0.0, 0.5]")
+    assert_error(write(tmp_path, text), line_of(text, "gain:"), "learning.gain.3", "yaw is not learned yet",
+                 "write 0")
+
+
+def test_the_gain_s_help_says_which_axes_are_learned_and_the_laws_do_that():
+    """The help of learning.gain (docs/missions.md, check --fields) and what every law does agree:
+    a non-zero entry learns its axis, a zero one leaves the axis at its reference; yaw is not learned."""
+    from ilc_companion.missions import FIELD
+
+    help_text = FIELD["learning.gain"].help
+    assert "non-zero entries choose the axes learned" in help_text and "yaw is not learned" in help_text
+    m = load_mission("lemniscate")
+    reference = m.rows
+    rng = np.random.default_rng(0)
+    gain = (0.5, 0.0, 0.5, 0.0)  # x and z learned, y and yaw not
+    for name in laws.LAWS:
+        law = laws.create(name)
+        tables = [laws.initial_table(reference)]
+        positions, errors = [], []
+        for _ in range(3):  # a loop with a lag and an offset on every axis
+            u = tables[-1]
+            y = 0.8 * u[:, :3] + 0.2 * np.r_[u[:1, :3], u[:-1, :3]] + [0.05, -0.04, 0.03]
+            y += rng.normal(0, 1e-3, y.shape)
+            positions.append(y)
+            errors.append(np.c_[reference[:, :3] - y[1:], np.zeros(len(reference))])
+            tables.append(law.next_table(tables, positions, errors, gain, reference)[0])
+        learned = tables[-1] - laws.initial_table(reference)
+        assert np.abs(learned[:, 0]).max() > 1e-3 and np.abs(learned[:, 2]).max() > 1e-3, name
+        assert np.all(learned[:, 1] == 0) and np.all(learned[:, 3] == 0), name
 
 
 # ---- the YAML exponent hint (issue 19, item 12) -------------------------------------------------
