@@ -294,3 +294,18 @@ def test_norm_optimal_keeps_a_model_that_explains_the_flights():
     _, info = untuned("norm-optimal", {"weight": 0.01, "path_gain": True}).next_table(
         tables, positions, errors, [0.8, 0.8, 0, 0], REFERENCE)
     assert "rejected" not in info and info["explained"]["x/y"] > 0.9, info
+
+
+# ---- what a learning step costs (issue 19, item 4) ----------------------------------------------
+
+
+@pytest.mark.slow  # two steps at 400 rows, each in a process of its own
+def test_norm_optimal_s_step_holds_no_more_for_more_flights():
+    """The step's least-squares problems are summed flight by flight: 15 flights need no more memory
+    than 3 (it used to stack every flight's (N + 1)^2 matrix: 74.5 GiB at 100,000 rows)."""
+    from step_memory import measure
+
+    few, many = measure("norm-optimal", 400, 3), measure("norm-optimal", 400, 15)
+    square = 8 * 401 ** 2  # bytes of one (N + 1) x (N + 1) matrix
+    assert many["added"] <= few["added"] + 2 * square, (few, many)
+

@@ -1,5 +1,9 @@
 """The lifted model of a flight, y = G u, and its identification from the flights already flown:
-Markov parameters by least squares, and the path model's springs κ (norm-optimal's maths)."""
+Markov parameters by least squares, and the path model's springs κ (norm-optimal's maths).
+
+What a step holds grows with the rows, never with the flights: every least-squares problem is
+formed as its normal equations summed flight by flight, so a step holds a few (N + 1) x (N + 1)
+matrices however many flights the run has flown."""
 
 from __future__ import annotations
 
@@ -18,7 +22,8 @@ def lifted(markov: np.ndarray, n: int) -> np.ndarray:
     sample by the static gain."""
     g = np.zeros((n + 1, n + 1))
     for i, h in enumerate(markov[:n + 1]):
-        g += np.diag(np.full(n + 1 - i, h), -i)
+        rows = np.arange(i, n + 1)
+        g[rows, rows - i] = h  # the i-th diagonal below the main one
     remainder = np.cumsum(markov[::-1])[::-1]
     g[:, 0] = 0.0
     g[: min(n + 1, len(markov)), 0] = remainder[:n + 1]
@@ -38,12 +43,15 @@ def consecutive_differences(inputs, outputs) -> list[tuple[np.ndarray, np.ndarra
 
 def fit_markov(differences: list[tuple[np.ndarray, np.ndarray]], memory: int, ridge: float = 1e-6) -> np.ndarray:
     """Least-squares Markov parameters from (Δu, Δy) pairs with Δy = G(h) Δu (G as `lifted`)."""
-    a = np.vstack([_delayed(du, memory) for du, _ in differences])
-    b = np.concatenate([dy for _, dy in differences])
-    energy = float(np.sum(a * a))
+    normal, right = np.zeros((memory, memory)), np.zeros(memory)
+    for du, dy in differences:  # the stacked problem's normal equations, one pair at a time
+        a = _delayed(du, memory)
+        normal += a.T @ a
+        right += a.T @ dy
+    energy = float(np.trace(normal))  # the sum of the squares of the stacked matrix
     if energy < 1e-12:
         raise LawError("the flights so far have identical tables: nothing to identify a model from")
-    return np.linalg.solve(a.T @ a + ridge * energy * np.eye(memory), a.T @ b)
+    return np.linalg.solve(normal + ridge * energy * np.eye(memory), right)
 
 
 def where_flown(n: int) -> np.ndarray:
@@ -56,6 +64,38 @@ def where_flown(n: int) -> np.ndarray:
     return m
 
 
+def flown_at(samples: np.ndarray) -> np.ndarray:
+    """M y (M as `where_flown`) without the matrix."""
+    out = np.array(samples, dtype=float)
+    out[1:] = 0.5 * samples[1:] + 0.5 * samples[:-1]
+    return out
+
+
+def path_operator(g: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+    """I + G diag(κ) M (M as `where_flown`), the path model's Δy = G (Δu - κ ∘ M Δy) solved for Δy,
+    without M as a matrix: M's columns are 1 (the start) and the halves of two neighbouring rows."""
+    scaled = g * kappa[None, :]  # G diag(κ)
+    out = 0.5 * scaled
+    out[:, :-1] += 0.5 * scaled[:, 1:]  # column j of G diag(κ) M: halves of columns j and j + 1 ...
+    out[:, 0] = scaled[:, 0] + 0.5 * scaled[:, 1] if len(kappa) > 1 else scaled[:, 0]  # ... the start's whole
+    del scaled
+    out[np.diag_indices_from(out)] += 1.0
+    return out
+
+
+def second_difference_penalty(size: int, smallness: float, roughness: float) -> np.ndarray:
+    """smallness I + roughness DᵀD, D the second difference along `size` rows, built by its bands."""
+    out = np.zeros((size, size))
+    rows = np.arange(max(size - 2, 0))
+    stencil = (1.0, -2.0, 1.0)
+    for a, da in enumerate(stencil):
+        for b, db in enumerate(stencil):
+            out[rows + a, rows + b] += da * db
+    out *= roughness
+    out[np.diag_indices(size)] += smallness
+    return out
+
+
 PATH_ROUNDS = 10  # alternating least-squares rounds of the path model
 PATH_SIZE, PATH_ROUGHNESS = 1e-3, 0.1  # penalties on κ and on its second difference along the rows
 
@@ -65,21 +105,26 @@ def fit_path_model(differences: dict[int, list[tuple[np.ndarray, np.ndarray]]], 
     """Markov parameters shared by the axes given, and each axis's spring κ along the table, from
     (Δu, Δy) pairs per axis with Δy = G(h) (Δu - κ ∘ M Δy)."""
     n = len(next(iter(differences.values()))[0][0]) - 1
-    m = where_flown(n)
-    second = np.diff(np.eye(n + 1), 2, axis=0)
-    penalty = PATH_SIZE * np.eye(n + 1) + PATH_ROUGHNESS * second.T @ second
+    penalty = second_difference_penalty(n + 1, PATH_SIZE, PATH_ROUGHNESS)
     kappa = {axis: np.zeros(n + 1) for axis in differences}
     h = np.zeros(memory)
     for _ in range(PATH_ROUNDS):
         # h given κ: the loop sees the table less what the spring pulls back.
-        h = fit_markov([(du - kappa[axis] * (m @ dy), dy) for axis, pairs in differences.items()
+        h = fit_markov([(du - kappa[axis] * flown_at(dy), dy) for axis, pairs in differences.items()
                         for du, dy in pairs], memory, ridge)
         g = lifted(h, n)
-        for axis, pairs in differences.items():  # κ given h: Δy - G Δu = -G diag(M Δy) κ
-            a = np.vstack([-g * (m @ dy)[None, :] for _, dy in pairs])
-            b = np.concatenate([dy - g @ du for du, dy in pairs])
-            scale = float(np.sum(a * a)) / (n + 1)
-            kappa[axis] = np.linalg.solve(a.T @ a + scale * penalty, a.T @ b)
+        gram = g.T @ g
+        for axis, pairs in differences.items():  # κ given h: Δy - G Δu = -G diag(M Δy) κ, stacked over pairs
+            # With A_p = -G diag(v_p), v_p = M Δy_p: Σ A_pᵀ A_p = GᵀG ∘ Σ v_p v_pᵀ, Σ A_pᵀ b_p = -Σ v_p ∘ Gᵀ b_p.
+            flown = np.column_stack([flown_at(dy) for _, dy in pairs])
+            normal = flown @ flown.T
+            normal *= gram
+            right = -sum(v * (g.T @ (dy - g @ du)) for v, (du, dy) in zip(flown.T, pairs))
+            scale = float(np.diag(gram) @ np.sum(flown * flown, axis=1)) / (n + 1)  # Σ |A_p|² / (n + 1)
+            normal += scale * penalty
+            kappa[axis] = np.linalg.solve(normal, right)
+            del normal
+        del gram
     return h, kappa
 
 
@@ -88,20 +133,20 @@ def explained(differences: dict[int, list[tuple[np.ndarray, np.ndarray]]], g: np
     """1 - |Δy - predicted|² / |Δy|² over the axes and the pairs of flights the model came from: how
     much of what the flights did differently it predicts from their tables. Near the floor a single
     pair is mostly noise; the large early steps say whether the model is the loop's."""
-    m = where_flown(n)
     residual = total = 0.0
     for a, pairs in differences.items():
-        for du, dy in pairs:
-            if a in kappa:  # Δy = G(Δu - κ∘MΔy)  <=>  (I + G diag(κ) M) Δy = G Δu
-                predicted = np.linalg.solve(np.eye(n + 1) + g @ (kappa[a][:, None] * m), g @ du)
-            else:
-                predicted = g @ du
-            residual += float(np.sum((dy - predicted) ** 2))
-            total += float(np.sum(dy ** 2))
+        changes = np.column_stack([du for du, _ in pairs])
+        flown = np.column_stack([dy for _, dy in pairs])
+        predicted = g @ changes
+        if a in kappa:  # Δy = G(Δu - κ∘MΔy)  <=>  (I + G diag(κ) M) Δy = G Δu
+            predicted = np.linalg.solve(path_operator(g, kappa[a]), predicted)
+        residual += float(np.sum((flown - predicted) ** 2))
+        total += float(np.sum(flown ** 2))
     return 1.0 - residual / total if total > 0 else 0.0
 
 
 def norm_optimal_step(error: np.ndarray, g: np.ndarray, weight: float) -> np.ndarray:
     """Δu minimising ||e - G Δu||² + w ||Δu||² for one axis (least norm where G is singular)."""
-    columns = g.shape[1]
-    return np.linalg.lstsq(g.T @ g + weight * np.eye(columns), g.T @ error, rcond=None)[0]
+    normal = g.T @ g
+    normal[np.diag_indices_from(normal)] += weight
+    return np.linalg.lstsq(normal, g.T @ error, rcond=None)[0]

@@ -8,7 +8,7 @@ import numpy as np
 
 from . import AXES, check_shapes, option, register
 from .lifted_model import (consecutive_differences, explained, fit_markov, fit_path_model, lifted,
-                           norm_optimal_step, where_flown)
+                           norm_optimal_step, path_operator)
 from .p_type_filtered import PTypeFiltered
 
 PATH_GAIN_RANGE = (0.25, 4.0)  # the loop's static gain along the path a path model may claim
@@ -101,7 +101,7 @@ class NormOptimal(PTypeFiltered):
             for a in axes:
                 info["markov"][AXES[a]] = [round(float(v), 5) for v in h]
                 if a in kappa:
-                    effective = np.linalg.solve(np.eye(n + 1) + g @ (kappa[a][:, None] * where_flown(n)), g)
+                    effective = np.linalg.solve(path_operator(g, kappa[a]), g)
                     gains = 1.0 / np.maximum(1.0 + kappa[a], 1e-3)  # the loop's static gain along the path
                     info.setdefault("path_gain", {})[AXES[a]] = [round(float(gains.min()), 3),
                                                                 round(float(gains.max()), 3)]
