@@ -112,7 +112,10 @@ def _mission_to_fly(args: argparse.Namespace) -> Mission:
         return mission
     try:
         return mission.with_law(law)
-    except laws.LawError:
+    except laws.LawError as problem:
+        if law in laws.LAWS:  # a law that cannot learn this mission's table
+            given = f"--law {law}" if args.law is not None else f"--resume {resume}: its law {law}"
+            raise UsageError(f"{given}: {problem}") from None
         given = f"--law {law!r}" if args.law is not None else f"--resume {resume}: its summary.json names the law {law!r}, which"
         raise UsageError(f"{given} is not a learning law here; choose one of {', '.join(laws.LAWS)}") from None
 

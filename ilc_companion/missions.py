@@ -106,6 +106,9 @@ class Mission:
             options = dict(self.learning.options)
         except laws.LawError:
             options = {}
+        too_large = law_class.from_options(options).cost_problem(len(self.rows))
+        if too_large:
+            raise laws.LawError(f"{too_large}{_other_laws(len(self.rows))}")
         gain = law_class.default_gain or self.learning.gain
         return replace(self, learning=replace(self.learning, law=name, gain=gain, options=options))
 
@@ -219,7 +222,8 @@ FIELDS: tuple[Field, ...] = (
           low=0.0, high=2.0, default_text="the law's"),
     Field("learning.options", "mapping", {}, help="the law's options; those not given are the law's tuned defaults"),
     Field("learning.stop_mse", "positive", None, "m^2", "the criterion: MSE of a flight's rows", high=10.0),
-    Field("learning.iterations", "int", None, "", "learning iterations after the baseline flight", low=0, high=100),
+    Field("learning.iterations", "int", None, "", "learning iterations after the baseline flight", low=0,
+          high=laws.MOST_FLIGHTS - 1),
     Field("learning.stop_on_criterion", "bool", True, help="stop once the MSE is under stop_mse (false: fly all)"),
     Field("safety", "mapping", None, help="what a table and a flight must stay within"),
     Field("safety.fence", "mapping", None, help="the box every row and the vehicle stay in"),
@@ -239,9 +243,13 @@ FIELD = {f.key: f for f in FIELDS}
 
 
 def fields_table() -> list[str]:
-    """The mission's fields, then each shape's parameters and each law's options, as Markdown tables."""
+    """The mission's fields, its limits, then each shape's parameters and each law's options (with
+    the most rows it learns), as Markdown tables."""
     lines = ["| field | unit | default | allowed | what |", "|---|---|---|---|---|"]
     lines += [f"| `{f.key}` | {f.unit} | {f.default_shown()} | {f.bounds_shown()} | {f.help} |" for f in FIELDS]
+    lines += ["", "What a mission that loads stays within, whatever its fields say:", "",
+              "| limit | at most | why |", "|---|---|---|"]
+    lines += [f"| {what} | {value} | {why} |" for what, value, why in _limits()]
     for shape in shapes.SHAPES.values():
         lines += ["", f"`reference.parameters` of `{shape.name}`: {shape.help}", "",
                   "| parameter | unit | default | allowed | what |", "|---|---|---|---|---|"]
@@ -250,7 +258,11 @@ def fields_table() -> list[str]:
                   for p in shape.parameters]
     for law in laws.LAWS.values():
         gain = f"; Γ {list(law.default_gain)} unless learning.gain is given" if law.default_gain else ""
-        lines += ["", f"`learning.options` of `{law.name}`{gain}", ""]
+        tuned = law()
+        rows = min(tuned.row_limit(), MAX_ROWS)
+        cost = (f"; learns at most {rows} rows{': its step ' + law.max_rows_why if rows == law.max_rows else ''}; "
+                f"a step then adds at most {tuned.step_memory(rows) / 2**20:.0f} MiB")
+        lines += ["", f"`learning.options` of `{law.name}`{gain}{cost}", ""]
         if not law.options():
             lines.append("(no options)")
             continue
@@ -599,8 +611,9 @@ def _sample_times(doc: _Doc, samples: _Section) -> np.ndarray:
     if stop <= start:
         raise doc.error(samples.path + ("stop",), f"must be after start ({start}), got {stop}")
     ratio = (stop - start) / step
-    if not math.isfinite(ratio) or ratio >= 100_000:
-        raise doc.error(samples.path + ("step",), f"gives {ratio + 1:.0f} rows; at most 100000")
+    if not math.isfinite(ratio) or ratio + 1e-9 >= MAX_ROWS:
+        raise doc.error(samples.path + ("step",), f"gives {ratio + 1:.0f} rows, over the {MAX_ROWS} a mission "
+                                                  f"may have: write a larger step")
     count = int(math.floor(ratio + 1e-9)) + 1
     times = start + step * np.arange(count)
     if np.any(np.diff(times) <= 0):  # a step below the float resolution at start: t repeats (as for csv)
@@ -614,6 +627,12 @@ def _one_line(text: str) -> str:
 
 
 MAX_FENCE = 10_000.0  # m from the origin: the fence, and so every row, stays within this
+# Rows of a reference: each is kept by every flight of the session and written to its tables and
+# sampled rows (up to 101 flights); 20000 rows are 400 s at 50 waypoints/s.
+MAX_ROWS = 20_000
+# Seconds one flight streams its rows (rows / waypoint_rate): a multirotor's battery lasts 15 to 30
+# minutes, and the settle, the hover after and the return come on top.
+MAX_DURATION = 1800.0
 MAX_NAME_BYTES = 200  # a run directory is NAME-YYYYmmdd-HHMMSS[-n]: under the 255 bytes of a file name
 MISSION_FILE_LIMIT = 1024 * 1024  # bytes of YAML; the bundled missions are about 2 kB
 REFERENCE_FILE_LIMIT = 16 * 1024 * 1024  # bytes; read no more than this of a CSV reference
@@ -631,7 +650,7 @@ def _read_csv(doc: _Doc, path: tuple, file: Path):
         raise doc.error(path, f"cannot read the table {shown}: {problem.strerror or problem}") from None
     if len(raw) > REFERENCE_FILE_LIMIT:
         raise doc.error(path, f"{shown} is over {REFERENCE_FILE_LIMIT // 2**20} MiB: a reference table is at most "
-                              f"a few hundred thousand rows")
+                              f"{MAX_ROWS} rows")
     try:
         text = raw.decode("utf-8-sig")  # -sig: spreadsheets write a BOM
         lines = list(csv.reader(io.StringIO(text, newline="")))
@@ -643,6 +662,10 @@ def _read_csv(doc: _Doc, path: tuple, file: Path):
     if header[:4] != ["t", "x", "y", "z"] or header[4:] not in ([], ["yaw_deg"]):
         raise doc.error(path, f"{shown}:1: header must be t,x,y,z or t,x,y,z,yaw_deg, "
                               f"got {_one_line(','.join(header))}")
+    count = sum(1 for line in lines[1:] if line and any(cell.strip() for cell in line))
+    if count > MAX_ROWS:
+        raise doc.error(path, f"{shown} has {count} rows, over the {MAX_ROWS} a mission may have: sample the "
+                              f"path more coarsely, or split it into missions")
     values = []
     for number, line in enumerate(lines[1:], start=2):
         if not line or all(not cell.strip() for cell in line):
@@ -741,7 +764,43 @@ def _safety(s: _Section) -> Safety:
     return safety
 
 
+def _limits() -> list[tuple[str, str, str]]:
+    """(what, its limit, why) of every limit a mission is held to beyond its fields' bounds."""
+    return [
+        ("rows of the reference", f"{MAX_ROWS}", "every flight keeps and writes them; a law may learn fewer "
+                                                  "(learning.options below)"),
+        ("seconds one flight streams its rows (rows / waypoint_rate)", f"{MAX_DURATION:g} s",
+         "a multirotor's battery lasts 15 to 30 minutes; the settle, the hover after and the return come on top"),
+        ("memory one learning step adds", f"{laws.STEP_MEMORY_LIMIT // 2**20} MiB",
+         "the vehicle hovers while it runs; a companion computer keeps the rest for the link and the recorder"),
+        ("distance of the fence from the origin", f"{MAX_FENCE:g} m", "no flight room is larger"),
+        ("size of the mission file", f"{MISSION_FILE_LIMIT // 2**20} MiB", "a reference that large goes in a CSV"),
+        ("size of a CSV reference", f"{REFERENCE_FILE_LIMIT // 2**20} MiB", "read no further than this"),
+    ]
+
+
+def _other_laws(rows: int) -> str:
+    """' (law X or Y learns N rows)', or nothing when none does."""
+    fits = [name for name in laws.LAWS if laws.create(name).cost_problem(rows) is None]
+    return f" (fly fewer rows, or the law {' or '.join(fits)})" if fits else " (fly fewer rows)"
+
+
+def _rounded_up(value: float) -> float:
+    """`value` to 3 significant digits, never below it."""
+    scale = 10.0 ** (math.floor(math.log10(value)) - 2)
+    return math.ceil(value / scale * (1 - 1e-12)) * scale
+
+
 def _check_mission(doc: _Doc, m: Mission) -> None:
+    if m.duration > MAX_DURATION * (1 + 1e-12):
+        rate = _rounded_up(len(m.rows) / MAX_DURATION)
+        raise doc.error(("timing", "waypoint_rate"), f"{len(m.rows)} rows at {m.timing.waypoint_rate:g} rows/s "
+                                                     f"stream for {m.duration:.4g} s, over the {MAX_DURATION:g} s "
+                                                     f"one flight may: write a waypoint_rate of at least {rate:g}, or "
+                                                     f"fewer rows")
+    too_large = laws.create(m.learning.law, m.learning.options).cost_problem(len(m.rows))
+    if too_large:
+        raise doc.error(("learning", "law"), f"{too_large}{_other_laws(len(m.rows))}")
     lo, hi = np.array(m.safety.fence_min), np.array(m.safety.fence_max)
     # The ground is z = 0 (the take-off point, or the local origin): up is +z in ENU, -z in NED.
     up = 1.0 if m.frame == "enu" else -1.0

@@ -309,3 +309,33 @@ def test_norm_optimal_s_step_holds_no_more_for_more_flights():
     square = 8 * 401 ** 2  # bytes of one (N + 1) x (N + 1) matrix
     assert many["added"] <= few["added"] + 2 * square, (few, many)
 
+
+@pytest.mark.slow  # one step of every law at its largest table, each in a process of its own
+@pytest.mark.parametrize("law, flights", [(name, 3) for name in laws.LAWS] + [("norm-optimal", 12)])
+def test_a_law_s_step_at_its_row_limit_holds_no_more_than_it_states(law, flights):
+    from step_memory import measure
+
+    from ilc_companion.missions import MAX_ROWS
+
+    rows = min(laws.create(law).row_limit(), MAX_ROWS)  # what a mission that loads may give it
+    measured = measure(law, rows, flights)
+    assert measured["added"] <= measured["stated"] <= laws.STEP_MEMORY_LIMIT, (rows, measured)
+    if measured["stated"] > 4 * laws.STEP_OVERHEAD:  # a step of megabytes reuses what the process freed before
+        # and the statement is a bound, not a figure of speech: within 4 x of what the step takes
+        assert measured["stated"] <= 4 * measured["added"], (rows, measured)
+
+
+def test_a_law_states_its_cost_and_refuses_a_table_over_it():
+    for name in laws.LAWS:
+        law = laws.create(name)
+        limit = law.row_limit()
+        assert law.step_memory(limit) <= laws.STEP_MEMORY_LIMIT
+        assert law.cost_problem(limit) is None
+        problem = law.cost_problem(limit + 1)
+        assert problem and f"at most {limit} rows" in problem and "\n" not in problem, problem
+    # memory grows with the square of the rows for norm-optimal, linearly for the P-type laws
+    big = laws.create("norm-optimal")
+    assert big.step_memory(1000) - big.step_memory(500) > 3 * (big.step_memory(500) - big.step_memory(250))
+    small = laws.create("p-type")
+    assert small.step_memory(2000) - small.step_memory(1000) == pytest.approx(
+        small.step_memory(1000) - small.step_memory(0), rel=0.01)

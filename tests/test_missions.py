@@ -340,9 +340,9 @@ BAD = [
     ("duplicate-top-level-section", T + "timing: {waypoint_rate: 2.0}\n", "timing: {", "timing",
      ["given twice"]),
     ("too-many-rows", edit(T, "21.0, step: 0.5", "21.0, step: 0.0001"), "samples:", "reference.samples.step",
-     ["at most 100000"]),
+     ["over the 20000 a mission may have"]),
     ("denormal-step", edit(T, "21.0, step: 0.5", "21.0, step: 1.0e-320"), "samples:", "reference.samples.step",
-     ["at most 100000"]),
+     ["over the 20000 a mission may have"]),
     ("number-key", T + "12: twelve\n", "12: twelve", "(top level)", ["keys must be names"]),
     ("name-with-slash", edit(T, "name: lemniscate", "name: ../../elsewhere"), "name:", "name",
      ["run directory"]),
@@ -1317,3 +1317,178 @@ def test_the_exponent_hint_suggests_a_form_yaml_reads_as_the_same_number(tmp_pat
     assert type(value) is float and value == float(written), (suggested, value)
     example = re.search(r"e\.g\. (\S+?)\)", message).group(1)  # the rule's own example parses too
     assert type(yaml.safe_load(example)) is float, example
+
+
+# ---- a mission's size, duration and learning cost (issue 19, item 4) -----------------------------
+
+
+def slow_path_csv(rows: int) -> str:
+    """A table of `rows` rows 0.02 s apart along a slow figure-eight (steps of a few mm)."""
+    t = np.arange(rows) * 0.02
+    table = np.c_[t, np.sin(0.003 * t), 0.5 * np.sin(0.006 * t), np.ones(rows)]
+    return "t,x,y,z\n" + "".join(f"{r[0]:.2f},{r[1]:.5f},{r[2]:.5f},{r[3]:.1f}\n" for r in table)
+
+
+def fast_mission(law: str = "norm-optimal", rate: str = "50", file: str = "table.csv") -> str:
+    """The lemniscate's settings, its reference a CSV table flown at `rate` rows/s by `law`."""
+    text = edit(csv_mission(file), "waypoint_rate: 1.0", f"waypoint_rate: {rate}")
+    text = edit(text, "setpoint_rate: 20 ", "setpoint_rate: 50 ")
+    return edit(text, "law: p-type", f"law: {law}")
+
+
+def refuse_plants(monkeypatch):
+    """Fail the test if fly gets as far as making a plant."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("fly made a plant for a mission it must refuse")
+    monkeypatch.setattr(commands, "_in_process_plant", refuse)
+    monkeypatch.setattr(commands, "open_link", refuse)
+    monkeypatch.setattr(commands, "EmbeddedSitl", refuse)
+
+
+def one_json_line(out: str) -> dict:
+    assert out.count("\n") == 1, out
+    return json.loads(out)
+
+
+def test_the_issue_s_100000_row_table_is_refused_by_check_and_fly_with_the_limit(tmp_path, capsys, monkeypatch):
+    from ilc_companion import missions
+
+    (tmp_path / "table.csv").write_text(slow_path_csv(100_000), encoding="utf-8")
+    text = fast_mission()
+    path = write(tmp_path, text, "long.yaml")
+    started = time.monotonic()
+    assert cli.main(["check", str(path), "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.count("\n") == 1 and "Traceback" not in captured.err
+    assert captured.err.startswith(f"ilc-companion check: {path}:{line_of(text, 'file:')}: reference.file: ")
+    assert "has 100000 rows" in captured.err and f"over the {missions.MAX_ROWS} a mission may have" in captured.err
+    refuse_plants(monkeypatch)
+    out = tmp_path / "runs"
+    assert cli.main(["fly", "--mission", str(path), "--plant", "in-process", "--json", "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    result = one_json_line(captured.out)
+    assert result["exit_code"] == 2 and result["run_dir"] is None
+    assert f"has 100000 rows, over the {missions.MAX_ROWS}" in result["error"]
+    assert captured.err == f"ilc-companion fly: {result['error']}\n"
+    assert not out.exists()
+    assert time.monotonic() - started < 60  # refused on reading, not after a learning step
+
+
+def test_rows_up_to_the_limit_load_and_one_more_is_refused(tmp_path, monkeypatch):
+    from ilc_companion import missions
+
+    monkeypatch.setattr(missions, "MAX_ROWS", 300)  # the rule, at a size that loads fast
+    (tmp_path / "table.csv").write_text(slow_path_csv(300), encoding="utf-8")
+    assert len(load_mission(str(write(tmp_path, fast_mission("p-type"), "limit.yaml"))).rows) == 300
+    (tmp_path / "table.csv").write_text(slow_path_csv(301), encoding="utf-8")
+    assert_error(write(tmp_path, fast_mission("p-type")), line_of(fast_mission(), "file:"), "reference.file",
+                 "has 301 rows, over the 300 a mission may have")
+    shaped = edit(T, "samples: {start: 0.0, stop: 21.0, step: 0.5}", "samples: {start: 0.0, stop: 30.0, step: 0.1}")
+    assert_error(write(tmp_path, shaped), line_of(shaped, "samples:"), "reference.samples.step",
+                 "gives 301 rows, over the 300 a mission may have")
+    on_it = edit(T, "samples: {start: 0.0, stop: 21.0, step: 0.5}", "samples: {start: 0.0, stop: 29.9, step: 0.1}")
+    assert len(load_mission(str(write(tmp_path, on_it, "on.yaml"))).rows) == 300
+
+
+@pytest.mark.parametrize("rate, refused", [("1.0e-6", True), ("0.02", True), ("0.0239", False), ("1.0", False)])
+def test_a_flight_streams_its_rows_for_at_most_the_duration_limit(tmp_path, rate, refused):
+    from ilc_companion import missions
+
+    text = edit(T, "waypoint_rate: 1.0", f"waypoint_rate: {rate}")
+    path = write(tmp_path, text)
+    if not refused:  # 43 rows at 0.0239 rows/s: 1799 s
+        assert load_mission(str(path)).duration <= missions.MAX_DURATION
+        return
+    message = assert_error(path, line_of(text, "waypoint_rate:"), "timing.waypoint_rate",
+                           f"over the {missions.MAX_DURATION:g} s one flight may", "at least 0.0239")
+    assert f"{43 / float(rate):.4g} s" in message
+
+
+def test_a_law_s_row_limit_is_checked_before_the_first_flight(tmp_path, capsys, monkeypatch):
+    limit = laws.create("norm-optimal").row_limit()
+    (tmp_path / "table.csv").write_text(slow_path_csv(limit + 1), encoding="utf-8")
+    text = fast_mission("norm-optimal")
+    message = assert_error(write(tmp_path, text), line_of(text, "law:"), "learning.law",
+                           f"{limit + 1} rows are too many for norm-optimal", f"at most {limit} rows",
+                           "p-type-filtered")
+    assert "cube" in message  # why: the step's time, while the vehicle hovers
+    # The same table with a law that learns it loads; --law cannot swap in one that does not.
+    path = write(tmp_path, fast_mission("p-type-filtered"), "filtered.yaml")
+    assert len(load_mission(str(path)).rows) == limit + 1
+    assert cli.main(["check", str(path), "--law", "norm-optimal"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ilc-companion check: --law norm-optimal: ") and err.count("\n") == 1
+    assert f"at most {limit} rows" in err
+    refuse_plants(monkeypatch)
+    assert cli.main(["fly", "--mission", str(path), "--law", "norm-optimal", "--plant", "in-process", "--json",
+                     "--out", str(tmp_path / "runs")]) == 2
+    result = one_json_line(capsys.readouterr().out)
+    assert result["exit_code"] == 2 and f"at most {limit} rows" in result["error"]
+    # and at the limit it loads
+    (tmp_path / "table.csv").write_text(slow_path_csv(limit), encoding="utf-8")
+    assert len(load_mission(str(write(tmp_path, text, "at-limit.yaml"))).rows) == limit
+
+
+@st.composite
+def _sized_mission(draw):
+    """(law, rows, rate, 'csv' or 'samples'): sizes and rates at, just under and just over the limits."""
+    from ilc_companion import missions
+
+    law = draw(st.sampled_from(list(laws.LAWS)))
+    limit = min(laws.create(law).row_limit(), missions.MAX_ROWS)
+    at_limits = st.sampled_from([2, 43, limit - 1, limit, limit + 1, missions.MAX_ROWS, missions.MAX_ROWS + 1,
+                                 100_000])
+    rows = draw(st.one_of(at_limits, at_limits, st.integers(2, 2 * limit)))
+    at_limit = rows / missions.MAX_DURATION  # the slowest rate that streams the rows within the limit
+    rate = draw(st.one_of(st.sampled_from([at_limit, at_limit * (1 + 1e-9), at_limit * (1 - 1e-9), 50.0,
+                                           1.0e-6]), st.floats(1e-6, 50.0)))
+    return law, rows, min(rate, 50.0), draw(st.sampled_from(["csv", "samples"]))
+
+
+_TABLES: dict[int, str] = {}
+
+
+@pytest.mark.slow  # 60 hypothesis cases, tables of up to 100,000 rows
+@settings(max_examples=60, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(case=_sized_mission())
+def test_missions_at_the_size_and_duration_limits_load_within_them_or_name_the_limit(fuzz_dir, case):
+    from ilc_companion import missions
+
+    law, rows, rate, how = case
+    if how == "csv":
+        if rows not in _TABLES:
+            _TABLES[rows] = f"table-{rows}.csv"
+            (fuzz_dir / _TABLES[rows]).write_text(slow_path_csv(rows), encoding="utf-8")
+        text = fast_mission(law, missions.yaml_float(rate), _TABLES[rows])
+    else:  # the lemniscate's 21 s sampled into `rows` rows
+        text = edit(T, "samples: {start: 0.0, stop: 21.0, step: 0.5}",
+                    f"samples: {{start: 0.0, stop: 21.0, step: {missions.yaml_float(21.0 / (rows - 1))}}}")
+        text = edit(edit(text, "law: p-type", f"law: {law}"), "waypoint_rate: 1.0",
+                    f"waypoint_rate: {missions.yaml_float(rate)}")
+        text = edit(text, "setpoint_rate: 20 ", "setpoint_rate: 50 ")
+    text = edit(text, "max_speed: 1.5", "max_speed: 20")  # what is tested is the size, not the speed
+    path = fuzz_dir / "sized.yaml"
+    path.write_text(text, encoding="utf-8")
+    limit = min(laws.create(law).row_limit(), missions.MAX_ROWS)
+    started = time.monotonic()
+    try:
+        m = load_mission(str(path))
+    except Exception as problem:  # noqa: BLE001 - which exception is exactly what is tested
+        message = _refusal(path, problem)
+        event("refused: " + ("rows" if "a mission may have" in message else "duration" if "one flight may" in message
+                             else "the law's rows" if "too many for" in message else "other"))
+        assert rows > limit or rows / rate > missions.MAX_DURATION * (1 - 1e-9), f"refused within the limits: {message}"
+        assert re.match(re.escape(f"{path}:") + r"\d+: [a-z_.]+: ", message), message
+        # the limit it is over, named
+        assert (f"over the {missions.MAX_ROWS} a mission may have" in message
+                or f"over the {missions.MAX_DURATION:g} s one flight may" in message
+                or f"at most {limit} rows" in message), message
+    else:
+        event("loaded")
+        _check_invariants(m)
+        assert len(m.rows) <= limit and m.duration <= missions.MAX_DURATION * (1 + 1e-9)
+        step = laws.create(m.learning.law, m.learning.options)
+        assert step.cost_problem(len(m.rows)) is None
+        assert step.step_memory(len(m.rows)) <= laws.STEP_MEMORY_LIMIT  # measured: tests/test_laws.py
+    assert time.monotonic() - started < 60  # loading measures; it never runs a step

@@ -11,6 +11,14 @@ it); its dataclass fields are its options, declared with `option(...)`: default 
 bounds, unit and help, once. The mission's `learning.options` are checked against them when the
 mission loads (`create`), and `default_gain` is the Γ a mission without `learning.gain` flies.
 
+Every law states what one step costs, checked before the first flight (a vehicle hovers while the
+step runs): `step_memory(rows)`, the bytes it adds at its peak for a table of that many rows after
+up to MOST_FLIGHTS flights, must stay within STEP_MEMORY_LIMIT, and a law whose time grows fast
+with the rows caps them with `max_rows`; `row_limit()` is the most rows it accepts, and
+`cost_problem(rows)` says why a table is too large. The base class states a step that holds a few
+copies of the table (`table_copies`), as the P-type laws do; a law with matrices of the rows
+overrides `step_memory`.
+
     law = laws.create("norm-optimal", {"weight": 0.02})      # LawError names a bad name or option
     next_table, model = law.next_table(tables, positions, errors, gain, reference)
 
@@ -52,6 +60,13 @@ import numpy as np
 
 AXES = ("x", "y", "z", "yaw")
 
+# What one learning step may add to the companion's memory: on a companion computer (a Raspberry Pi
+# class board, 1 to 4 GB) the rest is the link's, the recorder's and the system's.
+STEP_MEMORY_LIMIT = 256 * 2**20
+STEP_OVERHEAD = 4 * 2**20  # bytes any step takes beyond its arrays (the interpreter's, numpy's buffers)
+MOST_FLIGHTS = 101  # a session's flights at most: the baseline and learning.iterations (at most 100)
+ROW_BYTES = 4 * 8  # one row of a table: x, y, z, yaw as doubles
+
 
 class LawError(ValueError):
     """A law that cannot be made or cannot compute; `option` names the option at fault, if one is."""
@@ -91,6 +106,11 @@ class Law:
     name: ClassVar[str]
     # Γ over (x, y, z, yaw) a mission without learning.gain flies; None: the mission must give one.
     default_gain: ClassVar[tuple[float, float, float, float] | None] = None
+    # The most rows of a table a step is allowed for beyond what its memory allows, where its time
+    # grows fast with the rows; None: as many as STEP_MEMORY_LIMIT allows.
+    max_rows: ClassVar[int | None] = None
+    table_copies: ClassVar[int] = 8  # tables (N + 1 rows) the base step_memory says a step holds at once
+    max_rows_why: ClassVar[str] = ""  # what max_rows keeps short, for the message that refuses a table
 
     @classmethod
     def options(cls) -> tuple[Option, ...]:
@@ -112,6 +132,34 @@ class Law:
     def as_options(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
+    def step_memory(self, rows: int) -> int:
+        """Bytes one step adds at its peak for a table of `rows` timed rows, after up to MOST_FLIGHTS
+        flights (which the loop holds, not the step)."""
+        return STEP_OVERHEAD + self.table_copies * ROW_BYTES * (rows + 1)
+
+    def row_limit(self) -> int:
+        """The most timed rows this law learns a table of: within STEP_MEMORY_LIMIT and max_rows."""
+        low, high = 1, self.max_rows or 2**40
+        if self.step_memory(high) <= STEP_MEMORY_LIMIT:
+            return high
+        while high - low > 1:  # step_memory grows with the rows
+            middle = (low + high) // 2
+            low, high = (middle, high) if self.step_memory(middle) <= STEP_MEMORY_LIMIT else (low, middle)
+        return low
+
+    def cost_problem(self, rows: int) -> str | None:
+        """Why a table of `rows` timed rows is too large for one step of this law, or None."""
+        limit = self.row_limit()
+        if rows <= limit:
+            return None
+        memory = self.step_memory(rows)
+        if memory > STEP_MEMORY_LIMIT:
+            why = (f"its learning step would need {_bytes(memory)} of memory, over the {_bytes(STEP_MEMORY_LIMIT)} "
+                   f"a step may use")
+        else:
+            why = f"its learning step {self.max_rows_why or 'would take too long'}"
+        return f"{rows} rows are too many for {self.name}: {why}; it learns at most {limit} rows"
+
     def next_table(self, tables: list[np.ndarray], positions: list[np.ndarray], errors: list[np.ndarray], gain,
                    reference: np.ndarray) -> tuple[np.ndarray, dict]:
         """u_{k+1} from every flight so far: tables[k] and positions[k] (N + 1 rows each, the start
@@ -126,6 +174,10 @@ class Law:
 
     def learn(self, tables, positions, errors, gain: np.ndarray, reference) -> tuple[np.ndarray, dict]:
         raise NotImplementedError
+
+
+def _bytes(count: int) -> str:
+    return f"{count / 2**30:.1f} GiB" if count >= 2**30 else f"{count / 2**20:.0f} MiB"
 
 
 def _checked(law: str, spec: Option, value):
@@ -198,6 +250,7 @@ from .p_type_filtered import PTypeFiltered, p_type_filtered, shift_rows, zero_ph
 from .norm_optimal import NormOptimal  # noqa: E402
 from .lifted_model import consecutive_differences, fit_markov, lifted, where_flown  # noqa: E402
 
-__all__ = ["AXES", "LAWS", "Law", "LawError", "NormOptimal", "Option", "PType", "PTypeFiltered", "check_shapes",
+__all__ = ["AXES", "LAWS", "Law", "LawError", "MOST_FLIGHTS", "NormOptimal", "Option", "PType", "PTypeFiltered",
+           "STEP_MEMORY_LIMIT", "STEP_OVERHEAD", "check_shapes",
            "consecutive_differences", "create", "fit_markov", "initial_table", "lifted", "noise_floor_from_flights",
            "option", "p_type", "p_type_filtered", "register", "shift_rows", "where_flown", "zero_phase_lowpass"]

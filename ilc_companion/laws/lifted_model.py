@@ -3,13 +3,20 @@ Markov parameters by least squares, and the path model's springs κ (norm-optima
 
 What a step holds grows with the rows, never with the flights: every least-squares problem is
 formed as its normal equations summed flight by flight, so a step holds a few (N + 1) x (N + 1)
-matrices however many flights the run has flown."""
+matrices (`DENSE_MATRICES`, norm_optimal.py states the step's memory from it) however many flights
+the run has flown."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from . import LawError
+
+# What norm-optimal's step holds at its peak, learning x, y and z with the path model: the lifted
+# maps of the axes and the step's normal equations and their factorisations (measured: about 9;
+# tests/test_laws.py measures the step against the memory stated from these), ...
+DENSE_MATRICES = 12  # (N + 1) x (N + 1) matrices
+FLIGHT_VECTORS = 8  # ... and vectors of the rows per flight and axis (its Δu, Δy, M Δy, ...)
 
 
 def lifted(markov: np.ndarray, n: int) -> np.ndarray:

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import AXES, check_shapes, option, register
-from .lifted_model import (consecutive_differences, explained, fit_markov, fit_path_model, lifted,
-                           norm_optimal_step, path_operator)
+from . import AXES, MOST_FLIGHTS, STEP_OVERHEAD, check_shapes, option, register
+from .lifted_model import (DENSE_MATRICES, FLIGHT_VECTORS, consecutive_differences, explained, fit_markov,
+                           fit_path_model, lifted, norm_optimal_step, path_operator)
 from .p_type_filtered import PTypeFiltered
 
 PATH_GAIN_RANGE = (0.25, 4.0)  # the loop's static gain along the path a path model may claim
@@ -49,12 +49,23 @@ class NormOptimal(PTypeFiltered):
 
     name = "norm-optimal"
     default_gain = (0.8, 0.8, 0.0, 0.0)  # the first step's; its non-zero entries choose the axes learned
+    # Its step solves and inverts dense systems of the table's rows: time grows as their cube (about
+    # 5 s at 1000 rows on two cores, 20 s when three other sessions share them: the vehicle hovers).
+    max_rows = 1000
+    max_rows_why = "solves dense systems of the rows, whose time grows as their cube: seconds at 1000 rows"
 
     weight: float = option(0.01, 0.0, 100.0, "", "w, relative to the model's energy: larger learns less per flight")
     memory: int = option(8, 1, 200, "rows", "Markov parameters identified (at most the table's rows)")
     shared_xy: bool = option(True, help="one model for x and y (flown by the same loop gains)")
     path_gain: bool = option(True, help="model a disturbance that depends on where the path is flown")
     average: int = option(3, 1, 10, "flights", "latest flights the error estimate is averaged over")
+
+    def step_memory(self, rows: int) -> int:
+        """A few dense (N + 1) x (N + 1) matrices (lifted_model.DENSE_MATRICES), a few vectors of the
+        rows per flight and axis, and the Markov fit's delayed inputs (`memory` columns of the rows)."""
+        square, vector = 8 * (rows + 1) ** 2, 8 * (rows + 1)
+        return (STEP_OVERHEAD + DENSE_MATRICES * square + FLIGHT_VECTORS * 3 * MOST_FLIGHTS * vector
+                + 2 * min(self.memory, rows) * vector)
 
     def learn(self, tables, positions, errors, gain, reference):
         table, error = check_shapes(tables[-1], errors[-1])
