@@ -27,7 +27,7 @@ from .missions import Mission
 from .plant import ControlTaken, FlightAborted, FlightError, FlightFiles, Plant, VehicleDisarmed
 from .recorder import FlightRecorder
 from .settle import SettleDetector
-from .trajectory import PathPoint, TablePath, continuous_rms
+from .trajectory import PathPoint, TablePath, tracking_error
 
 
 LAST_COMMAND_REFUSED = "the vehicle did not take the companion's last command: watch it"
@@ -316,9 +316,9 @@ class Flight(Plant):
         sample_times = t0 + period * np.arange(0, n + 1)  # the hover's end, then each row's
         sampled = np.column_stack([np.interp(sample_times, times, positions[:, i]) for i in range(3)])
         in_stream = (times >= t0) & (times <= end)
-        rms = continuous_rms(reference_path, times[in_stream], positions[in_stream])
+        rms, largest = tracking_error(reference_path, times[in_stream], positions[in_stream])
         return FlownTable(positions_from_ned(sampled, self.mission.frame), t0=t0, rms_continuous=rms,
-                          skipped_rows=skipped, hover_noise=settle.hover_noise)
+                          max_error=largest, skipped_rows=skipped, hover_noise=settle.hover_noise)
 
     # -- internals ------------------------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:

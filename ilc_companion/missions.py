@@ -204,6 +204,9 @@ FIELDS: tuple[Field, ...] = (
     Field("reference.samples.start", "number", 0.0, "s", "time of the first row"),
     Field("reference.samples.stop", "number", None, "s", "time of the last row (included when on the step)"),
     Field("reference.samples.step", "positive", None, "s", "time between rows of the reference"),
+    Field("reference.samples.ramp", "number", 0.0, "s", "the shape's clock speeds up from rest over this long "
+          "after start and slows to rest over this long before stop (a fast path that starts and ends at rest)",
+          low=0.0),
     Field("timing", "mapping", None, help="how fast the table is streamed, and when a hover counts as settled"),
     Field("timing.waypoint_rate", "positive", None, "rows/s", "each row is held 1/waypoint_rate s", high=50.0),
     Field("timing.setpoint_rate", "positive", 20.0, "Hz", "the active row is re-sent at this rate", low=2.0,
@@ -598,14 +601,14 @@ def _reference(doc: _Doc, ref: _Section, source: Path):
         ref.finish()
         times, rows = _read_csv(doc, ref.path + ("file",), (source.parent / file))
         return times, rows, f"csv:{file}"
-    times = _sample_times(doc, ref.section("samples"))
+    times, shape_times = _sample_times(doc, ref.section("samples"))
     shape = shapes.SHAPES[generator]
     params_section = ref.section("parameters")
     params = {spec.name: params_section.parameter(spec) for spec in shape.parameters}
     params_section.finish()
     ref.finish()
     with np.errstate(all="ignore"):  # huge parameters overflow: refused just below, not warned about
-        rows = shape.rows(times, params)
+        rows = shape.rows(shape_times, params)
     bad = np.flatnonzero(~np.all(np.isfinite(rows), axis=1))
     if bad.size:
         raise doc.error(ref.path + ("parameters",), f"reference row {int(bad[0])} is not finite (at t = "
@@ -613,13 +616,18 @@ def _reference(doc: _Doc, ref: _Section, source: Path):
     return times, rows, generator
 
 
-def _sample_times(doc: _Doc, samples: _Section) -> np.ndarray:
+def _sample_times(doc: _Doc, samples: _Section) -> tuple[np.ndarray, np.ndarray]:
+    """The rows' times, and the shape's clock at them (reference.samples.ramp)."""
     start = samples.read("start")
     stop = samples.read("stop")
     step = samples.read("step")
+    ramp = samples.read("ramp")
     samples.finish()
     if stop <= start:
         raise doc.error(samples.path + ("stop",), f"must be after start ({start}), got {stop}")
+    if 2 * ramp > stop - start:
+        raise doc.error(samples.path + ("ramp",), f"{ramp} s at each end is more than the {stop - start:g} s from "
+                                                  f"start to stop: write at most {(stop - start) / 2:g}")
     ratio = (stop - start) / step
     if not math.isfinite(ratio) or ratio + 1e-9 >= MAX_ROWS:
         raise doc.error(samples.path + ("step",), f"gives {ratio + 1:.0f} rows, over the {MAX_ROWS} a mission "
@@ -629,7 +637,20 @@ def _sample_times(doc: _Doc, samples: _Section) -> np.ndarray:
     if np.any(np.diff(times) <= 0):  # a step below the float resolution at start: t repeats (as for csv)
         raise doc.error(samples.path + ("step",), f"{step} is too small a step from {start}: the sample times "
                                                   f"do not increase")
-    return times
+    return times, ramped_clock(times, start, stop, ramp)
+
+
+def ramped_clock(t: np.ndarray, start: float, stop: float, ramp: float) -> np.ndarray:
+    """The shape's clock at times `t`: its rate rises from 0 to 1 over `ramp` s after `start` and
+    falls back to 0 over `ramp` s before `stop` (smoothstep rates, so the acceleration starts from 0
+    as well); each ramp costs the shape ramp / 2 s of its own time. ramp 0: the clock is t."""
+    if ramp <= 0:
+        return t
+    def gained(x):  # the integral of the smoothstep 3x^2 - 2x^3 from 0 to x, x in [0, 1]
+        x = np.clip(x, 0.0, 1.0)
+        return x ** 3 - x ** 4 / 2
+    return (start + ramp * gained((t - start) / ramp) + np.clip(t - start - ramp, 0.0, None)
+            - ramp * gained((t - (stop - ramp)) / ramp))
 
 
 def _one_line(text: str) -> str:

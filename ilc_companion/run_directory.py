@@ -227,6 +227,7 @@ class IterationRecord:
     index: int
     mse: float
     rms_continuous: float | None = None
+    max_error: float | None = None  # m: the largest distance to the reference path during the stream
     t0: float = 0.0
     waypoint_rate: float | None = None
     table: str = ""

@@ -134,11 +134,11 @@ def _clamped_spline_curvature(knots: np.ndarray, h: float) -> np.ndarray:
     return curvature
 
 
-def continuous_rms(reference_path: TablePath, times: np.ndarray, positions: np.ndarray) -> float:
-    """RMS distance of every reported position to the reference path at the same instant (NaN if
-    none): what a staircase's lag or a smooth path's tracking costs between the rows, not only at
-    them."""
+def tracking_error(reference_path: TablePath, times: np.ndarray, positions: np.ndarray) -> tuple[float, float]:
+    """(RMS, largest) distance of every reported position to the reference path at the same instant
+    (NaN if none): what a staircase's lag or a smooth path's tracking costs between the rows, not
+    only at them."""
     if not len(times):
-        return float("nan")
-    off = reference_path.positions(times) - np.asarray(positions, dtype=float)
-    return float(np.sqrt(np.mean(np.sum(off ** 2, axis=1))))
+        return float("nan"), float("nan")
+    distance = np.linalg.norm(reference_path.positions(times) - np.asarray(positions, dtype=float), axis=1)
+    return float(np.sqrt(np.mean(distance ** 2))), float(distance.max())

@@ -20,7 +20,7 @@ from ilc_companion.link.base import Sample
 from ilc_companion.missions import Mission
 from ilc_companion.plant import FlightAborted, FlightError, FlightFiles, Plant
 from ilc_companion.recorder import FlightRecorder
-from ilc_companion.trajectory import TablePath, continuous_rms
+from ilc_companion.trajectory import TablePath, tracking_error
 
 from .commander import FlightMode
 from .simulator import Simulator
@@ -127,8 +127,8 @@ class InProcessPlant(Plant):
             sampled.append(self._sample().position)
         self._phase("return")
         self._hold_row(start, max(1, int(round(max(timing.hover_after, 0.1) * sim.rate))))
-        rms = continuous_rms(reference_path, np.array(times), np.array(positions))
-        return FlownTable(positions_from_ned(np.array(sampled), mission.frame), t0=t0, rms_continuous=rms,
+        rms, largest = tracking_error(reference_path, np.array(times), np.array(positions))
+        return FlownTable(positions_from_ned(np.array(sampled), mission.frame), t0=t0, rms_continuous=rms, max_error=largest,
                           hover_noise=settle.hover_noise)
 
     def _sample(self) -> Sample:
