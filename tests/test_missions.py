@@ -1492,3 +1492,55 @@ def test_missions_at_the_size_and_duration_limits_load_within_them_or_name_the_l
         assert step.cost_problem(len(m.rows)) is None
         assert step.step_memory(len(m.rows)) <= laws.STEP_MEMORY_LIMIT  # measured: tests/test_laws.py
     assert time.monotonic() - started < 60  # loading measures; it never runs a step
+
+
+# ---- fast paths: interpolation, feed-forward, acceleration, the shape's ramped clock ----------
+
+
+def test_feed_forward_on_a_staircase_is_refused_with_the_fix(tmp_path):
+    text = edit(LEMNISCATE_TEXT, "  hover_after: 2.0\n", "  hover_after: 2.0\n  feed_forward: velocity\n")
+    assert_error(write(tmp_path, text), line_of(text, "feed_forward"), "timing.feed_forward",
+                 "a held row does not move", "interpolation to spline")
+
+
+def test_a_reference_that_asks_more_acceleration_than_allowed_is_refused(tmp_path):
+    fast = edit(FAST_TEXT, "max_acceleration: 5.0", "max_acceleration: 1.0")
+    message = assert_error(write(tmp_path, fast), line_of(fast, "max_acceleration"), "safety.max_acceleration",
+                           "spline path asks", "over max_acceleration 1")
+    peak = float(message.split("asks ")[1].split(" m/s^2")[0])
+    assert 1.0 < peak < 3.0  # the lemniscate at 0.9 rad/s: about 1.6 m/s^2 at its peak
+    # The same rows held as a staircase ask nothing of the path itself: that mission loads.
+    held = edit(edit(fast, "interpolation: spline", "interpolation: hold"),
+                "feed_forward: velocity+acceleration", "feed_forward: none")
+    assert load_mission(str(write(tmp_path, held, "held.yaml"))).timing.interpolation == "hold"
+
+
+def test_the_ramped_clock_starts_and_ends_the_path_at_rest():
+    mission = load_mission("lemniscate-fast")
+    rows, step = mission.rows[:, :2], 0.1
+    speeds = np.linalg.norm(np.diff(rows, axis=0), axis=1) / step
+    assert speeds[0] < 0.05 and speeds[-1] < 0.05  # at rest at both ends
+    assert 1.2 < speeds.max() < 1.3  # the shape's own peak, 1.27 m/s, in the middle
+    # Without the ramp the shape starts at full speed, which a spline at rest at its ends turns into
+    # a jolt far over the limit: the mission says so.
+    unramped = edit(FAST_TEXT, "ramp: 1.5", "ramp: 0.0")
+    with pytest.raises(MissionError, match=r"safety.max_acceleration: the reference flown as a spline path asks"):
+        load_mission_text(unramped)
+    held = edit(edit(unramped, "interpolation: spline", "interpolation: hold"),
+                "feed_forward: velocity+acceleration", "feed_forward: none")
+    assert np.linalg.norm(np.diff(load_mission_text(held)[:2, :2], axis=0)) / step > 1.2
+
+
+def test_a_ramp_longer_than_half_the_path_is_refused(tmp_path):
+    text = edit(FAST_TEXT, "ramp: 1.5", "ramp: 5.0")
+    assert_error(write(tmp_path, text), line_of(text, "ramp:"), "reference.samples.ramp", "write at most 4.25")
+
+
+FAST_TEXT = (Path(__file__).resolve().parents[1] / "missions" / "lemniscate-fast.yaml").read_text()
+
+
+def load_mission_text(text: str) -> np.ndarray:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        return load_mission(str(write(Path(folder), text, "m.yaml"))).rows

@@ -1,0 +1,103 @@
+"""Fly a fast path on each plant, with and without feed-forward, and print for each plant x
+feed-forward x law: the continuous RMS per iteration (distance to the reference at the same
+instant, over every report), the largest error, the row MSE and the wall time.
+
+    python benchmarks/fast_paths.py [--mission lemniscate-fast] [--plants in-process,bundled,px4-rtk,arducopter]
+                                    [--feed-forward none,velocity+acceleration] [--laws mission]
+                                    [--iterations 5] [--speed 3]
+
+`none` flies the mission's rows as today's staircase (interpolation hold, no feed-forward): what
+a position-only companion does; `velocity` and `velocity+acceleration` fly them as a spline with
+that much of its motion sent along. The real autopilots (../shared/autopilots) run at --speed
+(default 3) and are skipped where they are absent. The in-process plant's session is the
+baseline the others' wall times are compared with, in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from autopilots import ArduCopter, Px4Sih, missing  # noqa: E402
+from reproduce_seed import run_session  # noqa: E402
+
+from ilc_companion.progress import format_mse  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+PLANTS = ("in-process", "bundled", "px4-rtk", "arducopter")
+FEED_FORWARDS = ("none", "velocity", "velocity+acceleration")
+
+
+def mission_text(base: str, feed_forward: str, law: str, iterations: int, tracking_limit: float | None) -> str:
+    text = (REPO / "missions" / f"{base}.yaml").read_text()
+    interpolation = "hold" if feed_forward == "none" else "spline"
+    text = re.sub(r"interpolation: \S+", f"interpolation: {interpolation}", text)
+    text = re.sub(r"feed_forward: \S+", f"feed_forward: {feed_forward}", text)
+    text = re.sub(r"iterations: \d+", f"iterations: {iterations}", text)
+    if law != "mission":
+        text = re.sub(r"law: \S+", f"law: {law}", text)
+    if tracking_limit is not None:
+        text = re.sub(r"max_tracking_error: \S+", f"max_tracking_error: {tracking_limit}", text)
+    return text
+
+
+def fly(folder: Path, plant: str, text: str, speed: float):
+    if plant == "in-process":
+        return run_session(folder, text, None, ("--plant", "in-process"), check=False)
+    if plant == "bundled":
+        return run_session(folder, text, None, check=False)
+    workdir = folder / f"{plant}-{time.monotonic_ns()}"
+    autopilot = (Px4Sih(workdir, speed=speed, sensors="rtk") if plant == "px4-rtk"
+                 else ArduCopter(workdir, speed=speed))
+    with autopilot:
+        return run_session(folder, text, None, ("--connect", autopilot.connect), check=False)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mission", default="lemniscate-fast")
+    parser.add_argument("--plants", default=",".join(PLANTS))
+    parser.add_argument("--feed-forward", default="none,velocity+acceleration")
+    parser.add_argument("--laws", default="mission", help="mission (its own), or law names")
+    parser.add_argument("--iterations", type=int, default=5)
+    parser.add_argument("--speed", type=float, default=3.0, help="the real autopilots' --speed (default 3)")
+    parser.add_argument("--tracking-limit", type=float, default=None,
+                        help="max_tracking_error for every session (default: the mission's)")
+    args = parser.parse_args()
+    plants = args.plants.split(",")
+    if missing() and any(p in ("px4-rtk", "arducopter") for p in plants):
+        print(f"benchmarks/fast_paths.py: skipping the real autopilots: {missing()}", file=sys.stderr)
+        plants = [p for p in plants if p not in ("px4-rtk", "arducopter")]
+    baseline = None
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        for plant in plants:
+            for feed_forward in args.feed_forward.split(","):
+                for law in args.laws.split(","):
+                    text = mission_text(args.mission, feed_forward, law, args.iterations, args.tracking_limit)
+                    summary, _, wall = fly(folder, plant, text, args.speed)
+                    if plant == "in-process" and baseline is None:
+                        baseline = wall
+                    entries = summary["iterations"]
+                    ratio = f", {wall / baseline:.1f}x the in-process session" if baseline else ""
+                    label = f"{plant:10s} {feed_forward:21s} {summary.get('law', law):12s}"
+                    if not entries:
+                        print(f"{label} no flight finished ({wall:.0f} s wall{ratio}): {summary['stop_reason']}",
+                              flush=True)
+                        continue
+                    rms = " ".join(f"{e['rms_continuous']:.3f}" for e in entries)
+                    largest = max(e.get("max_error") or 0.0 for e in entries[-1:])
+                    mse = " ".join(format_mse(e["mse"]) for e in entries)
+                    print(f"{label} continuous RMS [m] {rms}; largest error at the last {largest:.3f} m; row MSE "
+                          f"{mse}; {len(entries)} flights, {wall:.0f} s wall{ratio}; stop: {summary['stop_reason']}",
+                          flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
