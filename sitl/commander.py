@@ -1,13 +1,14 @@
 """Commander: arming, flight modes, take-off/land/return built on the position autopilot, and
 failsafes. It turns requests (from the MAVLink endpoint) and the estimated state into the one
-position-and-yaw setpoint the closed autopilot flies. It knows nothing of MAVLink numbers.
+setpoint the closed autopilot flies: position and yaw, with the velocity, acceleration and yaw-rate
+feed-forward of a streamed setpoint. It knows nothing of MAVLink numbers.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -67,12 +68,25 @@ class Estimate:
     position_valid: bool
 
 
+_NO_FEED_FORWARD = np.zeros(3)
+_NO_FEED_FORWARD.flags.writeable = False  # shared by every setpoint without one
+
+
 @dataclass(frozen=True)
 class Setpoint:
-    """What the commander asks of the autopilot for the next control period."""
+    """What the commander asks of the autopilot for the next control period.
+
+    The feed-forward is the streamed setpoint's (offboard on PX4, GUIDED on ArduPilot) while the
+    commander flies that stream; zero in every other mode, while the stream is stale, and in a
+    failsafe hold."""
 
     position: np.ndarray  # NED, m
     yaw: float  # rad
+    velocity: np.ndarray = field(default_factory=lambda: _NO_FEED_FORWARD)  # NED, m/s
+    acceleration: np.ndarray = field(default_factory=lambda: _NO_FEED_FORWARD)  # NED, m/s^2
+    yaw_rate: float = 0.0  # rad/s
+    # Which of "velocity", "acceleration", "yaw_rate" the stream gave (a given zero is in use too).
+    feed_forward: frozenset = frozenset()
 
 
 @dataclass
@@ -83,9 +97,18 @@ class StatusMessage:
 
 @dataclass
 class OffboardSignal:
+    """The last accepted streamed setpoint; None: not given (yaw: keep, feed-forward: zero)."""
+
     position: np.ndarray | None = None
     yaw: float | None = None
     received_at: float = -math.inf
+    velocity: np.ndarray | None = None  # NED, m/s
+    acceleration: np.ndarray | None = None  # NED, m/s^2
+    yaw_rate: float | None = None  # rad/s
+
+    def feed_forward(self) -> frozenset:
+        given = (("velocity", self.velocity), ("acceleration", self.acceleration), ("yaw_rate", self.yaw_rate))
+        return frozenset(name for name, value in given if value is not None)
 
 
 class MotorState(enum.Enum):
@@ -100,6 +123,11 @@ _LANDED_DEBOUNCE = 0.3  # s of continuous ground contact before "landed"
 _SETPOINT_LIMIT_XY = 1000.0  # m: offboard positions beyond this are refused as nonsense
 _SETPOINT_LIMIT_UP = 120.0  # m above the origin
 _SETPOINT_LIMIT_DOWN = 10.0  # m below the origin
+# Feed-forward beyond these is refused as nonsense: several times what a lab quadrotor flies
+# (the Mambo tilts at most 0.35 rad, about 3.6 m/s^2), yet well above any trajectory's peaks.
+_FEED_FORWARD_LIMIT_VELOCITY = 20.0  # m/s, norm of the NED vector
+_FEED_FORWARD_LIMIT_ACCELERATION = 30.0  # m/s^2, norm of the NED vector
+_FEED_FORWARD_LIMIT_YAW_RATE = 10.0  # rad/s
 # Each autopilot flies the setpoint stream in its own mode; the other one it does not have.
 _STREAMED_MODE_REFUSALS = {FlightMode.OFFBOARD: "Offboard mode is a PX4 mode; use GUIDED",
                            FlightMode.GUIDED: "GUIDED is an ArduPilot mode; use OFFBOARD"}
@@ -127,6 +155,7 @@ class Commander:
         self.messages: list[StatusMessage] = []
         self.offboard = OffboardSignal()
         self.setpoint_listener = None  # called with (position, yaw) for every accepted setpoint
+        self.last_setpoint: Setpoint | None = None  # what the autopilot was last told to fly
         self.failsafe_reason = ""
         self._now = 0.0
         self._estimate: Estimate | None = None
@@ -139,6 +168,7 @@ class Commander:
         self._target_yaw = 0.0
         self._climb_to = 0.0  # NED z the take-off climbs to
         self._guided_takeoff = False
+        self._guided_from_stream = False  # GUIDED's target is the stream's (not where it was entered)
         self._rtl_phase = ""
         self._failsafe_action_at = math.inf
 
@@ -221,8 +251,15 @@ class Commander:
     def request_return(self) -> Outcome:
         return self.request_mode(FlightMode.RTL)
 
-    def offboard_setpoint(self, position, yaw: float | None) -> bool:
-        """A position setpoint (NED) from an offboard/guided stream; False if it is refused."""
+    def offboard_setpoint(self, position, yaw: float | None, velocity=None, acceleration=None,
+                          yaw_rate: float | None = None) -> bool:
+        """A setpoint from an offboard/guided stream; False if it is refused.
+
+        position: NED, m; yaw: rad (None: keep the yaw; not finite: the same). Feed-forward, None
+        when not given (flown as zero): velocity NED m/s, acceleration NED m/s^2, yaw_rate rad/s;
+        with no yaw, a yaw rate turns the yaw target at that rate. Refused: a position outside the
+        setpoint box, any feed-forward not finite, |velocity| > 20 m/s, |acceleration| > 30 m/s^2
+        or |yaw rate| > 10 rad/s (_FEED_FORWARD_LIMIT_*)."""
         if position is None:
             return False
         p = np.asarray(position, dtype=float)
@@ -232,13 +269,22 @@ class Commander:
             return False
         if not -_SETPOINT_LIMIT_UP <= p[2] <= _SETPOINT_LIMIT_DOWN:
             return False
+        v = _feed_forward_vector(velocity, _FEED_FORWARD_LIMIT_VELOCITY)
+        a = _feed_forward_vector(acceleration, _FEED_FORWARD_LIMIT_ACCELERATION)
+        if v is _REFUSED or a is _REFUSED:
+            return False
+        if yaw_rate is not None:
+            yaw_rate = float(yaw_rate)
+            if not (math.isfinite(yaw_rate) and abs(yaw_rate) <= _FEED_FORWARD_LIMIT_YAW_RATE):
+                return False
         if yaw is not None and not math.isfinite(yaw):
             yaw = None
-        self.offboard = OffboardSignal(p, yaw, self._now)
+        self.offboard = OffboardSignal(p, yaw, self._now, v, a, yaw_rate)
         if self.setpoint_listener is not None:
             self.setpoint_listener(p, yaw)
         if self.mode == FlightMode.GUIDED and not self._guided_takeoff:
             self._target = p.copy()
+            self._guided_from_stream = True
             if yaw is not None:
                 self._target_yaw = yaw
         return True
@@ -257,7 +303,7 @@ class Commander:
             self._auto_disarm(now)
         if self.armed:
             self._fly_mode(now, dt, estimate)
-        setpoint = Setpoint(self._target.copy(), self._target_yaw)
+        setpoint = self.last_setpoint = self._setpoint()
         if not self.armed:
             return setpoint, MotorState.OFF
         ground = self.home[2] if self.home is not None else 0.0
@@ -291,11 +337,32 @@ class Commander:
             return "vehicle is not landed"
         return ""
 
+    def _setpoint(self) -> Setpoint:
+        if not self._flying_stream():
+            return Setpoint(self._target.copy(), self._target_yaw)
+        signal = self.offboard
+        return Setpoint(
+            self._target.copy(), self._target_yaw,
+            _NO_FEED_FORWARD if signal.velocity is None else signal.velocity,
+            _NO_FEED_FORWARD if signal.acceleration is None else signal.acceleration,
+            0.0 if signal.yaw_rate is None else signal.yaw_rate,
+            signal.feed_forward(),
+        )
+
+    def _flying_stream(self) -> bool:
+        """Whether the autopilot flies the stream's last setpoint now, feed-forward and all."""
+        if not self.armed or not self._offboard_fresh():
+            return False
+        if self.mode == FlightMode.OFFBOARD:
+            return True
+        return self.mode == FlightMode.GUIDED and self._guided_from_stream and not self._guided_takeoff
+
     def _enter(self, mode: FlightMode, keep_target: bool = False, failsafe: str = "") -> None:
         self.mode = mode
         self.failsafe_reason = failsafe
         self._failsafe_action_at = math.inf
         self._guided_takeoff = False
+        self._guided_from_stream = False
         if not keep_target:
             self._hold_here()
         if mode == FlightMode.OFFBOARD and self.offboard.position is not None:
@@ -307,6 +374,7 @@ class Commander:
         self._say(6, f"Mode {mode.value}")
 
     def _hold_here(self) -> None:
+        self._guided_from_stream = False
         est = self._estimate
         if est is not None:
             self._target = est.position.copy()
@@ -325,6 +393,11 @@ class Commander:
             self._target = self.offboard.position.copy()
             if self.offboard.yaw is not None:
                 self._target_yaw = self.offboard.yaw
+            else:
+                self._turn_at_yaw_rate(dt)
+        elif self.mode == FlightMode.GUIDED and self._flying_stream():
+            if self.offboard.yaw is None:
+                self._turn_at_yaw_rate(dt)
         elif self.mode == FlightMode.TAKEOFF or self._guided_takeoff:
             self._climb(dt)
         elif self.mode == FlightMode.LAND:
@@ -341,6 +414,11 @@ class Commander:
             elif action == 4:
                 self._say(4, "Failsafe: landing")
                 self._enter(FlightMode.LAND, failsafe=self.failsafe_reason)
+
+    def _turn_at_yaw_rate(self, dt: float) -> None:
+        """A stream with a yaw rate but no yaw turns the yaw target (as PX4 integrates yawspeed)."""
+        if self.offboard.yaw_rate is not None:
+            self._target_yaw = _wrap_pi(self._target_yaw + self.offboard.yaw_rate * dt)
 
     def _climb(self, dt: float) -> None:
         self._target[2] = max(self._climb_to, self._target[2] - self.parameters["MPC_TKO_SPEED"] * dt)
@@ -424,3 +502,23 @@ class Commander:
     def _say(self, severity: int, text: str) -> None:
         self.messages.append(StatusMessage(severity, text))
         del self.messages[:-32]  # a ground station that never drains them must not grow memory
+
+
+_REFUSED = object()
+
+
+def _feed_forward_vector(value, limit: float):
+    """`value` as a NED vector (None if not given), or _REFUSED if it is malformed, not finite or
+    longer than `limit`."""
+    if value is None:
+        return None
+    vector = np.asarray(value, dtype=float)
+    if vector.shape != (3,) or not np.all(np.isfinite(vector)) or float(np.linalg.norm(vector)) > limit:
+        return _REFUSED
+    vector = vector.copy()
+    vector.flags.writeable = False  # handed to every setpoint of the stream until the next one
+    return vector
+
+
+def _wrap_pi(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi

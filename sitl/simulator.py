@@ -96,8 +96,10 @@ class Simulator:
         estimate = self.estimator.update(now, physics, self.disturbances)
         self.setpoint, self.motor_state = self.commander.tick(now, estimate, physics.on_ground)
         if self.motor_state is MotorState.FLY:
-            command = self.autopilot.fly(estimate.position, estimate.velocity, estimate.euler,
-                                         estimate.body_rates, self.setpoint.position, self.setpoint.yaw)
+            setpoint = self.setpoint
+            command = self.autopilot.fly(estimate.position, estimate.velocity, estimate.euler, estimate.body_rates,
+                                         setpoint.position, setpoint.yaw, setpoint.velocity, setpoint.acceleration,
+                                         setpoint.yaw_rate)
         elif self.motor_state is MotorState.IDLE:
             command = self.autopilot.idle()
         else:
