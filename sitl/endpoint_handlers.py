@@ -15,7 +15,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .commander import FlightMode, Result
 from .endpoint_params import decode_param, encode_param, param_name
-from .endpoint_streams import AUTOPILOT_VERSION, DEFAULT_STREAM_INTERVALS_US, DISABLED
+from .endpoint_streams import (AUTOPILOT_VERSION, DEFAULT_STREAM_INTERVALS_US, DISABLED, TYPEMASK_ACCELERATION,
+                               TYPEMASK_POSITION, TYPEMASK_VELOCITY)
 from .parameters import ParameterError
 from ilc_companion.link import lockstep
 from ilc_companion.link.dialects import CUSTOM_MODE, whole_number
@@ -30,6 +31,30 @@ def _flight_modes_by_name(dialect) -> dict:
         if reported == mode.value or reported not in modes:
             modes[reported] = mode
     return modes
+
+
+_UNFLOWN_MASK_WARNING = "Offboard: flies position [+vel] [+acc] only"
+
+
+def _flown_fields(type_mask: int) -> frozenset | None:
+    """Which fields of a SET_POSITION_TARGET_LOCAL_NED the autopilot flies ("velocity",
+    "acceleration", "yaw", "yaw_rate"; the position always), or None if it cannot fly the message:
+    position is required, velocity and acceleration are given whole or not at all, and accelerations
+    are never forces (FORCE_SET)."""
+    if type_mask & (TYPEMASK_POSITION | mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET):
+        return None
+    fields = set()
+    for name, bits in (("velocity", TYPEMASK_VELOCITY), ("acceleration", TYPEMASK_ACCELERATION)):
+        ignored = type_mask & bits
+        if ignored == 0:
+            fields.add(name)
+        elif ignored != bits:
+            return None  # some axes only: PX4 would fly them; this autopilot does not
+    if not type_mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE:
+        fields.add("yaw")
+    if not type_mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE:
+        fields.add("yaw_rate")
+    return frozenset(fields)
 
 
 class Handlers:
@@ -181,13 +206,17 @@ class Handlers:
             self.stats["ignored"] += 1
             self._warn_once("Offboard: only LOCAL_NED setpoints are flown")
             return
-        mask = message.type_mask
-        if mask & 0b111:
+        fields = _flown_fields(message.type_mask)
+        if fields is None:
             self.stats["ignored"] += 1
-            self._warn_once("Offboard: position setpoints only; ignored")
+            self._warn_once(_UNFLOWN_MASK_WARNING)
             return
-        yaw = None if mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE else message.yaw
-        if not self._commander.offboard_setpoint((message.x, message.y, message.z), yaw):
+        velocity = (message.vx, message.vy, message.vz) if "velocity" in fields else None
+        acceleration = (message.afx, message.afy, message.afz) if "acceleration" in fields else None
+        yaw = message.yaw if "yaw" in fields else None
+        yaw_rate = message.yaw_rate if "yaw_rate" in fields else None
+        if not self._commander.offboard_setpoint((message.x, message.y, message.z), yaw, velocity, acceleration,
+                                                 yaw_rate):
             self.stats["ignored"] += 1
         elif self.setpoint_stamp_listener is not None:
             self.setpoint_stamp_listener(message.time_boot_ms)

@@ -712,6 +712,56 @@ def test_offboard_setpoints_reach_the_commander(rig):
     assert rig.last_heartbeat().custom_mode == 393216
 
 
+IGNORE_VELOCITY = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                   | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+IGNORE_ACCELERATION = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+IGNORE_YAW = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+IGNORE_YAW_RATE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+IGNORE_POSITION = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                   | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+ALL_WITH_YAW = IGNORE_YAW_RATE  # position, velocity, acceleration and yaw
+POSITION_VELOCITY_YAW_RATE = IGNORE_ACCELERATION | IGNORE_YAW
+
+
+def full_setpoint(client, mask, position, velocity=(0.0, 0.0, 0.0), acceleration=(0.0, 0.0, 0.0), yaw=0.0,
+                  yaw_rate=0.0):
+    return client.mav.set_position_target_local_ned_encode(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, *position,
+                                                           *velocity, *acceleration, yaw, yaw_rate)
+
+
+def f32(values):
+    return [float(np.float32(v)) for v in values]
+
+
+def test_position_velocity_acceleration_setpoints_are_flown_with_their_feed_forward(rig):
+    rig.exchange(rig.api, full_setpoint(rig.api, ALL_WITH_YAW, (1.0, 2.0, -1.5), (0.5, -0.25, 0.1), (0.2, 0.0, -0.3),
+                                        yaw=0.5, yaw_rate=9.0))
+    offboard = rig.commander.offboard
+    assert offboard.position.tolist() == [1.0, 2.0, -1.5]
+    assert offboard.velocity.tolist() == f32((0.5, -0.25, 0.1))
+    assert offboard.acceleration.tolist() == f32((0.2, 0.0, -0.3))
+    assert offboard.yaw == 0.5
+    assert offboard.yaw_rate is None  # ignored by its bit, whatever the field holds
+    rig.exchange(rig.api, full_setpoint(rig.api, POSITION_VELOCITY_YAW_RATE, (1.0, 2.0, -1.0), (0.3, 0.0, 0.0),
+                                        (math.nan, math.nan, math.nan), yaw=math.nan, yaw_rate=0.25))
+    offboard = rig.commander.offboard
+    assert offboard.velocity.tolist() == f32((0.3, 0.0, 0.0))
+    assert offboard.acceleration is None and offboard.yaw is None  # the NaNs were in ignored fields
+    assert offboard.yaw_rate == 0.25
+
+
+def test_position_and_yaw_mask_is_flown_as_before(rig):
+    # 0x09F8 (MAVSDK's set_position_ned, the companion's stream): garbage in the ignored fields
+    # changes nothing, and no feed-forward comes with it.
+    rig.exchange(rig.api, full_setpoint(rig.api, POSITION_ONLY_WITH_YAW, (1.0, 2.0, -1.5), (math.nan, 5.0, 1e9),
+                                        (math.inf, 0.0, 0.0), yaw=0.5, yaw_rate=math.nan))
+    offboard = rig.commander.offboard
+    assert offboard.position.tolist() == [1.0, 2.0, -1.5] and offboard.yaw == 0.5
+    assert offboard.feed_forward() == frozenset()
+    assert rig.endpoint.stats["ignored"] == 0
+
+
 def test_setpoints_the_autopilot_cannot_fly_are_ignored(rig):
     rig.exchange(rig.api, setpoint(rig.api, 1.0, 1.0, -1.0))
     before = rig.commander.offboard
@@ -719,6 +769,13 @@ def test_setpoints_the_autopilot_cannot_fly_are_ignored(rig):
     for message in (
         setpoint(rig.api, 0, 0, 0, mask=VELOCITY_ONLY),
         setpoint(rig.api, 0, 0, 0, mask=VELOCITY_ONLY),
+        setpoint(rig.api, 0, 0, 0, mask=IGNORE_POSITION | IGNORE_VELOCITY | IGNORE_YAW_RATE),  # acceleration only
+        setpoint(rig.api, 2.0, 2.0, -1.0, mask=ALL_WITH_YAW | mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET),
+        setpoint(rig.api, 2.0, 2.0, -1.0, mask=ALL_WITH_YAW | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE),
+        setpoint(rig.api, 2.0, 2.0, -1.0, mask=ALL_WITH_YAW | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE),
+        full_setpoint(rig.api, ALL_WITH_YAW, (2.0, 2.0, -1.0), velocity=(math.nan, 0.0, 0.0)),
+        full_setpoint(rig.api, ALL_WITH_YAW, (2.0, 2.0, -1.0), acceleration=(1e6, 0.0, 0.0)),
+        full_setpoint(rig.api, POSITION_VELOCITY_YAW_RATE, (2.0, 2.0, -1.0), yaw_rate=math.inf),
         setpoint(rig.api, 2.0, 2.0, -1.0, frame=mavlink.MAV_FRAME_LOCAL_OFFSET_NED),
         setpoint(rig.api, math.nan, 2.0, -1.0),
         setpoint(rig.api, 2.0, 2.0, math.inf),
@@ -727,7 +784,8 @@ def test_setpoints_the_autopilot_cannot_fly_are_ignored(rig):
     ):
         texts += statustexts(rig.exchange(rig.api, message))
     assert rig.commander.offboard is before
-    assert sum("position setpoints only" in text for text in texts) == 1  # warned once
+    warnings = [text for text in texts if text.startswith("Offboard: flies position")]
+    assert len(warnings) == 1 and "vel" in warnings[0] and "acc" in warnings[0]  # once, saying what is flown
     assert all(len(text) < 50 for text in texts)  # one chunk: also whole on MAVLink-1-era displays
 
 
