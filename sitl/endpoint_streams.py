@@ -49,6 +49,9 @@ TYPEMASK_VELOCITY = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITI
                      | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
 TYPEMASK_ACCELERATION = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
                          | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+_FEED_FORWARD_IGNORE_BITS = {"velocity": TYPEMASK_VELOCITY, "acceleration": TYPEMASK_ACCELERATION,
+                             "yaw_rate": mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE}
+_NO_FEED_FORWARD_MASK = TYPEMASK_VELOCITY | TYPEMASK_ACCELERATION | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 
 _UINT16_MAX = 0xFFFF
 _INT16_MAX = 0x7FFF
@@ -62,6 +65,7 @@ _ATTITUDE_QUATERNION = mavlink.MAVLink_attitude_quaternion_message
 _LOCAL_POSITION_NED = mavlink.MAVLink_local_position_ned_message
 _GLOBAL_POSITION_INT = mavlink.MAVLink_global_position_int_message
 _GPS_RAW_INT = mavlink.MAVLink_gps_raw_int_message
+_POSITION_TARGET_LOCAL_NED = mavlink.MAVLink_position_target_local_ned_message
 _HOME_POSITION = mavlink.MAVLink_home_position_message
 _BATTERY_STATUS = mavlink.MAVLink_battery_status_message
 _SYSTEM_TIME = mavlink.MAVLink_system_time_message
@@ -173,6 +177,25 @@ class Telemetry:
             mavlink.GPS_FIX_TYPE_3D_FIX, 12, int(round(alt * 1000.0)), 20, 30, 50, 0, 0,
         )
 
+    def _position_target_local_ned(self) -> bytes | None:
+        """What the autopilot tracks, as PX4 reports its setpoint: position and yaw, and the
+        feed-forward the stream gives (the type_mask clears the bits of the fields in use); nothing
+        while it flies nothing (disarmed)."""
+        commander = self._commander
+        setpoint = commander.last_setpoint
+        if setpoint is None or not commander.armed:
+            return None
+        mask = _NO_FEED_FORWARD_MASK
+        for name in setpoint.feed_forward:
+            mask &= ~_FEED_FORWARD_IGNORE_BITS[name]
+        x, y, z = setpoint.position.tolist()
+        vx, vy, vz = setpoint.velocity.tolist()
+        ax, ay, az = setpoint.acceleration.tolist()
+        return _POSITION_TARGET_LOCAL_NED.unpacker.pack(
+            self._boot_ms(), x, y, z, vx, vy, vz, ax, ay, az, setpoint.yaw, setpoint.yaw_rate, mask,
+            mavlink.MAV_FRAME_LOCAL_NED,
+        )
+
     def _home_position_stream(self) -> bytes | None:
         home = self._commander.home
         return None if home is None else self._home_position(home.tolist(), self._commander.home_yaw)
@@ -237,6 +260,9 @@ STREAMS = (
     StreamSpec(_GLOBAL_POSITION_INT, 100_000, Telemetry._global_position_int),
     StreamSpec(_GPS_RAW_INT, 200_000, Telemetry._gps_raw_int),
     StreamSpec(_HOME_POSITION, 2_000_000, Telemetry._home_position_stream),
+    # PX4 sends it at 10 Hz to an onboard link and 1.5 Hz to a ground station; one table serves
+    # both links here, so it is low and a client that wants more asks (SET_MESSAGE_INTERVAL).
+    StreamSpec(_POSITION_TARGET_LOCAL_NED, 1_000_000, Telemetry._position_target_local_ned),
     StreamSpec(_BATTERY_STATUS, 1_000_000, Telemetry._battery_status),
     StreamSpec(_SYSTEM_TIME, 1_000_000, Telemetry._system_time, unasked=True),
 )

@@ -18,7 +18,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.commander import Commander, Estimate, FlightMode, LandedState, StatusMessage
-from sitl.mavlink_endpoint import LinkSpec, MavlinkEndpoint
+from sitl.mavlink_endpoint import DEFAULT_STREAM_INTERVALS_US, LinkSpec, MavlinkEndpoint
 from sitl.parameters import ParameterStore
 from sitl.vehicle import load_vehicle
 
@@ -457,6 +457,60 @@ def test_set_message_interval_is_per_link(rig):
         ack = rig.command(rig.api, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *params)
         assert ack.result == mavlink.MAV_RESULT_DENIED, params
     assert per_second(rig.api) == 50
+
+
+def test_position_target_reports_what_the_autopilot_tracks(rig):
+    kind = "POSITION_TARGET_LOCAL_NED"
+    msgid = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+    hover = (1.0, 2.0, -1.5)
+
+    def stream_for(seconds, message):
+        rig.api.receive()
+        reports = []
+        for _ in range(int(seconds * TICKS_PER_SECOND)):
+            rig.api.send(message)
+            rig.tick()
+            reports += [m for m in rig.api.receive() if m.get_type() == kind]
+        return reports
+
+    position_only = setpoint(rig.api, *hover, yaw=0.5)
+    assert stream_for(2.0, position_only) == []  # disarmed: nothing is tracked
+    assert rig.command(rig.api, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert rig.command(rig.api, mavlink.MAV_CMD_DO_SET_MODE, 1, 6).result == mavlink.MAV_RESULT_ACCEPTED
+    default_hz = 1e6 / DEFAULT_STREAM_INTERVALS_US[msgid]
+    reports = stream_for(3.0, position_only)
+    assert abs(len(reports) - 3.0 * default_hz) <= 1
+    report = reports[-1]
+    assert [report.x, report.y, report.z, report.yaw] == f32((*hover, 0.5))
+    assert report.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+    assert report.type_mask == IGNORE_VELOCITY | IGNORE_ACCELERATION | IGNORE_YAW_RATE  # position and yaw only
+
+    ack = rig.command(rig.api, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 50_000)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    velocity, acceleration = (0.5, -0.25, 0.1), (0.2, 0.0, -0.3)
+    moving = full_setpoint(rig.api, ALL_WITH_YAW, hover, velocity, acceleration, yaw=-0.4, yaw_rate=math.nan)
+    reports = stream_for(1.0, moving)
+    assert len(reports) == 20
+    report = reports[-1]
+    assert [report.vx, report.vy, report.vz] == f32(velocity)
+    assert [report.afx, report.afy, report.afz] == f32(acceleration)
+    assert report.yaw == pytest.approx(-0.4) and report.yaw_rate == 0.0
+    assert report.type_mask == IGNORE_YAW_RATE  # the stream gave all but the yaw rate
+
+    turning = full_setpoint(rig.api, POSITION_VELOCITY_YAW_RATE, hover, velocity, yaw_rate=0.25)
+    report = stream_for(0.2, turning)[-1]
+    assert report.yaw_rate == 0.25 and [report.vx, report.vy, report.vz] == f32(velocity)
+    assert report.type_mask == IGNORE_ACCELERATION  # the yaw, turned by the rate, is in use too
+    assert not any([report.afx, report.afy, report.afz])
+
+    assert rig.command(rig.api, mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == mavlink.MAV_RESULT_ACCEPTED  # hold
+    report = stream_for(0.2, turning)[-1]
+    assert report.type_mask == IGNORE_VELOCITY | IGNORE_ACCELERATION | IGNORE_YAW_RATE  # holding: no feed-forward
+    assert not any([report.vx, report.vy, report.vz, report.yaw_rate])
+
+    ack = rig.command(rig.api, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, -1)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert stream_for(1.5, turning) == []
 
 
 def test_telemetry_reports_the_estimate(rig):
