@@ -73,7 +73,7 @@ def main() -> int:
     if missing() and any(p in ("px4-rtk", "arducopter") for p in plants):
         print(f"benchmarks/fast_paths.py: skipping the real autopilots: {missing()}", file=sys.stderr)
         plants = [p for p in plants if p not in ("px4-rtk", "arducopter")]
-    baseline = None
+    baseline: dict[str, float] = {}  # the in-process session's wall s, by feed-forward
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         for plant in plants:
@@ -81,10 +81,11 @@ def main() -> int:
                 for law in args.laws.split(","):
                     text = mission_text(args.mission, feed_forward, law, args.iterations, args.tracking_limit)
                     summary, _, wall = fly(folder, plant, text, args.speed)
-                    if plant == "in-process" and baseline is None:
-                        baseline = wall
+                    if plant == "in-process":
+                        baseline.setdefault(feed_forward, wall)
                     entries = summary["iterations"]
-                    ratio = f", {wall / baseline:.1f}x the in-process session" if baseline else ""
+                    ratio = (f", {wall / baseline[feed_forward]:.1f}x the in-process session" if feed_forward in baseline
+                             and plant != "in-process" else "")
                     label = f"{plant:10s} {feed_forward:21s} {summary.get('law', law):12s}"
                     if not entries:
                         print(f"{label} no flight finished ({wall:.0f} s wall{ratio}): {summary['stop_reason']}",

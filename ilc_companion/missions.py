@@ -205,8 +205,10 @@ FIELDS: tuple[Field, ...] = (
     Field("reference.samples.stop", "number", None, "s", "time of the last row (included when on the step)"),
     Field("reference.samples.step", "positive", None, "s", "time between rows of the reference"),
     Field("reference.samples.ramp", "number", 0.0, "s", "the shape's clock speeds up from rest over this long "
-          "after start and slows to rest over this long before stop (a fast path that starts and ends at rest)",
+          "after start and slows to rest over this long before it stops (a fast path that starts and ends at rest)",
           low=0.0),
+    Field("reference.samples.dwell", "number", 0.0, "s", "the last rows, this long before stop, rest where the "
+          "shape's clock stopped (the vehicle catches up there, so the end of the path is learned too)", low=0.0),
     Field("timing", "mapping", None, help="how fast the table is streamed, and when a hover counts as settled"),
     Field("timing.waypoint_rate", "positive", None, "rows/s", "each row is held 1/waypoint_rate s", high=50.0),
     Field("timing.setpoint_rate", "positive", 20.0, "Hz", "the active row is re-sent at this rate", low=2.0,
@@ -622,12 +624,17 @@ def _sample_times(doc: _Doc, samples: _Section) -> tuple[np.ndarray, np.ndarray]
     stop = samples.read("stop")
     step = samples.read("step")
     ramp = samples.read("ramp")
+    dwell = samples.read("dwell")
     samples.finish()
     if stop <= start:
         raise doc.error(samples.path + ("stop",), f"must be after start ({start}), got {stop}")
-    if 2 * ramp > stop - start:
-        raise doc.error(samples.path + ("ramp",), f"{ramp} s at each end is more than the {stop - start:g} s from "
-                                                  f"start to stop: write at most {(stop - start) / 2:g}")
+    if dwell >= stop - start:
+        raise doc.error(samples.path + ("dwell",), f"{dwell} s is not shorter than the {stop - start:g} s from start "
+                                                   f"to stop: the path would not move")
+    moving = stop - dwell - start
+    if 2 * ramp > moving:
+        raise doc.error(samples.path + ("ramp",), f"{ramp} s at each end is more than the {moving:g} s the path "
+                                                  f"moves: write at most {moving / 2:g}")
     ratio = (stop - start) / step
     if not math.isfinite(ratio) or ratio + 1e-9 >= MAX_ROWS:
         raise doc.error(samples.path + ("step",), f"gives {ratio + 1:.0f} rows, over the {MAX_ROWS} a mission "
@@ -637,19 +644,20 @@ def _sample_times(doc: _Doc, samples: _Section) -> tuple[np.ndarray, np.ndarray]
     if np.any(np.diff(times) <= 0):  # a step below the float resolution at start: t repeats (as for csv)
         raise doc.error(samples.path + ("step",), f"{step} is too small a step from {start}: the sample times "
                                                   f"do not increase")
-    return times, ramped_clock(times, start, stop, ramp)
+    return times, ramped_clock(times, start, stop - dwell, ramp)
 
 
 def ramped_clock(t: np.ndarray, start: float, stop: float, ramp: float) -> np.ndarray:
     """The shape's clock at times `t`: its rate rises from 0 to 1 over `ramp` s after `start` and
-    falls back to 0 over `ramp` s before `stop` (smoothstep rates, so the acceleration starts from 0
-    as well); each ramp costs the shape ramp / 2 s of its own time. ramp 0: the clock is t."""
+    falls back to 0 over `ramp` s before `stop`, where it stops (smoothstep rates, so the
+    acceleration starts from 0 as well); each ramp costs the shape ramp / 2 s of its own time.
+    ramp 0: the clock is t up to `stop`."""
     if ramp <= 0:
-        return t
+        return np.minimum(t, stop)
     def gained(x):  # the integral of the smoothstep 3x^2 - 2x^3 from 0 to x, x in [0, 1]
         x = np.clip(x, 0.0, 1.0)
         return x ** 3 - x ** 4 / 2
-    return (start + ramp * gained((t - start) / ramp) + np.clip(t - start - ramp, 0.0, None)
+    return (start + ramp * gained((t - start) / ramp) + np.clip(np.minimum(t, stop) - start - ramp, 0.0, None)
             - ramp * gained((t - (stop - ramp)) / ramp))
 
 

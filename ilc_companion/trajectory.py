@@ -8,8 +8,10 @@ asked for it. Between knots the table is interpolated (`timing.interpolation`):
 - hold: the staircase. Row j is held from t0 + j / rate until the next one comes; no motion is
   sent with it. How the seed paper flies, and the default.
 - linear: straight from knot to knot at constant speed; the velocity jumps at each knot.
-- spline: a cubic spline through every knot, continuous in velocity and acceleration, at rest at
-  its first and last knot (the vehicle hovers still before the table and comes back after it).
+- spline: a cubic spline through every knot, continuous in velocity and acceleration, with no
+  curvature at its first and last knot (a natural spline): a table that starts and ends at rest
+  (a reference whose clock is ramped, missions.py) starts and ends the path at rest, and a learned
+  row near an end asks no jolt of the vehicle to stop there.
 
 Yaw is interpolated the same way after unwrapping, so a path that turns through ±180° turns the
 short way at each step. Velocity, acceleration and yaw rate are the path's own derivatives:
@@ -54,7 +56,7 @@ class TablePath:
         self.t0, self.period, self.interpolation = float(t0), float(period), interpolation
         self.end = self.t0 + (len(knots) - 1) * self.period
         if interpolation == "spline":
-            self._curvature = _clamped_spline_curvature(knots, self.period)
+            self._curvature = _natural_spline_curvature(knots, self.period)
 
     def evaluate(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(values, velocities, accelerations) at `times`, each (len(times), 4): x, y, z, yaw (yaw
@@ -107,30 +109,28 @@ class TablePath:
         return float(norms[k]), k
 
 
-def _clamped_spline_curvature(knots: np.ndarray, h: float) -> np.ndarray:
-    """Second derivatives at the knots of the cubic spline through `knots` (uniform spacing h) with
-    zero velocity at both ends: the tridiagonal system solved by the Thomas algorithm, O(N)."""
+def _natural_spline_curvature(knots: np.ndarray, h: float) -> np.ndarray:
+    """Second derivatives at the knots of the natural cubic spline through `knots` (uniform spacing
+    h): zero at both ends, M[k-1] + 4 M[k] + M[k+1] = 6 / h^2 (y[k-1] - 2 y[k] + y[k+1]) between,
+    solved by the Thomas algorithm, O(N)."""
     y = knots
     n = len(y) - 1
-    rhs = np.empty_like(y)
-    rhs[0] = 6.0 / h ** 2 * (y[1] - y[0])
-    rhs[n] = -6.0 / h ** 2 * (y[n] - y[n - 1])
-    rhs[1:n] = 6.0 / h ** 2 * (y[:-2] - 2.0 * y[1:-1] + y[2:])
-    diagonal = np.full(n + 1, 4.0)
-    diagonal[0] = diagonal[n] = 2.0
-    # Forward sweep (sub- and super-diagonals are 1), then back substitution.
-    c = np.empty(n + 1)
+    curvature = np.zeros_like(y)
+    if n < 2:
+        return curvature  # two knots: a straight line
+    rhs = 6.0 / h ** 2 * (y[:-2] - 2.0 * y[1:-1] + y[2:])  # the n - 1 interior knots
+    c = np.empty(n - 1)
     d = np.empty_like(rhs)
-    c[0] = 1.0 / diagonal[0]
-    d[0] = rhs[0] / diagonal[0]
-    for i in range(1, n + 1):
-        pivot = diagonal[i] - c[i - 1]
+    c[0], d[0] = 0.25, rhs[0] / 4.0
+    for i in range(1, n - 1):  # forward sweep: sub- and super-diagonals are 1, the diagonal 4
+        pivot = 4.0 - c[i - 1]
         c[i] = 1.0 / pivot
         d[i] = (rhs[i] - d[i - 1]) / pivot
-    curvature = np.empty_like(rhs)
-    curvature[n] = d[n]
-    for i in range(n - 1, -1, -1):
-        curvature[i] = d[i] - c[i] * curvature[i + 1]
+    interior = np.empty_like(rhs)
+    interior[-1] = d[-1]
+    for i in range(n - 3, -1, -1):
+        interior[i] = d[i] - c[i] * interior[i + 1]
+    curvature[1:-1] = interior
     return curvature
 
 

@@ -45,13 +45,34 @@ def test_the_spline_s_motion_is_the_path_s_own_derivatives():
     assert np.allclose(numerical, velocity[:, :3], atol=1e-6)
 
 
-def test_the_spline_starts_and_ends_at_rest_and_rests_outside():
+def test_the_spline_has_no_curvature_at_its_ends_and_rests_outside():
     _, table = circle_table(n=40)
     path = TablePath(table, t0=1.0, period=0.1, interpolation="spline")
-    for t in (1.0, path.end, 0.5, path.end + 1.0):
-        point = path.at(t)
-        assert np.allclose(point.velocity, 0.0, atol=1e-12), t
+    for t in (1.0, path.end):
+        assert np.allclose(path.at(t).acceleration, 0.0, atol=1e-9), t
+    for t in (0.5, path.end + 1.0):
+        assert np.allclose(path.at(t).velocity, 0.0) and np.allclose(path.at(t).acceleration, 0.0), t
     assert np.allclose(path.at(0.5).position, table[0, :3]) and np.allclose(path.at(99.0).position, table[-1, :3])
+
+
+def test_a_table_that_starts_and_ends_at_rest_is_a_path_at_rest_there():
+    """A ramped reference repeats its first and last points: the path leaves and reaches them still."""
+    t = np.linspace(0, 1, 41)
+    ease = 3 * t ** 2 - 2 * t ** 3
+    table = np.column_stack([ease, np.zeros_like(t), -np.ones_like(t), np.zeros_like(t)])
+    table = np.vstack([table[:1]] * 3 + [table] + [table[-1:]] * 3)
+    path = TablePath(table, t0=0.0, period=0.1, interpolation="spline")
+    assert np.linalg.norm(path.at(0.0).velocity) < 0.02 and np.linalg.norm(path.at(path.end).velocity) < 0.02
+
+
+def test_one_learned_row_off_at_the_end_asks_no_jolt():
+    """A correction of 1 cm on the last row costs about 6 cm / h^2 of acceleration at a clamped end;
+    a natural end spreads it: a few m/s^2 at 10 rows/s, not tens."""
+    table = np.zeros((40, 4))
+    table[:, 2] = -1.0
+    table[-1, 0] = 0.01
+    peak, _ = TablePath(table, 0.0, 0.1, "spline").peak_acceleration()
+    assert peak < 5.0
 
 
 def test_linear_moves_at_constant_speed_and_its_implied_acceleration_is_the_jump_per_row():
