@@ -37,7 +37,7 @@ __all__ = ["COMPONENT_ID", "DEFAULT_STREAM_INTERVALS_US", "SYSTEM_ID", "LinkSpec
 _log = logging.getLogger(__name__)
 
 PEER_TIMEOUT_US = 10_000_000  # a peer silent this long (simulated) stops getting telemetry
-_MAX_PEERS = 16  # per link: spoofed source addresses must not grow the fan-out without bound
+MAX_PEERS = 16  # per link: spoofed source addresses must not grow the fan-out without bound
 _MAX_DATAGRAMS = 256  # per link and service() call, so a flood cannot stall the simulation
 _HOUSEKEEPING_US = 1_000_000
 _MAX_STATUSTEXT = mavlink.MAVLink_statustext_message.array_lengths[1]  # 50 characters a chunk
@@ -73,6 +73,7 @@ class _Link:
             self.peers[spec.default_peer] = 0
         self.streams = streams
         self.stream_by_id = {stream.msgid: stream for stream in streams}
+        self.signed = mav.signing.secret_key is not None  # only signed packets count, but a radio's
 
 
 class MavlinkEndpoint(Telemetry, Handlers):
@@ -259,9 +260,10 @@ class MavlinkEndpoint(Telemetry, Handlers):
             self.stats["ignored"] += 1  # our own packet, echoed back by a bridge or broadcast
             return
         self.stats["packets"] += 1
-        peers = link.peers
-        if address in peers or len(peers) < _MAX_PEERS:
-            peers[address] = now
+        if message._signed or not link.signed:
+            # Signing lets a radio's RADIO_STATUS through unsigned: anyone can send one, so on a
+            # signed link it neither makes its sender a peer nor keeps one alive.
+            self._heard_peer(link, address, now)
         target_system = getattr(message, "target_system", 0)
         target_component = getattr(message, "target_component", 0)
         handler = self._handlers.get(msgid)
@@ -275,6 +277,15 @@ class MavlinkEndpoint(Telemetry, Handlers):
             if msgid not in self._failed_handlers:
                 self._failed_handlers.add(msgid)
                 _log.exception("MAVLink %s handler failed on %s", message.get_type(), message)
+
+    def _heard_peer(self, link: _Link, address, now: int) -> None:
+        """`address` is a peer, heard at `now`. A full table forgets the peer heard from longest ago
+        (never the default peer): a newcomer is not shut out by ones that went quiet."""
+        peers = link.peers
+        if address not in peers and len(peers) >= MAX_PEERS:
+            stalest = min((heard, peer) for peer, heard in peers.items() if peer != link.default_peer)[1]
+            del peers[stalest]
+        peers[address] = now
 
     # ---- sending ------------------------------------------------------------------------------
 

@@ -656,15 +656,11 @@ def test_absurd_mode_and_parameter_changes_are_refused(rig, case):
 
 # ---- 5. a signed vehicle ----------------------------------------------------------------------
 
-# RADIO_STATUS is the one message a signed link accepts unsigned (a radio's own report); it has
-# no handler but makes its sender a peer, which then gets telemetry. Everything else must vanish.
-_UNSIGNED_ALLOWED = mavlink.MAVLINK_MSG_ID_RADIO_STATUS
+# RADIO_STATUS is the one message a signed link accepts unsigned (a radio's own report); it has no
+# handler and does not make its sender a peer. Everything unsigned vanishes without an answer.
 ANY_TARGET = st.one_of(US, UINT8)
 ANY_IDENTITY = st.one_of(st.just(TRUSTED_IDENTITY), st.tuples(UINT8, UINT8))  # impersonation included
-unsigned_messages = st.one_of(
-    st.sampled_from(DANGEROUS_MESSAGES),
-    any_message(ANY_TARGET).filter(lambda m: m.get_msgId() != _UNSIGNED_ALLOWED),
-)
+unsigned_messages = st.one_of(st.sampled_from(DANGEROUS_MESSAGES), any_message(ANY_TARGET))
 
 
 @fuzz(cases=800)

@@ -11,6 +11,7 @@ import math
 import random
 import socket
 import struct
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -18,7 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.commander import Commander, Estimate, FlightMode, LandedState, StatusMessage
-from sitl.mavlink_endpoint import LinkSpec, MavlinkEndpoint
+from sitl.mavlink_endpoint import MAX_PEERS, LinkSpec, MavlinkEndpoint
 from sitl.parameters import ParameterStore
 from sitl.vehicle import load_vehicle
 
@@ -868,6 +869,49 @@ def test_signing_drops_unsigned_packets_and_signs_its_own():
         assert count(received, "ATTITUDE") == 50 and all(m._signed for m in received)
     finally:
         signed.close()
+
+
+def test_an_unsigned_message_never_makes_a_peer_of_a_signed_vehicle():
+    """RADIO_STATUS is the one message signing lets through unsigned: strangers sending it from more
+    ports than the peer table holds get no telemetry, and a genuine client that comes later does."""
+    signed = Rig("px4", signing_key=KEY)
+    strangers = [Client(signed.api.port) for _ in range(MAX_PEERS + 4)]
+    genuine = Client(signed.api.port, system=245, key=KEY)
+    genuine.mav.signing.timestamp = int((time.time() - 1_420_070_400) * 100_000)  # a new stream: near now
+    signed.clients += strangers + [genuine]
+    try:
+        signed.tick()
+        for stranger in strangers:
+            stranger.send(stranger.mav.radio_status_encode(200, 190, 90, 80, 60, 0, 0))
+            signed.tick()
+        genuine.send(genuine.mav.heartbeat_encode(6, 8, 0, 0, 4))
+        signed.tick(TICKS_PER_SECOND)
+        assert all(not stranger.receive() for stranger in strangers)
+        assert count(genuine.receive(), "ATTITUDE") == 50
+    finally:
+        signed.close()
+
+
+def test_a_full_peer_table_forgets_its_stalest_peer_for_a_new_one(rig):
+    """Peers are kept per link up to MAX_PEERS; one more takes the place of the one heard from
+    longest ago, not of one that still talks (nor of the default peer)."""
+    talking = [Client(rig.gcs.port, system=200 + i) for i in range(MAX_PEERS)]
+    newcomer = Client(rig.gcs.port, system=199)
+    rig.clients += talking + [newcomer]  # closed with the rig
+    for client in talking:  # talking[0] is heard first, then never again
+        client.send(client.mav.heartbeat_encode(6, 8, 0, 0, 4))
+        rig.tick()
+    for client in talking[1:]:
+        client.send(client.mav.heartbeat_encode(6, 8, 0, 0, 4))
+    rig.tick()
+    newcomer.send(newcomer.mav.heartbeat_encode(6, 8, 0, 0, 4))
+    rig.tick()
+    for client in rig.clients:
+        client.receive()
+    rig.tick(TICKS_PER_SECOND)
+    assert count(newcomer.receive(), "ATTITUDE") == 50
+    assert count(talking[0].receive(), "ATTITUDE") == 0
+    assert all(count(client.receive(), "ATTITUDE") == 50 for client in talking[1:])
 
 
 def test_signing_key_must_be_32_bytes():
