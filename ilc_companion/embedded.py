@@ -55,6 +55,8 @@ class EmbeddedSitl:
                         "--exit-with-parent"]
         if lockstep != "off":
             self.command.append({"bounded": "--lockstep", "exact": "--exact-lockstep"}[lockstep])
+        if lockstep == "exact":  # its time is this companion's alone, from the vehicle's first tick
+            self.command += ["--lockstep-companion", f"127.0.0.1:{api_port}"]
         self.environment = dict(os.environ)
         if signing_key is not None:
             self.environment[KEY_VARIABLE] = signing_key.hex()

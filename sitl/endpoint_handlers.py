@@ -193,10 +193,12 @@ class Handlers:
             self.setpoint_stamp_listener(message.time_boot_ms)
 
     def _on_named_value_int(self, link, message, address) -> None:
-        if self.lockstep_grant_listener is None or not lockstep.is_lockstep(message):
+        # The parser already drops unsigned packets on a signed link; time is not left to that alone.
+        if (self.lockstep_grant_listener is None or not lockstep.is_lockstep(message)
+                or (link.signed and not message._signed)):
             self.stats["ignored"] += 1
             return
-        self.lockstep_grant_listener(link, address, message.value)
+        self.lockstep_grant_listener(link, address, message)
 
     def _on_position_target_global(self, link, message, address) -> None:
         self.stats["ignored"] += 1

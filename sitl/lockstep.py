@@ -81,15 +81,22 @@ class ExactLockstep:
     (ilc_companion/link/lockstep.py has the protocol). Between grants the vehicle stands still at a
     tick, and only there does it read its links, so every message is handled at a known tick and
     a run is repeated exactly by the same inputs. Released (the companion closed its link), time
-    runs on its own until the next grant."""
+    runs on its own until the next grant.
+
+    One companion drives it: the peer at `companion` (an address, when `fly` started the SITL) or
+    else the first that grants, pinned with its system and component ids for the life of the
+    vehicle. Anyone else's grants and releases are refused and counted."""
 
     announce_period = 1.0  # wall s
 
-    def __init__(self, endpoint):
+    def __init__(self, endpoint, sim, companion: tuple[str, int] | None = None):
         self.granted_us = 0
         self.released = False
-        self._holder = None  # (link, address) of the newest grant: the companion time waits for
-        self._unanswered: list = []  # (link, address) of grants not answered yet
+        self.refused = 0  # lockstep messages from peers other than the companion
+        self._sim = sim
+        self._companion_address = companion
+        self._companion = None  # (link, address, system, component) of the companion, from its first grant
+        self._unanswered = 0  # grants not answered yet
         self._endpoint = endpoint
         endpoint.lockstep_grant_listener = self._grant
         self.waits = 0
@@ -98,21 +105,27 @@ class ExactLockstep:
         self._released_wall = 0.0  # wall s run on its own after releases ended
         self._announced = time.monotonic()  # the runner sends the first heartbeat at tick 0
 
-    def _grant(self, link, address, granted_ms: int) -> None:
-        peer = (link, address)
+    def _grant(self, link, address, message) -> None:
+        peer = (link, address, message.get_srcSystem(), message.get_srcComponent())
+        if self._companion is None and self._companion_address in (None, address):
+            self._companion = peer
+        if peer != self._companion:
+            self.refused += 1
+            return
+        granted_ms = message.value
         if granted_ms == lockstep.RELEASE:
-            # Only the companion time waits for lets it go: another peer that closes its link must
-            # not set the vehicle running between two of that companion's grants.
-            if peer == self._holder and not self.released:
+            if not self.released:
                 self._answer()  # nobody is left waiting for an answer that would never come
                 self.released, self._released_at = True, time.monotonic()
+            return
+        if granted_ms > self._sim.time_us // 1000 + lockstep.MAX_GRANT_AHEAD_MS:
+            self._endpoint.warn_once(f"Lockstep: refused a grant over {lockstep.MAX_GRANT_AHEAD_MS} ms ahead")
             return
         if self.released:
             self.released = False
             self._released_wall += time.monotonic() - self._released_at
-        self._holder = peer
         self.granted_us = max(self.granted_us, int(granted_ms) * 1000)
-        self._unanswered.append(peer)
+        self._unanswered += 1
 
     def released_seconds(self) -> float:
         """Wall s the vehicle ran on its own after a release, until now."""
@@ -120,9 +133,11 @@ class ExactLockstep:
         return self._released_wall + running
 
     def _answer(self) -> None:
-        for link, address in self._unanswered:
-            self._endpoint.lockstep_reached(link, address)
-        self._unanswered.clear()
+        if self._unanswered:
+            link, address = self._companion[:2]
+            for _ in range(self._unanswered):
+                self._endpoint.lockstep_reached(link, address)
+            self._unanswered = 0
 
     def may_step(self, time_us: int) -> bool:
         return time_us < self.granted_us

@@ -85,7 +85,7 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self._sim = sim
         self._commander = sim.commander
         self.setpoint_stamp_listener = None  # called with time_boot_ms of every accepted local setpoint
-        self.lockstep_grant_listener = None  # called with (link, address, granted ms) of every LOCKSTEP grant
+        self.lockstep_grant_listener = None  # called with (link, address, message) of every LOCKSTEP grant
         self._parameters = sim.parameters
         self._personality = PERSONALITIES[sim.personality]
         self._dialect = self._personality.dialect
@@ -152,6 +152,10 @@ class MavlinkEndpoint(Telemetry, Handlers):
             for link in self._links:
                 self._broadcast(link, frame(link.mav, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                                             self._crc_extras[mavlink.MAVLINK_MSG_ID_HEARTBEAT], payload))
+
+    def warn_once(self, text: str) -> None:
+        """A warning to every peer, the first time it is given."""
+        self._warn_once(text)
 
     def lockstep_reached(self, link: _Link, address) -> None:
         """Tell the companion that granted time the tick the vehicle stands at (after its telemetry)."""

@@ -7,6 +7,7 @@ import json
 import math
 import os
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
@@ -63,6 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="advance simulated time only as far as the companion grants "
                              "(ilc_companion/link/lockstep.py): what `fly` uses with its own SITL, the same run "
                              "every time; --speed then only caps the pace, for watching")
+    parser.add_argument("--lockstep-companion", metavar="HOST:PORT",
+                        help="with --exact-lockstep: only the companion at this address may grant time "
+                             "(fly names its own); by default the first peer that grants, pinned by its address "
+                             "and system and component ids")
     parser.add_argument("--exit-with-parent", action="store_true",
                         help="stop when the process that started it is gone (for programs that start the SITL)")
     parser.add_argument("--ready-json", action="store_true",
@@ -99,6 +104,17 @@ def _parse_params(items: list[str]) -> dict[str, float]:
     return overrides
 
 
+def _lockstep_companion(text: str) -> tuple[str, int]:
+    """HOST:PORT as the numeric address recvfrom() reports."""
+    host, sep, port = text.rpartition(":")
+    try:
+        if not sep or not port.isdigit() or not 0 < int(port) <= 65535:
+            raise ValueError
+        return socket.gethostbyname(host), int(port)
+    except (ValueError, OSError):
+        raise ValueError(f"--lockstep-companion {text!r}: write HOST:PORT, e.g. 127.0.0.1:14540") from None
+
+
 STREAMED_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
 
 
@@ -112,6 +128,9 @@ def main(args: argparse.Namespace) -> int:
         speed = parse_speed(args.speed)
         if args.lockstep and args.exact_lockstep:
             raise ValueError("--lockstep and --exact-lockstep: choose one (exact is what fly uses)")
+        companion = _lockstep_companion(args.lockstep_companion) if args.lockstep_companion else None
+        if companion and not args.exact_lockstep:
+            raise ValueError("--lockstep-companion is for --exact-lockstep only")
         overrides = _parse_params(args.param)
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
         signing_state = None
@@ -179,7 +198,7 @@ def main(args: argparse.Namespace) -> int:
         if args.setpoint_log else None
     sockets = endpoint.sockets()
     lockstep = Lockstep(speed=speed or 1.0) if args.lockstep else None
-    exact = ExactLockstep(endpoint) if args.exact_lockstep else None
+    exact = ExactLockstep(endpoint, sim, companion) if args.exact_lockstep else None
     if exact:
         endpoint.transmit()  # the first heartbeat tells the companion where the vehicle is
     if lockstep:
@@ -234,7 +253,8 @@ def main(args: argparse.Namespace) -> int:
         released = exact.released_seconds()
         held = (f"; exact lockstep: stood {exact.waits} times, {exact.waited_wall:.2f} s wall waiting for the "
                 f"companion, {wall - exact.waited_wall - released:.2f} s stepping"
-                + (f", {released:.2f} s running on its own once released" if released else ""))
+                + (f", {released:.2f} s running on its own once released" if released else "")
+                + (f"; refused {exact.refused} lockstep messages not from its companion" if exact.refused else ""))
     print(f"SITL stopped at {sim.time:.1f} s simulated after {wall:.1f} s wall "
           f"({sim.time / max(wall, 1e-9):.1f}x real time){held}", file=sys.stderr, flush=True)
     return 0

@@ -41,7 +41,7 @@ def test_the_vehicle_runs_to_the_granted_time_and_stands_there():
         with SitlProcess(api_port=port, speed="max", extra_args=["--exact-lockstep"]):
             assert client.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
             stamps = []
-            for granted in (5, 1000, 1000, 2300):  # 1000 twice: an already reached grant is answered too
+            for granted in (5, 1000, 1000, 1900):  # 1000 twice: an already reached grant is answered too
                 client.mav.named_value_int_send(0, lockstep.NAME, granted)
                 while True:
                     message = client.recv_match(blocking=True, timeout=5)
@@ -55,7 +55,7 @@ def test_the_vehicle_runs_to_the_granted_time_and_stands_there():
                 assert max(stamps) <= granted
             time.sleep(0.5)  # half a second of the wall: the vehicle's time stands
             late = client.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.3)
-            assert late is None or late.time_boot_ms <= 2300
+            assert late is None or late.time_boot_ms <= 1900
     finally:
         client.close()
 
@@ -93,6 +93,49 @@ def test_a_released_vehicle_runs_on_its_own_until_it_is_granted_again():
         closing = sitl.stderr_text().strip().splitlines()[-1]
         free_run = re.search(r"s stepping, ([\d.]+) s running on its own once released", closing)
         assert free_run and 0.4 < float(free_run.group(1)) < 5, closing
+    finally:
+        client.close()
+
+
+def no_answer_within(client, seconds: float) -> bool:
+    """True if no LOCKSTEP answer reaches `client` in `seconds` of the wall."""
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        message = client.recv_match(type="NAMED_VALUE_INT", blocking=True, timeout=left)
+        if message is not None and lockstep.is_lockstep(message):
+            return False
+    return True
+
+
+def test_only_the_companion_that_granted_first_drives_a_standalone_vehicle():
+    """A stranger's grants, releases and absurd grants are refused (not answered, no time passes),
+    also one that claims the companion's ids from another address; so is a grant of the companion's
+    own beyond the horizon (lockstep.MAX_GRANT_AHEAD_MS past where the vehicle stands)."""
+    port = free_udp_port()
+    client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    try:
+        with SitlProcess(api_port=port, speed=20, extra_args=["--exact-lockstep"]) as sitl:
+            assert client.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
+            assert reached_after(client, 1000) == 1000  # the first granter: the companion from now on
+            vehicle = f"udpout:127.0.0.1:{sitl.info['bound']['api']}"
+            strangers = [mavutil.mavlink_connection(vehicle, source_system=system) for system in (254, 255)]
+            try:
+                for stranger in strangers:  # 255: the companion's system id, from another address
+                    for granted in (2_000_000_000, 0, lockstep.RELEASE, 5000):
+                        stranger.mav.named_value_int_send(0, lockstep.NAME, granted)
+                        assert no_answer_within(stranger, 0.2), f"a stranger's grant of {granted} ms was answered"
+                time.sleep(0.3)  # 6 s of vehicle time at 20x, if a stranger's release had let it run
+                assert reached_after(client, 0) == 1000
+            finally:
+                for stranger in strangers:
+                    stranger.close()
+            beyond = 1000 + lockstep.MAX_GRANT_AHEAD_MS + 5
+            client.mav.named_value_int_send(0, lockstep.NAME, beyond)
+            assert no_answer_within(client, 0.3), "a grant beyond the horizon was answered"
+            assert reached_after(client, 0) == 1000
+            assert reached_after(client, 1000 + lockstep.MAX_GRANT_AHEAD_MS) == 1000 + lockstep.MAX_GRANT_AHEAD_MS
+            sitl.stop()
+        assert "refused 8 lockstep messages not from its companion" in sitl.stderr_text()
     finally:
         client.close()
 

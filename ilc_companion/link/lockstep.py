@@ -14,14 +14,29 @@ wait), so each action lands on its scheduled tick.
 - a *release*, companion to vehicle: a grant of RELEASE when the companion closes the link. The
   vehicle then runs on its own clock (at its --speed), as a real one does when its companion is
   gone: its failsafes, a landing it was told to make, a ground station's commands go on. A later
-  grant takes it back into lockstep at the tick it has reached. Only the peer whose grant came
-  last can release it: another one closing its link leaves time waiting for that companion.
+  grant takes it back into lockstep at the tick it has reached.
+
+Who may drive it: one companion, the vehicle's for the life of the SITL. `fly` names its own
+address when it starts the SITL (--lockstep-companion); a SITL started by hand takes the first
+peer that grants, pinned by its address and its system and component ids. Grants, releases and
+answers from anyone else are refused (the vehicle counts them), and with signing on each of them
+must be signed. The companion, for its part, takes answers only from its vehicle: the system and
+component ids of its heartbeat and, on UDP, the address it came from.
+
+A grant may carry the vehicle at most MAX_GRANT_AHEAD_MS past the tick it stands at: a vehicle
+stepping towards a later one would read none of its links for as long (a grant of 2e9 ms is 23
+days). The companion grants 100 ms at most (the setpoint's keepalive), so it never meets the limit.
+A grant or an answer lost on the way (a flooded socket) is sent again: the companion grants the
+same time again every RESEND_S of the wall while no answer comes, and the vehicle answers every
+grant, also one it already stands at.
 """
 
 from __future__ import annotations
 
 NAME = b"LOCKSTEP"  # NAMED_VALUE_INT.name, char[10]
 RELEASE = -1  # the grant that lets the vehicle's time run on its own
+MAX_GRANT_AHEAD_MS = 1000  # vehicle ms a grant may reach past the tick the vehicle stands at
+RESEND_S = 0.2  # wall s without an answer before the companion grants the same time again
 
 
 def is_lockstep(message) -> bool:
