@@ -31,6 +31,12 @@ class LinkProxy:
         self.dropped_commands: set[int] = set()  # MAV_CMD ids not passed up (COMMAND_LONG/INT)
         self.dropped_types: set[str] = set()  # message types not passed up
         self.dropped_down: set[str] = set()  # message types not passed down to the companion
+        # Single datagrams lost on the way: message type -> which of that type (1 = the first) are
+        # not passed on, up to the vehicle or down to the companion.
+        self.lost_up: dict[str, set[int]] = {}
+        self.lost_down: dict[str, set[int]] = {}
+        self._seen_up: dict[str, int] = {}
+        self._seen_down: dict[str, int] = {}
         self._down_parser = mavlink.MAVLink(None)
         self._down_parser.robust_parsing = True
         self.dropped: list[str] = []  # what was held back, by message type
@@ -47,9 +53,19 @@ class LinkProxy:
         self._vehicle_side.close()
         self._companion_side.close()
 
+    @staticmethod
+    def _lost(kind: str, lost: dict[str, set[int]], seen: dict[str, int]) -> bool:
+        if kind not in lost:
+            return False
+        seen[kind] = seen.get(kind, 0) + 1
+        return seen[kind] in lost[kind]
+
     def _passes_up(self, data: bytes) -> bool:
         for message in self._parser.parse_buffer(data) or ():
             kind = message.get_type()
+            if self._lost(kind, self.lost_up, self._seen_up):
+                self.dropped.append(f"lost {kind}")
+                return False
             if kind in self.dropped_types:
                 self.dropped.append(kind)
                 return False
@@ -59,9 +75,16 @@ class LinkProxy:
         return True
 
     def _passes_down(self, data: bytes) -> bool:
-        if not self.dropped_down:
+        if not self.dropped_down and not self.lost_down:
             return True
-        return not any(m.get_type() in self.dropped_down for m in self._down_parser.parse_buffer(data) or ())
+        for message in self._down_parser.parse_buffer(data) or ():
+            kind = message.get_type()
+            if kind in self.dropped_down:
+                return False
+            if self._lost(kind, self.lost_down, self._seen_down):
+                self.dropped.append(f"lost {kind} down")
+                return False
+        return True
 
     def _relay(self) -> None:
         sockets = [self._vehicle_side, self._companion_side]

@@ -74,6 +74,26 @@ def udp_counters() -> dict:
         return {}
 
 
+def udp_ports_of(pid: int) -> set[int]:
+    """The local UDP ports process `pid` has open (Linux: its fds' socket inodes in /proc/net/udp)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:  # closed meanwhile
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[len("socket:["):-1])
+    rows = [line.split() for line in Path("/proc/net/udp").read_text().splitlines()[1:]]
+    return {int(row[1].rsplit(":", 1)[1], 16) for row in rows if row[9] in inodes}
+
+
+def child_pids(pid: int) -> list[int]:
+    """The processes `pid` started (Linux /proc)."""
+    return [int(child) for task in Path(f"/proc/{pid}/task").iterdir()
+            for child in (task / "children").read_text().split()]
+
+
 class SitlError(RuntimeError):
     pass
 

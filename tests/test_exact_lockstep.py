@@ -3,9 +3,11 @@ grants it, every row switch lands on its tick, and the same seed is the same run
 
 import json
 import os
+import random
 import re
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -14,8 +16,9 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from link_proxy import LinkProxy  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
-from sitl_process import SitlProcess, free_udp_port  # noqa: E402
+from sitl_process import SitlProcess, child_pids, free_udp_port, udp_ports_of  # noqa: E402
 from test_fly import fly_until_row  # noqa: E402
 
 from ilc_companion.link import lockstep  # noqa: E402
@@ -159,6 +162,81 @@ def test_another_peer_s_release_leaves_the_companion_in_lockstep(tmp_path):
     assert process.returncode == 0, stderr
     entry = json.loads((run_of(tmp_path / "runs") / "summary.json").read_text())["iterations"][0]
     assert entry["skipped_rows"] == []
+
+
+def mse_of(out: Path) -> list[float]:
+    return [entry["mse"] for entry in json.loads((run_of(out) / "summary.json").read_text())["iterations"]]
+
+
+def ports_of_fly(process: subprocess.Popen) -> tuple[int, int]:
+    """(the companion's UDP port, its bundled SITL's) of a running `fly`."""
+    (sitl,) = child_pids(process.pid)
+    (companion,) = udp_ports_of(process.pid)
+    (vehicle,) = udp_ports_of(sitl)
+    return companion, vehicle
+
+
+def lockstep_stranger(vehicle_port: int, companion_port: int, stop: threading.Event) -> None:
+    """A stranger on the loopback: grants (absurd, behind, releases) to the vehicle, and answers that
+    would move the companion's clock, under the vehicle's own ids, to the companion."""
+    rng = random.Random(19)
+    to_vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{vehicle_port}", source_system=255,
+                                            source_component=191)  # the companion's ids, not its address
+    as_vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{companion_port}", source_system=1,
+                                            source_component=1)
+    try:
+        while not stop.wait(0.005):
+            granted = rng.choice((2_000_000_000, 0, lockstep.RELEASE, rng.randrange(0, 200_000)))
+            to_vehicle.mav.named_value_int_send(0, lockstep.NAME, granted)
+            reached = rng.choice((2_000_000_000, rng.randrange(0, 200_000)))
+            as_vehicle.mav.named_value_int_send(reached, lockstep.NAME, reached)
+    finally:
+        to_vehicle.close()
+        as_vehicle.close()
+
+
+def test_a_stranger_s_lockstep_messages_change_nothing_in_a_fly(tmp_path):
+    """While `fly` flies its own SITL, a stranger sends LOCKSTEP grants and releases to the vehicle's
+    port and LOCKSTEP answers to the companion's: the flight is the one flown without it, digit for
+    digit, and the vehicle says it refused them. (It used to run off towards a grant of 23 days, and
+    the companion's clock to jump: exit 1, the vehicle landing by failsafe.)"""
+    alone = fly("--iterations", "0", "--out", str(tmp_path / "alone"))
+    assert alone.returncode == 0, alone.stderr
+    process = fly_until_row(None, tmp_path / "beside", 3, "--no-report")
+    stop = threading.Event()
+    try:
+        companion_port, vehicle_port = ports_of_fly(process)
+        stranger = threading.Thread(target=lockstep_stranger, args=(vehicle_port, companion_port, stop))
+        stranger.start()
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        stop.set()
+        if process.poll() is None:
+            process.kill()
+    stranger.join(timeout=5)
+    assert process.returncode == 0, stderr
+    assert mse_of(tmp_path / "beside") == mse_of(tmp_path / "alone")
+    refused = re.search(r"refused (\d+) lockstep messages not from its companion", stderr)
+    assert refused and int(refused.group(1)) > 10, stderr[-2000:]
+
+
+def test_a_lost_grant_or_answer_is_sent_again(tmp_path):
+    """The link loses two grants in a row on the way up and an answer on the way down: the companion
+    grants the same time again until the vehicle answers, and the flight is the one flown without
+    losses, digit for digit. (It used to wait 5 s for the lost answer and abort.)"""
+    mse = {}
+    for name, lost_up, lost_down in (("intact", {}, {}),
+                                     ("lossy", {"NAMED_VALUE_INT": {300, 301}}, {"NAMED_VALUE_INT": {600}})):
+        companion_port = free_udp_port()
+        with LinkProxy(companion_port) as proxy, \
+                SitlProcess(api_port=proxy.vehicle_port, speed="max", extra_args=["--exact-lockstep"]):
+            proxy.lost_up, proxy.lost_down = lost_up, lost_down
+            done = fly("--iterations", "0", "--connect", f"udpin:127.0.0.1:{companion_port}", "--exact-lockstep",
+                       "--out", str(tmp_path / name))
+        assert done.returncode == 0, done.stderr
+        mse[name] = mse_of(tmp_path / name)
+    assert proxy.dropped == ["lost NAMED_VALUE_INT"] * 2 + ["lost NAMED_VALUE_INT down"]
+    assert mse["lossy"] == mse["intact"]
 
 
 def test_the_same_seed_is_the_same_run_and_another_seed_is_not(tmp_path):

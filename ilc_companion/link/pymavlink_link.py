@@ -6,6 +6,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -72,6 +73,12 @@ class PymavlinkLink(VehicleLink):
             verify_signature_before_timestamp(self._conn.mav)
         self._conn.mav.set_send_callback(self._on_send)
         self._target = (1, 1)
+        # (system, component, address) of the first autopilot heartbeat: the vehicle connected to,
+        # the only sender whose lockstep answers move the clock.
+        self._vehicle: tuple | None = None
+        self._udp = isinstance(self._conn, mavutil.mavudp)
+        self._inbox: deque = deque()  # (message, sender's address) of a UDP datagram not handled yet
+        self._tail_from = None  # the address whose bytes the parser holds between two datagrams
         self._acks: dict[int, int] = {}
         self._heard: dict[str, float] = {}  # message type -> when (link clock) it last came from the vehicle
         self.telemetry_refused: dict[str, bool] = {}
@@ -159,7 +166,7 @@ class PymavlinkLink(VehicleLink):
         samples: list[Sample] = []
         deadline = time.monotonic() + timeout
         while True:
-            msg = self._conn.recv_msg()
+            msg, sender = self._receive()
             if msg is None:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
@@ -171,12 +178,44 @@ class PymavlinkLink(VehicleLink):
                 if after - before > wait + PAUSE_DETECTED:
                     self.clock.paused(after)
                 continue
-            self._take(msg, samples)
+            self._take(msg, sender, samples)
 
-    def _take(self, msg, samples: list[Sample]) -> None:
+    def _receive(self) -> tuple:
+        """(the next message, the address of the datagram it came in), or (None, None).
+
+        pymavlink's UDP reader keeps bytes from one datagram to the next and does not say who sent
+        them, so a stranger's datagram could end in a message that seems to come from the vehicle.
+        Here each datagram is parsed whole; a message that began in another sender's datagram has
+        no address (None, as every message off UDP)."""
+        if not self._udp:
+            return self._conn.recv_msg(), None
+        if self._inbox:
+            return self._inbox.popleft()
+        conn = self._conn
+        try:
+            data, sender = conn.port.recvfrom(65535)
+        except (BlockingIOError, ConnectionRefusedError):  # nothing pending; an ICMP error of a send
+            return None, None
+        if conn.udp_server:  # what pymavlink's own reader keeps: where to send
+            conn.clients.add(sender)
+            conn.clients_last_alive[sender] = time.time()
+        elif conn.broadcast:
+            conn.last_address = sender
+        if conn.first_byte:
+            conn.auto_mavlink_version(data)
+        mav = conn.mav
+        spliced = mav.buf_len() > 0 and self._tail_from != sender
+        messages = mav.parse_buffer(data) or ()
+        self._tail_from = sender if mav.buf_len() > 0 else None
+        for message in messages:
+            conn.post_message(message)
+            self._inbox.append((message, None if spliced else sender))
+        return self._inbox.popleft() if self._inbox else (None, None)
+
+    def _take(self, msg, sender, samples: list[Sample]) -> None:
         """Handle one message: a position report joins `samples`; any other is the moment to notice
         that the position stream stopped."""
-        sample = self._handle(msg)
+        sample = self._handle(msg, sender)
         if sample is not None:
             samples.append(sample)
         else:
@@ -200,7 +239,7 @@ class PymavlinkLink(VehicleLink):
             now_ms = round(self.clock.now() * 1000)
             if now_ms >= target:
                 return samples
-            grant = target
+            grant = min(target, now_ms + lockstep.MAX_GRANT_AHEAD_MS)  # more the vehicle refuses
             with self._send_lock:
                 if now_ms - self._last_heartbeat_sent >= 1000 or not self._last_heartbeat_sent:
                     self._last_heartbeat_sent = now_ms
@@ -210,24 +249,34 @@ class PymavlinkLink(VehicleLink):
                     if now_ms - self._setpoint_sent >= keepalive:
                         self._transmit_setpoint()
                     grant = min(grant, self._setpoint_sent + keepalive)
-                self._conn.mav.named_value_int_send(now_ms & 0xFFFFFFFF, lockstep.NAME, grant)
-            samples += self._receive_until(grant)
+                self._send_grant(now_ms, grant)
+            samples += self._receive_until(now_ms, grant)
 
-    def _receive_until(self, grant_ms: int) -> list[Sample]:
-        """Handle what the vehicle sends until it says it stands at `grant_ms`."""
+    def _send_grant(self, now_ms: int, grant_ms: int) -> None:
+        self._conn.mav.named_value_int_send(now_ms & 0xFFFFFFFF, lockstep.NAME, grant_ms)
+
+    def _receive_until(self, now_ms: int, grant_ms: int) -> list[Sample]:
+        """Handle what the vehicle sends until it says it stands at `grant_ms`, granting the same
+        time again while no answer comes (a datagram lost either way: the vehicle answers every grant)."""
         samples: list[Sample] = []
-        waited_since = time.monotonic()
-        while round(self.clock.now() * 1000) < grant_ms:
-            msg = self._conn.recv_msg()
+        granted = waited_since = time.monotonic()
+        while True:
+            msg, sender = self._receive()
+            if msg is not None:
+                self._take(msg, sender, samples)
+            if round(self.clock.now() * 1000) >= grant_ms:
+                return samples
+            wall = time.monotonic()
+            if wall - waited_since > self.lockstep_patience:
+                raise LinkError(f"the bundled SITL stopped answering the lockstep for "
+                                f"{self.lockstep_patience:.0f} s at {self.clock.now():.3f} s of its time: "
+                                f"it may have crashed (its messages are above)")
+            if wall - granted >= lockstep.RESEND_S:
+                granted = wall
+                with self._send_lock:
+                    self._send_grant(now_ms, grant_ms)
             if msg is None:
-                if time.monotonic() - waited_since > self.lockstep_patience:
-                    raise LinkError(f"the bundled SITL stopped answering the lockstep for "
-                                    f"{self.lockstep_patience:.0f} s at {self.clock.now():.3f} s of its time: "
-                                    f"it may have crashed (its messages are above)")
                 self._conn.select(0.01)
-                continue
-            self._take(msg, samples)
-        return samples
 
     def _send_heartbeat(self) -> None:
         self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
@@ -321,7 +370,7 @@ class PymavlinkLink(VehicleLink):
         self._tlog_write(msg.get_msgbuf())
 
     # -- internals ------------------------------------------------------------------------------
-    def _handle(self, msg) -> Sample | None:
+    def _handle(self, msg, sender=None) -> Sample | None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             return None
@@ -337,6 +386,7 @@ class PymavlinkLink(VehicleLink):
             s = self.status
             if not s.heartbeats:
                 self._use_dialect(dialects.for_autopilot(msg.autopilot))
+                self._vehicle = (*self._target, sender)
             self._heard_heartbeat()
             s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             s.mode = self.dialect.mode_name(msg.custom_mode)
@@ -345,7 +395,9 @@ class PymavlinkLink(VehicleLink):
         elif kind == "ATTITUDE":
             self._heard_attitude(msg.time_boot_ms / 1000.0, np.array([msg.roll, msg.pitch, msg.yaw]))
         elif kind == "NAMED_VALUE_INT" and self.lockstep and lockstep.is_lockstep(msg):
-            self.clock.reach(msg.value / 1000.0)
+            signed = msg._signed or self._conn.mav.signing.secret_key is None
+            if signed and self._vehicle == (msg.get_srcSystem(), msg.get_srcComponent(), sender):
+                self.clock.reach(msg.value / 1000.0)
         elif kind == "COMMAND_ACK":
             self._acks[msg.command] = msg.result
         elif kind == "EXTENDED_SYS_STATE":
