@@ -94,6 +94,14 @@ def child_pids(pid: int) -> list[int]:
             for child in (task / "children").read_text().split()]
 
 
+def ports_of_fly(process) -> tuple[int, int]:
+    """(the companion's UDP port, its bundled SITL's) of a running `fly` (a Popen)."""
+    (sitl,) = child_pids(process.pid)
+    (companion,) = udp_ports_of(process.pid)
+    (vehicle,) = udp_ports_of(sitl)
+    return companion, vehicle
+
+
 class SitlError(RuntimeError):
     pass
 

@@ -18,7 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from link_proxy import LinkProxy  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
-from sitl_process import SitlProcess, child_pids, free_udp_port, udp_ports_of  # noqa: E402
+from sitl_process import SitlProcess, free_udp_port, ports_of_fly  # noqa: E402
 from test_fly import fly_until_row  # noqa: E402
 
 from ilc_companion.link import lockstep  # noqa: E402
@@ -166,14 +166,6 @@ def test_another_peer_s_release_leaves_the_companion_in_lockstep(tmp_path):
 
 def mse_of(out: Path) -> list[float]:
     return [entry["mse"] for entry in json.loads((run_of(out) / "summary.json").read_text())["iterations"]]
-
-
-def ports_of_fly(process: subprocess.Popen) -> tuple[int, int]:
-    """(the companion's UDP port, its bundled SITL's) of a running `fly`."""
-    (sitl,) = child_pids(process.pid)
-    (companion,) = udp_ports_of(process.pid)
-    (vehicle,) = udp_ports_of(sitl)
-    return companion, vehicle
 
 
 def lockstep_stranger(vehicle_port: int, companion_port: int, stop: threading.Event) -> None:

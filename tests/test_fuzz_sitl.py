@@ -24,9 +24,13 @@ What is fuzzed, one @given test each:
   5. a signed vehicle (its own rig): unsigned frames of any message, and of the dangerous ones
      addressed to us; frames signed with some other key, from any identity (the trusted
      client's included) with any link id and timestamp; and genuinely signed frames a vehicle
-     heard before it restarted, replayed to it after (its signing state restored).
+     heard before it restarted, replayed to it after (its signing state restored);
+  6. (processes, not hypothesis) strangers during a signed `fly` of its own SITL, one unsigned and
+     one signing with a key of its own, sending every common message, the dangerous ones and
+     LOCKSTEP grants, releases and answers to the vehicle's port and the companion's: the flight's
+     MSE is the one flown without them, every digit.
 
-What is asserted, every tick of every case (each case sends its datagrams, then runs 4 ticks):
+What is asserted in 1-5, every tick of every case (each case sends its datagrams, then runs 4 ticks):
   - no exception from the simulator or the endpoint, and no handler or telemetry error swallowed
     by the endpoint (stats["errors"] stays 0);
   - the only offboard setpoint the commander accepts is the trusted hover setpoint, exactly once
@@ -46,15 +50,20 @@ fails; then hypothesis reports the minimal case with each message decoded (note(
 from __future__ import annotations
 
 import copy
+import json
 import math
 import random
 import socket
 import struct
+import subprocess
+import sys
+import threading
 import time
 
 import pytest
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from simflight import hovering, run
 from sitl_process import PX4_OFFBOARD, TYPE_MASK_POSITION_YAW
@@ -763,3 +772,135 @@ def test_a_restarted_signed_vehicle_drops_frames_captured_before_it_restarted(si
     _note_messages(messages)
     replies = rig.fly(captured)
     assert not replies, [str(m) for m in replies]
+
+
+# ---- 6. strangers during a signed `fly` -------------------------------------------------------
+
+
+def _any_value(wire_type: str, rng: random.Random):
+    if wire_type in ("float", "double"):
+        return rng.choice((NAN, INF, -INF, 0.0, 1e30, -1e30, rng.uniform(-1e3, 1e3)))
+    low, high = _INTEGER_RANGES[wire_type]
+    return rng.choice((low, high, 0, rng.randint(low, high)))
+
+
+def _any_instance(cls, rng: random.Random):
+    """An instance of message class `cls`, every field from its wire type (the plain-random twin of
+    message_of, for a thread that sends while a flight goes on)."""
+    values = []
+    for name in cls.fieldnames:
+        wire_type = cls.fieldtypes[cls.fieldnames.index(name)]
+        length = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+        if wire_type == "char":
+            values.append(rng.randbytes(rng.randrange(length + 1)))
+        elif length:
+            values.append([_any_value(wire_type, rng) for _ in range(length)])
+        else:
+            values.append(_any_value(wire_type, rng))
+    return cls(*values)
+
+
+def _stranger_messages(rng: random.Random) -> list:
+    """One of every common message, the dangerous ones addressed to the vehicle, and LOCKSTEP grants,
+    releases and answers (absurd and plausible), shuffled."""
+    from ilc_companion.link import lockstep
+
+    grants = [mavlink.MAVLink_named_value_int_message(value & 0xFFFFFFFF, lockstep.NAME, value)
+              for value in (2_000_000_000, 0, lockstep.RELEASE, 5_000, 60_000)]
+    messages = [_any_instance(cls, rng) for cls in COMMON_MESSAGES] + DANGEROUS_MESSAGES + grants * 10
+    rng.shuffle(messages)
+    return messages
+
+
+class _Stranger:
+    """A UDP socket that sends every kind of message to the vehicle's port as if it were the
+    companion, and to the companion's as if it were the vehicle: unsigned, or signed with a key of
+    its own."""
+
+    def __init__(self, rng: random.Random, key: bytes | None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.messages = _stranger_messages(rng)
+        self.packers = [mavlink.MAVLink(None, *identity) for identity in ((255, 191), (1, 1))]
+        for packer in self.packers:
+            if key is not None:
+                packer.signing.secret_key, packer.signing.sign_outgoing = key, True
+                packer.signing.timestamp = _signing_timestamp()
+        self.rounds = 0
+
+    def send(self, destinations) -> None:
+        """The next message, to each destination as its packer's identity."""
+        message = self.messages[self.rounds % len(self.messages)]
+        for packer, destination in zip(self.packers, destinations):
+            self.sock.sendto(message.pack(packer), destination)
+        self.rounds += 1
+
+
+def test_strangers_change_nothing_in_a_signed_fly(tmp_path):
+    """While a signed `fly` flies its own SITL, two strangers, one unsigned and one signing with a key
+    of its own, send every kind of message (LOCKSTEP grants, releases and answers included) to the
+    vehicle's port and to the companion's: the flight is the one flown without them, every digit of
+    its MSE, and the vehicle counted their packets as bad."""
+    from test_fly import fly
+
+    from sitl_process import REPO, ports_of_fly
+
+    key_file = tmp_path / "key"
+    key_file.write_text("correct horse battery staple\n")
+    # Paced to 10x (exact lockstep: the pace does not change the flight) so that the strangers have
+    # the whole flight's few seconds to send each message kind.
+    flight = ("--iterations", "0", "--speed", "10", "--signing-key", f"file:{key_file}", "--no-report", "--quiet")
+    alone = fly(*flight, "--out", str(tmp_path / "alone"))
+    assert alone.returncode == 0, alone.stderr
+    rng = random.Random(19)
+    strangers = [_Stranger(rng, None), _Stranger(rng, rng.randbytes(32))]
+    process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", *flight, "--out",
+                                str(tmp_path / "beside")], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    stop, failed = threading.Event(), []
+
+    def send_until_stopped(destinations):
+        try:
+            while not stop.wait(0.01):  # 200 datagrams a second to each port: no socket of the flight overflows
+                for stranger in strangers:
+                    stranger.send(destinations)
+        except Exception as problem:  # said by the test, not lost with the thread
+            failed.append(problem)
+
+    try:
+        deadline = time.monotonic() + 60
+        while True:  # from the moment the vehicle's port is open
+            try:
+                companion_port, vehicle_port = ports_of_fly(process)
+                break
+            except (ValueError, OSError):  # not started yet
+                assert time.monotonic() < deadline and process.poll() is None, process.communicate()
+                time.sleep(0.02)
+        sender = threading.Thread(target=send_until_stopped,
+                                  args=([("127.0.0.1", vehicle_port), ("127.0.0.1", companion_port)],))
+        sender.start()
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        stop.set()
+        if process.poll() is None:
+            process.kill()
+        for stranger in strangers:
+            stranger.sock.close()
+    sender.join(timeout=5)
+    assert process.returncode == 0, stderr
+    assert not failed, failed
+    assert all(stranger.rounds > len(stranger.messages) for stranger in strangers), [  # every kind, to both ports
+        stranger.rounds for stranger in strangers]
+    sent = 2 * sum(stranger.rounds for stranger in strangers)
+
+    def flown(out):
+        (run,) = out.iterdir()
+        return [entry["mse"] for entry in json.loads((run / "summary.json").read_text())["iterations"]], run
+
+    (mse_alone, _), (mse_beside, run) = flown(tmp_path / "alone"), flown(tmp_path / "beside")
+    assert mse_beside == mse_alone
+    log = mavutil.mavlink_connection(str(run / "flights" / "link_from_000.tlog"))
+    errors = 0
+    while (status := log.recv_match(type="SYS_STATUS")) is not None:
+        errors = max(errors, status.errors_comm)
+    assert errors > sent / 4, (errors, sent)  # the vehicle's bad-packet count: their datagrams arrived
