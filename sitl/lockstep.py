@@ -84,7 +84,7 @@ class ExactLockstep:
     runs on its own until the next grant.
 
     One companion drives it: the peer at `companion` (an address, when `fly` started the SITL) or
-    else the first that grants, pinned with its system and component ids for the life of the
+    else the first whose grant it takes, pinned with its system and component ids for the life of the
     vehicle. Anyone else's grants and releases are refused and counted."""
 
     announce_period = 1.0  # wall s
@@ -107,20 +107,20 @@ class ExactLockstep:
 
     def _grant(self, link, address, message) -> None:
         peer = (link, address, message.get_srcSystem(), message.get_srcComponent())
-        if self._companion is None and self._companion_address in (None, address):
-            self._companion = peer
-        if peer != self._companion:
+        unpinned = self._companion is None and self._companion_address in (None, address)
+        if peer != self._companion and not unpinned:
             self.refused += 1
             return
         granted_ms = message.value
         if granted_ms == lockstep.RELEASE:
-            if not self.released:
+            if peer == self._companion and not self.released:
                 self._answer()  # nobody is left waiting for an answer that would never come
                 self.released, self._released_at = True, time.monotonic()
             return
         if granted_ms > self._sim.time_us // 1000 + lockstep.MAX_GRANT_AHEAD_MS:
             self._endpoint.warn_once(f"Lockstep: refused a grant over {lockstep.MAX_GRANT_AHEAD_MS} ms ahead")
             return
+        self._companion = peer  # the first grant taken pins its sender: a refused one pins nobody
         if self.released:
             self.released = False
             self._released_wall += time.monotonic() - self._released_at

@@ -113,16 +113,19 @@ def no_answer_within(client, seconds: float) -> bool:
 def test_only_the_companion_that_granted_first_drives_a_standalone_vehicle():
     """A stranger's grants, releases and absurd grants are refused (not answered, no time passes),
     also one that claims the companion's ids from another address; so is a grant of the companion's
-    own beyond the horizon (lockstep.MAX_GRANT_AHEAD_MS past where the vehicle stands)."""
+    own beyond the horizon (lockstep.MAX_GRANT_AHEAD_MS past where the vehicle stands). A grant
+    refused for the horizon pins nobody, not even before the first grant."""
     port = free_udp_port()
     client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
     try:
         with SitlProcess(api_port=port, speed=20, extra_args=["--exact-lockstep"]) as sitl:
             assert client.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
-            assert reached_after(client, 1000) == 1000  # the first granter: the companion from now on
             vehicle = f"udpout:127.0.0.1:{sitl.info['bound']['api']}"
             strangers = [mavutil.mavlink_connection(vehicle, source_system=system) for system in (254, 255)]
             try:
+                strangers[0].mav.named_value_int_send(0, lockstep.NAME, 2_000_000_000)  # before anyone granted
+                assert no_answer_within(strangers[0], 0.2), "a grant of 23 days was answered"
+                assert reached_after(client, 1000) == 1000  # the first granter: the companion from now on
                 for stranger in strangers:  # 255: the companion's system id, from another address
                     for granted in (2_000_000_000, 0, lockstep.RELEASE, 5000):
                         stranger.mav.named_value_int_send(0, lockstep.NAME, granted)

@@ -18,7 +18,7 @@ wait), so each action lands on its scheduled tick.
 
 Who may drive it: one companion, the vehicle's for the life of the SITL. `fly` names its own
 address when it starts the SITL (--lockstep-companion); a SITL started by hand takes the first
-peer that grants, pinned by its address and its system and component ids. Grants, releases and
+peer whose grant it takes, pinned by its address and its system and component ids. Grants, releases and
 answers from anyone else are refused (the vehicle counts them), and with signing on each of them
 must be signed. The companion, for its part, takes answers only from its vehicle: the system and
 component ids of its heartbeat and, on UDP, the address it came from.
