@@ -83,9 +83,10 @@ class ExactLockstep:
     a run is repeated exactly by the same inputs. Released (the companion closed its link), time
     runs on its own until the next grant.
 
-    One companion drives it: the peer at `companion` (an address, when `fly` started the SITL) or
-    else the first whose grant it takes, pinned with its system and component ids for the life of the
-    vehicle. Anyone else's grants and releases are refused and counted."""
+    One companion drives it: the peer at the address `companion` (by default where the API link
+    sends), or if that is None the first whose grant it takes; its system and component ids are
+    pinned at its first grant, for the life of the vehicle. Anyone else's grants and releases are
+    refused and counted."""
 
     announce_period = 1.0  # wall s
 

@@ -64,10 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="advance simulated time only as far as the companion grants "
                              "(ilc_companion/link/lockstep.py): what `fly` uses with its own SITL, the same run "
                              "every time; --speed then only caps the pace, for watching")
-    parser.add_argument("--lockstep-companion", metavar="HOST:PORT",
-                        help="with --exact-lockstep: only the companion at this address may grant time "
-                             "(fly names its own); by default the first peer that grants, pinned by its address "
-                             "and system and component ids")
+    parser.add_argument("--lockstep-companion", metavar="HOST:PORT|any",
+                        help="with --exact-lockstep: only the companion at this address may grant time (default: "
+                             "where the API link sends, --api-port); 'any': the first peer whose grant it takes. "
+                             "Its system and component ids are pinned at its first grant")
     parser.add_argument("--exit-with-parent", action="store_true",
                         help="stop when the process that started it is gone (for programs that start the SITL)")
     parser.add_argument("--ready-json", action="store_true",
@@ -104,15 +104,20 @@ def _parse_params(items: list[str]) -> dict[str, float]:
     return overrides
 
 
-def _lockstep_companion(text: str) -> tuple[str, int]:
-    """HOST:PORT as the numeric address recvfrom() reports."""
+def _lockstep_companion(text: str | None, api_peer: tuple[str, int]) -> tuple[str, int] | None:
+    """The address the exact lockstep takes grants from, as recvfrom() reports it (numeric): by
+    default where the API link sends; None for 'any'."""
+    if text is None:
+        return socket.gethostbyname(api_peer[0]), api_peer[1]
+    if text == "any":
+        return None
     host, sep, port = text.rpartition(":")
     try:
         if not sep or not port.isdigit() or not 0 < int(port) <= 65535:
             raise ValueError
         return socket.gethostbyname(host), int(port)
     except (ValueError, OSError):
-        raise ValueError(f"--lockstep-companion {text!r}: write HOST:PORT, e.g. 127.0.0.1:14540") from None
+        raise ValueError(f"--lockstep-companion {text!r}: write HOST:PORT (e.g. 127.0.0.1:14540) or any") from None
 
 
 STREAMED_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
@@ -128,8 +133,7 @@ def main(args: argparse.Namespace) -> int:
         speed = parse_speed(args.speed)
         if args.lockstep and args.exact_lockstep:
             raise ValueError("--lockstep and --exact-lockstep: choose one (exact is what fly uses)")
-        companion = _lockstep_companion(args.lockstep_companion) if args.lockstep_companion else None
-        if companion and not args.exact_lockstep:
+        if args.lockstep_companion and not args.exact_lockstep:
             raise ValueError("--lockstep-companion is for --exact-lockstep only")
         overrides = _parse_params(args.param)
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
@@ -151,6 +155,8 @@ def main(args: argparse.Namespace) -> int:
         for option, port in (("--api-port", args.api_port), ("--gcs-port", args.gcs_port)):
             if port is not None and not 0 <= port <= 65535:
                 raise ValueError(f"{option} {port} is outside 0..65535")
+        api_peer = ("127.0.0.1", args.api_port if args.api_port is not None else API_REMOTE_BASE + args.instance)
+        companion = _lockstep_companion(args.lockstep_companion, api_peer) if args.exact_lockstep else None
         if args.seed < 0:
             raise ValueError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
         for option, path in (("--truth-log", args.truth_log), ("--setpoint-log", args.setpoint_log)):

@@ -110,15 +110,18 @@ def no_answer_within(client, seconds: float) -> bool:
     return True
 
 
-def test_only_the_companion_that_granted_first_drives_a_standalone_vehicle():
+@pytest.mark.parametrize("companion, refused", [((), 9), (("--lockstep-companion", "any"), 8)],
+                         ids=["where-it-sends", "any"])
+def test_only_its_companion_drives_a_standalone_vehicle(companion, refused):
     """A stranger's grants, releases and absurd grants are refused (not answered, no time passes),
     also one that claims the companion's ids from another address; so is a grant of the companion's
-    own beyond the horizon (lockstep.MAX_GRANT_AHEAD_MS past where the vehicle stands). A grant
-    refused for the horizon pins nobody, not even before the first grant."""
+    own beyond the horizon (lockstep.MAX_GRANT_AHEAD_MS past where the vehicle stands). The
+    companion is the peer where the API link sends, or with 'any' the first whose grant is taken:
+    the stranger's first grant, refused for the horizon, pins nobody (and is not counted)."""
     port = free_udp_port()
     client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
     try:
-        with SitlProcess(api_port=port, speed=20, extra_args=["--exact-lockstep"]) as sitl:
+        with SitlProcess(api_port=port, speed=20, extra_args=["--exact-lockstep", *companion]) as sitl:
             assert client.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
             vehicle = f"udpout:127.0.0.1:{sitl.info['bound']['api']}"
             strangers = [mavutil.mavlink_connection(vehicle, source_system=system) for system in (254, 255)]
@@ -141,7 +144,7 @@ def test_only_the_companion_that_granted_first_drives_a_standalone_vehicle():
             assert reached_after(client, 0) == 1000
             assert reached_after(client, 1000 + lockstep.MAX_GRANT_AHEAD_MS) == 1000 + lockstep.MAX_GRANT_AHEAD_MS
             sitl.stop()
-        assert "refused 8 lockstep messages not from its companion" in sitl.stderr_text()
+        assert f"refused {refused} lockstep messages not from its companion" in sitl.stderr_text()
     finally:
         client.close()
 

@@ -16,11 +16,11 @@ wait), so each action lands on its scheduled tick.
   gone: its failsafes, a landing it was told to make, a ground station's commands go on. A later
   grant takes it back into lockstep at the tick it has reached.
 
-Who may drive it: one companion, the vehicle's for the life of the SITL. `fly` names its own
-address when it starts the SITL (--lockstep-companion); a SITL started by hand takes the first
-peer whose grant it takes, pinned by its address and its system and component ids. Grants, releases and
-answers from anyone else are refused (the vehicle counts them), and with signing on each of them
-must be signed. The companion, for its part, takes answers only from its vehicle: the system and
+Who may drive it: one companion, the vehicle's for the life of the SITL: the peer where its API
+link sends (--api-port, where `fly` listens for its own SITL), or the address given with
+--lockstep-companion, or with `--lockstep-companion any` the first peer whose grant it takes; its
+system and component ids are pinned at its first grant. Grants and releases from anyone else are
+refused (the vehicle counts them), and with signing on each of them must be signed. The companion, for its part, takes answers only from its vehicle: the system and
 component ids of its heartbeat and, on UDP, the address it came from.
 
 A grant may carry the vehicle at most MAX_GRANT_AHEAD_MS past the tick it stands at: a vehicle
