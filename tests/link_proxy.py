@@ -35,6 +35,12 @@ class LinkProxy:
         # (in the relay's thread).
         self.on_down = None
         self.on_up = None
+        # Single datagrams lost on the way: message type -> which of that type (1 = the first) are
+        # not passed on, up to the vehicle or down to the companion.
+        self.lost_up: dict[str, set[int]] = {}
+        self.lost_down: dict[str, set[int]] = {}
+        self._seen_up: dict[str, int] = {}
+        self._seen_down: dict[str, int] = {}
         self._down_parser = mavlink.MAVLink(None)
         self._down_parser.robust_parsing = True
         self.dropped: list[str] = []  # what was held back, by message type
@@ -51,9 +57,19 @@ class LinkProxy:
         self._vehicle_side.close()
         self._companion_side.close()
 
+    @staticmethod
+    def _lost(kind: str, lost: dict[str, set[int]], seen: dict[str, int]) -> bool:
+        if kind not in lost:
+            return False
+        seen[kind] = seen.get(kind, 0) + 1
+        return seen[kind] in lost[kind]
+
     def _passes_up(self, data: bytes) -> bool:
         for message in self._parser.parse_buffer(data) or ():
             kind = message.get_type()
+            if self._lost(kind, self.lost_up, self._seen_up):
+                self.dropped.append(f"lost {kind}")
+                return False
             if kind in self.dropped_types:
                 self.dropped.append(kind)
                 return False
@@ -65,11 +81,16 @@ class LinkProxy:
         return True
 
     def _passes_down(self, data: bytes) -> bool:
-        if not self.dropped_down and self.on_down is None:
+        if not self.dropped_down and not self.lost_down and self.on_down is None:
             return True
         messages = self._down_parser.parse_buffer(data) or ()
-        if any(m.get_type() in self.dropped_down for m in messages):
-            return False
+        for message in messages:
+            kind = message.get_type()
+            if kind in self.dropped_down:
+                return False
+            if self._lost(kind, self.lost_down, self._seen_down):
+                self.dropped.append(f"lost {kind} down")
+                return False
         for message in messages:
             if self.on_down is not None:
                 self.on_down(message)
