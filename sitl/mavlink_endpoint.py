@@ -152,6 +152,11 @@ class MavlinkEndpoint(Telemetry, Handlers):
             for link in self._links:
                 self._broadcast(link, frame(link.mav, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                                             self._crc_extras[mavlink.MAVLINK_MSG_ID_HEARTBEAT], payload))
+        # And where it stands, as a lockstep answer: a companion that does not grant time learns why
+        # nothing moves (the vehicle waits for grants) instead of waiting for positions that never come.
+        ms = self._sim.time_us // 1000
+        for link in self._links:
+            self._broadcast(link, pack(link.mav, link.mav.named_value_int_encode(ms & 0xFFFFFFFF, lockstep.NAME, ms)))
 
     def warn_once(self, text: str) -> None:
         """A warning to every peer, the first time it is given."""

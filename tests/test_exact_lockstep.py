@@ -274,3 +274,23 @@ def test_exact_lockstep_is_refused_where_it_cannot_be(capsys):
     assert bounded_too.returncode == 2 and "choose one" in bounded_too.stderr
     mavsdk = fly("--exact-lockstep", "--backend", "mavsdk", "--connect", "udpin://0.0.0.0:14999")
     assert mavsdk.returncode == 2 and "--exact-lockstep needs --backend pymavlink" in mavsdk.stderr
+
+
+@pytest.mark.parametrize("sitl_lockstep, fly_lockstep, says", [
+    (False, True, "runs on its own clock (its telemetry goes on) and never answered a lockstep grant"),
+    (True, False, "is a bundled SITL in exact lockstep: its time stands until it is granted some"),
+])
+def test_a_clock_mode_that_does_not_match_the_vehicle_s_names_the_flag_and_leaves_no_run(
+        tmp_path, sitl_lockstep, fly_lockstep, says):
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed=5, extra_args=["--exact-lockstep"] if sitl_lockstep else []):
+        started = time.monotonic()
+        result = fly("--connect", f"udpin:127.0.0.1:{port}", *(["--exact-lockstep"] if fly_lockstep else []),
+                     "--iterations", "0", "--out", str(tmp_path / "runs"), "--timeout", "30")
+        took = time.monotonic() - started
+    error = result.stderr.strip().splitlines()[-1]
+    assert result.returncode == 1 and says in error, error
+    assert ("without --exact-lockstep" if fly_lockstep else "fly it with --exact-lockstep") in error
+    assert "may have crashed" not in error and "MAV_" not in error
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
+    assert took < 20  # said at once, not after the position timeout

@@ -231,12 +231,19 @@ class LockstepClock:
 
     def __init__(self):
         self.reached: float | None = None
+        self._stamps: tuple[float, float] | None = None  # the first and the newest telemetry stamp
 
     def reach(self, vehicle_time: float) -> None:
         self.reached = vehicle_time if self.reached is None else max(self.reached, vehicle_time)
 
     def observe(self, vehicle_time: float, wall: float | None = None) -> None:
-        pass  # telemetry stamps tell nothing the reached reports do not
+        # Telemetry stamps tell nothing the reached reports do not, but for one thing: a vehicle
+        # whose stamps move while it never answered a grant runs on its own clock.
+        self._stamps = (vehicle_time if self._stamps is None else self._stamps[0], vehicle_time)
+
+    @property
+    def stamps_moved(self) -> bool:
+        return self._stamps is not None and self._stamps[1] > self._stamps[0]
 
     def paused(self, resumed: float) -> None:
         pass  # a pause of this process costs the vehicle no time

@@ -46,11 +46,18 @@ TELEMETRY_HZ = {
 # Under exact lockstep every message the SITL sends costs the companion's turn: the ones it streams
 # unasked and the companion never reads are turned off there (a real vehicle's are left as they are).
 UNREAD_IN_LOCKSTEP = ("ATTITUDE_QUATERNION", "GPS_RAW_INT", "BATTERY_STATUS", "SYSTEM_TIME")
+# Wall s of telemetry whose stamps move, with no lockstep answer ever, after which the vehicle runs
+# on its own clock: not a SITL in exact lockstep.
+NOT_IN_LOCKSTEP_AFTER = 1.0
 TELEMETRY_REASK = 0.4  # s (link clock) without a position report, while other messages come, before asking again
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED)  # "not yet": ask again
 
 _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed", 5: "in progress",
             6: "cancelled"}
+
+
+class CommandUnanswered(LinkError):
+    """A command the vehicle never acknowledged (it may not have heard it)."""
 
 
 class PymavlinkLink(VehicleLink):
@@ -62,6 +69,7 @@ class PymavlinkLink(VehicleLink):
     # Wall s without a lockstep answer after which the vehicle counts as gone (it steps a few ms of
     # its time per grant, far below this on any machine).
     lockstep_patience = 5.0
+    waits_for_grants = False  # a vehicle in exact lockstep said where it stands, to a link that grants nothing
 
     def __init__(self, connection: Connection, signing_key: bytes | None = None, exact_lockstep: bool = False):
         super().__init__(lockstep=exact_lockstep)
@@ -121,7 +129,7 @@ class PymavlinkLink(VehicleLink):
                 try:
                     result = self._command_result(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *params,
                                                   what=f"the {name} rate", attempts=1)
-                except LinkError:
+                except CommandUnanswered:
                     result = None  # unanswered: REQUEST_DATA_STREAM below, and wait_position tells
                 self.telemetry_refused[name] = result not in (mavlink.MAV_RESULT_ACCEPTED, None)
             else:
@@ -136,6 +144,10 @@ class PymavlinkLink(VehicleLink):
         which of the vehicle's settings or states keeps it from sending one."""
         deadline = self.now() + timeout
         while self.last_sample is None:
+            if self.waits_for_grants:
+                raise LinkError(f"{self.connection} is a bundled SITL in exact lockstep: its time stands until it is "
+                                f"granted some, so it sends no position; fly it with --exact-lockstep (or start it "
+                                f"without --exact-lockstep)")
             if self.now() >= deadline:
                 raise LinkError(f"timed out after {timeout:.0f} s waiting for a position estimate "
                                 f"(LOCAL_POSITION_NED): "
@@ -273,10 +285,14 @@ class PymavlinkLink(VehicleLink):
             if round(self.clock.now() * 1000) >= grant_ms:
                 return samples
             wall = time.monotonic()
+            if self.clock.reached is None and wall - waited_since > NOT_IN_LOCKSTEP_AFTER and self.clock.stamps_moved:
+                raise LinkError(f"{self.connection} runs on its own clock (its telemetry goes on) and never answered a "
+                                f"lockstep grant: it is not a bundled SITL started with --exact-lockstep; fly it "
+                                f"without --exact-lockstep")
             if wall - waited_since > self.lockstep_patience:
                 raise LinkError(f"the bundled SITL stopped answering the lockstep for "
                                 f"{self.lockstep_patience:.0f} s at {self.clock.now():.3f} s of its time: "
-                                f"it may have crashed (its messages are above)")
+                                f"it may have crashed or been stopped; check that it still runs")
             if wall - granted >= lockstep.RESEND_S:
                 granted = wall
                 with self._send_lock:
@@ -404,10 +420,13 @@ class PymavlinkLink(VehicleLink):
             return self._heard_position(msg.time_boot_ms / 1000.0, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif kind == "ATTITUDE":
             self._heard_attitude(msg.time_boot_ms / 1000.0, np.array([msg.roll, msg.pitch, msg.yaw]))
-        elif kind == "NAMED_VALUE_INT" and self.lockstep and lockstep.is_lockstep(msg):
+        elif kind == "NAMED_VALUE_INT" and lockstep.is_lockstep(msg):
             signed = msg._signed or self._conn.mav.signing.secret_key is None
             if signed and self._vehicle == (msg.get_srcSystem(), msg.get_srcComponent(), sender):
-                self.clock.reach(msg.value / 1000.0)
+                if self.lockstep:
+                    self.clock.reach(msg.value / 1000.0)
+                else:
+                    self.waits_for_grants = True
         elif kind == "COMMAND_ACK":
             if getattr(msg, "target_system", 0) not in (0, COMPANION_SYSID):
                 return None  # another ground station's answer
@@ -449,8 +468,8 @@ class PymavlinkLink(VehicleLink):
                 self.pump(0.02)
             if command in self._acks:
                 return self._acks[command]
-        raise LinkError(f"no answer to {what} after {attempts or self.command_attempts} tries: the link may be "
-                        f"one-way (check the connection string and that the vehicle sends to this computer)")
+        raise CommandUnanswered(f"no answer to {what} after {attempts or self.command_attempts} tries: the link may be "
+                                f"one-way (check the connection string and that the vehicle sends to this computer)")
 
     def _command(self, command: int, *params: float, what: str) -> None:
         result = self._command_result(command, *params, what=what)
