@@ -231,18 +231,19 @@ class Flight(Plant):
             pass
 
     # -- one repetition -------------------------------------------------------------------------
-    def fly(self, index: int, table: np.ndarray, files: FlightFiles | None) -> FlownTable:
+    def fly(self, index: int, table: np.ndarray, files: FlightFiles | None, speed: float = 1.0) -> FlownTable:
         recorder = FlightRecorder(files.recording) if files else None
         self._recorder = recorder
         with self._tlog(files.link_log) if files else contextlib.nullcontext():
             try:
-                return self._repetition(index, to_ned(table, self.mission.frame), recorder)
+                return self._repetition(index, to_ned(table, self.mission.frame), recorder, speed)
             finally:
                 self._recorder = None
                 if recorder:
                     recorder.close(self.link.clock.now())
 
-    def _repetition(self, index: int, table_ned: np.ndarray, recorder: FlightRecorder | None) -> FlownTable:
+    def _repetition(self, index: int, table_ned: np.ndarray, recorder: FlightRecorder | None,
+                    speed: float) -> FlownTable:
         timing = self.mission.timing
         reference = self.mission.rows_ned()
         if recorder:
@@ -253,7 +254,7 @@ class Flight(Plant):
         self._stream_until(start, settle, timing.settle_timeout, start_position_control=True)
         t0 = math.ceil(self._now() * 10) / 10  # a round start time makes logs easier to read
         self._set_phase("stream")
-        period = 1.0 / timing.waypoint_rate
+        period = 1.0 / (timing.waypoint_rate * speed)
         path = TablePath(table_ned, t0, period, timing.interpolation)
         # What the vehicle is judged against at each instant: the smooth path the reference rows sample.
         reference_path = TablePath(np.vstack([reference[:1], reference]), t0, period, "spline")

@@ -114,7 +114,9 @@ class LearningLoop:
     def stop_after_flight(self) -> StopReason | None:
         """The stop rules, after the latest flight: the criterion, divergence, the iteration limit."""
         learning, k, mse = self.mission.learning, self.flights - 1, self.mse
-        if mse[-1] <= learning.stop_mse and self.criterion_met_at is None:
+        at_full_speed = self.speed(k) == 1.0  # a slower stage's MSE says nothing of the path's
+        mse = mse[self.stage_start(k):]  # a faster stage's first flight is no divergence
+        if at_full_speed and mse[-1] <= learning.stop_mse and self.criterion_met_at is None:
             self.criterion_met_at = k
             if learning.stop_on_criterion:
                 return StopReason(Stop.CRITERION, f"criterion: MSE {format_mse(mse[-1])} m^2 <= stop_mse "
@@ -141,8 +143,11 @@ class LearningLoop:
         """u_{k+1} from every flight so far, through the guards (clipped if the mission says so), or
         the reason it cannot fly."""
         mission, k = self.mission, self.flights
-        u, self.model = self.law.next_table(self.tables, self.positions, self.errors, mission.learning.gain,
-                                            self.reference)
+        # A law learns from the flights at the latest one's speed: a slower stage's vehicle answered
+        # another path. Its last table carries the correction on to the next speed.
+        stage = self.stage_start(k - 1)
+        u, self.model = self.law.next_table(self.tables[stage:], self.positions[stage:], self.errors[stage:],
+                                            mission.learning.gain, self.reference)
         broken = self.violations(u)
         if broken and mission.safety.on_violation == "clip":
             try:
@@ -163,9 +168,25 @@ class LearningLoop:
         return guards.violations(table, self.first_table(), self.mission.safety, self.mission.timing.waypoint_rate,
                                  self.mission.timing.interpolation)
 
+    def speed(self, k: int) -> float:
+        return self.mission.learning.speed_of_flight(k)
+
+    def stage_start(self, k: int) -> int:
+        """The first flight at flight k's speed."""
+        start = k
+        while start > 0 and self.speed(start - 1) == self.speed(k):
+            start -= 1
+        return start
+
+    @property
+    def full_speed_flights(self) -> list[int]:
+        return [k for k in range(self.flights) if self.speed(k) == 1.0]
+
     @property
     def best_iteration(self) -> int | None:
-        return int(np.argmin(self.mse)) if self.mse else None
+        """The flight with the least MSE at full speed (at any speed while none has flown at it)."""
+        candidates = self.full_speed_flights or list(range(self.flights))
+        return min(candidates, key=lambda k: self.mse[k]) if candidates else None
 
     @property
     def noise_floor(self) -> dict | None:
@@ -173,7 +194,8 @@ class LearningLoop:
         each flight (a hover is calmer than a flight), from above by the two most alike
         consecutive flights (laws.noise_floor_from_flights)."""
         hover = [h for h in self.hover_noise if h]
-        flights = laws.noise_floor_from_flights(self.tables, self.positions)
+        stage = self.stage_start(self.flights - 1) if self.flights else 0  # the same path: the same speed
+        flights = laws.noise_floor_from_flights(self.tables[stage:], self.positions[stage:])
         if not hover and flights is None:
             return None
         return {"hover": float(np.mean(hover)) if hover else None, "flights": flights}

@@ -55,6 +55,14 @@ class Learning:
     iterations: int  # learning iterations after the baseline flight
     options: dict[str, Any] = field(default_factory=dict)  # as written: the law's defaults fill in the rest
     stop_on_criterion: bool = True  # stop once the MSE is under stop_mse (false: fly all iterations)
+    # The speed schedule: factors of the path's speed, slowest first, the last 1.0; each but the
+    # last is flown `flights_per_speed` times, learning, before the next takes the correction on.
+    speeds: tuple[float, ...] = (1.0,)
+    flights_per_speed: int = 2
+
+    def speed_of_flight(self, k: int) -> float:
+        """The speed factor flight k (0 the reference) flies at."""
+        return self.speeds[min(k // self.flights_per_speed, len(self.speeds) - 1)]
 
 
 @dataclass(frozen=True)
@@ -238,6 +246,9 @@ FIELDS: tuple[Field, ...] = (
     Field("learning.iterations", "int", None, "", "learning iterations after the baseline flight", low=0,
           high=laws.MOST_FLIGHTS - 1),
     Field("learning.stop_on_criterion", "bool", True, help="stop once the MSE is under stop_mse (false: fly all)"),
+    Field("learning.speeds", "speeds", (1.0,), "", "the speed schedule: factors of the path's speed, slowest first, "
+          "ending at 1; a slower stage's correction is carried on to the next"),
+    Field("learning.flights_per_speed", "int", 2, "", "flights at each speed before the last", low=1, high=50),
     Field("safety", "mapping", None, help="what a table and a flight must stay within"),
     Field("safety.fence", "mapping", None, help="the box every row and the vehicle stay in"),
     Field("safety.fence.min", "triple", None, "m", "lowest x, y, z (mission frame)"),
@@ -451,6 +462,7 @@ _KIND_TEXT = {
     "number": "a number", "positive": "a number > 0", "nonzero": "a non-zero number", "int": "a whole number",
     "str": "text", "bool": "true or false", "pair": "a list of 2 numbers", "triple": "a list of 3 numbers",
     "gain": "a list of 4 numbers (x, y, z, yaw)", "mapping": "a mapping",
+    "speeds": "a list of 1 to 10 increasing numbers in (0, 1], the last 1",
 }
 
 
@@ -523,6 +535,13 @@ def _coerce(doc, path, value, kind, choices):
         if choices and value not in choices:
             raise doc.error(path, f"{value!r} is not one of: {', '.join(choices)}")
         return value
+    if kind == "speeds":
+        if not isinstance(value, list) or not 1 <= len(value) <= 10:
+            raise doc.error(path, f"expected {_KIND_TEXT[kind]}, got {_describe(value)}")
+        speeds = tuple(_number(doc, path + (i,), v) for i, v in enumerate(value))
+        if speeds[-1] != 1.0 or any(not 0 < a < b for a, b in zip(speeds, speeds[1:])) or speeds[0] <= 0:
+            raise doc.error(path, f"{list(speeds)}: the factors must rise, each above 0, to a last 1.0 (full speed)")
+        return speeds
     if kind in ("pair", "triple", "gain"):
         n = {"pair": 2, "triple": 3, "gain": 4}[kind]
         if not isinstance(value, list) or len(value) != n:
@@ -778,8 +797,11 @@ def _learning(s: _Section) -> Learning:
     stop_mse = s.read("stop_mse")
     iterations = s.read("iterations")
     stop_on_criterion = s.read("stop_on_criterion")
+    speeds = s.read("speeds")
+    flights_per_speed = s.read("flights_per_speed")
     s.finish()
-    return Learning(law_name, gain, stop_mse, iterations, dict(options.value), stop_on_criterion)
+    return Learning(law_name, gain, stop_mse, iterations, dict(options.value), stop_on_criterion, speeds,
+                    flights_per_speed)
 
 
 def _safety(s: _Section) -> Safety:

@@ -59,8 +59,9 @@ class Plant(ABC):
         origin in use comes back (None for plants that have no frame of their own)."""
 
     @abstractmethod
-    def fly(self, index: int, table: np.ndarray, files: FlightFiles | None) -> FlownTable:
-        """Fly one table (mission frame, its start first) and come back to hover at its start."""
+    def fly(self, index: int, table: np.ndarray, files: FlightFiles | None, speed: float = 1.0) -> FlownTable:
+        """Fly one table (mission frame, its start first) and come back to hover at its start; at
+        `speed` (a factor of the path's: its rows at speed x the waypoint rate)."""
 
     @abstractmethod
     def finish(self) -> None:
@@ -101,7 +102,7 @@ class LinearPlant(Plant):
         self.calls.append("prepare")
         return None if origin is None else np.asarray(origin, dtype=float)
 
-    def fly(self, index, table, files):
+    def fly(self, index, table, files, speed=1.0):
         reference = np.asarray(self.reference, dtype=float)
         offset = np.asarray(self.offset, dtype=float) * (1 + self.drift * len(self.flown))
         table = np.asarray(table, dtype=float)

@@ -53,7 +53,8 @@ class Progress:
             self._end_live()
             floor = f", noise floor {format_floor(info['noise_floor'])}" if info.get("noise_floor") else ""
             largest = f" (largest {info['max_error']:.3f} m)" if info.get("max_error") is not None else ""
-            print(f"iteration {info['index']}: MSE {format_mse(info['mse'])} m^2, continuous RMS "
+            at = f" at {info['speed']:g}x speed" if info.get("speed", 1.0) != 1.0 else ""
+            print(f"iteration {info['index']}{at}: MSE {format_mse(info['mse'])} m^2, continuous RMS "
                   f"{info['rms_continuous']:.3f} m{largest}{floor}", file=self.stream, flush=True)
             return
         if phase == "stream" and "row" in info:

@@ -212,6 +212,7 @@ def write_report(run_dir: Path) -> Path:
 
     # A resume may have changed the law or the plant: then the table says each flight's.
     one_plant = len(set(plants)) == 1
+    one_speed = len({e.get("speed", 1.0) for e in entries}) == 1  # a speed schedule: say each flight's
     laws_line = f"Law {learned_by[0]}" if one_law else "Laws: each table's below, the first learned by " + learned_by[0]
     lines = [
         f"# {mission.name}: learning report", "",
@@ -220,11 +221,13 @@ def write_report(run_dir: Path) -> Path:
         f"Stopped by {summary['stop_reason']}. Best iteration: {best} "
         f"(table `{summary.get('best_table')}`).", "",
         noise_floor_sentence(summary), "",
-        "| iteration | MSE [m²] | continuous RMS [m] | largest error [m] | table |" + ("" if one_law else " law |")
-        + ("" if one_plant else " plant |"),
-        "|---:|---:|---:|---:|---|" + ("" if one_law else "---|") + ("" if one_plant else "---|"),
+        "| iteration |" + ("" if one_speed else " speed |") + " MSE [m²] | continuous RMS [m] | largest error [m] "
+        "| table |" + ("" if one_law else " law |") + ("" if one_plant else " plant |"),
+        "|---:|" + ("" if one_speed else "---:|") + "---:|---:|---:|---|" + ("" if one_law else "---|")
+        + ("" if one_plant else "---|"),
     ]
-    lines += [f"| {e['index']} | {format_mse(e['mse'])} | {e['rms_continuous']:.4f} | "
+    lines += [f"| {e['index']} |" + ("" if one_speed else f" {e.get('speed', 1.0):g}x |")
+              + f" {format_mse(e['mse'])} | {e['rms_continuous']:.4f} | "
               f"{'–' if e.get('max_error') is None else format(e['max_error'], '.4f')} | `{e['table']}` |"
               + ("" if one_law else f" {law} |") + ("" if one_plant else f" {plant} |")
               for e, law, plant in zip(entries, learned_by, plants)]

@@ -229,7 +229,8 @@ class IterationRecord:
     rms_continuous: float | None = None
     max_error: float | None = None  # m: the largest distance to the reference path during the stream
     t0: float = 0.0
-    waypoint_rate: float | None = None
+    waypoint_rate: float | None = None  # rows/s flown: the mission's times the speed factor
+    speed: float = 1.0  # the speed schedule's factor this flight flew at (learning.speeds)
     table: str = ""
     flight: str | None = None
     tlog: str | None = None

@@ -172,7 +172,7 @@ class Session:
                 k = len(self.records)
                 self._check_before_flight(u)
                 files = self.run.flight_files(k)
-                flown = plant.fly(k, u, files)
+                flown = plant.fly(k, u, files, speed=self.loop.speed(k))
                 if self._record(k, u, flown, files, progress):
                     break
                 u = self._learn()
@@ -224,14 +224,14 @@ class Session:
         learned_by = self.next_table_learned_by or self.learned_by
         self.records.append(IterationRecord(
             index=k, mse=mse, rms_continuous=flown.rms_continuous, max_error=flown.max_error, t0=flown.t0,
-            waypoint_rate=self.mission.timing.waypoint_rate, table=self.run.relative(self.next_table_path),
+            waypoint_rate=self.mission.timing.waypoint_rate * loop.speed(k), speed=loop.speed(k),
+            table=self.run.relative(self.next_table_path),
             flight=written[files.recording], tlog=written[files.link_log],
             rows=self.run.relative(rows), skipped_rows=flown.skipped_rows, hover_noise=flown.hover_noise,
             **learned_by, vehicle=dict(self.vehicle), seeds=dict(self.seeds)))
         self.next_table_path = self.next_table_learned_by = None
         progress({"phase": "iteration", "index": k, "mse": mse, "rms_continuous": flown.rms_continuous,
-                  "max_error": flown.max_error,
-                  "noise_floor": loop.noise_floor})
+                  "max_error": flown.max_error, "speed": loop.speed(k), "noise_floor": loop.noise_floor})
         self.stop = loop.stop_after_flight()
         return self.stop is not None
 

@@ -54,10 +54,10 @@ class InProcessPlant(Plant):
         self._run(6.0)
         return self.origin
 
-    def fly(self, index: int, table: np.ndarray, files: FlightFiles | None) -> FlownTable:
+    def fly(self, index: int, table: np.ndarray, files: FlightFiles | None, speed: float = 1.0) -> FlownTable:
         self._recorder = FlightRecorder(files.recording) if files else None
         try:
-            return self._fly(to_ned(table, self.mission.frame))
+            return self._fly(to_ned(table, self.mission.frame), speed)
         finally:
             if self._recorder:
                 self._recorder.close(self.sim.time)
@@ -81,7 +81,7 @@ class InProcessPlant(Plant):
         self.left_vehicle = "the in-process SITL was stopped"
 
     # -- one table ------------------------------------------------------------------------------
-    def _fly(self, table_ned: np.ndarray) -> FlownTable:
+    def _fly(self, table_ned: np.ndarray, speed: float) -> FlownTable:
         sim, mission = self.sim, self.mission
         timing, safety = mission.timing, mission.safety
         reference = mission.rows_ned()
@@ -99,7 +99,7 @@ class InProcessPlant(Plant):
         self._phase("stream")
         t0 = sim.time
         fence_low, fence_high = box_to_ned(safety.fence_min, safety.fence_max, mission.frame)
-        steps_per_row = max(1, int(round(sim.rate / timing.waypoint_rate)))
+        steps_per_row = max(1, int(round(sim.rate / (timing.waypoint_rate * speed))))
         period = steps_per_row / sim.rate
         path = TablePath(table_ned, t0, period, timing.interpolation)
         reference_path = TablePath(np.vstack([reference[:1], reference]), t0, period, "spline")

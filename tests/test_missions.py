@@ -102,8 +102,10 @@ def test_every_bundled_mission_loads_by_name_and_by_path(name):
     lo, hi = np.array(by_name.safety.fence_min), np.array(by_name.safety.fence_max)
     assert np.all(by_name.rows[:, :3] >= lo) and np.all(by_name.rows[:, :3] <= hi)
     assert by_name.timing.setpoint_rate >= by_name.timing.waypoint_rate
-    # The seed's law, except where the vehicle's noise needs the filtered one (GPS-class positioning).
-    assert by_name.learning.law == ("p-type-filtered" if name == "lemniscate-gps" else "p-type")
+    # The seed's law, except where the vehicle's noise needs the filtered one (GPS-class positioning)
+    # or a fast path does (a rough correction is an acceleration the path would ask of the vehicle).
+    filtered = name == "lemniscate-gps" or by_name.timing.interpolation != "hold"
+    assert by_name.learning.law == ("p-type-filtered" if filtered else "p-type")
 
 
 def test_lemniscate_is_the_seed_s_experiment():

@@ -31,6 +31,7 @@ class FakeFlight(LinearPlant):
         self.mission = mission
         self.fail_at = None  # (flight index, exception) to raise instead of flying it
         self.open_tlogs = set()
+        self.speeds = []  # the speed factor each flight was flown at
 
     prepared = property(lambda self: self.calls.count("prepare"))
     finished = property(lambda self: self.calls.count("finish"))
@@ -47,14 +48,15 @@ class FakeFlight(LinearPlant):
         finally:
             self.open_tlogs.discard(str(path))
 
-    def fly(self, index, table, files):
+    def fly(self, index, table, files, speed=1.0):
+        self.speeds.append(speed)
         recorder = FlightRecorder(files.recording)
         files.link_log.write_text(f"log {files.link_log.name}")
         try:
             recorder.phase(0.0, "stream")
             if self.fail_at and self.fail_at[0] == index:
                 raise self.fail_at[1]
-            return super().fly(index, table, files)
+            return super().fly(index, table, files, speed)
         finally:
             recorder.close(0.0)
 
@@ -119,7 +121,7 @@ def test_noise_sized_rises_at_the_floor_are_not_divergence(tmp_path):
     wanted = [4e-5, 4.2e-5, 4.5e-5, 4.4e-5, 4.7e-5, 5.0e-5]  # +5 %, +7 %: what noise does at the floor
     flight = FakeFlight(mission)
 
-    def fly(index, table, files):
+    def fly(index, table, files, speed=1.0):
         positions = laws.initial_table(mission.rows)[:, :3]
         positions[:, 0] += np.sqrt(3 * wanted[index])  # MSE over the three axes = wanted
         return FlownTable(positions)
@@ -551,7 +553,7 @@ def test_the_loop_alone_learns_without_files_or_a_vehicle():
 def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
     from ilc_companion.run_directory import IterationRecord
 
-    entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "max_error": 0.3, "t0": 12.5, "waypoint_rate": 1.0,
+    entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "max_error": 0.3, "t0": 12.5, "waypoint_rate": 1.0, "speed": 1.0,
              "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": None,
              "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "law": "p-type",
              "gain": [0.2, 0.2, 0.0, 0.0], "options": {}, "vehicle": {"plant": "in-process SITL"},
@@ -628,7 +630,7 @@ def test_a_flight_lists_only_the_files_its_plant_wrote(tmp_path):
     flight = FakeFlight(mission)
     fly_with_log = flight.fly
 
-    def fly_without_a_link_log(index, table, files):
+    def fly_without_a_link_log(index, table, files, speed=1.0):
         flown = fly_with_log(index, table, files)
         files.link_log.unlink()
         return flown
@@ -696,3 +698,33 @@ def test_the_mission_digest_covers_the_csv_table_a_run_brought_along(tmp_path):
     table.write_text(GOOD_CSV.replace("0.3,0.1,1.2", "0.3,0.1,1.3"))  # another reference, same mission.yaml
     with pytest.raises(RunFileError, match="summary.json was not written for .*mission.yaml"):
         run.check_mission(summary, mission)
+
+
+def test_a_speed_schedule_learns_slow_first_and_judges_only_full_speed(tmp_path):
+    """learning.speeds [0.5, 1.0], two flights at half speed: the plant is told each flight's speed,
+    each entry records it (and the rows/s flown); the criterion and the best table are judged at
+    full speed only, and the half-speed stage's low MSE is no divergence when full speed starts."""
+    import dataclasses
+
+    mission = load_mission("lemniscate")
+    mission = dataclasses.replace(mission, learning=dataclasses.replace(
+        mission.learning, speeds=(0.5, 1.0), flights_per_speed=2, stop_mse=1e-9, stop_on_criterion=True))
+    flight = FakeFlight(mission)
+    wanted = [1e-4, 1e-6, 5e-4, 3e-4, 2e-4]  # half speed learns fast; full speed starts higher
+
+    def fly(index, table, files, speed=1.0):
+        flight.speeds.append(speed)
+        positions = laws.initial_table(mission.rows)[:, :3]
+        positions[:, 0] += np.sqrt(3 * wanted[index])
+        return FlownTable(positions)
+
+    flight.fly = fly
+    session = new_session(tmp_path, mission, iterations=4)
+    session.fly(flight)
+    assert flight.speeds == [0.5, 0.5, 1.0, 1.0, 1.0]
+    summary = json.loads((session.run_dir / "summary.json").read_text())
+    assert [e["speed"] for e in summary["iterations"]] == [0.5, 0.5, 1.0, 1.0, 1.0]
+    assert [e["waypoint_rate"] for e in summary["iterations"]] == [0.5, 0.5, 1.0, 1.0, 1.0]
+    assert summary["stop"] == "iteration limit"  # 1e-6 at half speed -> 5e-4 at full: a new stage, no divergence
+    assert summary["best_iteration"] == 4  # 1e-6 was flown at half speed: not the path's figure
+    assert summary["criterion_met_at"] is None
