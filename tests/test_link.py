@@ -117,9 +117,16 @@ def test_vehicle_clock_starts_over_when_the_vehicle_reboots():
     assert len(clock._samples) == 1
 
 
-@pytest.mark.parametrize("position, yaw", [((float("nan"), 0.0, -1.0), 0.0), ((0.0, 0.0, -1.0), float("inf")),
-                                           ((0.0, 1e39, -1.0), 0.0)])
-def test_a_setpoint_that_is_not_finite_never_reaches_the_wire(position, yaw):
+NAN = float("nan")
+
+
+@pytest.mark.parametrize("position, yaw, motion", [
+    ((NAN, 0.0, -1.0), 0.0, {}), ((0.0, 0.0, -1.0), float("inf"), {}), ((0.0, 1e39, -1.0), 0.0, {}),
+    ((0.0, 0.0, -1.0), 0.0, {"velocity_ned": (0.0, NAN, 0.0)}),
+    ((0.0, 0.0, -1.0), 0.0, {"velocity_ned": (1.0, 0.0, 0.0), "acceleration_ned": (0.0, 0.0, 1e39)}),
+    ((0.0, 0.0, -1.0), 0.0, {"velocity_ned": (1.0, 0.0, 0.0), "yaw_rate": float("-inf")}),
+])
+def test_a_setpoint_that_is_not_finite_never_reaches_the_wire(position, yaw, motion):
     import socket
 
     from pymavlink.dialects.v20 import common as mavlink
@@ -135,7 +142,7 @@ def test_a_setpoint_that_is_not_finite_never_reaches_the_wire(position, yaw):
             link.send_setpoint((0.0, 0.0, -1.0), 0.0)  # a finite one goes out: the socket hears it
             assert vehicle.recv(300)
             with pytest.raises(LinkError, match="not a finite float32"):
-                link.send_setpoint(position, yaw)
+                link.send_setpoint(position, yaw, **motion)
             with pytest.raises(LinkError, match="positive finite height"):
                 link.takeoff(float("nan"))
             # The keep-alive re-sends the last setpoint taken: the finite one, never the refused one.
@@ -214,3 +221,30 @@ def test_a_disarm_in_the_air_is_not_undone_by_the_land_detector_or_a_late_heartb
     status.heard_heartbeat_armed(True)  # on its way before the disarm
     status.heard_landed("in_air")  # the land detector lags a falling vehicle
     assert not status.armed
+
+
+def test_the_type_mask_says_which_motion_is_sent():
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from ilc_companion.link.connection import Connection
+    from ilc_companion.link.pymavlink_link import PymavlinkLink
+
+    sent = [({}, 0x09F8), ({"velocity_ned": (1.0, 2.0, 0.0), "yaw_rate": 0.5}, 0x01C0),
+            ({"velocity_ned": (1.0, 2.0, 0.0), "acceleration_ned": (0.5, 0.0, -0.1), "yaw_rate": 0.5}, 0x0000)]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as vehicle:
+        vehicle.bind(("127.0.0.1", 0))
+        vehicle.settimeout(0.5)
+        link = PymavlinkLink(Connection("udpout", "127.0.0.1", vehicle.getsockname()[1]))
+        parser = mavlink.MAVLink(None)
+        try:
+            for motion, mask in sent:
+                link.send_setpoint((1.0, 2.0, -1.0), 0.25, **motion)
+                message = next(m for m in iter(lambda: (parser.parse_buffer(vehicle.recv(300)) or [None])[0], 0)
+                               if m is not None and m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+                assert message.type_mask == mask
+                assert (message.vx, message.vy, message.yaw_rate) == ((1.0, 2.0, 0.5) if motion else (0.0, 0.0, 0.0))
+                assert message.afx == (0.5 if "acceleration_ned" in motion else 0.0)
+        finally:
+            link.close()
