@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 from . import guards
-from .frames import box_to_ned, positions_from_ned, to_ned
+from .frames import box_to_ned, interpolate_angle, positions_from_ned, to_ned, yaw_from_ned
 from .learning import FlownTable
 from .link.base import LinkError, Sample, VehicleLink
 from .missions import Mission
@@ -65,6 +65,7 @@ class Flight(Plant):
     _recorder: FlightRecorder | None = None
     _phase: str = ""
     _samples: list[Sample] = field(default_factory=list)
+    _headings: list[tuple[float, float]] = field(default_factory=list)  # (vehicle s, NED yaw rad) of each attitude report
     _newest: Sample | None = None  # the newest position report seen
     _last_report: float = 0.0  # on the link's clock, when it was seen
 
@@ -264,7 +265,7 @@ class Flight(Plant):
         next_send = t0
         active = -1
         skipped = []
-        samples_before = len(self._samples)
+        samples_before, headings_before = len(self._samples), len(self._headings)
         safety = self.mission.safety
         limit = safety.max_tracking_error
         fence_lo, fence_hi = box_to_ned(safety.fence_min, safety.fence_max, self.mission.frame)
@@ -315,10 +316,19 @@ class Flight(Plant):
         positions = np.array([s.position for s in flown])
         sample_times = t0 + period * np.arange(0, n + 1)  # the hover's end, then each row's
         sampled = np.column_stack([np.interp(sample_times, times, positions[:, i]) for i in range(3)])
+        yaw = self._heading_at(sample_times, self._headings[max(headings_before - 1, 0):])
         in_stream = (times >= t0) & (times <= end)
         rms, largest = tracking_error(reference_path, times[in_stream], positions[in_stream])
-        return FlownTable(positions_from_ned(sampled, self.mission.frame), t0=t0, rms_continuous=rms,
+        return FlownTable(positions_from_ned(sampled, self.mission.frame), yaw=yaw, t0=t0, rms_continuous=rms,
                           max_error=largest, skipped_rows=skipped, hover_noise=settle.hover_noise)
+
+    def _heading_at(self, times: np.ndarray, headings: list[tuple[float, float]]) -> np.ndarray | None:
+        """The flown yaw (mission frame) at `times`, interpolated between the attitude reports around
+        each; None (not measured, so not learned) unless the reports span them all."""
+        if len(headings) < 2 or headings[0][0] > times[0] or headings[-1][0] < times[-1]:
+            return None
+        stamps, yaws = np.array(headings).T
+        return yaw_from_ned(interpolate_angle(times, stamps, yaws), self.mission.frame)
 
     # -- internals ------------------------------------------------------------------------------
     def _set_phase(self, phase: str) -> None:
@@ -366,6 +376,7 @@ class Flight(Plant):
                     self._recorder.vehicle(s.time, s.position, s.velocity, status.attitude)
         while status.attitudes:
             t, attitude = status.attitudes.popleft()
+            self._headings.append((t, float(attitude[2])))
             if self._recorder:
                 self._recorder.attitude(t, attitude)
         return new

@@ -20,6 +20,17 @@ def wrap_angle(angle):
     return (np.asarray(angle, dtype=float) + np.pi) % (2 * np.pi) - np.pi
 
 
+def angle_difference(a, b):
+    """a - b as the shorter turn, in (-pi, pi]: a heading error, whichever way the angles wrap."""
+    return -wrap_angle(np.asarray(b, dtype=float) - np.asarray(a, dtype=float))
+
+
+def interpolate_angle(times, at_times, angles):
+    """Angles (radians) sampled at `at_times`, interpolated at `times` along the unwrapped signal
+    (a heading through +-pi turns the short way), wrapped to [-pi, pi)."""
+    return wrap_angle(np.interp(times, at_times, np.unwrap(np.asarray(angles, dtype=float))))
+
+
 def swap_positions(positions: np.ndarray) -> np.ndarray:
     """ENU positions to NED, or NED to ENU (the swap is its own inverse)."""
     positions = np.asarray(positions, dtype=float)
@@ -44,6 +55,11 @@ def to_ned(rows: np.ndarray, frame: str) -> np.ndarray:
 def from_ned(rows_ned: np.ndarray, frame: str) -> np.ndarray:
     """NED rows to the mission frame (the inverse of to_ned, up to the yaw wrap)."""
     return to_ned(rows_ned, frame)
+
+
+def yaw_from_ned(yaw_ned, frame: str):
+    """NED yaws (one or many) in the mission frame, wrapped."""
+    return wrap_angle(yaw_ned) if frame == "ned" else yaw_swap(yaw_ned)
 
 
 def positions_from_ned(ned: np.ndarray, frame: str) -> np.ndarray:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import guards, laws
+from .frames import angle_difference
 from .missions import Mission
 from .progress import format_mse
 
@@ -46,15 +47,28 @@ class StopReason:
 
 
 def row_errors(reference: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """e(j) = r(j) - y(j + 1) over (x, y, z, yaw), the yaw's error not learned (zero): the one
-    definition of a flight's error. `positions` are the hover's end, then each row's end."""
+    """e(j) = r(j) - y(j + 1) over (x, y, z, yaw): the one definition of a flight's error.
+    `positions` are the hover's end, then each row's end: x, y, z and, if measured, the flown yaw
+    (rad). The yaw's error is the shorter turn, in (-pi, pi]; a yaw not measured (no fourth column,
+    or NaN: a rows file of an earlier release) has error 0, so it is not learned."""
     reference, positions = np.asarray(reference, dtype=float), np.asarray(positions, dtype=float)
-    return np.c_[reference[:, :3] - positions[1:, :3], np.zeros(len(reference))]
+    yaw_error = np.zeros(len(reference))
+    if positions.shape[1] > 3:
+        yaw_error = np.nan_to_num(angle_difference(reference[:, 3], positions[1:, 3]), nan=0.0)
+    return np.c_[reference[:, :3] - positions[1:, :3], yaw_error]
 
 
 def mean_square_error(errors: np.ndarray) -> float:
     """The seed's MSE: the mean over rows and the three position axes of the squared row error."""
     return float(np.mean(np.asarray(errors, dtype=float)[:, :3] ** 2))
+
+
+def yaw_rms(reference: np.ndarray, positions: np.ndarray) -> float | None:
+    """rad: the root mean square over the rows of the heading's error, or None if not measured."""
+    positions = np.asarray(positions, dtype=float)
+    if positions.shape[1] < 4 or not np.all(np.isfinite(positions[1:, 3])):
+        return None
+    return float(np.sqrt(np.mean(row_errors(reference, positions)[:, 3] ** 2)))
 
 
 @dataclass
@@ -63,11 +77,19 @@ class FlownTable:
     hover and of each row's hold, and what it measured on the way."""
 
     positions: np.ndarray  # (N + 1, 3)
+    # rad, mission frame: the flown heading at the same instants as `positions`; None: not measured
+    yaw: np.ndarray | None = None
     t0: float = 0.0  # plant time the first timed row became active
     rms_continuous: float | None = None  # m to the reference at the same instant, over every report of the stream
     max_error: float | None = None  # m: the largest of those distances
     skipped_rows: list = field(default_factory=list)  # rows never sent: the companion woke too late
     hover_noise: float | None = None  # m^2: the hover's spread, a lower bound of the noise floor
+
+    @property
+    def samples(self) -> np.ndarray:
+        """(N + 1, 4): the positions and the flown yaw (NaN where not measured)."""
+        yaw = np.full(len(self.positions), np.nan) if self.yaw is None else self.yaw
+        return np.c_[np.asarray(self.positions, dtype=float)[:, :3], yaw]
 
 
 @dataclass
@@ -77,7 +99,7 @@ class LearningLoop:
     mission: Mission
     iteration_limit: int  # learning iterations after the baseline flight
     tables: list[np.ndarray] = field(default_factory=list)  # every table flown, its start first
-    positions: list[np.ndarray] = field(default_factory=list)  # (N + 1, 3) each
+    positions: list[np.ndarray] = field(default_factory=list)  # (N + 1, 4) each: x, y, z, yaw (NaN: not measured)
     errors: list[np.ndarray] = field(default_factory=list)  # (N, 4) each
     mse: list[float] = field(default_factory=list)
     hover_noise: list[float | None] = field(default_factory=list)
@@ -102,14 +124,24 @@ class LearningLoop:
         return laws.initial_table(self.reference)
 
     def add_flight(self, table: np.ndarray, positions: np.ndarray, hover_noise: float | None = None) -> float:
-        """Keep one flight (also one read back from a run directory); its MSE."""
+        """Keep one flight (also one read back from a run directory); its MSE. `positions` are
+        (N + 1, 3), or (N + 1, 4) with the flown yaw."""
         error = row_errors(self.reference, positions)
         self.tables.append(np.asarray(table, dtype=float))
-        self.positions.append(np.asarray(positions, dtype=float))
+        self.positions.append(self._with_yaw_near_reference(positions))
         self.errors.append(error)
         self.mse.append(mean_square_error(error))
         self.hover_noise.append(hover_noise)
         return self.mse[-1]
+
+    def _with_yaw_near_reference(self, positions: np.ndarray) -> np.ndarray:
+        """The flown yaw unwrapped to within half a turn of the reference, so the laws see
+        y = r - e on yaw too, and two flights' yaws differ by what they flew differently."""
+        positions = np.asarray(positions, dtype=float)
+        flown = np.c_[positions[:, :3], positions[:, 3] if positions.shape[1] > 3 else np.full(len(positions), np.nan)]
+        reference_yaw = self.first_table()[:, 3]
+        flown[:, 3] = reference_yaw - angle_difference(reference_yaw, flown[:, 3])
+        return flown
 
     def stop_after_flight(self) -> StopReason | None:
         """The stop rules, after the latest flight: the criterion, divergence, the iteration limit."""
@@ -119,7 +151,8 @@ class LearningLoop:
             if learning.stop_on_criterion:
                 return StopReason(Stop.CRITERION, f"criterion: MSE {format_mse(mse[-1])} m^2 <= stop_mse "
                                                   f"{learning.stop_mse} at iteration {k}")
-        learning_something = any(g > 0 for g in learning.gain)  # with Γ = 0 the spread is only noise
+        # With Γ = 0 on x, y and z the MSE's spread is only noise (a yaw gain does not move it).
+        learning_something = any(g > 0 for g in learning.gain[:3])
         # A rise counts when it is more than one flight's noise could make it: at the noise floor
         # the MSE of 43 rows wanders by about 10 % from flight to flight, and on a noisy vehicle
         # one flight's MSE moves by about its noise floor.

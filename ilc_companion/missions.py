@@ -231,7 +231,8 @@ FIELDS: tuple[Field, ...] = (
     Field("learning", "mapping", None, help="the law that rewrites the table between flights, and when to stop"),
     Field("learning.law", "str", None, choices=lambda: tuple(laws.LAWS), help="the learning law"),
     Field("learning.gain", "gain", None, "",
-          "Γ over (x, y, z, yaw); its non-zero entries choose the axes learned (yaw is not learned yet: its entry is 0)",
+          "Γ over (x, y, z, yaw); its non-zero entries choose the axes learned (yaw: the flown heading's error, "
+          "in rad; the MSE and stop_mse stay x, y and z's)",
           low=0.0, high=2.0, default_text="the law's"),
     Field("learning.options", "mapping", {}, help="the law's options; those not given are the law's tuned defaults"),
     Field("learning.stop_mse", "positive", None, "m^2", "the criterion: MSE of a flight's rows", high=10.0),
@@ -772,9 +773,6 @@ def _learning(s: _Section) -> Learning:
     else:
         s.used.add("gain")
         gain = law.default_gain
-    if gain[3] != 0:  # row_errors has no yaw error: a yaw gain would be silently ignored
-        where = s.path + ("gain", 3) if "gain" in s.value else s.path + ("law",)
-        raise s.doc.error(where, f"{gain[3]:g}: yaw is not learned yet (only x, y and z are): write 0 for yaw")
     stop_mse = s.read("stop_mse")
     iterations = s.read("iterations")
     stop_on_criterion = s.read("stop_on_criterion")

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CompanionError
+from .frames import wrap_angle
 from .learning import FlownTable
 
 
@@ -86,12 +87,14 @@ class Plant(ABC):
 @dataclass
 class LinearPlant(Plant):
     """y = reference + a (u - reference) + offset (per flight: offset (1 + drift k)), the height
-    flown as commanded: a plant whose every answer is known, for tests and for trying a law."""
+    flown as commanded, and the yaw too with `yaw_offset` (rad): a plant whose every answer is known,
+    for tests and for trying a law."""
 
     reference: np.ndarray  # (N, 4) mission frame
     gain: float = 0.8
     offset: tuple = (0.1, -0.08, 0.0)
     drift: float = 0.0
+    yaw_offset: float = 0.0
 
     def __post_init__(self):
         self.flown: list[np.ndarray] = []
@@ -108,8 +111,9 @@ class LinearPlant(Plant):
         flown = np.r_[reference[:1], reference]
         positions = flown[:, :3] + self.gain * (table[:, :3] - flown[:, :3]) + offset
         positions[:, 2] = table[:, 2]
+        yaw = flown[:, 3] + self.gain * (table[:, 3] - flown[:, 3]) + self.yaw_offset
         self.flown.append(table.copy())
-        return FlownTable(positions, t0=10.0, rms_continuous=float(np.sqrt(np.mean(np.sum(
+        return FlownTable(positions, yaw=wrap_angle(yaw), t0=10.0, rms_continuous=float(np.sqrt(np.mean(np.sum(
             (reference[:, :3] - positions[1:]) ** 2, axis=1)))))
 
     def finish(self):

@@ -53,8 +53,9 @@ class Progress:
             self._end_live()
             floor = f", noise floor {format_floor(info['noise_floor'])}" if info.get("noise_floor") else ""
             largest = f" (largest {info['max_error']:.3f} m)" if info.get("max_error") is not None else ""
+            heading = f", yaw RMS {info['yaw_rms_deg']:.2f} deg" if info.get("yaw_rms_deg") is not None else ""
             print(f"iteration {info['index']}: MSE {format_mse(info['mse'])} m^2, continuous RMS "
-                  f"{info['rms_continuous']:.3f} m{largest}{floor}", file=self.stream, flush=True)
+                  f"{info['rms_continuous']:.3f} m{largest}{heading}{floor}", file=self.stream, flush=True)
             return
         if phase == "stream" and "row" in info:
             if self.mode == "live":

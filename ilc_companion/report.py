@@ -220,12 +220,13 @@ def write_report(run_dir: Path) -> Path:
         f"Stopped by {summary['stop_reason']}. Best iteration: {best} "
         f"(table `{summary.get('best_table')}`).", "",
         noise_floor_sentence(summary), "",
-        "| iteration | MSE [m²] | continuous RMS [m] | largest error [m] | table |" + ("" if one_law else " law |")
-        + ("" if one_plant else " plant |"),
-        "|---:|---:|---:|---:|---|" + ("" if one_law else "---|") + ("" if one_plant else "---|"),
+        "| iteration | MSE [m²] | continuous RMS [m] | largest error [m] | yaw RMS [°] | table |"
+        + ("" if one_law else " law |") + ("" if one_plant else " plant |"),
+        "|---:|---:|---:|---:|---:|---|" + ("" if one_law else "---|") + ("" if one_plant else "---|"),
     ]
     lines += [f"| {e['index']} | {format_mse(e['mse'])} | {e['rms_continuous']:.4f} | "
-              f"{'–' if e.get('max_error') is None else format(e['max_error'], '.4f')} | `{e['table']}` |"
+              f"{'–' if e.get('max_error') is None else format(e['max_error'], '.4f')} | "
+              f"{'–' if e.get('yaw_rms_deg') is None else format(e['yaw_rms_deg'], '.3f')} | `{e['table']}` |"
               + ("" if one_law else f" {law} |") + ("" if one_plant else f" {plant} |")
               for e, law, plant in zip(entries, learned_by, plants)]
     vehicle = entries[-1].get("vehicle") or summary.get("vehicle", {})

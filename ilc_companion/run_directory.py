@@ -6,7 +6,8 @@ back by `fly --resume` and `report`. Nothing here knows how a table was learned 
                              a `start` row (where the vehicle hovers still first), then the timed rows
     flights/flight_000.mcap  one MCAP recording per flight
     flights/flight_000.tlog  one MAVLink log per flight
-    flights/flight_000_rows.csv  the positions sampled: at the end of the hover, then of each row
+    flights/flight_000_rows.csv  the positions and the yaw (degrees; earlier releases: none) sampled:
+                             at the end of the hover, then of each row
     flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
     flights/*.unfinished.*   recordings of a flight that did not finish, set aside when it is flown again
     flights/*.recovered.mcap a complete, indexed copy of a recording cut short by a kill (--resume, report)
@@ -52,6 +53,7 @@ class RunDirectoryBusy(RunDirectoryError):
 
 
 TABLE_HEADER = "t,x,y,z,yaw_deg"
+ROWS_HEADER = "row,x,y,z"  # then ",yaw_deg" when the flown yaw was measured
 
 
 def atomic_write(path: Path, text: str) -> None:
@@ -152,29 +154,39 @@ def _table_brought_along(mission: Mission) -> Path | None:
     return None if table.is_absolute() or ".." in table.parts else table
 
 
-def _write_rows(path: Path, positions: np.ndarray, frame: str) -> None:
-    """Positions sampled in a flight: at the end of the hover (`start`), then of each row's hold."""
-    lines = [f"# reported position at the end of the hover and of each row's hold, frame {frame}", "row,x,y,z"]
-    labels = ["start"] + [str(j) for j in range(len(positions) - 1)]
-    lines += [f"{label},{x:.6f},{y:.6f},{z:.6f}" for label, (x, y, z) in zip(labels, positions)]
+def _write_rows(path: Path, samples: np.ndarray, frame: str) -> None:
+    """Samples of a flight (x, y, z and, if measured, yaw in radians): at the end of the hover
+    (`start`), then of each row's hold. A yaw not measured (NaN) is left out: the file then has the
+    columns of earlier releases."""
+    samples = np.asarray(samples, dtype=float)
+    with_yaw = samples.shape[1] > 3 and bool(np.all(np.isfinite(samples[:, 3])))
+    lines = [f"# reported position at the end of the hover and of each row's hold, frame {frame}"
+             + (", yaw in degrees" if with_yaw else ""), ROWS_HEADER + (",yaw_deg" if with_yaw else "")]
+    labels = ["start"] + [str(j) for j in range(len(samples) - 1)]
+    for label, sample in zip(labels, samples):
+        x, y, z = sample[:3]
+        lines.append(f"{label},{x:.6f},{y:.6f},{z:.6f}" + (f",{np.degrees(sample[3]):.4f}" if with_yaw else ""))
     atomic_write(path, "\n".join(lines) + "\n")
 
 
 def read_rows(path: Path) -> np.ndarray:
-    """The positions `_write_rows` wrote. Files of earlier releases have no start sample: their
-    row 0 stands in for it (the vehicle had hovered at row 0)."""
-    has_start, data = _read_rows_csv(path, columns=4)
-    data = data[:, 1:4]
-    return data if has_start else np.r_[data[:1], data]
+    """The samples `_write_rows` wrote, (N + 1, 4): x, y, z and yaw in radians, NaN where the file
+    has no yaw (earlier releases: their yaw error counts as not measured). Files of still earlier
+    releases have no start sample: their row 0 stands in for it (the vehicle had hovered at row 0)."""
+    has_start, data = _read_rows_csv(path, columns=(4, 5))
+    samples = np.c_[data[:, 1:4], np.radians(data[:, 4]) if data.shape[1] > 4 else np.full(len(data), np.nan)]
+    return samples if has_start else np.r_[samples[:1], samples]
 
 
 # A run's file is a few thousand rows; anything far larger is not one (and must not fill the memory).
 RUN_FILE_LIMIT = 16 * 1024 * 1024  # bytes
 
 
-def _read_rows_csv(path: Path, columns: int) -> tuple[bool, np.ndarray]:
+def _read_rows_csv(path: Path, columns: int | tuple[int, ...]) -> tuple[bool, np.ndarray]:
     """(whether the first row is labelled `start`, the numbers) of a table or rows file: two header
-    lines, then one labelled row per line of `columns` finite numbers."""
+    lines, then one labelled row per line of `columns` finite numbers (one of them, the same on
+    every line, where several are allowed)."""
+    allowed = (columns,) if isinstance(columns, int) else tuple(columns)
     fix = "restore it from a copy (fly writes only whole rows of finite numbers)"
     try:
         with open(path, "rb") as handle:
@@ -196,8 +208,10 @@ def _read_rows_csv(path: Path, columns: int) -> tuple[bool, np.ndarray]:
             values = [math.nan if start else float(cells[0])] + [float(cell) for cell in cells[1:]]
         except ValueError:
             values = []
-        if len(values) != columns or not all(math.isfinite(v) for v in values[1 if start else 0:]):
-            raise RunFileError(f"{path}:{number}: expected {columns} finite numbers, got {line[:60]!r}: {fix}")
+        expected = allowed if not rows else (len(rows[0]),)
+        if len(values) not in expected or not all(math.isfinite(v) for v in values[1 if start else 0:]):
+            also = f" (or {', '.join(map(str, expected[1:]))})" if len(expected) > 1 else ""
+            raise RunFileError(f"{path}:{number}: expected {expected[0]} finite numbers{also}, got {line[:60]!r}: {fix}")
         has_start = has_start or start
         rows.append(values)
     if not rows:
@@ -236,6 +250,7 @@ class IterationRecord:
     rows: str = ""
     skipped_rows: list = field(default_factory=list)
     hover_noise: float | None = None
+    yaw_rms_deg: float | None = None  # the flown heading's row error; None: not measured
     # What learned the table (the first table is the reference, flown by the run's law) and what
     # flew it: a resume may change either. None in entries of releases that did not record them.
     law: str | None = None
@@ -270,7 +285,7 @@ class FlightsOnDisk:
 
     summary: dict
     records: list[IterationRecord]
-    flights: list[tuple[np.ndarray, np.ndarray]]  # (table, positions) of each record, mission frame
+    flights: list[tuple[np.ndarray, np.ndarray]]  # (table, samples: read_rows) of each record, mission frame
     origin: dict | None  # the mission frame's origin in the autopilot's local frame, once known
     pending: Path | None  # a table written and not flown yet
 
@@ -318,9 +333,9 @@ class RunDirectory:
         write_table(path, mission.times, table, mission.frame)
         return path
 
-    def write_rows(self, k: int, positions: np.ndarray, frame: str) -> Path:
+    def write_rows(self, k: int, samples: np.ndarray, frame: str) -> Path:
         path = self.rows_path(k)
-        _write_rows(path, positions, frame)
+        _write_rows(path, samples, frame)
         return path
 
     def session_log(self, k: int) -> Path:

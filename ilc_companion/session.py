@@ -13,7 +13,7 @@ import numpy as np
 
 from . import __version__, laws
 from .errors import CompanionError
-from .learning import FlownTable, LearningLoop, Stop, StopReason
+from .learning import FlownTable, LearningLoop, Stop, StopReason, yaw_rms
 from .missions import Mission, load_mission
 from .plant import ControlTaken, FlightAborted, FlightFiles, Plant, VehicleDisarmed
 from .run_directory import IterationRecord, RunDirectory, RunFileError, read_table
@@ -216,8 +216,9 @@ class Session:
     def _record(self, k: int, table: np.ndarray, flown: FlownTable, files: FlightFiles, progress) -> bool:
         """Keep flight k; True when the session should stop after it."""
         loop = self.loop
-        mse = loop.add_flight(table, flown.positions, flown.hover_noise)
-        rows = self.run.write_rows(k, flown.positions, self.mission.frame)
+        mse = loop.add_flight(table, flown.samples, flown.hover_noise)
+        rows = self.run.write_rows(k, flown.samples, self.mission.frame)
+        heading = yaw_rms(self.mission.rows, flown.samples)  # rad, None if the plant measured no yaw
         # Files left by an earlier attempt were set aside before it flew: what exists, it wrote.
         written = {path: self.run.relative(path) if path.exists() else None
                    for path in (files.recording, files.link_log)}
@@ -227,10 +228,11 @@ class Session:
             waypoint_rate=self.mission.timing.waypoint_rate, table=self.run.relative(self.next_table_path),
             flight=written[files.recording], tlog=written[files.link_log],
             rows=self.run.relative(rows), skipped_rows=flown.skipped_rows, hover_noise=flown.hover_noise,
+            yaw_rms_deg=None if heading is None else float(np.degrees(heading)),
             **learned_by, vehicle=dict(self.vehicle), seeds=dict(self.seeds)))
         self.next_table_path = self.next_table_learned_by = None
         progress({"phase": "iteration", "index": k, "mse": mse, "rms_continuous": flown.rms_continuous,
-                  "max_error": flown.max_error,
+                  "max_error": flown.max_error, "yaw_rms_deg": self.records[-1].yaw_rms_deg,
                   "noise_floor": loop.noise_floor})
         self.stop = loop.stop_after_flight()
         return self.stop is not None

@@ -14,7 +14,7 @@ import numpy as np
 
 from ilc_companion import guards
 from ilc_companion.settle import SettleDetector
-from ilc_companion.frames import box_to_ned, positions_from_ned, to_ned
+from ilc_companion.frames import box_to_ned, positions_from_ned, to_ned, yaw_from_ned
 from ilc_companion.learning import FlownTable
 from ilc_companion.link.base import Sample
 from ilc_companion.missions import Mission
@@ -105,6 +105,7 @@ class InProcessPlant(Plant):
         reference_path = TablePath(np.vstack([reference[:1], reference]), t0, period, "spline")
         moving = timing.interpolation != "hold"
         sampled, times, positions = [self._sample().position], [], []
+        headings = [float(sim.estimate.euler[2])]  # NED, at the same instants as `sampled`
         for j, row in enumerate(rows):
             if self._recorder:
                 self._recorder.waypoint(sim.time, j, len(rows))
@@ -125,11 +126,12 @@ class InProcessPlant(Plant):
                 if broken:
                     raise FlightAborted(broken)
             sampled.append(self._sample().position)
+            headings.append(float(sim.estimate.euler[2]))
         self._phase("return")
         self._hold_row(start, max(1, int(round(max(timing.hover_after, 0.1) * sim.rate))))
         rms, largest = tracking_error(reference_path, np.array(times), np.array(positions))
-        return FlownTable(positions_from_ned(np.array(sampled), mission.frame), t0=t0, rms_continuous=rms, max_error=largest,
-                          hover_noise=settle.hover_noise)
+        return FlownTable(positions_from_ned(np.array(sampled), mission.frame), yaw=yaw_from_ned(headings, mission.frame),
+                          t0=t0, rms_continuous=rms, max_error=largest, hover_noise=settle.hover_noise)
 
     def _sample(self) -> Sample:
         estimate = self.sim.estimate

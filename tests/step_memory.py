@@ -1,6 +1,6 @@
 """What one learning step really holds: run in a process of its own (`python tests/step_memory.py
 LAW ROWS FLIGHTS [OPTIONS_JSON]`), it builds a history of FLIGHTS flights of a loop with a lag and
-an offset on x, y and z, then takes one step learning all three, and prints as JSON the seconds it
+an offset on x, y, z and yaw, then takes one step learning all four, and prints as JSON the seconds it
 took and the resident memory it added at its peak (VmHWM reset just before it, so LAPACK's work
 space, which numpy takes with malloc, counts too)."""
 
@@ -29,11 +29,11 @@ def history(rows: int, flights: int, seed: int = 0):
     tables, positions, errors = [], [], []
     u = laws.initial_table(reference)
     for _ in range(flights):
-        y = np.column_stack([np.convolve(u[:, a], response)[:rows + 1] + 0.05 for a in range(3)])
+        y = np.column_stack([np.convolve(u[:, a], response)[:rows + 1] + 0.05 for a in range(4)])
         y += rng.normal(0, 0.01, y.shape)
         tables.append(u.copy())
         positions.append(y)
-        errors.append(np.c_[reference[:, :3] - y[1:], np.zeros(rows)])
+        errors.append(reference - y[1:])
         u = u + np.r_[np.zeros((1, 4)), 0.5 * errors[-1]] + rng.normal(0, 1e-3, u.shape)
     return tables, positions, errors, reference
 
@@ -60,7 +60,7 @@ def main(law_name: str, rows: int, flights: int, options: dict) -> None:
         clear.write("5")  # the peak resident size starts again from what the process holds now
     before = _status("VmRSS:")
     started = time.perf_counter()
-    law.next_table(tables, positions, errors, (0.8, 0.8, 0.8, 0.0), reference)
+    law.next_table(tables, positions, errors, (0.8, 0.8, 0.8, 0.8), reference)
     seconds = time.perf_counter() - started
     print(json.dumps({"seconds": seconds, "added": _status("VmHWM:") - before,
                       "stated": law.step_memory(rows) if hasattr(law, "step_memory") else None}))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ilc_companion import laws
+from ilc_companion import frames, laws, learning
 
 N = 40
 T = np.arange(N) * 0.5
@@ -339,3 +339,47 @@ def test_a_law_states_its_cost_and_refuses_a_table_over_it():
     small = laws.create("p-type")
     assert small.step_memory(2000) - small.step_memory(1000) == pytest.approx(
         small.step_memory(1000) - small.step_memory(0), rel=0.01)
+
+
+# ---- yaw is learned like the other axes (issue 20) ----------------------------------------------
+
+
+def fly_yaw(markov, heading_offset, u):
+    """The heading a yaw loop flies for table u (its Markov parameters, a constant offset), reported
+    wrapped as an autopilot reports it. Like an autopilot it turns the short way to each setpoint:
+    a table's yaw that wraps is no turn."""
+    return frames.wrap_angle(laws.lifted(markov, N) @ np.unwrap(u[:, 3]) + heading_offset)
+
+
+@pytest.mark.parametrize("law", list(laws.LAWS))
+def test_every_law_learns_the_heading_through_the_wrap_and_leaves_x_y_z_as_they_were(law):
+    """A nose that turns through +-180 degrees behind a lagging yaw loop: Γ over yaw learns its error
+    (the shorter turn) with the laws' tuned options, and learning yaw changes no other axis's table."""
+    reference = REFERENCE.copy()
+    reference[:, 3] = frames.wrap_angle(2.5 + 0.1 * np.arange(N))  # through +pi at row 7, wrapped
+    markov = second_order_markov()
+    plant = Plant(markov)
+    learned_gain = {"p-type": 0.2, "p-type-filtered": 0.8, "norm-optimal": 0.8}[law]
+    start_and_rows = laws.initial_table(reference)
+
+    def fly(yaw_gain, flights=6):
+        tables, positions, errors, yaw_rms = [start_and_rows], [], [], []
+        for _ in range(flights):
+            u = tables[-1]
+            flown = np.c_[plant.fly(u), fly_yaw(markov, 0.05, u)]
+            # What the learning loop gives a law: the flown yaw within half a turn of the reference.
+            flown[:, 3] = start_and_rows[:, 3] + frames.wrap_angle(flown[:, 3] - start_and_rows[:, 3])
+            error = learning.row_errors(reference, flown)
+            positions.append(flown), errors.append(error)
+            yaw_rms.append(float(np.sqrt(np.mean(error[:, 3] ** 2))))
+            tables.append(laws.create(law).next_table(tables, positions, errors,
+                                                      [0.5, 0.5, 0.0, yaw_gain], reference)[0])
+        return np.array(tables), np.array(yaw_rms)
+
+    with_yaw, yaw_rms = fly(learned_gain)
+    without_yaw, still = fly(0.0)
+    assert yaw_rms[0] > 0.04  # the lag and the offset, not a wrap read as a turn (that would be ~6 rad)
+    assert yaw_rms[-1] < 0.5 * yaw_rms[0], yaw_rms
+    np.testing.assert_array_equal(without_yaw[:, :, 3], np.broadcast_to(start_and_rows[:, 3], without_yaw[:, :, 3].shape))
+    np.testing.assert_allclose(still, still[0])  # nothing learned, nothing changed
+    np.testing.assert_array_equal(with_yaw[:, :, :3], without_yaw[:, :, :3])

@@ -890,7 +890,6 @@ def _check_invariants(m: Mission) -> None:
                                                             for a in ("return", "land") for i in ("land", "hold")]
     learning = m.learning
     assert learning.law in laws.LAWS and len(learning.gain) == 4 and all(0 <= g <= 2 for g in learning.gain)
-    assert learning.gain[3] == 0, "a yaw gain loaded, and yaw is not learned"
     assert 0 < learning.stop_mse <= 10 and type(learning.iterations) is int and 0 <= learning.iterations <= 100
     assert isinstance(learning.stop_on_criterion, bool)
     laws.create(learning.law, learning.options)  # the options the flight will use resolve
@@ -1269,20 +1268,27 @@ def test_a_settle_timeout_just_longer_than_the_hold_loads(tmp_path):
 
 
 @pytest.mark.parametrize("law", list(laws.LAWS))
-def test_a_yaw_gain_is_refused_because_yaw_is_not_learned_yet(tmp_path, law):
+def test_a_yaw_gain_loads_for_every_law_because_every_law_learns_yaw(tmp_path, law):
     text = edit(T, "law: p-type", f"law: {law}")
     text = edit(text, "gain: [0.2, 0.2, 0.0, 0.0]", "gain: [0.2, 0.2, 0.0, 0.5]")
-    assert_error(write(tmp_path, text), line_of(text, "gain:"), "learning.gain.3", "yaw is not learned yet",
-                 "write 0")
+    assert load_mission(str(write(tmp_path, text))).learning.gain == (0.2, 0.2, 0.0, 0.5)
+
+
+def test_the_bundled_missions_learn_no_yaw():
+    """Their MSE lists are the seed's and earlier releases' to every digit: a yaw gain would move them."""
+    shipped = sorted((Path(__file__).resolve().parents[1] / "missions").glob("*.yaml"))
+    assert shipped
+    for path in shipped:
+        assert load_mission(str(path)).learning.gain[3] == 0, path.name
 
 
 def test_the_gain_s_help_says_which_axes_are_learned_and_the_laws_do_that():
     """The help of learning.gain (docs/missions.md, check --fields) and what every law does agree:
-    a non-zero entry learns its axis, a zero one leaves the axis at its reference; yaw is not learned."""
+    a non-zero entry learns its axis, a zero one leaves the axis at its reference."""
     from ilc_companion.missions import FIELD
 
     help_text = FIELD["learning.gain"].help
-    assert "non-zero entries choose the axes learned" in help_text and "yaw is not learned" in help_text
+    assert "non-zero entries choose the axes learned" in help_text and "yaw" in help_text
     m = load_mission("lemniscate")
     reference = m.rows
     rng = np.random.default_rng(0)

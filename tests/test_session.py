@@ -13,12 +13,12 @@ from hypothesis import strategies as st
 
 from ilc_companion import laws
 from ilc_companion.errors import CompanionError as SessionError  # every damaged run, whichever part found it
-from ilc_companion.frames import positions_from_ned
+from ilc_companion.frames import positions_from_ned, wrap_angle
 from ilc_companion.learning import FlownTable, LearningLoop, Stop
 from ilc_companion.missions import load_mission
 from ilc_companion.plant import ControlTaken, LinearPlant
 from ilc_companion.recorder import FlightRecorder
-from ilc_companion.run_directory import RunDirectory, read_rows, read_table, write_table
+from ilc_companion.run_directory import RunDirectory, RunFileError, read_rows, read_table, write_table
 from ilc_companion.session import Session
 
 
@@ -26,8 +26,9 @@ class FakeFlight(LinearPlant):
     """Flies a table through y = a u + offset (+ drift per flight), `offset` in NED, writing the files
     a plant writes (each .tlog says which file it is); counts calls."""
 
-    def __init__(self, mission, gain=0.8, offset=(0.1, -0.08, 0.0), drift=0.0):
-        super().__init__(mission.rows, gain, tuple(positions_from_ned(np.array([offset]), mission.frame)[0]), drift)
+    def __init__(self, mission, gain=0.8, offset=(0.1, -0.08, 0.0), drift=0.0, yaw_offset=0.0):
+        super().__init__(mission.rows, gain, tuple(positions_from_ned(np.array([offset]), mission.frame)[0]), drift,
+                         yaw_offset)
         self.mission = mission
         self.fail_at = None  # (flight index, exception) to raise instead of flying it
         self.open_tlogs = set()
@@ -261,10 +262,63 @@ def test_row_samples_keep_the_hover_and_older_files_read_back(tmp_path):
     session.fly(flight)
     rows = (session.run_dir / "flights" / "flight_000_rows.csv").read_text().splitlines()
     assert rows[2].startswith("start,") and rows[3].startswith("0,") and len(rows) == 2 + 1 + 43
-    assert read_rows(session.run_dir / "flights" / "flight_000_rows.csv").shape == (44, 3)
-    older = tmp_path / "flight_000_rows.csv"  # the previous release: row samples only
+    assert rows[1] == "row,x,y,z,yaw_deg"
+    assert read_rows(session.run_dir / "flights" / "flight_000_rows.csv").shape == (44, 4)
+    older = tmp_path / "flight_000_rows.csv"  # an earlier release: row samples only, no yaw
     older.write_text("# reported position at the end of each row's hold, frame enu\nrow,x,y,z\n0,1,2,3\n1,4,5,6\n")
-    np.testing.assert_allclose(read_rows(older), [[1, 2, 3], [1, 2, 3], [4, 5, 6]])
+    nan = np.nan
+    np.testing.assert_allclose(read_rows(older), [[1, 2, 3, nan], [1, 2, 3, nan], [4, 5, 6, nan]])
+    mixed = tmp_path / "mixed_rows.csv"  # every row has the columns of the first
+    mixed.write_text("# rows\nrow,x,y,z,yaw_deg\nstart,1,2,3,90\n0,4,5,6\n")
+    with pytest.raises(RunFileError, match="mixed_rows.csv:4: expected 5 finite numbers"):
+        read_rows(mixed)
+
+
+def test_the_yaw_error_is_the_shorter_turn_and_a_yaw_not_measured_is_not_learned():
+    from ilc_companion.learning import mean_square_error, row_errors, yaw_rms
+
+    reference = np.array([[0.0, 0.0, 1.0, 3.1], [0.0, 0.0, 1.0, -3.1]])
+    # Each row flown 0.083 rad past its reference, across +-pi.
+    flown = np.array([[0.0, 0.0, 1.0, 3.1], [0.1, 0.0, 1.0, -3.1], [0.0, 0.0, 1.0, 3.1]])
+    errors = row_errors(reference, flown)
+    np.testing.assert_allclose(errors[:, 3], [3.1 + 3.1 - 2 * np.pi, -3.1 - 3.1 + 2 * np.pi])  # not 6.2 rad
+    assert yaw_rms(reference, flown) == pytest.approx(2 * np.pi - 6.2)
+    np.testing.assert_array_equal(errors[:, :3], reference[:, :3] - flown[1:, :3])
+    assert mean_square_error(errors) == pytest.approx(0.01 / 6)  # the positional MSE, yaw or none
+    for unmeasured in (flown[:, :3], np.c_[flown[:, :3], np.full(3, np.nan)]):
+        np.testing.assert_array_equal(row_errors(reference, unmeasured)[:, 3], 0.0)
+        assert yaw_rms(reference, unmeasured) is None
+        assert mean_square_error(row_errors(reference, unmeasured)) == mean_square_error(errors)
+
+
+def with_yaw_gain(mission, yaw_gain):
+    gain = (*mission.learning.gain[:3], yaw_gain)
+    return dataclasses.replace(mission, learning=dataclasses.replace(mission.learning, gain=gain,
+                                                                     stop_on_criterion=False))
+
+
+def test_the_flown_yaw_is_recorded_learned_through_a_resume_and_leaves_the_mse_alone(tmp_path):
+    """circle turns its nose a whole turn (through +-180 degrees); the plant flies 0.05 rad behind.
+    P-type on y = r + 0.8 (u - r) + offset leaves (1 - Γ 0.8) of the yaw error per flight."""
+    mission = with_yaw_gain(load_mission("circle"), 0.5)
+    flight = FakeFlight(mission, yaw_offset=-0.05)
+    flight.fail_at = (3, RuntimeError("battery low"))
+    session = new_session(tmp_path, mission, iterations=4)
+    with pytest.raises(RuntimeError):
+        session.fly(flight)
+    rows = read_rows(session.run_dir / "flights" / "flight_000_rows.csv")
+    np.testing.assert_allclose(wrap_angle(rows[1:, 3] - (mission.rows[:, 3] - 0.05)), 0.0, atol=1e-5)
+    resumed = Session.resume(session.run_dir, mission, 4)  # the yaw read back from the rows files
+    resumed.fly(FakeFlight(mission, yaw_offset=-0.05))
+    entries = json.loads((session.run_dir / "summary.json").read_text())["iterations"]
+    yaw_rms_deg = np.array([e["yaw_rms_deg"] for e in entries])
+    assert yaw_rms_deg[0] == pytest.approx(np.degrees(0.05), rel=1e-4)
+    np.testing.assert_allclose(yaw_rms_deg[1:] / yaw_rms_deg[:-1], 1 - 0.5 * 0.8, rtol=1e-3)
+    unlearned = new_session(tmp_path / "without", with_yaw_gain(mission, 0.0), iterations=4)
+    unlearned.fly(FakeFlight(mission, yaw_offset=-0.05))
+    # The yaw learned moves no position: the same MSE (to the rows files' micrometres after the resume).
+    assert [e["mse"] for e in entries] == pytest.approx([r["mse"] for r in unlearned.results], rel=1e-6)
+    assert [r["yaw_rms_deg"] for r in unlearned.results] == pytest.approx([yaw_rms_deg[0]] * 5, rel=1e-4)
 
 
 def flown_then_pending(tmp_path, iterations=2, stopped_in=1):
@@ -553,7 +607,7 @@ def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
 
     entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "max_error": 0.3, "t0": 12.5, "waypoint_rate": 1.0,
              "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": None,
-             "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "law": "p-type",
+             "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "yaw_rms_deg": 0.4, "law": "p-type",
              "gain": [0.2, 0.2, 0.0, 0.0], "options": {}, "vehicle": {"plant": "in-process SITL"},
              "seeds": {"sitl_noise": 0}, "battery": 0.8}
     assert IterationRecord.from_json(entry).to_json() == entry

@@ -12,9 +12,9 @@ import numpy as np
 
 from . import LawError
 
-# What norm-optimal's step holds at its peak, learning x, y and z with the path model: the lifted
-# maps of the axes and the step's normal equations and their factorisations (measured: about 9;
-# tests/test_laws.py measures the step against the memory stated from these), ...
+# What norm-optimal's step holds at its peak, learning x, y and z with the path model and yaw: the
+# lifted maps of the axes and the step's normal equations and their factorisations (measured: about
+# 9; tests/test_laws.py measures the step against the memory stated from these), ...
 DENSE_MATRICES = 12  # (N + 1) x (N + 1) matrices
 FLIGHT_VECTORS = 8  # ... and vectors of the rows per flight and axis (its Δu, Δy, M Δy, ...)
 

@@ -62,9 +62,9 @@ class NormOptimal(PTypeFiltered):
 
     def step_memory(self, rows: int) -> int:
         """A few dense (N + 1) x (N + 1) matrices (lifted_model.DENSE_MATRICES), a few vectors of the
-        rows per flight and axis, and the Markov fit's delayed inputs (`memory` columns of the rows)."""
+        rows per flight and axis (x, y, z, yaw), and the Markov fit's delayed inputs (`memory` columns of the rows)."""
         square, vector = 8 * (rows + 1) ** 2, 8 * (rows + 1)
-        return (STEP_OVERHEAD + DENSE_MATRICES * square + FLIGHT_VECTORS * 3 * MOST_FLIGHTS * vector
+        return (STEP_OVERHEAD + DENSE_MATRICES * square + FLIGHT_VECTORS * 4 * MOST_FLIGHTS * vector
                 + 2 * min(self.memory, rows) * vector)
 
     def learn(self, tables, positions, errors, gain, reference):
@@ -77,16 +77,24 @@ class NormOptimal(PTypeFiltered):
         k = len(tables) - 1
         new = table.copy()
         info: dict = {"model": "identified" + (" with path gain" if self.path_gain else ""), "markov": {}}
-        learned = [axis for axis in range(3) if gain[axis] > 0]
-        # x and y are flown by the same loop gains: one model from both has twice the data.
-        groups = [[a for a in learned if a < 2]] + [[a] for a in learned if a == 2] if self.shared_xy \
+        learned = [axis for axis in range(4) if gain[axis] > 0]
+        yaw_measured = all(p.shape[1] > 3 and np.all(np.isfinite(p[:, 3])) for p in positions)
+        if 3 in learned and not yaw_measured:
+            # Flights of an earlier release recorded no yaw: nothing to identify its model from.
+            learned.remove(3)
+            fallback, _ = super().learn(tables, positions, errors, gain, reference)
+            new[:, 3] = fallback[:, 3]
+            info.setdefault("rejected", []).append("yaw was not measured in every flight: p-type-filtered step used")
+        # x and y are flown by the same loop gains: one model from both has twice the data; z and
+        # yaw are loops of their own.
+        groups = [[a for a in learned if a < 2]] + [[a] for a in learned if a >= 2] if self.shared_xy \
             else [[a] for a in learned]
         maps = {}
         for axes in [group for group in groups if group]:
             differences = {a: consecutive_differences([t[:, a] for t in tables], [p[:, a] for p in positions])
                            for a in axes}
             h, kappa = fit_markov([pair for pairs in differences.values() for pair in pairs], memory), {}
-            if self.path_gain:
+            if self.path_gain and axes != [3]:  # a disturbance that depends on where, not on the heading
                 h_path, kappa_path = fit_path_model(differences, memory)
                 gains = [1.0 / np.maximum(1.0 + kappa_path[a], 1e-3) for a in axes]
                 low, high = min(float(g.min()) for g in gains), max(float(g.max()) for g in gains)
