@@ -51,3 +51,25 @@ def test_a_bundled_sitl_run_resumed_in_process_says_which_plant_flew_each_flight
     assert main(["report", str(run)]) == 0
     text = (run / "report" / "report.md").read_text()
     assert "in-process SITL" in text and "bundled SITL" in text
+
+
+def fly_circle_learning_yaw(tmp_path, yaw_gain: float) -> list[float]:
+    """The bundled `circle` (nose along the path, a whole turn) in-process, 3 learning iterations with
+    Γ = 0.5 on yaw or none: the yaw RMS (deg) of each flight."""
+    text = (Path(__file__).resolve().parents[1] / "missions" / "circle.yaml").read_text()
+    assert "gain: [0.2, 0.2, 0.0, 0.0]" in text and "face_along_path: true" in text
+    text = text.replace("gain: [0.2, 0.2, 0.0, 0.0]", f"gain: [0.2, 0.2, 0.0, {yaw_gain}]\n  stop_on_criterion: false")
+    mission = tmp_path / f"circle-yaw-{yaw_gain}.yaml"
+    mission.write_text(text)
+    out = tmp_path / f"runs-{yaw_gain}"
+    assert main(["fly", "--plant", "in-process", "--mission", str(mission), "--iterations", "3", "--out", str(out),
+                 "--quiet", "--no-report"]) == 0
+    (run,) = out.iterdir()
+    return [entry["yaw_rms_deg"] for entry in json.loads((run / "summary.json").read_text())["iterations"]]
+
+
+def test_a_circle_nose_along_the_path_learns_its_heading_lag_with_a_yaw_gain_and_only_with_one(tmp_path):
+    learned, unlearned = fly_circle_learning_yaw(tmp_path, 0.5), fly_circle_learning_yaw(tmp_path, 0.0)
+    assert learned[0] == unlearned[0] > 0.3  # the autopilot alone lags the turning nose (deg)
+    assert learned[-1] < 0.4 * learned[0] and learned[-1] < learned[1] < learned[0], learned
+    assert min(unlearned) > 0.8 * unlearned[0], unlearned
