@@ -42,3 +42,13 @@ def test_yaw_comes_back_wrapped(yaw):
     for frame in ("enu", "ned"):
         ned = to_ned(np.array([[0.0, 0.0, 1.0, yaw]]), frame)
         assert -np.pi <= ned[0, 3] < np.pi
+
+
+def test_a_heading_interpolated_through_180_degrees_turns_the_short_way():
+    from ilc_companion.frames import angle_difference, interpolate_angle
+
+    # Reported 3.1 rad, then -3.1 rad (0.083 rad further round): halfway is +-pi, not 0.
+    halfway = interpolate_angle([0.5], [0.0, 1.0], [3.1, -3.1])[0]
+    assert abs(abs(halfway) - np.pi) < 1e-9
+    assert angle_difference(np.pi, -np.pi) == 0.0 and abs(angle_difference(-3.1, 3.1) - (2 * np.pi - 6.2)) < 1e-12
+    assert angle_difference(0.0, np.pi) == np.pi  # half a turn is +pi, in (-pi, pi]

@@ -383,3 +383,19 @@ def test_every_law_learns_the_heading_through_the_wrap_and_leaves_x_y_z_as_they_
     np.testing.assert_array_equal(without_yaw[:, :, 3], np.broadcast_to(start_and_rows[:, 3], without_yaw[:, :, 3].shape))
     np.testing.assert_allclose(still, still[0])  # nothing learned, nothing changed
     np.testing.assert_array_equal(with_yaw[:, :, :3], without_yaw[:, :, :3])
+
+
+def test_norm_optimal_with_a_flight_whose_yaw_was_not_measured_takes_the_filtered_step_on_yaw():
+    """A run resumed from rows files of an earlier release has no yaw to identify a model from."""
+    plant = Plant(second_order_markov())
+    gain = [0.5, 0.5, 0.0, 0.8]
+    tables, positions, errors = [laws.initial_table(REFERENCE)], [], []
+    for measured in (False, True, True):
+        flown = np.c_[plant.fly(tables[-1]), tables[-1][:, 3] + 0.05 if measured else np.full(N + 1, np.nan)]
+        positions.append(flown), errors.append(learning.row_errors(REFERENCE, flown))
+        step, info = laws.create("norm-optimal").next_table(tables, positions, errors, gain, REFERENCE)
+        tables.append(step)
+    filtered = laws.create("p-type-filtered").next_table(tables[:-1], positions, errors, gain, REFERENCE)[0]
+    np.testing.assert_allclose(step[:, 3], filtered[:, 3])
+    assert any("yaw was not measured" in reason for reason in info["rejected"]), info
+    assert np.all(np.isfinite(step))
