@@ -62,6 +62,7 @@ class Flight(Plant):
     _ground_z: float = 0.0  # mission-frame z of the ground the vehicle took off from
     left_vehicle: str = ""  # what the link saw of the vehicle when the companion stopped early
     _armed_by_companion: bool = False  # armed (or found flying) by this flight: a later disarm is news
+    _warned_feed_forward: bool = False  # said once that the vehicle ignores the feed-forward
     _recorder: FlightRecorder | None = None
     _phase: str = ""
     _samples: list[Sample] = field(default_factory=list)
@@ -308,6 +309,7 @@ class Flight(Plant):
                                         f"below the fence's floor {floor_height:.2f} m")
                 self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
                                "error": float(np.linalg.norm(error))})
+        self._warn_if_feed_forward_ignored(t0)
         # Back to the start on schedule; the reports just after `end`, needed to interpolate the
         # last row, come in while the vehicle returns.
         self._set_phase("return")
@@ -411,6 +413,20 @@ class Flight(Plant):
         self.link.send_setpoint(row[:3] + self.origin, row[3])
         if self._recorder:
             self._recorder.setpoint(now, row[:3], row[3])
+
+    def _warn_if_feed_forward_ignored(self, since: float) -> None:
+        """Say once if the vehicle's echo of what it tracks, from the stream on, uses none of the
+        motion it is sent (a vehicle that sends no echo, as ArduPilot unasked, is not judged)."""
+        feed_forward, echo = self.mission.timing.feed_forward, self.link.status.setpoint_echo
+        if feed_forward == "none" or self._warned_feed_forward or echo is None or echo.time < since:
+            return
+        ignored = [part for part, used in (("velocity", echo.uses_velocity), ("acceleration", echo.uses_acceleration))
+                   if part in feed_forward and not used]
+        if ignored:
+            self._warned_feed_forward = True
+            self.progress({"warning": f"the vehicle ignores the {' and '.join(ignored)} sent with each setpoint (what "
+                                      f"it says it tracks, POSITION_TARGET_LOCAL_NED, has none): it flies the path as "
+                                      f"positions, lagging them; check how its offboard/GUIDED mode takes setpoints"})
 
     def _send_point(self, point: PathPoint, now: float) -> None:
         """A moving path's point, with as much of its motion as the mission sends as feed-forward."""

@@ -48,6 +48,9 @@ class Progress:
                 self._row = info.get("row")
                 print(json.dumps(info), file=self.stream, flush=True)
             return
+        if "warning" in info:
+            self.message(f"warning: {info['warning']}")
+            return
         phase = info.get("phase")
         if phase == "iteration":
             self._end_live()

@@ -14,6 +14,7 @@ from .progress import format_floor, format_mse
 from .recorder import read_messages
 from .learning import row_errors
 from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, read_rows
+from .trajectory import TablePath
 
 _REPORT_DIR = "report"
 
@@ -180,6 +181,29 @@ def write_report(run_dir: Path) -> Path:
     fig.savefig(out / "top_view.png", dpi=120)
     plt.close(fig)
 
+    # The distance to the reference at the same instant, over every report of the stream: what the
+    # continuous RMS sums, row errors and between them.
+    fig, ax = plt.subplots(figsize=(7, 4))
+    start_and_rows = np.vstack([reference[:1], reference])
+    for k in chosen:
+        times, points = paths[k]
+        entry = entries[index.index(k)]
+        if not len(times) or not entry.get("waypoint_rate"):
+            continue
+        path = TablePath(start_and_rows, float(entry["t0"]), 1.0 / float(entry["waypoint_rate"]), "spline")
+        distance = np.linalg.norm(points - path.positions(times), axis=1)
+        ax.plot(times - float(entry["t0"]), distance * 100, lw=1,
+                label=f"iteration {k} (RMS {float(entry['rms_continuous']) * 100:.1f} cm)")
+    ax.set_xlabel("time since row 0 [s]")
+    ax.set_ylabel("distance to the reference [cm]")
+    ax.set_title(f"{mission.name}: tracking error over time")
+    ax.grid(True, alpha=0.3)
+    if ax.lines:  # a plant that recorded no poses (a test's) draws none
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "tracking_error.png", dpi=120)
+    plt.close(fig)
+
     # Per-axis position and row error over time.
     rate = mission.timing.waypoint_rate
     row_time = (np.arange(len(reference)) + 1) / rate
@@ -235,6 +259,7 @@ def write_report(run_dir: Path) -> Path:
     vehicle = entries[-1].get("vehicle") or summary.get("vehicle", {})
     seeds = entries[-1].get("seeds") or summary.get("seeds", {})
     lines += ["", f"Vehicle{'' if one_plant else ' of the last flight'}: {vehicle}; seeds: {seeds}.", "",
-              "![MSE per iteration](mse.png)", "", "![Top view](top_view.png)", "", "![Per axis](axes.png)", ""]
+              "![MSE per iteration](mse.png)", "", "![Top view](top_view.png)", "",
+              "![Tracking error over time](tracking_error.png)", "", "![Per axis](axes.png)", ""]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
     return out

@@ -32,7 +32,7 @@ class LinkProxy:
         self.dropped_types: set[str] = set()  # message types not passed up
         self.dropped_down: set[str] = set()  # message types not passed down to the companion
         # Called with every message passed down to the companion / up to the vehicle, before it goes
-        # (in the relay's thread).
+        # (in the relay's thread); a message on_down answers False for is held back.
         self.on_down = None
         self.on_up = None
         # Single datagrams lost on the way: message type -> which of that type (1 = the first) are
@@ -92,8 +92,9 @@ class LinkProxy:
                 self.dropped.append(f"lost {kind} down")
                 return False
         for message in messages:
-            if self.on_down is not None:
-                self.on_down(message)
+            if self.on_down is not None and self.on_down(message) is False:
+                self.dropped.append(f"{message.get_type()} down")
+                return False
         return True
 
     def _relay(self) -> None:

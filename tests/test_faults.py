@@ -236,3 +236,25 @@ def commands_after_disarm(tlog) -> list[int]:
             commands.append(msg.command)
     assert disarmed, "the tlog has no disarm"
     return commands
+
+
+def test_a_take_off_whose_answer_was_lost_is_not_refused_by_its_own_retry(tmp_path):
+    """The vehicle took the take-off but its ACCEPTED was lost on the way (a flooded or lossy link):
+    the companion asks again, the vehicle, already climbing, denies it, and that denial must not
+    end the flight."""
+    companion_port = free_udp_port()
+    with LinkProxy(companion_port) as proxy, SitlProcess(api_port=proxy.vehicle_port, **EXACT_PACED):
+        lost = []
+
+        def lose_the_first_take_off_answer(message):
+            if (message.get_type() == "COMMAND_ACK" and message.command == mavlink.MAV_CMD_NAV_TAKEOFF
+                    and not lost):
+                lost.append(message.result)
+                return False
+            return True
+
+        proxy.on_down = lose_the_first_take_off_answer
+        result = fly("--connect", f"udpin:127.0.0.1:{companion_port}", "--exact-lockstep", "--iterations", "0",
+                     "--out", str(tmp_path / "runs"), "--quiet", "--no-report", timeout=120)
+    assert lost == [mavlink.MAV_RESULT_ACCEPTED]
+    assert result.returncode == 0, last_line(result.stderr)

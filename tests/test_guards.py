@@ -72,3 +72,23 @@ def test_a_row_far_out_is_described_in_a_readable_number():
     table[1 + 3, 0] = 1e150
     fence = next(v for v in guards.violations(table, REFERENCE, MISSION.safety, 1.0) if v.limit == "fence")
     assert fence.describe() == "row 3 is 1e+150 m outside the fence"
+
+
+def test_a_learned_table_that_asks_too_much_acceleration_is_refused_or_clipped():
+    """Flown as a spline at 10 rows/s, a 3 cm zig-zag in the correction is an acceleration of
+    about 12 m/s^2 the path would ask of the vehicle: refused by max_acceleration, or, clipped,
+    brought within it; as a staircase the same table asks nothing of the path itself."""
+    mission = load_mission("lemniscate-fast")
+    reference = laws.initial_table(mission.rows)
+    table = reference.copy()
+    table[40:60:2, 0] += 0.03
+    rate, safety = mission.timing.waypoint_rate, mission.safety
+    broken = guards.violations(table, reference, safety, rate, "spline")
+    assert [v.limit for v in broken] == ["max_acceleration"]
+    assert broken[0].value > safety.max_acceleration and 39 <= broken[0].row <= 60
+    assert "m/s^2 over max_acceleration 5.000 m/s^2" in broken[0].describe()
+    assert guards.violations(table, reference, safety, rate, "hold") == []
+    clipped, found = guards.clip(table, reference, safety, rate, "spline")
+    assert found == broken and guards.violations(clipped, reference, safety, rate, "spline") == []
+    # Clipped towards the reference, not past it: the zig-zag is smaller, the reference rows untouched.
+    assert 0 < np.abs(clipped - reference).max() < 0.03 and np.array_equal(clipped[:40], reference[:40])

@@ -248,3 +248,43 @@ def test_the_type_mask_says_which_motion_is_sent():
                 assert message.afx == (0.5 if "acceleration_ned" in motion else 0.0)
         finally:
             link.close()
+
+
+def test_what_the_vehicle_says_it_tracks_is_read_from_its_type_mask():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from ilc_companion.link.connection import Connection
+    from ilc_companion.link.pymavlink_link import PymavlinkLink
+
+    link = PymavlinkLink(Connection("udpout", "127.0.0.1", 9))
+    try:
+        for mask, velocity, acceleration in ((0x0000, True, True), (0x09F8, False, False), (0x01C0, True, False)):
+            echo = mavlink.MAVLink_position_target_local_ned_message(
+                12_500, mavlink.MAV_FRAME_LOCAL_NED, mask, 0, 0, -1, 1, 0, 0, 0, 0, 0, 0, 0)
+            link._handle(echo, ("127.0.0.1", 14540))
+            said = link.status.setpoint_echo
+            assert (said.time, said.uses_velocity, said.uses_acceleration) == (12.5, velocity, acceleration)
+    finally:
+        link.close()
+
+
+def test_a_vehicle_that_ignores_the_feed_forward_is_said_once():
+    from types import SimpleNamespace
+
+    from ilc_companion.flight import Flight
+    from ilc_companion.link.base import SetpointEcho
+    from ilc_companion.missions import load_mission
+
+    said = []
+    status = VehicleStatus(now=lambda: 0.0)
+    flight = Flight(SimpleNamespace(status=status), load_mission("lemniscate-fast"), progress=said.append)
+    flight._warn_if_feed_forward_ignored(10.0)  # nothing echoed: nothing judged
+    status.setpoint_echo = SetpointEcho(9.0, False, False)
+    flight._warn_if_feed_forward_ignored(10.0)  # an echo from before the stream: not of this path
+    status.setpoint_echo = SetpointEcho(11.0, True, True)
+    flight._warn_if_feed_forward_ignored(10.0)
+    assert said == []
+    status.setpoint_echo = SetpointEcho(12.0, True, False)
+    flight._warn_if_feed_forward_ignored(10.0)
+    flight._warn_if_feed_forward_ignored(10.0)
+    assert len(said) == 1 and "ignores the acceleration sent with each setpoint" in said[0]["warning"]

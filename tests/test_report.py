@@ -30,7 +30,8 @@ def test_report_writes_the_figures_and_the_table(run, capsys):
     text = (run / "report" / "report.md").read_text()
     mse = [e["mse"] for e in json.loads((run / "summary.json").read_text())["iterations"]]
     assert len(mse) == 3 and text.count("| `tables/u_00") == 3
-    assert all((run / "report" / name).stat().st_size > 1000 for name in ("mse.png", "top_view.png", "axes.png"))
+    assert all((run / "report" / name).stat().st_size > 1000 for name in ("mse.png", "top_view.png", "axes.png",
+                                                                          "tracking_error.png"))
 
 
 @pytest.mark.parametrize("damage, says", [

@@ -40,6 +40,13 @@ ARMING_TEXT = re.compile(r"^(?:\[\w+\]\s*)?(?:(?P<armed>armed\b|arming motors\b)
                          re.IGNORECASE)
 
 
+@dataclass(frozen=True)
+class SetpointEcho:
+    time: float  # vehicle clock, s
+    uses_velocity: bool
+    uses_acceleration: bool
+
+
 @dataclass
 class VehicleStatus:
     # The link's clock for every stamp below: the wall's, or the vehicle's under exact lockstep.
@@ -67,6 +74,9 @@ class VehicleStatus:
     # It is the one height a GPS/baro estimate cannot fool (PX4 SIH's estimate climbs 1 m while
     # the vehicle still stands on the ground).
     rangefinder: tuple[float, float] | None = None
+    # What the vehicle says it tracks (POSITION_TARGET_LOCAL_NED, where it sends one): whether it
+    # uses the velocity and acceleration it was sent, and when it said so (vehicle clock, s).
+    setpoint_echo: "SetpointEcho | None" = None
 
     def height_above_ground(self, max_age: float = 1.0) -> float | None:
         """The rangefinder's height, if it reported in the last `max_age` s (on `now`)."""

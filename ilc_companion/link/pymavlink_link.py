@@ -11,7 +11,7 @@ from collections import deque
 import numpy as np
 
 from . import dialects, lockstep
-from .base import LinkError, Sample, VehicleLink
+from .base import LinkError, Sample, SetpointEcho, VehicleLink
 from .connection import Connection
 from .mavlink2 import mavlink, mavutil
 from .signing import verify_signature_before_timestamp
@@ -350,7 +350,14 @@ class PymavlinkLink(VehicleLink):
         # Where the vehicle stands now: its home moves when it arms, and the HOME_POSITION saying so
         # may still be on its way.
         ground = self.status.altitude_amsl if self.status.altitude_amsl is not None else self.status.home_amsl
-        self._command(mavlink.MAV_CMD_NAV_TAKEOFF, *self.dialect.takeoff_params(altitude, ground), what="take-off")
+        try:
+            self._command(mavlink.MAV_CMD_NAV_TAKEOFF, *self.dialect.takeoff_params(altitude, ground),
+                          what="take-off")
+        except LinkError:
+            # A try whose answer was lost was taken: the vehicle climbs, and refuses the next one
+            # ("already flying"). A take-off is not a command to give twice.
+            if self.status.landed not in ("takeoff", "in_air"):
+                raise
 
     def set_mode(self, wanted: str) -> None:
         """Enter the `wanted` mode and wait until the vehicle reports its own name for it."""
@@ -451,6 +458,11 @@ class PymavlinkLink(VehicleLink):
                 self.status.rangefinder = (self.now(), msg.current_distance / 100.0)
         elif kind == "STATUSTEXT":
             self.status.said(msg.text)
+        elif kind == "POSITION_TARGET_LOCAL_NED" and msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED:
+            self.status.setpoint_echo = SetpointEcho(msg.time_boot_ms / 1000.0,
+                                                     uses_velocity=msg.type_mask & IGNORE_VELOCITY != IGNORE_VELOCITY,
+                                                     uses_acceleration=msg.type_mask & IGNORE_ACCELERATION
+                                                     != IGNORE_ACCELERATION)
         return None
 
     def _send_command(self, command: int, *params: float) -> None:
