@@ -164,10 +164,13 @@ class Flight(Plant):
         if self._phase in ("land", "landed") and not self.link.status.armed:
             self.left_vehicle = "the vehicle had landed"
             return
-        if self._phase == "land" and self.link.status.mode == self.link.dialect.reported_mode("land"):
-            # Already landing as told: a hold would stop it in the air, and a landing is what follows.
-            self.link.release()
-            self.left_vehicle = "the vehicle was left landing"
+        if self._phase == "land":
+            # Landing as told, or about to: a hold would stop it in the air, and a landing follows.
+            if self.link.status.mode == self.link.dialect.reported_mode("land"):
+                self.link.release()
+                self.left_vehicle = "the vehicle was left landing"
+            else:
+                self._if_armed(self.link.land, "the vehicle was told to land")
             return
         self._hold()
         if land:
@@ -301,6 +304,7 @@ class Flight(Plant):
                     recorder.error(sample.time, error)
                 broken = guards.broken_in_flight(sample.position, expected, active, limit, fence_lo, fence_hi)
                 if broken:
+                    self._check_armed(broken)
                     raise FlightAborted(broken)
                 measured = self.link.status.height_above_ground()
                 if measured is not None and measured < floor_height:
@@ -473,13 +477,23 @@ class Flight(Plant):
                               + (f", it said '{said}'" if said else "") + "): someone or a failsafe took over; "
                               "the companion stopped streaming and does not fight it")
 
-    def _check_armed(self) -> None:
+    def _check_armed(self, broken: str = "") -> None:
+        """A vehicle disarmed in flight is its own stop. Its heartbeat's word decides; a disarm the
+        vehicle only said (STATUSTEXT, a second before its heartbeat) decides when a limit breaks
+        meanwhile (`broken`): the fall explains it. A text alone, which anyone on an unsigned link
+        can send, never ends a flight."""
         status = self.link.status
-        if self._armed_by_companion and not status.armed:
-            by = status.armed_by
-            raise VehicleDisarmed(f"the vehicle disarmed in flight ({'its heartbeat says so' if by == 'heartbeat' else by})"
-                                  f": a kill switch, a ground station or a failsafe stopped its motors; the companion "
-                                  f"stopped streaming and commands nothing more: check the vehicle where it came down")
+        if not self._armed_by_companion or status.armed:
+            return
+        if not status.heartbeat_armed:
+            why = "its heartbeat says so" if status.armed_by == "heartbeat" else status.armed_by
+        elif broken:
+            why = f"{status.armed_by}, and then {broken}"
+        else:
+            return
+        raise VehicleDisarmed(f"the vehicle disarmed in flight ({why}): a kill switch, a ground station or a failsafe "
+                              f"stopped its motors; the companion stopped streaming and commands nothing more: check "
+                              f"the vehicle")
 
     def _wait_vehicle(self, condition: Callable[[], bool], vehicle_seconds: float, what: str, fix: str) -> None:
         start = self._now()

@@ -135,6 +135,7 @@ class Mission:
             "waypoint_rate": self.timing.waypoint_rate,
             "setpoint_rate": self.timing.setpoint_rate,
             "duration_s": self.duration,
+            "slowest_flight_s": self.duration / min(self.learning.speeds),  # the speed schedule's first stage
             "extent_min": [round(float(v), 4) for v in lo],
             "extent_max": [round(float(v), 4) for v in hi],
             "law": self.learning.law,
@@ -863,6 +864,12 @@ def _check_mission(doc: _Doc, m: Mission) -> None:
                                                      f"stream for {m.duration:.4g} s, over the {MAX_DURATION:g} s "
                                                      f"one flight may: write a waypoint_rate of at least {rate:g}, or "
                                                      f"fewer rows")
+    slowest = min(m.learning.speeds)
+    if m.duration / slowest > MAX_DURATION * (1 + 1e-12):
+        raise doc.error(("learning", "speeds"), f"at {slowest:g} of its speed the path streams for "
+                                                f"{m.duration / slowest:.4g} s, over the {MAX_DURATION:g} s one flight "
+                                                f"may: start the schedule at {_rounded_up(m.duration / MAX_DURATION):g} "
+                                                f"or faster")
     too_large = laws.create(m.learning.law, m.learning.options).cost_problem(len(m.rows))
     if too_large:
         raise doc.error(("learning", "law"), f"{too_large}{_other_laws(len(m.rows))}")

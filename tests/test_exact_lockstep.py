@@ -294,3 +294,39 @@ def test_a_clock_mode_that_does_not_match_the_vehicle_s_names_the_flag_and_leave
     assert "may have crashed" not in error and "MAV_" not in error
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
     assert took < 20  # said at once, not after the position timeout
+
+
+def arming_stranger(companion_port: int, stop: threading.Event) -> None:
+    """Pretends to be the vehicle (system 1, component 1) from its own address: 'Disarmed' texts,
+    disarmed heartbeats and accepted ARM answers, at 20 Hz."""
+    stranger = mavutil.mavlink_connection(f"udpout:127.0.0.1:{companion_port}", source_system=1, source_component=1)
+    try:
+        while not stop.is_set():
+            stranger.mav.statustext_send(6, b"Disarmed by stranger")
+            stranger.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3)
+            stranger.mav.command_ack_send(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 255, 191)
+            stop.wait(0.05)
+    finally:
+        stranger.close()
+
+
+def test_a_stranger_s_disarm_texts_and_heartbeats_change_nothing_in_a_fly(tmp_path):
+    """Someone on the network sends the companion 'Disarmed' texts and disarmed heartbeats under the
+    vehicle's ids: the flight goes on as flown without them (it used to stop at once, 'disarmed in
+    flight', leaving an armed vehicle uncommanded in the air)."""
+    alone = fly("--iterations", "0", "--out", str(tmp_path / "alone"))
+    assert alone.returncode == 0, alone.stderr
+    process = fly_until_row(None, tmp_path / "beside", 3, "--no-report")
+    stop = threading.Event()
+    try:
+        companion_port, _ = ports_of_fly(process)
+        stranger = threading.Thread(target=arming_stranger, args=(companion_port, stop))
+        stranger.start()
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        stop.set()
+        if process.poll() is None:
+            process.kill()
+    stranger.join(timeout=5)
+    assert process.returncode == 0, stderr
+    assert mse_of(tmp_path / "beside") == mse_of(tmp_path / "alone")

@@ -219,7 +219,8 @@ def test_a_vehicle_disarmed_in_the_air_is_its_own_stop_and_is_told_nothing_more(
     assert "the vehicle disarmed in flight (it said 'Disarmed" in error and "nothing more was commanded" in error, error
     armed_at = next(i for i, row in enumerate(truth) if row["armed"] == 1)
     disarmed = next(row["time_s"] for row in truth[armed_at:] if row["armed"] == 0)
-    assert read_setpoint_times(setpoint_log)[-1] - disarmed < 0.2  # the stream stopped within a few ticks
+    # The stream stopped within a heartbeat (1 s) of the disarm: its word, not a text anyone can send.
+    assert read_setpoint_times(setpoint_log)[-1] - disarmed < 1.2
     assert commands == [], commands  # no hold or land commanded after the disarm
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
     assert summary["stop"] == "disarmed" and "disarmed in flight" in summary["stop_reason"]

@@ -288,3 +288,71 @@ def test_a_vehicle_that_ignores_the_feed_forward_is_said_once():
     flight._warn_if_feed_forward_ignored(10.0)
     flight._warn_if_feed_forward_ignored(10.0)
     assert len(said) == 1 and "ignores the acceleration sent with each setpoint" in said[0]["warning"]
+
+
+def test_an_arm_answer_counts_only_as_the_answer_to_the_companion_s_own_arm():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from ilc_companion.link.connection import Connection
+    from ilc_companion.link.pymavlink_link import COMPANION_COMPID, PymavlinkLink
+
+    link = PymavlinkLink(Connection("udpout", "127.0.0.1", 9))
+    accepted = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 255, COMPANION_COMPID)
+    try:
+        link._handle(accepted)  # nobody asked: a ground station's disarm, or a stranger's
+        assert not link.status.armed
+        link._arm_unanswered = True
+        link._handle(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 255, 190))
+        assert not link.status.armed  # QGroundControl's (system 255, component 190)
+        link._handle(accepted)
+        assert link.status.armed and link.status.armed_by == "it accepted arming"
+        link.status.heard_heartbeat_armed(True)
+        link._handle(accepted)  # a second answer, unasked: no event, so a later disarmed heartbeat counts
+        link.status.heard_heartbeat_armed(False)
+        assert not link.status.armed
+    finally:
+        link.close()
+
+
+def test_the_vehicle_s_ids_from_another_address_are_not_the_vehicle():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from ilc_companion.link.connection import Connection
+    from ilc_companion.link.pymavlink_link import PymavlinkLink
+
+    link = PymavlinkLink(Connection("udpout", "127.0.0.1", 9))
+    heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                                  mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0, 4, 3)
+    heartbeat._header = mavlink.MAVLink_header(0, srcSystem=1, srcComponent=1)
+    try:
+        link._handle(heartbeat, ("127.0.0.1", 14580))
+        assert link.status.armed
+        disarmed = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4, 3)
+        disarmed._header = mavlink.MAVLink_header(0, srcSystem=1, srcComponent=1)
+        link._handle(disarmed, ("127.0.0.1", 50000))  # a stranger
+        assert link.status.armed
+        link._handle(disarmed, ("127.0.0.1", 14580))
+        assert not link.status.armed
+    finally:
+        link.close()
+
+
+def test_a_disarm_only_said_ends_a_flight_only_when_a_limit_breaks_or_the_heartbeat_agrees():
+    from types import SimpleNamespace
+
+    from ilc_companion.flight import Flight
+    from ilc_companion.missions import load_mission
+    from ilc_companion.plant import VehicleDisarmed
+
+    status = VehicleStatus(now=lambda: 0.0)
+    status.heard_heartbeat_armed(True)
+    flight = Flight(SimpleNamespace(status=status), load_mission("lemniscate"))
+    flight._armed_by_companion = True
+    status.said("Disarmed by external command")
+    flight._check_armed()  # said, perhaps by anyone: the flight goes on
+    with pytest.raises(VehicleDisarmed, match="it said 'Disarmed by external command', and then the vehicle left"):
+        flight._check_armed("the vehicle left the fence at row 3")
+    status.heard_heartbeat_armed(False)
+    status.heard_heartbeat_armed(False)
+    with pytest.raises(VehicleDisarmed, match="disarmed in flight"):
+        flight._check_armed()

@@ -1552,3 +1552,11 @@ def load_mission_text(text: str) -> np.ndarray:
 
     with tempfile.TemporaryDirectory() as folder:
         return load_mission(str(write(Path(folder), text, "m.yaml"))).rows
+
+
+def test_a_speed_schedule_whose_slow_stage_streams_too_long_is_refused(tmp_path):
+    text = edit(LEMNISCATE_TEXT, "  stop_on_criterion: false", "  speeds: [0.001, 1.0]\n  stop_on_criterion: false")
+    assert_error(write(tmp_path, text), line_of(text, "speeds:"), "learning.speeds",
+                 "at 0.001 of its speed the path streams for 4.3e+04 s, over the 1800 s", "start the schedule at 0.0239")
+    fine = load_mission(str(write(tmp_path, edit(text, "[0.001, 1.0]", "[0.5, 1.0]"), "fine.yaml")))
+    assert fine.summary()["slowest_flight_s"] == 2 * fine.summary()["duration_s"]

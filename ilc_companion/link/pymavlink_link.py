@@ -90,6 +90,7 @@ class PymavlinkLink(VehicleLink):
         # (system, component, address) of the first autopilot heartbeat: the vehicle connected to,
         # the only sender whose lockstep answers move the clock.
         self._vehicle: tuple | None = None
+        self._arm_unanswered = False  # the companion sent ARM and has heard no answer yet
         self._udp = isinstance(self._conn, mavutil.mavudp)
         self._inbox: deque = deque()  # (message, sender's address) of a UDP datagram not handled yet
         self._tail_from = None  # the address whose bytes the parser holds between two datagrams
@@ -333,6 +334,7 @@ class PymavlinkLink(VehicleLink):
             self.set_mode(before)
         deadline = self.now() + timeout
         while True:
+            self._arm_unanswered = True
             result = self._command_result(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
             if result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
                 break
@@ -410,6 +412,10 @@ class PymavlinkLink(VehicleLink):
         self._tlog_write(msg.get_msgbuf())
         if msg.get_srcSystem() != self._target[0] and self.status.heartbeats:
             return None
+        if self._vehicle is not None and None not in (sender, self._vehicle[2]) and sender != self._vehicle[2]:
+            # The vehicle's system id from another UDP address: anyone on the network can send that
+            # (its armed state, its mode, its words), and only signing keeps them out altogether.
+            return None
         self._heard[kind] = self.now()
         if kind == "HEARTBEAT":
             if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type in (mavlink.MAV_TYPE_GCS,
@@ -435,11 +441,14 @@ class PymavlinkLink(VehicleLink):
                 else:
                     self.waits_for_grants = True
         elif kind == "COMMAND_ACK":
-            if getattr(msg, "target_system", 0) not in (0, COMPANION_SYSID):
-                return None  # another ground station's answer
+            if (getattr(msg, "target_system", 0) not in (0, COMPANION_SYSID)
+                    or getattr(msg, "target_component", 0) not in (0, COMPANION_COMPID)):
+                return None  # another ground station's answer (QGroundControl is system 255 too)
             self._acks[msg.command] = msg.result
-            if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and msg.result == mavlink.MAV_RESULT_ACCEPTED:
-                self.status.heard_armed(True, "it accepted arming")  # the companion never disarms
+            if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and self._arm_unanswered:
+                self._arm_unanswered = False  # only the answer to the companion's own ARM says it armed
+                if msg.result == mavlink.MAV_RESULT_ACCEPTED:
+                    self.status.heard_armed(True, "it accepted arming")
         elif kind == "EXTENDED_SYS_STATE":
             self.status.heard_landed(_LANDED.get(msg.landed_state, "unknown"))
         elif kind == "HOME_POSITION":
