@@ -84,8 +84,8 @@ def main() -> int:
                     if plant == "in-process":
                         baseline.setdefault(feed_forward, wall)
                     entries = summary["iterations"]
-                    ratio = (f", {wall / baseline[feed_forward]:.1f}x the in-process session" if feed_forward in baseline
-                             and plant != "in-process" else "")
+                    compared = feed_forward in baseline and plant != "in-process"
+                    ratio = f", {wall / baseline[feed_forward]:.1f}x the in-process session" if compared else ""
                     label = f"{plant:10s} {feed_forward:21s} {summary.get('law', law):12s}"
                     if not entries:
                         print(f"{label} no flight finished ({wall:.0f} s wall{ratio}): {summary['stop_reason']}",

@@ -117,7 +117,8 @@ def analyse(entries: list[dict], arrivals: np.ndarray, rows: int) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--speeds", default="1,8",
-                        help="SITL speeds to measure (default 1,8; `max` with the exact clock is how fly flies its own)")
+                        help="SITL speeds to measure (default 1,8; `max` with the exact clock is how fly flies "
+                             "its own)")
     parser.add_argument("--clocks", default="free,lockstep",
                         help="free: the SITL keeps its pace whatever the companion does (a real vehicle); "
                              "lockstep: --lockstep, the bounded hold; exact: --exact-lockstep, as `fly` runs its "
@@ -134,7 +135,8 @@ def main() -> int:
             for clock in args.clocks.split(","):
                 r = analyse(*fly(speed, clock, args.mission, args.flights, Path(tmp)),
                             rows=len(mission.rows_ned()))
-                print(f"speed {speed}{'' if speed == 'max' else 'x'} {clock}: {r['switches']} row switches in {r['flights']} flights, "
+                print(f"speed {speed}{'' if speed == 'max' else 'x'} {clock}: {r['switches']} row switches in "
+                      f"{r['flights']} flights, "
                       f"{r['within10']} within 10 ms of schedule ({r['early']} of the rest early); median "
                       f"{r['median']:+.1f} ms (+ late); |error| p50 {r['p50']:.1f} ms, "
                       f"p99 {r['p99']:.1f} ms, max {r['max']:.1f} ms; return to row 0 at most {r['return']:.1f} ms "

@@ -71,7 +71,8 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --connect: the vehicle is a bundled SITL you started with --exact-lockstep, whose "
                              "time moves only as fly grants it (for timing studies; never a real vehicle, which "
                              "waits for nobody). Without --connect it is how fly always runs its own SITL")
-    parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab; the profiles: "
+    parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab; the "
+                                                      "profiles: "
                                                       "ilc-companion sitl --help)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bundled SITL's noise (default 0)")
     parser.add_argument("--signing-key", metavar="file:PATH|env:NAME",
@@ -117,7 +118,8 @@ def _mission_to_fly(args: argparse.Namespace) -> Mission:
         if law in laws.LAWS:  # a law that cannot learn this mission's table
             given = f"--law {law}" if args.law is not None else f"--resume {resume}: its law {law}"
             raise UsageError(f"{given}: {problem}") from None
-        given = f"--law {law!r}" if args.law is not None else f"--resume {resume}: its summary.json names the law {law!r}, which"
+        given = (f"--law {law!r}" if args.law is not None
+                 else f"--resume {resume}: its summary.json names the law {law!r}, which")
         raise UsageError(f"{given} is not a learning law here; choose one of {', '.join(laws.LAWS)}") from None
 
 

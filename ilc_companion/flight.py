@@ -66,7 +66,8 @@ class Flight(Plant):
     _recorder: FlightRecorder | None = None
     _phase: str = ""
     _samples: list[Sample] = field(default_factory=list)
-    _headings: list[tuple[float, float]] = field(default_factory=list)  # (vehicle s, NED yaw rad) of each attitude report
+    # (vehicle s, NED yaw rad) of each attitude report
+    _headings: list[tuple[float, float]] = field(default_factory=list)
     _newest: Sample | None = None  # the newest position report seen
     _last_report: float = 0.0  # on the link's clock, when it was seen
 
@@ -435,10 +436,11 @@ class Flight(Plant):
     def _send_point(self, point: PathPoint, now: float) -> None:
         """A moving path's point, with as much of its motion as the mission sends as feed-forward."""
         feed_forward = self.mission.timing.feed_forward
+        moving, accelerating = feed_forward != "none", feed_forward == "velocity+acceleration"
         self.link.send_setpoint(point.position + self.origin, point.yaw,
-                                velocity_ned=point.velocity if feed_forward != "none" else None,
-                                acceleration_ned=point.acceleration if feed_forward == "velocity+acceleration" else None,
-                                yaw_rate=point.yaw_rate if feed_forward != "none" else None)
+                                velocity_ned=point.velocity if moving else None,
+                                acceleration_ned=point.acceleration if accelerating else None,
+                                yaw_rate=point.yaw_rate if moving else None)
         if self._recorder:
             self._recorder.setpoint(now, point.position, point.yaw)
 

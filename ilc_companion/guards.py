@@ -149,7 +149,8 @@ def broken_in_flight(position: np.ndarray, reference_row: np.ndarray, row: int, 
     over its limit, or outside the fence. One frame for all (the plants use NED)."""
     error = float(np.linalg.norm(np.asarray(reference_row[:3], dtype=float) - position))
     if error > max_tracking_error:
-        return f"tracking error {error:.2f} m at row {row} is over the mission's max_tracking_error {max_tracking_error} m"
+        return (f"tracking error {error:.2f} m at row {row} is over the mission's max_tracking_error "
+                f"{max_tracking_error} m")
     if np.any(position < fence_low) or np.any(position > fence_high):
         return f"the vehicle left the fence at row {row} (NED {[round(float(v), 2) for v in position]})"
     return None

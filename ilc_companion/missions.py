@@ -868,8 +868,8 @@ def _check_mission(doc: _Doc, m: Mission) -> None:
     if m.duration / slowest > MAX_DURATION * (1 + 1e-12):
         raise doc.error(("learning", "speeds"), f"at {slowest:g} of its speed the path streams for "
                                                 f"{m.duration / slowest:.4g} s, over the {MAX_DURATION:g} s one flight "
-                                                f"may: start the schedule at {_rounded_up(m.duration / MAX_DURATION):g} "
-                                                f"or faster")
+                                                f"may: start the schedule at "
+                                                f"{_rounded_up(m.duration / MAX_DURATION):g} or faster")
     too_large = laws.create(m.learning.law, m.learning.options).cost_problem(len(m.rows))
     if too_large:
         raise doc.error(("learning", "law"), f"{too_large}{_other_laws(len(m.rows))}")
@@ -893,7 +893,8 @@ def _check_mission(doc: _Doc, m: Mission) -> None:
     outside = np.flatnonzero(np.any((m.rows[:, :3] < lo) | (m.rows[:, :3] > hi), axis=1))
     if outside.size:
         j = int(outside[0])
-        raise doc.error(("safety", "fence"), f"reference row {j} at {[round(float(v), 3) for v in m.rows[j, :3]]} is outside "
+        where = [round(float(v), 3) for v in m.rows[j, :3]]
+        raise doc.error(("safety", "fence"), f"reference row {j} at {where} is outside "
                                              f"the fence; widen the fence or move the path")
     with np.errstate(over="ignore"):  # rows 1e200 apart inside a fence of 1e300: inf, refused below
         steps = np.linalg.norm(np.diff(m.rows[:, :3], axis=0), axis=1)

@@ -211,7 +211,8 @@ def _read_rows_csv(path: Path, columns: int | tuple[int, ...]) -> tuple[bool, np
         expected = allowed if not rows else (len(rows[0]),)
         if len(values) not in expected or not all(math.isfinite(v) for v in values[1 if start else 0:]):
             also = f" (or {', '.join(map(str, expected[1:]))})" if len(expected) > 1 else ""
-            raise RunFileError(f"{path}:{number}: expected {expected[0]} finite numbers{also}, got {line[:60]!r}: {fix}")
+            raise RunFileError(f"{path}:{number}: expected {expected[0]} finite numbers{also}, got {line[:60]!r}: "
+                               f"{fix}")
         has_start = has_start or start
         rows.append(values)
     if not rows:
@@ -404,7 +405,8 @@ class RunDirectory:
         try:
             summary = self.read_summary()
         except (OSError, ValueError) as problem:
-            raise RunFileError(f"{self.path} is not a run directory ({problem}); give the folder 'fly' printed") from None
+            raise RunFileError(f"{self.path} is not a run directory ({problem}); give the folder 'fly' "
+                               f"printed") from None
         self.check_mission(summary, mission)
         try:
             records = [IterationRecord.from_json(entry) for entry in summary.get("iterations", [])]

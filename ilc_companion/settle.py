@@ -75,7 +75,8 @@ class SettleDetector:
     def explain(self) -> str:
         limits = self.limits()
         asked = (f"asked for a spread within {limits['spread']:g} m, speed under {limits['speed']:g} m/s, drift under "
-                 f"{limits['drift']:g} m/s and {limits['distance']:g} m of the start over {self.timing.settle_hold:g} s")
+                 f"{limits['drift']:g} m/s and {limits['distance']:g} m of the start over "
+                 f"{self.timing.settle_hold:g} s")
         if self.best is None:
             return f"{asked}; no {self.timing.settle_hold:g} s of position reports came to measure"
         b = self.best

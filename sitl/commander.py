@@ -483,7 +483,8 @@ class Commander:
                 self._disarm("auto-disarmed after landing")
         else:
             delay = self.parameters["COM_DISARM_PRFLT"]
-            if delay >= 0 and now - self._armed_at >= delay and self.mode != FlightMode.TAKEOFF and not self._guided_takeoff:
+            taking_off = self.mode == FlightMode.TAKEOFF or self._guided_takeoff
+            if delay >= 0 and now - self._armed_at >= delay and not taking_off:
                 self._disarm("auto-disarmed: no take-off after arming")
 
     def _disarm(self, why: str) -> None:

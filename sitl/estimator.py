@@ -49,6 +49,7 @@ class Estimator:
     def update(self, now: float, physics: Physics, disturbances: Disturbances) -> Estimate:
         e = self.estimate
         _estimate(physics.state, disturbances.bias, disturbances.position_noise, disturbances.velocity_noise,
-                  disturbances.attitude_bias, disturbances.attitude_noise, e.position, e.velocity, e.euler, e.quaternion, e.body_rates)
+                  disturbances.attitude_bias, disturbances.attitude_noise, e.position, e.velocity, e.euler,
+                  e.quaternion, e.body_rates)
         e.position_valid = now >= self.convergence_time
         return e

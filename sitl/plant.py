@@ -130,7 +130,8 @@ class InProcessPlant(Plant):
         self._phase("return")
         self._hold_row(start, max(1, int(round(max(timing.hover_after, 0.1) * sim.rate))))
         rms, largest = tracking_error(reference_path, np.array(times), np.array(positions))
-        return FlownTable(positions_from_ned(np.array(sampled), mission.frame), yaw=yaw_from_ned(headings, mission.frame),
+        return FlownTable(positions_from_ned(np.array(sampled), mission.frame),
+                          yaw=yaw_from_ned(headings, mission.frame),
                           t0=t0, rms_continuous=rms, max_error=largest, hover_noise=settle.hover_noise)
 
     def _sample(self) -> Sample:

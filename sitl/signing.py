@@ -57,7 +57,8 @@ class SigningState:
             return int(data["timestamp"]), streams
         except (OSError, ValueError, KeyError, TypeError, OverflowError) as problem:
             raise SigningKeyError(f"signing state {self.path} is unreadable ({problem.__class__.__name__}: "
-                                  f"{problem}): delete it to start afresh (packets signed in the last minute could then be replayed "
+                                  f"{problem}): delete it to start afresh (packets signed in the last minute could "
+                                  f"then be replayed "
                                   f"once)") from None
 
     def save(self, timestamp: int, streams: dict[tuple[int, int, int], int]) -> None:

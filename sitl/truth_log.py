@@ -14,7 +14,8 @@ COLUMNS = (
 class TruthLog:
     def __init__(self, path: str, rate_hz: float = 50.0):
         self._file = open(path, "w", encoding="utf-8", buffering=1 << 16)
-        self._file.write(f"# ground truth of the ilc-companion SITL; repeatable = steady wind + gust field\n{COLUMNS}\n")
+        self._file.write(f"# ground truth of the ilc-companion SITL; repeatable = steady wind + gust field\n"
+                         f"{COLUMNS}\n")
         self._period_us = int(round(1e6 / rate_hz))
         self._next_us = 0
         self._next_flush_us = 0

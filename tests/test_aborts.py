@@ -86,7 +86,8 @@ def test_ctrl_c_holds_then_lands(tmp_path):
     assert process.returncode == 130
     assert "interrupted; the vehicle was told to hold, then to land" in stderr and "Traceback" not in stderr
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
-    assert summary["stop_reason"] == "stopped: interrupted (Ctrl-C or SIGTERM); the vehicle was told to hold, then to land"
+    assert summary["stop_reason"] == ("stopped: interrupted (Ctrl-C or SIGTERM); the vehicle was told to hold, "
+                                      "then to land")
     assert final["armed"] == 0 and abs(final["true_d"]) < 0.02
     modes = mode_sequence(sitl.read_truth())
     assert modes[modes.index("offboard") + 1:][:2] == ["hold", "land"]

@@ -105,7 +105,8 @@ def one_period(vehicle, yaw, acceleration):
 def test_acceleration_feed_forward_is_a_tilt_of_a_over_g(vehicle, yaw):
     g = vehicle.gravity
     forward, right = 1.0, -0.5  # m/s^2 along the nose and to its right
-    acceleration = (forward * math.cos(yaw) - right * math.sin(yaw), forward * math.sin(yaw) + right * math.cos(yaw), 0.0)
+    acceleration = (forward * math.cos(yaw) - right * math.sin(yaw),
+                    forward * math.sin(yaw) + right * math.cos(yaw), 0.0)
     roll, pitch, thrust = one_period(vehicle, yaw, acceleration)
     assert pitch == pytest.approx(-forward / g, rel=1e-9)  # nose down to speed up forwards
     assert roll == pytest.approx(right / g, rel=1e-9)  # right side down to speed up to the right

@@ -26,7 +26,8 @@ def apply_readme_examples(root: Path) -> list[str]:
     """Write each example file and its registration line into the copy at `root`; their paths."""
     section = _extending_section()
     written = []
-    for match in re.finditer(r"`(ilc_companion/[\w/]+\.py)`(?:(?!```).)*?```python\n(.*?)```\n\n(.*?)\n\n", section, re.S):
+    example = r"`(ilc_companion/[\w/]+\.py)`(?:(?!```).)*?```python\n(.*?)```\n\n(.*?)\n\n"
+    for match in re.finditer(example, section, re.S):
         path, code, registration = match.group(1), match.group(2), " ".join(match.group(3).split())
         (root / path).write_text(code)
         written.append(path)

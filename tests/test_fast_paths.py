@@ -36,7 +36,8 @@ def test_lemniscate_fast_flies_with_feed_forward_and_learns_where_a_staircase_ab
     assert len(moving) > 100 and max(abs(m.afx) + abs(m.afy) for m in moving) > 0.5
     # The same rows as today's staircase: the autopilot lags by about v / Kp and the flight aborts.
     staircase = (REPO / "missions" / "lemniscate-fast.yaml").read_text().replace(
-        "interpolation: spline", "interpolation: hold").replace("feed_forward: velocity+acceleration", "feed_forward: none")
+        "interpolation: spline", "interpolation: hold").replace("feed_forward: velocity+acceleration",
+                                                                "feed_forward: none")
     (tmp_path / "staircase.yaml").write_text(staircase)
     held = fly(tmp_path / "held", tmp_path / "staircase.yaml", "--iterations", "0")
     assert held.returncode == 1 and "tracking error" in json.loads(held.stdout.splitlines()[-1])["error"]

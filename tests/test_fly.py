@@ -143,7 +143,8 @@ def test_unreachable_vehicle_is_a_one_line_error(tmp_path):
 def fly_until_row(vehicle: int | str | None, out: Path, row: int, *extra: str, **popen) -> subprocess.Popen:
     """Start `fly --connect` against the SITL on UDP port `vehicle` (or a connection string; None:
     `fly` starts its bundled SITL); return once it streams `row`."""
-    connect = [] if vehicle is None else ["--connect", f"udpin:127.0.0.1:{vehicle}" if isinstance(vehicle, int) else vehicle]
+    address = f"udpin:127.0.0.1:{vehicle}" if isinstance(vehicle, int) else vehicle
+    connect = [] if vehicle is None else ["--connect", address]
     process = subprocess.Popen(
         [sys.executable, "-m", "ilc_companion.cli", "fly", *connect,
          "--iterations", "0", "--out", str(out), "--json", *extra],
@@ -270,8 +271,9 @@ def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
     """Heartbeats go on but positions stop: the link loses every LOCAL_POSITION_NED, however often
     the companion asks for it again (a radio starved of bandwidth)."""
     port = free_udp_port()
-    with LinkProxy(port) as proxy, SitlProcess(api_port=proxy.vehicle_port, wind="lab", truth_log=tmp_path / "truth.csv",
-                                               params=NO_FAILSAFE_TRIP, **EXACT) as sitl:
+    with LinkProxy(port) as proxy, SitlProcess(api_port=proxy.vehicle_port, wind="lab",
+                                               truth_log=tmp_path / "truth.csv", params=NO_FAILSAFE_TRIP,
+                                               **EXACT) as sitl:
         process = fly_until_row(port, tmp_path / "runs", 3, "--exact-lockstep")
         try:
             proxy.dropped_down = {"LOCAL_POSITION_NED"}
@@ -293,9 +295,9 @@ def test_telemetry_stall_stops_the_flight_and_keeps_the_logs(tmp_path):
 @pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130), (signal.SIGHUP, 129)])
 def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_path, signum, status):
     port = free_udp_port()
-    process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-                                "--out", str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
+    process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--connect",
+                                f"udpin:127.0.0.1:{port}", "--out", str(tmp_path)], cwd=REPO,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(3.0)  # waiting for the vehicle's heartbeat
     process.send_signal(signum)
     _, stderr = process.communicate(timeout=30)

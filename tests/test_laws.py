@@ -380,7 +380,8 @@ def test_every_law_learns_the_heading_through_the_wrap_and_leaves_x_y_z_as_they_
     without_yaw, still = fly(0.0)
     assert yaw_rms[0] > 0.04  # the lag and the offset, not a wrap read as a turn (that would be ~6 rad)
     assert yaw_rms[-1] < 0.5 * yaw_rms[0], yaw_rms
-    np.testing.assert_array_equal(without_yaw[:, :, 3], np.broadcast_to(start_and_rows[:, 3], without_yaw[:, :, 3].shape))
+    np.testing.assert_array_equal(without_yaw[:, :, 3],
+                                  np.broadcast_to(start_and_rows[:, 3], without_yaw[:, :, 3].shape))
     np.testing.assert_allclose(still, still[0])  # nothing learned, nothing changed
     np.testing.assert_array_equal(with_yaw[:, :, :3], without_yaw[:, :, :3])
 

@@ -313,7 +313,8 @@ def test_arming_refusal_is_acked_with_its_reason(rig):
 def test_px4_takeoff_altitude_is_amsl(rig):
     rig.command(rig.api, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     rig.api.receive()
-    rig.api.send(rig.api.mav.command_long_encode(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, ORIGIN[2] + 2.0))
+    rig.api.send(rig.api.mav.command_long_encode(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0,
+                                                 ORIGIN[2] + 2.0))
     rig.tick()
     replies = rig.api.receive()
     assert [m.result for m in replies if m.get_type() == "COMMAND_ACK"] == [mavlink.MAV_RESULT_ACCEPTED]
@@ -355,7 +356,8 @@ def test_land_and_return_reach_the_commander(rig):
 
 
 def test_autopilot_version_on_request(rig):
-    for command, params in ((mavlink.MAV_CMD_REQUEST_MESSAGE, (148,)), (mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,))):
+    for command, params in ((mavlink.MAV_CMD_REQUEST_MESSAGE, (148,)),
+                            (mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,))):
         rig.api.receive()
         rig.api.send(rig.api.mav.command_long_encode(1, 1, command, 0, *(list(params) + [0] * 6)[:7]))
         rig.tick()
@@ -447,7 +449,8 @@ def test_set_message_interval_is_per_link(rig):
         return count(client.receive(), kind)
 
     assert per_second(rig.api) == 50
-    assert rig.command(rig.api, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 100_000).result == mavlink.MAV_RESULT_ACCEPTED
+    answer = rig.command(rig.api, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 100_000)
+    assert answer.result == mavlink.MAV_RESULT_ACCEPTED
     assert per_second(rig.api) == 10
     assert per_second(rig.gcs) == 50
     assert rig.command(rig.api, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, -1).result == mavlink.MAV_RESULT_ACCEPTED
@@ -532,7 +535,8 @@ def test_telemetry_reports_the_estimate(rig):
     assert attitude.yawspeed == pytest.approx(0.03, abs=1e-6)
     assert rig.sim.time_us // 1000 - 20 < attitude.time_boot_ms <= rig.sim.time_us // 1000
     quaternion = latest["ATTITUDE_QUATERNION"]
-    assert (quaternion.q1, quaternion.q2, quaternion.q3, quaternion.q4) == pytest.approx((0.7, 0.1, -0.1, -0.7), abs=1e-6)
+    assert (quaternion.q1, quaternion.q2, quaternion.q3, quaternion.q4) == pytest.approx((0.7, 0.1, -0.1, -0.7),
+                                                                                         abs=1e-6)
     local = latest["LOCAL_POSITION_NED"]
     assert (local.x, local.y, local.z, local.vz) == pytest.approx((1.0, -2.0, -3.0, -0.1), abs=1e-6)
     glob = latest["GLOBAL_POSITION_INT"]
@@ -660,7 +664,8 @@ def test_param_read_by_name_and_index(rig):
     # param_id arrives NUL-padded; anything after the first NUL is not part of the name.
     message = rig.api.mav.param_request_read_encode(1, 1, b"COM_OF_LOSS_T\0\0x", -1)
     [value] = rig.exchange(rig.api, message, "PARAM_VALUE")
-    assert (value.param_id, value.param_value, value.param_index) == ("COM_OF_LOSS_T", 1.0, store.index_of("COM_OF_LOSS_T"))
+    assert (value.param_id, value.param_value, value.param_index) == ("COM_OF_LOSS_T", 1.0,
+                                                                      store.index_of("COM_OF_LOSS_T"))
     [value] = rig.exchange(rig.api, rig.api.mav.param_request_read_encode(1, 1, b"", 0), "PARAM_VALUE")
     assert value.param_id == store.by_index(0).name
     assert rig.exchange(rig.api, rig.api.mav.param_request_read_encode(1, 1, b"NO_SUCH", -1), "PARAM_VALUE") == []
@@ -700,19 +705,23 @@ def test_px4_integer_parameters_are_bytewise(rig):
     [value] = rig.exchange(rig.api, rig.api.mav.param_request_read_encode(1, 1, b"SYS_AUTOSTART", -1), "PARAM_VALUE")
     assert value.param_type == int32
     assert from_bytewise(value.param_value) == 4901
-    [echo] = rig.exchange(rig.api, rig.api.mav.param_set_encode(1, 1, b"COM_OBL_RC_ACT", bytewise(3), int32), "PARAM_VALUE")
+    [echo] = rig.exchange(rig.api, rig.api.mav.param_set_encode(1, 1, b"COM_OBL_RC_ACT", bytewise(3), int32),
+                          "PARAM_VALUE")
     assert from_bytewise(echo.param_value) == 3
     assert rig.sim.parameters["COM_OBL_RC_ACT"] == 3.0
 
 
 def test_ardupilot_integer_parameters_are_cast(copter):
     int32 = mavlink.MAV_PARAM_TYPE_INT32
-    [value] = copter.exchange(copter.api, copter.api.mav.param_request_read_encode(1, 1, b"SYS_AUTOSTART", -1), "PARAM_VALUE")
+    [value] = copter.exchange(copter.api, copter.api.mav.param_request_read_encode(1, 1, b"SYS_AUTOSTART", -1),
+                              "PARAM_VALUE")
     assert value.param_value == 4901.0
-    [echo] = copter.exchange(copter.api, copter.api.mav.param_set_encode(1, 1, b"COM_OBL_RC_ACT", 5.0, int32), "PARAM_VALUE")
+    [echo] = copter.exchange(copter.api, copter.api.mav.param_set_encode(1, 1, b"COM_OBL_RC_ACT", 5.0, int32),
+                             "PARAM_VALUE")
     assert echo.param_value == 5.0
     assert copter.sim.parameters["COM_OBL_RC_ACT"] == 5.0
-    message = copter.api.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 0, 1, 0, 0, 0, 0, 0, 0)
+    message = copter.api.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 0, 1, 0, 0, 0,
+                                                 0, 0, 0)
     [version] = copter.exchange(copter.api, message, "AUTOPILOT_VERSION")
     assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     assert not version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
@@ -848,7 +857,8 @@ def test_setpoints_the_autopilot_cannot_fly_are_ignored(rig):
 
 
 def arm_packet(client) -> bytes:
-    return client.packet(client.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    return client.packet(client.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
+                                                        0, 0))
 
 
 def unknown_message_packet() -> bytes:
@@ -962,7 +972,8 @@ def test_signing_drops_unsigned_packets_and_signs_its_own():
         signed.tick()
         stranger = Client(signed.api.port)  # no key
         try:
-            stranger.send(stranger.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+            stranger.send(stranger.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0,
+                                                           0, 0, 0))
             stranger.send(stranger.mav.radio_status_encode(200, 190, 90, 80, 60, 0, 0))
             signed.tick()
             assert not signed.commander.armed

@@ -1122,10 +1122,12 @@ def test_csv_file_over_the_size_limit_is_refused_without_reading_it_all(tmp_path
 
 
 @pytest.mark.parametrize("frame, z, fence, says", [
-    ("enu", "-1.0", "{min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, 2.0]}", "safety.fence.min: the fence's floor is 2 m below"),
+    ("enu", "-1.0", "{min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, 2.0]}",
+     "safety.fence.min: the fence's floor is 2 m below"),
     ("enu", "-1.0", "{min: [-1.6, -1.6, 0.0], max: [1.6, 1.6, 2.0]}", "reference: reference row 0 is at z = -1, below"),
     ("enu", "0.0", "{min: [-1.6, -1.6, 0.0], max: [1.6, 1.6, 2.0]}", "reference: reference row 0 is at z = 0, on the"),
-    ("ned", "1.0", "{min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, 2.0]}", "safety.fence.max: the fence's floor is 2 m below"),
+    ("ned", "1.0", "{min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, 2.0]}",
+     "safety.fence.max: the fence's floor is 2 m below"),
     ("ned", "1.0", "{min: [-1.6, -1.6, -2.0], max: [1.6, 1.6, 0.0]}", "reference row 0 is at z = 1, below the ground"),
 ])
 def test_a_path_or_fence_below_the_ground_is_a_mission_error(tmp_path, frame, z, fence, says):
@@ -1557,6 +1559,7 @@ def load_mission_text(text: str) -> np.ndarray:
 def test_a_speed_schedule_whose_slow_stage_streams_too_long_is_refused(tmp_path):
     text = edit(LEMNISCATE_TEXT, "  stop_on_criterion: false", "  speeds: [0.001, 1.0]\n  stop_on_criterion: false")
     assert_error(write(tmp_path, text), line_of(text, "speeds:"), "learning.speeds",
-                 "at 0.001 of its speed the path streams for 4.3e+04 s, over the 1800 s", "start the schedule at 0.0239")
+                 "at 0.001 of its speed the path streams for 4.3e+04 s, over the 1800 s",
+                 "start the schedule at 0.0239")
     fine = load_mission(str(write(tmp_path, edit(text, "[0.001, 1.0]", "[0.5, 1.0]"), "fine.yaml")))
     assert fine.summary()["slowest_flight_s"] == 2 * fine.summary()["duration_s"]

@@ -542,8 +542,8 @@ def test_resume_of_a_run_that_flew_all_its_flights_is_refused_before_anything_st
         Session.resume(session.run_dir, mission, None)
     assert Session.resume(session.run_dir, mission, 2).iterations == 2
     summary = json.loads((session.run_dir / "summary.json").read_text())
-    for damage in ({"iteration_limit": -1}, {"iteration_limit": 1e300}, {"origin": {"mode": "takeoff",
-                                                                                    "local_ned": [float("nan"), 0, 0]}}):
+    for damage in ({"iteration_limit": -1}, {"iteration_limit": 1e300},
+                   {"origin": {"mode": "takeoff", "local_ned": [float("nan"), 0, 0]}}):
         (session.run_dir / "summary.json").write_text(json.dumps({**summary, **damage}))
         with pytest.raises(SessionError, match="summary.json is not one fly wrote"):
             Session.resume(session.run_dir, mission, None if "iteration_limit" in damage else 5)
@@ -607,9 +607,10 @@ def test_the_loop_alone_learns_without_files_or_a_vehicle():
 def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
     from ilc_companion.run_directory import IterationRecord
 
-    entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "max_error": 0.3, "t0": 12.5, "waypoint_rate": 1.0, "speed": 1.0,
-             "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": None,
-             "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "yaw_rms_deg": 0.4, "law": "p-type",
+    entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "max_error": 0.3, "t0": 12.5, "waypoint_rate": 1.0,
+             "speed": 1.0, "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": None,
+             "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "yaw_rms_deg": 0.4,
+             "law": "p-type",
              "gain": [0.2, 0.2, 0.0, 0.0], "options": {}, "vehicle": {"plant": "in-process SITL"},
              "seeds": {"sitl_noise": 0}, "battery": 0.8}
     assert IterationRecord.from_json(entry).to_json() == entry

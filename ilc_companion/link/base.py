@@ -36,7 +36,8 @@ class Sample:
 # What autopilots say when they arm or disarm (PX4 "Armed by external command", "[cmd] Disarmed by
 # RC"; ArduCopter "Arming motors", "Disarming motors"; the bundled SITL "Armed", "Disarmed: why").
 # "Arming denied", "PreArm: ..." and "Disarming denied" say nothing changed.
-ARMING_TEXT = re.compile(r"^(?:\[\w+\]\s*)?(?:(?P<armed>armed\b|arming motors\b)|(?P<disarmed>disarmed\b|disarming motors\b))",
+ARMING_TEXT = re.compile(r"^(?:\[\w+\]\s*)?"
+                         r"(?:(?P<armed>armed\b|arming motors\b)|(?P<disarmed>disarmed\b|disarming motors\b))",
                          re.IGNORECASE)
 
 

@@ -20,8 +20,9 @@ Who may drive it: one companion, the vehicle's for the life of the SITL: the pee
 link sends (--api-port, where `fly` listens for its own SITL), or the address given with
 --lockstep-companion, or with `--lockstep-companion any` the first peer whose grant it takes; its
 system and component ids are pinned at its first grant. Grants and releases from anyone else are
-refused (the vehicle counts them), and with signing on each of them must be signed. The companion, for its part, takes answers only from its vehicle: the system and
-component ids of its heartbeat and, on UDP, the address it came from.
+refused (the vehicle counts them), and with signing on each of them must be signed. The companion,
+for its part, takes answers only from its vehicle: the system and component ids of its heartbeat
+and, on UDP, the address it came from.
 
 A grant may carry the vehicle at most MAX_GRANT_AHEAD_MS past the tick it stands at: a vehicle
 stepping towards a later one would read none of its links for as long (a grant of 2e9 ms is 23

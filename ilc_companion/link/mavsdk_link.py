@@ -160,12 +160,14 @@ class MavsdkLink(VehicleLink):
         s = self.status
         if kind == "position":
             f = json.loads(value)
-            return self._heard_position(f["time_boot_ms"] / 1000.0, (f["x"], f["y"], f["z"]), (f["vx"], f["vy"], f["vz"]))
+            return self._heard_position(f["time_boot_ms"] / 1000.0, (f["x"], f["y"], f["z"]),
+                                        (f["vx"], f["vy"], f["vz"]))
         if kind == "attitude":
             # MAVSDK stamps attitudes on its own clock: they tell nothing of the vehicle's time. The
             # newest position report's stamp is on it, within a report interval of this one.
             t = self.last_sample.time if self.last_sample is not None else value.timestamp_us / 1e6
-            self._heard_attitude(t, np.radians([value.roll_deg, value.pitch_deg, value.yaw_deg]), on_vehicle_clock=False)
+            self._heard_attitude(t, np.radians([value.roll_deg, value.pitch_deg, value.yaw_deg]),
+                                 on_vehicle_clock=False)
         elif kind == "heartbeat":
             self._heard_heartbeat()
         elif kind == "mode":
