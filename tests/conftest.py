@@ -33,9 +33,9 @@ def _no_real_autopilot_beside(request, monkeypatch):
     if request.node.get_closest_marker("autopilot") or os.environ.get(HOLDS_A_SHARE):
         yield
         return
-    from autopilots import machine_shared
+    from autopilots import machine_alone, machine_shared
 
-    share = machine_shared()
+    share = machine_alone() if request.node.get_closest_marker("alone") else machine_shared()
     monkeypatch.setenv(HOLDS_A_SHARE, "1")
     try:
         yield

@@ -74,6 +74,10 @@ def test_stamps_off_the_vehicle_clock_never_engage_it():
     assert not lockstep.wait(20.5, True, [], lambda: None)
 
 
+# Starved of CPU beside three other workers' SITLs, the SITL at 7x stopped its unrequested streams,
+# the heartbeat among them, for 3.5 s during the take-off (seen in CI, and on c961c0f beside three
+# busy loops): the test measures a free-running pace, so it takes the machine to itself.
+@pytest.mark.alone
 def test_a_stopped_companion_costs_the_vehicle_no_time(tmp_path):
     """SIGSTOP `fly` for 0.4 s of wall time mid-table with the SITL at 7x: free-running, that is
     2.8 s of vehicle time on one row (and the failsafe); in lockstep the stream shows no gap over
