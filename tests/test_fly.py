@@ -97,8 +97,11 @@ def test_fly_one_iteration_on_the_bundled_sitl(tmp_path):
     assert summary["seeds"] == {"sitl_noise": 0}
 
 
+# MAVSDK's timers are wall-clock (no lockstep): at 8x a row lasts 125 ms of wall time, and beside three
+# workers' SITLs the companion woke too late for two of them (rows 6 and 23 skipped, in CI).
+@pytest.mark.alone
 def test_fly_with_the_mavsdk_backend(tmp_path):
-    # At the speed `fly` gives a MAVSDK flight its bundled SITL (MAVSDK's timers are wall-clock: no lockstep).
+    # At the speed `fly` gives a MAVSDK flight its bundled SITL.
     result = fly("--mission", "lemniscate", "--iterations", "0", "--backend", "mavsdk", "--speed", "8",
                  "--out", str(tmp_path), "--quiet")
     assert result.returncode == 0, result.stderr
