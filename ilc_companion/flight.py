@@ -435,12 +435,9 @@ class Flight(Plant):
 
     def _send_point(self, point: PathPoint, now: float) -> None:
         """A moving path's point, with as much of its motion as the mission sends as feed-forward."""
-        feed_forward = self.mission.timing.feed_forward
-        moving, accelerating = feed_forward != "none", feed_forward == "velocity+acceleration"
-        self.link.send_setpoint(point.position + self.origin, point.yaw,
-                                velocity_ned=point.velocity if moving else None,
-                                acceleration_ned=point.acceleration if accelerating else None,
-                                yaw_rate=point.yaw_rate if moving else None)
+        velocity, acceleration, yaw_rate = point.motion(self.mission.timing.feed_forward)
+        self.link.send_setpoint(point.position + self.origin, point.yaw, velocity_ned=velocity,
+                                acceleration_ned=acceleration, yaw_rate=yaw_rate)
         if self._recorder:
             self._recorder.setpoint(now, point.position, point.yaw)
 

@@ -37,6 +37,12 @@ class PathPoint:
     acceleration: np.ndarray  # (3,) m/s^2
     yaw_rate: float  # rad/s
 
+    def motion(self, feed_forward: str) -> tuple:
+        """(velocity, acceleration, yaw rate) as much of them as `feed_forward` sends; None: not sent."""
+        moving, accelerating = feed_forward != "none", feed_forward == "velocity+acceleration"
+        return (self.velocity if moving else None, self.acceleration if accelerating else None,
+                self.yaw_rate if moving else None)
+
 
 def wrap_angle(angle):
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi

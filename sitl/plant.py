@@ -140,40 +140,31 @@ class InProcessPlant(Plant):
 
     def _hold_row(self, row: np.ndarray, steps: int) -> None:
         """Command one row (NED about the origin) for `steps` control periods, offboard from the first."""
-        sim = self.sim
         for _ in range(steps):
-            sim.commander.offboard_setpoint(row[:3] + self.origin, row[3])
-            if not self._offboard:
-                sim.commander.request_mode(FlightMode.OFFBOARD)
-                self._offboard = True
-            sim.step()
-            self._steps += 1
-            if self._recorder and self._steps % REPORT_EVERY == 0:
-                estimate = sim.estimate
-                self._recorder.vehicle(sim.time, estimate.position - self.origin, estimate.velocity,
-                                       estimate.euler)
-                self._recorder.setpoint(sim.time, row[:3], row[3])
+            self._step(row[:3], row[3])
 
     def _follow(self, path: TablePath, steps: int) -> None:
         """Command a moving path's point at every control period for `steps` periods, with the
         motion the mission sends as feed-forward."""
-        feed_forward = self.mission.timing.feed_forward
-        sim = self.sim
         for _ in range(steps):
-            point = path.at(sim.time)
-            motion = {}
-            if feed_forward != "none":
-                motion = {"velocity": point.velocity, "yaw_rate": point.yaw_rate}
-            if feed_forward == "velocity+acceleration":
-                motion["acceleration"] = point.acceleration
-            sim.commander.offboard_setpoint(point.position + self.origin, point.yaw, **motion)
-            sim.step()
-            self._steps += 1
-            if self._recorder and self._steps % REPORT_EVERY == 0:
-                estimate = sim.estimate
-                self._recorder.vehicle(sim.time, estimate.position - self.origin, estimate.velocity,
-                                       estimate.euler)
-                self._recorder.setpoint(sim.time, point.position, point.yaw)
+            point = path.at(self.sim.time)
+            velocity, acceleration, yaw_rate = point.motion(self.mission.timing.feed_forward)
+            self._step(point.position, point.yaw, velocity=velocity, acceleration=acceleration, yaw_rate=yaw_rate)
+
+    def _step(self, position: np.ndarray, yaw: float, **motion) -> None:
+        """One control period with this setpoint (NED about the origin), offboard from the first;
+        the estimate and the setpoint recorded at the report rate."""
+        sim = self.sim
+        sim.commander.offboard_setpoint(position + self.origin, yaw, **motion)
+        if not self._offboard:
+            sim.commander.request_mode(FlightMode.OFFBOARD)
+            self._offboard = True
+        sim.step()
+        self._steps += 1
+        if self._recorder and self._steps % REPORT_EVERY == 0:
+            estimate = sim.estimate
+            self._recorder.vehicle(sim.time, estimate.position - self.origin, estimate.velocity, estimate.euler)
+            self._recorder.setpoint(sim.time, position, yaw)
 
     def _run(self, seconds: float) -> None:
         for _ in range(int(round(seconds * self.sim.rate))):
