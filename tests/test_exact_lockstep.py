@@ -198,21 +198,8 @@ def test_a_stranger_s_lockstep_messages_change_nothing_in_a_fly(tmp_path):
     port and LOCKSTEP answers to the companion's: the flight is the one flown without it, digit for
     digit, and the vehicle says it refused them. (It used to run off towards a grant of 23 days, and
     the companion's clock to jump: exit 1, the vehicle landing by failsafe.)"""
-    alone = fly("--iterations", "0", "--out", str(tmp_path / "alone"))
-    assert alone.returncode == 0, alone.stderr
-    process = fly_until_row(None, tmp_path / "beside", 3, "--no-report")
-    stop = threading.Event()
-    try:
-        companion_port, vehicle_port = ports_of_fly(process)
-        stranger = threading.Thread(target=lockstep_stranger, args=(vehicle_port, companion_port, stop))
-        stranger.start()
-        _, stderr = process.communicate(timeout=120)
-    finally:
-        stop.set()
-        if process.poll() is None:
-            process.kill()
-    stranger.join(timeout=5)
-    assert process.returncode == 0, stderr
+    returncode, stderr = fly_alone_and_beside(tmp_path, lockstep_stranger)
+    assert returncode == 0, stderr
     assert mse_of(tmp_path / "beside") == mse_of(tmp_path / "alone")
     refused = re.search(r"refused (\d+) lockstep messages not from its companion", stderr)
     assert refused and int(refused.group(1)) > 10, stderr[-2000:]
@@ -314,13 +301,23 @@ def test_a_stranger_s_disarm_texts_and_heartbeats_change_nothing_in_a_fly(tmp_pa
     """Someone on the network sends the companion 'Disarmed' texts and disarmed heartbeats under the
     vehicle's ids: the flight goes on as flown without them (it used to stop at once, 'disarmed in
     flight', leaving an armed vehicle uncommanded in the air)."""
+    returncode, stderr = fly_alone_and_beside(tmp_path, lambda vehicle_port, companion_port, stop:
+                                              arming_stranger(companion_port, stop))
+    assert returncode == 0, stderr
+    assert mse_of(tmp_path / "beside") == mse_of(tmp_path / "alone")
+
+
+def fly_alone_and_beside(tmp_path, stranger_at):
+    """Fly the reference once alone (tmp_path/alone) and once with `stranger_at(vehicle_port,
+    companion_port, stop)` running in a thread from row 3 on (tmp_path/beside): the second fly's
+    (exit status, stderr)."""
     alone = fly("--iterations", "0", "--out", str(tmp_path / "alone"))
     assert alone.returncode == 0, alone.stderr
     process = fly_until_row(None, tmp_path / "beside", 3, "--no-report")
     stop = threading.Event()
     try:
-        companion_port, _ = ports_of_fly(process)
-        stranger = threading.Thread(target=arming_stranger, args=(companion_port, stop))
+        companion_port, vehicle_port = ports_of_fly(process)
+        stranger = threading.Thread(target=stranger_at, args=(vehicle_port, companion_port, stop))
         stranger.start()
         _, stderr = process.communicate(timeout=120)
     finally:
@@ -328,5 +325,4 @@ def test_a_stranger_s_disarm_texts_and_heartbeats_change_nothing_in_a_fly(tmp_pa
         if process.poll() is None:
             process.kill()
     stranger.join(timeout=5)
-    assert process.returncode == 0, stderr
-    assert mse_of(tmp_path / "beside") == mse_of(tmp_path / "alone")
+    return process.returncode, stderr

@@ -119,9 +119,10 @@ def test_link_cut_mid_flight_the_vehicle_fails_safe(tmp_path):
     assert tlog_types(run / "flights" / "link_from_000.tlog")["COMMAND_ACK"] >= 2  # arm, take-off, offboard
 
 
-def test_pilot_takes_over_and_the_companion_lets_go(tmp_path):
-    """Someone switches to Position mode mid-table (an RC switch; here a second ground station):
-    the companion stops streaming, commands nothing more, and says so."""
+def fly_while_a_pilot_commands(tmp_path, command: int, *params: float):
+    """Fly the reference on a SITL of the test's own (exact lockstep, paced to 20x, its setpoints
+    logged) while a second ground station sends `command` at row 3; once `fly` has exited, 10 s more
+    of vehicle time (released, it must not act later). (process, its stderr, the truth, the setpoint log)."""
     setpoint_log = tmp_path / "setpoints.csv"
     port = free_udp_port()
     with SitlProcess(api_port=port, speed=EXACT_PACED["speed"], wind="lab", truth_log=tmp_path / "truth.csv",
@@ -130,16 +131,24 @@ def test_pilot_takes_over_and_the_companion_lets_go(tmp_path):
         process = fly_until_row(port, tmp_path / "runs", 3, "--exact-lockstep")
         pilot = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=240)
         try:
-            pilot.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
-                                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0, 0, 0, 0, 0)  # POSCTL
+            values = list(params) + [0.0] * (7 - len(params))
+            pilot.mav.command_long_send(1, 1, command, 0, *values)
             _, stderr = process.communicate(timeout=60)
         finally:
             pilot.close()
             if process.poll() is None:
                 process.kill()
-        time.sleep(0.5)  # 10 s of vehicle time after the companion exits and releases it: it must not act later
+        time.sleep(0.5)
         sitl.stop()
         truth = sitl.read_truth()
+    return process, stderr, truth, setpoint_log
+
+
+def test_pilot_takes_over_and_the_companion_lets_go(tmp_path):
+    """Someone switches to Position mode mid-table (an RC switch; here a second ground station):
+    the companion stops streaming, commands nothing more, and says so."""
+    process, stderr, truth, setpoint_log = fly_while_a_pilot_commands(
+        tmp_path, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3)  # POSCTL
     assert process.returncode == 1
     assert "left offboard mode (now position" in last_line(stderr) and "does not fight it" in stderr
     modes = mode_sequence(truth)
@@ -195,25 +204,11 @@ def test_ctrl_c_right_after_the_vehicle_accepted_arm_holds_and_lands(tmp_path):
 
 def test_a_vehicle_disarmed_in_the_air_is_its_own_stop_and_is_told_nothing_more(tmp_path):
     """A ground station force-disarms the vehicle mid-table (a pilot's kill switch does the same): the
-    companion stops streaming at once, commands nothing more (no hold, no land to a falling vehicle)
+    companion stops streaming, commands nothing more (no hold, no land to a falling vehicle)
     and says it disarmed, not that a fence or the tracking error stopped it."""
-    setpoint_log = tmp_path / "setpoints.csv"
-    port = free_udp_port()
-    with SitlProcess(api_port=port, speed=EXACT_PACED["speed"], wind="lab", truth_log=tmp_path / "truth.csv",
-                     params=FAILSAFE_AT_SPEED,
-                     extra_args=[*EXACT_PACED["extra_args"], "--setpoint-log", str(setpoint_log)]) as sitl:
-        process = fly_until_row(port, tmp_path / "runs", 3, "--exact-lockstep")
-        pilot = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl.info['bound']['api']}", source_system=240)
-        try:
-            pilot.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
-            _, stderr = process.communicate(timeout=60)
-        finally:
-            pilot.close()
-            if process.poll() is None:
-                process.kill()
-        sitl.stop()
-        truth = sitl.read_truth()
-        commands = commands_after_disarm(only_run(tmp_path / "runs") / "flights" / "flight_000.tlog")
+    process, stderr, truth, setpoint_log = fly_while_a_pilot_commands(
+        tmp_path, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)  # forced, as a kill switch is
+    commands = commands_after_disarm(only_run(tmp_path / "runs") / "flights" / "flight_000.tlog")
     assert process.returncode == 1
     error = last_line(stderr)
     assert "the vehicle disarmed in flight (it said 'Disarmed" in error and "nothing more was commanded" in error, error
