@@ -27,7 +27,7 @@ from .missions import Mission
 from .plant import ControlTaken, FlightAborted, FlightError, FlightFiles, Plant, VehicleDisarmed
 from .recorder import FlightRecorder
 from .settle import SettleDetector
-from .trajectory import PathPoint, TablePath, tracking_error
+from .trajectory import PathPoint, TablePath, tracking_figures
 
 
 LAST_COMMAND_REFUSED = "the vehicle did not take the companion's last command: watch it"
@@ -291,7 +291,7 @@ class Flight(Plant):
                         recorder.waypoint(now, row, n)
                         recorder.reference(now, reference[row])
                 if moving:
-                    self._send_point(path.at(now), now)
+                    self._send_point(path.at(now + timing.lead), now)
                 else:
                     self._send(rows[row], now)
                 next_send = max(next_send + send_period, now + 0.5 * send_period)
@@ -326,9 +326,10 @@ class Flight(Plant):
         sampled = np.column_stack([np.interp(sample_times, times, positions[:, i]) for i in range(3)])
         yaw = self._heading_at(sample_times, self._headings[max(headings_before - 1, 0):])
         in_stream = (times >= t0) & (times <= end)
-        rms, largest = tracking_error(reference_path, times[in_stream], positions[in_stream])
-        return FlownTable(positions_from_ned(sampled, self.mission.frame), yaw=yaw, t0=t0, rms_continuous=rms,
-                          max_error=largest, skipped_rows=skipped, hover_noise=settle.hover_noise)
+        tracking = tracking_figures(reference_path, times[in_stream], positions[in_stream])
+        return FlownTable(positions_from_ned(sampled, self.mission.frame), yaw=yaw, t0=t0,
+                          rms_continuous=tracking.rms, max_error=tracking.largest, lag=tracking.lag,
+                          skipped_rows=skipped, hover_noise=settle.hover_noise)
 
     def _heading_at(self, times: np.ndarray, headings: list[tuple[float, float]]) -> np.ndarray | None:
         """The flown yaw (mission frame) at `times`, interpolated between the attitude reports around

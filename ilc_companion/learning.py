@@ -82,6 +82,7 @@ class FlownTable:
     t0: float = 0.0  # plant time the first timed row became active
     rms_continuous: float | None = None  # m to the reference at the same instant, over every report of the stream
     max_error: float | None = None  # m: the largest of those distances
+    lag: float | None = None  # s the flown path ran behind the reference (trajectory.Tracking)
     skipped_rows: list = field(default_factory=list)  # rows never sent: the companion woke too late
     hover_noise: float | None = None  # m^2: the hover's spread, a lower bound of the noise floor
 

@@ -45,6 +45,7 @@ class Timing:
     hover_after: float  # s hovering at the first row after the table ends
     interpolation: str = "hold"  # hold | linear | spline: the path between rows (trajectory.py)
     feed_forward: str = "none"  # none | velocity | velocity+acceleration: the path's motion, sent with it
+    lead: float = 0.0  # s: each setpoint is the path's point this long ahead of the instant it is sent
 
 
 @dataclass(frozen=True)
@@ -237,6 +238,8 @@ FIELDS: tuple[Field, ...] = (
     Field("timing.feed_forward", "str", "none", choices=trajectory.FEED_FORWARDS,
           help="the path's motion sent with each setpoint (needs linear or spline): the autopilot then need "
                "not lag to move"),
+    Field("timing.lead", "number", 0.0, "s", "each setpoint is the path's point this long ahead (needs linear or "
+          "spline): gives back the lag a vehicle's own loops keep, which every flight reports", low=0.0, high=2.0),
     Field("learning", "mapping", None, help="the law that rewrites the table between flights, and when to stop"),
     Field("learning.law", "str", None, choices=lambda: tuple(laws.LAWS), help="the learning law"),
     Field("learning.gain", "gain", None, "",
@@ -764,6 +767,7 @@ def _timing(s: _Section) -> Timing:
         hover_after=s.read("hover_after"),
         interpolation=s.read("interpolation"),
         feed_forward=s.read("feed_forward"),
+        lead=s.read("lead"),
     )
     settle.finish()
     s.finish()
@@ -773,6 +777,9 @@ def _timing(s: _Section) -> Timing:
     if timing.feed_forward != "none" and timing.interpolation == "hold":
         raise s.doc.error(s.path + ("feed_forward",), f"{timing.feed_forward}: a held row does not move; set "
                                                       f"timing.interpolation to spline (or linear)")
+    if timing.lead and timing.interpolation == "hold":
+        raise s.doc.error(s.path + ("lead",), f"{timing.lead} s: a held row has no point ahead of it; set "
+                                              f"timing.interpolation to spline (or linear), or the lead to 0")
     if timing.settle_timeout <= timing.settle_hold:  # the hold's window fills no sooner than `hold` s
         raise s.doc.error(settle.path + ("timeout",),
                           f"{timing.settle_timeout} s is not longer than the hold {timing.settle_hold} s, so "
@@ -914,3 +921,10 @@ def _check_mission(doc: _Doc, m: Mission) -> None:
                         f"the reference flown as a {m.timing.interpolation} path asks {too_fast.value:.2f} m/s^2 at "
                         f"{too_fast.where}, over max_acceleration {m.safety.max_acceleration:g}: slow the path or "
                         f"raise the limit if the vehicle can")
+    if m.timing.lead:
+        path = trajectory.TablePath(reference, 0.0, 1.0 / m.timing.waypoint_rate, m.timing.interpolation)
+        jump = float(np.linalg.norm(path.positions([m.timing.lead])[0] - reference[0, :3]))
+        if jump > m.safety.max_step:
+            raise doc.error(("timing", "lead"), f"{m.timing.lead} s: the first setpoint would be {jump:.3f} m ahead of "
+                                                f"the start, over max_step {m.safety.max_step}: start the path at rest "
+                                                f"(reference.samples.ramp) or shorten the lead")

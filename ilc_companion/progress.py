@@ -14,6 +14,12 @@ def one_line(text: str) -> str:
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
+def format_lag(lag: float) -> str:
+    """A flight's lag (trajectory.Tracking.lag) in words."""
+    lag = round(lag, 2) + 0.0  # no "-0.00"
+    return f"{lag:.2f} s behind the path" if lag >= 0 else f"{-lag:.2f} s ahead of the path"
+
+
 def format_mse(value: float | None) -> str:
     """An MSE with three significant digits (0.0159, 0.0100, 2.80e-06): fixed decimals print a
     learned 2.8e-6 m^2 as 0.00000."""
@@ -58,8 +64,9 @@ class Progress:
             largest = f" (largest {info['max_error']:.3f} m)" if info.get("max_error") is not None else ""
             at = f" at {info['speed']:g}x speed" if info.get("speed", 1.0) != 1.0 else ""
             heading = f", yaw RMS {info['yaw_rms_deg']:.2f} deg" if info.get("yaw_rms_deg") is not None else ""
+            lag = "" if info.get("lag_s") is None else f", {format_lag(info['lag_s'])}"
             print(f"iteration {info['index']}{at}: MSE {format_mse(info['mse'])} m^2, continuous RMS "
-                  f"{info['rms_continuous']:.3f} m{largest}{heading}{floor}", file=self.stream, flush=True)
+                  f"{info['rms_continuous']:.3f} m{largest}{lag}{heading}{floor}", file=self.stream, flush=True)
             return
         if phase == "stream" and "row" in info:
             if self.mode == "live":

@@ -246,13 +246,15 @@ def write_report(run_dir: Path) -> Path:
         f"(table `{summary.get('best_table')}`).", "",
         noise_floor_sentence(summary), "",
         "| iteration |" + ("" if one_speed else " speed |") + " MSE [m²] | continuous RMS [m] | largest error [m] "
-        "| yaw RMS [°] | table |" + ("" if one_law else " law |") + ("" if one_plant else " plant |"),
-        "|---:|" + ("" if one_speed else "---:|") + "---:|---:|---:|---:|---|" + ("" if one_law else "---|")
+        "| behind the path [s] | yaw RMS [°] | table |" + ("" if one_law else " law |")
+        + ("" if one_plant else " plant |"),
+        "|---:|" + ("" if one_speed else "---:|") + "---:|---:|---:|---:|---:|---|" + ("" if one_law else "---|")
         + ("" if one_plant else "---|"),
     ]
     lines += [f"| {e['index']} |" + ("" if one_speed else f" {e.get('speed', 1.0):g}x |")
               + f" {format_mse(e['mse'])} | {e['rms_continuous']:.4f} | "
               f"{'–' if e.get('max_error') is None else format(e['max_error'], '.4f')} | "
+              f"{'–' if e.get('lag_s') is None else format(e['lag_s'], '.2f')} | "
               f"{'–' if e.get('yaw_rms_deg') is None else format(e['yaw_rms_deg'], '.3f')} | `{e['table']}` |"
               + ("" if one_law else f" {law} |") + ("" if one_plant else f" {plant} |")
               for e, law, plant in zip(entries, learned_by, plants)]

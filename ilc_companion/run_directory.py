@@ -243,6 +243,7 @@ class IterationRecord:
     mse: float
     rms_continuous: float | None = None
     max_error: float | None = None  # m: the largest distance to the reference path during the stream
+    lag_s: float | None = None  # s the flown path ran behind the reference; None: not measured
     t0: float = 0.0
     waypoint_rate: float | None = None  # rows/s flown: the mission's times the speed factor
     speed: float = 1.0  # the speed schedule's factor this flight flew at (learning.speeds)

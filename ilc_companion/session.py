@@ -224,7 +224,8 @@ class Session:
                    for path in (files.recording, files.link_log)}
         learned_by = self.next_table_learned_by or self.learned_by
         self.records.append(IterationRecord(
-            index=k, mse=mse, rms_continuous=flown.rms_continuous, max_error=flown.max_error, t0=flown.t0,
+            index=k, mse=mse, rms_continuous=flown.rms_continuous, max_error=flown.max_error, lag_s=flown.lag,
+            t0=flown.t0,
             waypoint_rate=self.mission.timing.waypoint_rate * loop.speed(k), speed=loop.speed(k),
             table=self.run.relative(self.next_table_path),
             flight=written[files.recording], tlog=written[files.link_log],
@@ -233,7 +234,7 @@ class Session:
             **learned_by, vehicle=dict(self.vehicle), seeds=dict(self.seeds)))
         self.next_table_path = self.next_table_learned_by = None
         progress({"phase": "iteration", "index": k, "mse": mse, "rms_continuous": flown.rms_continuous,
-                  "max_error": flown.max_error, "yaw_rms_deg": self.records[-1].yaw_rms_deg,
+                  "max_error": flown.max_error, "lag_s": flown.lag, "yaw_rms_deg": self.records[-1].yaw_rms_deg,
                   "speed": loop.speed(k), "noise_floor": loop.noise_floor})
         self.stop = loop.stop_after_flight()
         return self.stop is not None

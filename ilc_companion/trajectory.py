@@ -140,11 +140,56 @@ def _natural_spline_curvature(knots: np.ndarray, h: float) -> np.ndarray:
     return curvature
 
 
-def tracking_error(reference_path: TablePath, times: np.ndarray, positions: np.ndarray) -> tuple[float, float]:
-    """(RMS, largest) distance of every reported position to the reference path at the same instant
-    (NaN if none): what a staircase's lag or a smooth path's tracking costs between the rows, not
-    only at them."""
+# The flown path's lag is looked for within these (s); a lag at either end is not one found.
+LAG_SEARCH = (-1.0, 2.0)
+LAG_STEP = 0.01  # s
+LAG_SAMPLES = 2000  # reports at most, ...
+LAG_CHUNK = 16  # ... against this many shifts at a time: a few MB whatever the flight
+MOVING = 0.05  # m/s: a reference slower than this (RMS over the stream) shows no lag
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """How a flight followed its reference path, over every report of the stream."""
+
+    rms: float  # m: distance to the reference at the same instant (NaN if no report)
+    largest: float  # m
+    # s: the time shift that brings the flown path nearest the reference (flown(t) against
+    # reference(t - lag)): how far the vehicle's loops run behind a moving setpoint, what
+    # `timing.lead` can give back on the next session. None: the reference does not move enough
+    # to show one, or none was found within LAG_SEARCH.
+    lag: float | None = None
+
+
+def tracking_figures(reference_path: TablePath, times, positions) -> Tracking:
+    """What a staircase's lag or a smooth path's tracking costs between the rows, not only at them."""
+    times = np.asarray(times, dtype=float)
+    positions = np.asarray(positions, dtype=float)
     if not len(times):
-        return float("nan"), float("nan")
-    distance = np.linalg.norm(reference_path.positions(times) - np.asarray(positions, dtype=float), axis=1)
-    return float(np.sqrt(np.mean(distance ** 2))), float(distance.max())
+        return Tracking(float("nan"), float("nan"))
+    distance = np.linalg.norm(reference_path.positions(times) - positions, axis=1)
+    return Tracking(float(np.sqrt(np.mean(distance ** 2))), float(distance.max()),
+                    _lag(reference_path, times, positions))
+
+
+def _lag(reference_path: TablePath, times: np.ndarray, positions: np.ndarray) -> float | None:
+    speeds = np.linalg.norm(reference_path.evaluate(times)[1][:, :3], axis=1)
+    if len(times) < 3 or np.sqrt(np.mean(speeds ** 2)) < MOVING:
+        return None
+    if len(times) > LAG_SAMPLES:  # a long flight's lag shows as well in fewer reports, in bounded memory
+        every = np.linspace(0, len(times) - 1, LAG_SAMPLES).astype(int)
+        times, positions = times[every], positions[every]
+    shifts = np.arange(LAG_SEARCH[0], LAG_SEARCH[1] + LAG_STEP / 2, LAG_STEP)
+    cost = np.empty(len(shifts))
+    for first in range(0, len(shifts), LAG_CHUNK):
+        chunk = shifts[first:first + LAG_CHUNK]
+        shifted = reference_path.positions((times[None, :] - chunk[:, None]).ravel()).reshape(len(chunk), -1, 3)
+        cost[first:first + LAG_CHUNK] = np.mean(np.sum((shifted - positions[None]) ** 2, axis=2), axis=1)
+    k = int(np.argmin(cost))
+    if k in (0, len(shifts) - 1):
+        return None
+    # The parabola through the least cost and its neighbours puts the lag between grid points.
+    below, at, above = cost[k - 1], cost[k], cost[k + 1]
+    curvature = below - 2.0 * at + above
+    offset = 0.5 * (below - above) / curvature if curvature > 0 else 0.0
+    return float(shifts[k] + offset * LAG_STEP)

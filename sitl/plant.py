@@ -20,7 +20,7 @@ from ilc_companion.link.base import Sample
 from ilc_companion.missions import Mission
 from ilc_companion.plant import FlightAborted, FlightError, FlightFiles, Plant
 from ilc_companion.recorder import FlightRecorder
-from ilc_companion.trajectory import TablePath, tracking_error
+from ilc_companion.trajectory import TablePath, tracking_figures
 
 from .commander import FlightMode
 from .simulator import Simulator
@@ -129,10 +129,10 @@ class InProcessPlant(Plant):
             headings.append(float(sim.estimate.euler[2]))
         self._phase("return")
         self._hold_row(start, max(1, int(round(max(timing.hover_after, 0.1) * sim.rate))))
-        rms, largest = tracking_error(reference_path, np.array(times), np.array(positions))
+        tracking = tracking_figures(reference_path, times, positions)
         return FlownTable(positions_from_ned(np.array(sampled), mission.frame),
-                          yaw=yaw_from_ned(headings, mission.frame),
-                          t0=t0, rms_continuous=rms, max_error=largest, hover_noise=settle.hover_noise)
+                          yaw=yaw_from_ned(headings, mission.frame), t0=t0, rms_continuous=tracking.rms,
+                          max_error=tracking.largest, lag=tracking.lag, hover_noise=settle.hover_noise)
 
     def _sample(self) -> Sample:
         estimate = self.sim.estimate
@@ -147,7 +147,7 @@ class InProcessPlant(Plant):
         """Command a moving path's point at every control period for `steps` periods, with the
         motion the mission sends as feed-forward."""
         for _ in range(steps):
-            point = path.at(self.sim.time)
+            point = path.at(self.sim.time + self.mission.timing.lead)
             velocity, acceleration, yaw_rate = point.motion(self.mission.timing.feed_forward)
             self._step(point.position, point.yaw, velocity=velocity, acceleration=acceleration, yaw_rate=yaw_rate)
 

@@ -41,3 +41,19 @@ def test_lemniscate_fast_flies_with_feed_forward_and_learns_where_a_staircase_ab
     (tmp_path / "staircase.yaml").write_text(staircase)
     held = fly(tmp_path / "held", tmp_path / "staircase.yaml", "--iterations", "0")
     assert held.returncode == 1 and "tracking error" in json.loads(held.stdout.splitlines()[-1])["error"]
+
+
+@pytest.mark.parametrize("plant", ["mavlink", "in-process"])
+def test_a_lead_sends_the_path_that_much_early_and_every_flight_reports_its_lag(tmp_path, plant):
+    """timing.lead shifts the stream ahead of the path; the lag each flight reports (the shift that
+    brings the flown path nearest the reference) moves by the same amount."""
+    lags = {}
+    for lead in (0.0, 0.3):
+        text = (REPO / "missions" / "lemniscate-fast.yaml").read_text().replace(
+            "feed_forward: velocity+acceleration", f"feed_forward: velocity+acceleration\n  lead: {lead}")
+        (tmp_path / f"lead-{lead}.yaml").write_text(text)
+        result = fly(tmp_path / f"runs-{lead}", tmp_path / f"lead-{lead}.yaml", "--iterations", "0", "--plant", plant)
+        assert result.returncode == 0, result.stderr[-500:]
+        lags[lead] = json.loads(result.stdout.splitlines()[-1])["iterations"][0]["lag_s"]
+    assert lags[0.0] is not None and lags[0.3] is not None
+    assert lags[0.0] - lags[0.3] == pytest.approx(0.3, abs=0.05)

@@ -1513,6 +1513,20 @@ def test_feed_forward_on_a_staircase_is_refused_with_the_fix(tmp_path):
                  "a held row does not move", "interpolation to spline")
 
 
+def test_a_lead_needs_a_moving_path_and_a_start_it_does_not_jump_from(tmp_path):
+    held = edit(LEMNISCATE_TEXT, "  hover_after: 2.0\n", "  hover_after: 2.0\n  lead: 0.2\n")
+    assert_error(write(tmp_path, held), line_of(held, "lead"), "timing.lead", "a held row has no point ahead",
+                 "interpolation to spline")
+    fast = edit(FAST_TEXT, "  feed_forward: velocity+acceleration",
+                "  feed_forward: velocity+acceleration\n  lead: 0.3")
+    assert load_mission(str(write(tmp_path, fast, "fast.yaml"))).timing.lead == 0.3
+    # The path at 1.9 s into its ramp is 0.9 m on: the first setpoint would leap there.
+    far = edit(fast, "lead: 0.3", "lead: 1.9")
+    assert_error(write(tmp_path, far, "far.yaml"), line_of(far, "lead: 1.9"), "timing.lead",
+                 "the first setpoint would be 0.9", "over max_step 0.5", "shorten the lead")
+    assert load_mission("lemniscate-fast").timing.lead == 0.0
+
+
 def test_a_reference_that_asks_more_acceleration_than_allowed_is_refused(tmp_path):
     fast = edit(FAST_TEXT, "max_acceleration: 5.0", "max_acceleration: 1.0")
     message = assert_error(write(tmp_path, fast), line_of(fast, "max_acceleration"), "safety.max_acceleration",

@@ -607,7 +607,8 @@ def test_the_loop_alone_learns_without_files_or_a_vehicle():
 def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
     from ilc_companion.run_directory import IterationRecord
 
-    entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "max_error": 0.3, "t0": 12.5, "waypoint_rate": 1.0,
+    entry = {"index": 3, "mse": 0.002, "rms_continuous": 0.1, "max_error": 0.3, "lag_s": 0.21, "t0": 12.5,
+             "waypoint_rate": 1.0,
              "speed": 1.0, "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": None,
              "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "yaw_rms_deg": 0.4,
              "law": "p-type",

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ilc_companion.trajectory import TablePath, wrap_angle
+from ilc_companion.trajectory import TablePath, tracking_figures, wrap_angle
 
 
 def circle_table(omega=1.0, radius=1.0, period=0.1, n=200):
@@ -89,3 +89,34 @@ def test_the_spline_s_peak_acceleration_is_the_largest_anywhere():
     peak, _ = path.peak_acceleration()
     dense = np.linalg.norm(path.evaluate(np.linspace(0, path.end, 20001))[2][:, :3], axis=1)
     assert peak == pytest.approx(dense.max(), rel=1e-6)
+
+
+def test_the_lag_of_a_flown_path_is_the_shift_that_brings_it_nearest_the_reference():
+    _, table = circle_table()
+    path = TablePath(table, 0.0, 0.1, "spline")
+    times = np.arange(1.0, 18.0, 0.02)
+    late = path.positions(times - 0.237) + np.array([0.05, -0.02, 0.0])  # late, and off by a constant
+    figures = tracking_figures(path, times, late)
+    assert figures.lag == pytest.approx(0.237, abs=0.003)
+    assert figures.rms == pytest.approx(np.sqrt(np.mean(np.sum((late - path.positions(times)) ** 2, axis=1))))
+    early = tracking_figures(path, times, path.positions(times + 0.1))
+    assert early.lag == pytest.approx(-0.1, abs=0.003)
+
+
+def test_no_lag_is_claimed_for_a_hover_or_beyond_the_search():
+    hover = TablePath(np.tile([0.0, 0.0, -1.0, 0.0], (20, 1)), 0.0, 0.1, "spline")
+    times = np.arange(0.0, 1.9, 0.02)
+    assert tracking_figures(hover, times, hover.positions(times)).lag is None
+    _, table = circle_table()
+    path = TablePath(table, 0.0, 0.1, "spline")
+    times = np.arange(3.0, 18.0, 0.02)
+    assert tracking_figures(path, times, path.positions(times - 2.5)).lag is None  # past LAG_SEARCH
+    assert tracking_figures(path, [], np.empty((0, 3))).lag is None
+
+
+def test_a_long_flight_s_lag_is_found_in_bounded_time_and_memory():
+    _, table = circle_table(n=18000)  # 30 min at 10 rows/s, reported at 50 Hz: 90,000 reports
+    path = TablePath(table, 0.0, 0.1, "spline")
+    times = np.arange(1.0, 1799.0, 0.02)
+    figures = tracking_figures(path, times, path.positions(times - 0.3))
+    assert figures.lag == pytest.approx(0.3, abs=0.01)
