@@ -142,9 +142,9 @@ def _natural_spline_curvature(knots: np.ndarray, h: float) -> np.ndarray:
 
 # The flown path's lag is looked for within these (s); a lag at either end is not one found.
 LAG_SEARCH = (-1.0, 2.0)
-LAG_STEP = 0.01  # s
-LAG_SAMPLES = 2000  # reports at most, ...
-LAG_CHUNK = 16  # ... against this many shifts at a time: a few MB whatever the flight
+LAG_COARSE = 0.05  # s: first over the whole search with a few reports, ...
+LAG_STEP = 0.01  # s: ... then finely around the best with more
+LAG_SAMPLES = (400, 2000)  # reports at most in each
 MOVING = 0.05  # m/s: a reference slower than this (RMS over the stream) shows no lag
 
 
@@ -176,20 +176,28 @@ def _lag(reference_path: TablePath, times: np.ndarray, positions: np.ndarray) ->
     speeds = np.linalg.norm(reference_path.evaluate(times)[1][:, :3], axis=1)
     if len(times) < 3 or np.sqrt(np.mean(speeds ** 2)) < MOVING:
         return None
-    if len(times) > LAG_SAMPLES:  # a long flight's lag shows as well in fewer reports, in bounded memory
-        every = np.linspace(0, len(times) - 1, LAG_SAMPLES).astype(int)
-        times, positions = times[every], positions[every]
-    shifts = np.arange(LAG_SEARCH[0], LAG_SEARCH[1] + LAG_STEP / 2, LAG_STEP)
-    cost = np.empty(len(shifts))
-    for first in range(0, len(shifts), LAG_CHUNK):
-        chunk = shifts[first:first + LAG_CHUNK]
-        shifted = reference_path.positions((times[None, :] - chunk[:, None]).ravel()).reshape(len(chunk), -1, 3)
-        cost[first:first + LAG_CHUNK] = np.mean(np.sum((shifted - positions[None]) ** 2, axis=2), axis=1)
+    coarse = np.arange(LAG_SEARCH[0], LAG_SEARCH[1] + LAG_COARSE / 2, LAG_COARSE)
+    best = coarse[int(np.argmin(_shift_costs(reference_path, times, positions, coarse, LAG_SAMPLES[0])))]
+    if best in (coarse[0], coarse[-1]):
+        return None
+    fine = best + LAG_STEP * np.arange(-2 * round(LAG_COARSE / LAG_STEP), 2 * round(LAG_COARSE / LAG_STEP) + 1)
+    cost = _shift_costs(reference_path, times, positions, fine, LAG_SAMPLES[1])
     k = int(np.argmin(cost))
-    if k in (0, len(shifts) - 1):
+    if k in (0, len(fine) - 1):
         return None
     # The parabola through the least cost and its neighbours puts the lag between grid points.
     below, at, above = cost[k - 1], cost[k], cost[k + 1]
     curvature = below - 2.0 * at + above
     offset = 0.5 * (below - above) / curvature if curvature > 0 else 0.0
-    return float(shifts[k] + offset * LAG_STEP)
+    return float(fine[k] + offset * LAG_STEP)
+
+
+def _shift_costs(reference_path: TablePath, times: np.ndarray, positions: np.ndarray, shifts: np.ndarray,
+                 most: int) -> np.ndarray:
+    """Mean square distance of the flown positions to the reference shifted by each of `shifts`,
+    over at most `most` reports spread over the flight: a lag shows as well in fewer, in a few MB."""
+    if len(times) > most:
+        every = np.linspace(0, len(times) - 1, most).astype(int)
+        times, positions = times[every], positions[every]
+    shifted = reference_path.positions((times[None, :] - shifts[:, None]).ravel()).reshape(len(shifts), -1, 3)
+    return np.mean(np.sum((shifted - positions[None]) ** 2, axis=2), axis=1)
