@@ -39,7 +39,7 @@ PLANTS = ("in-process", "bundled", "px4-rtk", "arducopter")
 FEED_FORWARDS = ("none", "velocity", "velocity+acceleration")
 
 
-def mission_text(base: str, feed_forward: str, law: str, iterations: int, tracking_limit: float | None,
+def mission_text(base: str, feed_forward: str, iterations: int, tracking_limit: float | None,
                  lead: float = 0.0) -> str:
     text = (REPO / "missions" / f"{base}.yaml").read_text()
     if "interpolation:" not in text:  # a mission of today's staircase (the seed's): the two keys added
@@ -49,15 +49,15 @@ def mission_text(base: str, feed_forward: str, law: str, iterations: int, tracki
     lead_line = f"\n  lead: {lead:.2f}" if lead else ""
     text = re.sub(r"feed_forward: \S+", f"feed_forward: {feed_forward}{lead_line}", text)
     text = re.sub(r"iterations: \d+", f"iterations: {iterations}", text)
-    if law != "mission":
-        text = re.sub(r"law: \S+", f"law: {law}", text)
     if tracking_limit is not None:
         text = re.sub(r"max_tracking_error: \S+", f"max_tracking_error: {tracking_limit}", text)
     return text
 
 
-def fly(folder: Path, plant: str, text: str, speed: float, wind: str | None):
-    bundled = ("--wind", wind) if wind else ()
+def fly(folder: Path, plant: str, text: str, speed: float, wind: str | None, law: str):
+    """One session; a law other than the mission's is flown as `fly --law` flies it, with its tuned gain."""
+    chosen = ("--law", law) if law != "mission" else ()
+    bundled = (*chosen, "--wind", wind) if wind else chosen
     if plant == "in-process":
         return run_session(folder, text, None, ("--plant", "in-process", *bundled), check=False)
     if plant == "bundled":
@@ -66,7 +66,7 @@ def fly(folder: Path, plant: str, text: str, speed: float, wind: str | None):
     autopilot = (Px4Sih(workdir, speed=speed, sensors="rtk") if plant == "px4-rtk"
                  else ArduCopter(workdir, speed=speed))
     with autopilot:
-        return run_session(folder, text, None, ("--connect", autopilot.connect), check=False)
+        return run_session(folder, text, None, ("--connect", autopilot.connect, *chosen), check=False)
 
 
 def main() -> int:
@@ -74,7 +74,8 @@ def main() -> int:
     parser.add_argument("--mission", default="lemniscate-fast")
     parser.add_argument("--plants", default=",".join(PLANTS))
     parser.add_argument("--feed-forward", default="none,velocity+acceleration")
-    parser.add_argument("--laws", default="mission", help="mission (its own), or law names")
+    parser.add_argument("--laws", default="mission",
+                        help="mission (its own), or law names (each with its tuned gain, as fly --law)")
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--speed", type=float, default=3.0, help="the real autopilots' --speed (default 3)")
     parser.add_argument("--tracking-limit", type=float, default=None,
@@ -97,9 +98,8 @@ def main() -> int:
                     leads = [0.0]
                     while leads:
                         lead = leads.pop()
-                        text = mission_text(args.mission, feed_forward, law, args.iterations, args.tracking_limit,
-                                            lead)
-                        summary, _, wall = fly(folder, plant, text, args.speed, args.wind)
+                        text = mission_text(args.mission, feed_forward, args.iterations, args.tracking_limit, lead)
+                        summary, _, wall = fly(folder, plant, text, args.speed, args.wind, law)
                         if plant == "in-process" and not lead:
                             baseline.setdefault(feed_forward, wall)
                         entries = summary["iterations"]

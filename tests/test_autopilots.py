@@ -163,3 +163,25 @@ def test_mavsdk_backend_refuses_arducopter_and_leaves_nothing_behind(tmp_path):
     assert result.returncode == 1
     assert "for ArduPilot use --backend pymavlink" in result.stderr.strip().splitlines()[-1]
     assert not (tmp_path / "runs").exists() or list((tmp_path / "runs").iterdir()) == []
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "arducopter"])
+def test_a_fast_path_flies_with_its_motion_and_the_vehicle_says_it_tracks_it(tmp_path, autopilot):
+    """lemniscate-fast streams position, velocity and acceleration; each autopilot's echo of what it
+    tracks (PX4 sends it unasked, ArduCopter when asked) shows it uses them, so no warning."""
+    vehicle = (Px4Sih(tmp_path / "px4", speed=SPEED, sensors="rtk") if autopilot == "px4"
+               else ArduCopter(tmp_path / "copter", speed=SPEED))
+    with vehicle:
+        result = fly("--connect", vehicle.connect, "--mission", "lemniscate-fast", "--iterations", "0",
+                     "--out", str(tmp_path / "runs"), "--json")
+    assert result.returncode == 0, result.stderr
+    assert "ignores the" not in result.stdout
+    entry = json.loads(result.stdout.splitlines()[-1])["iterations"][0]
+    assert entry["rms_continuous"] < 0.3 and entry["lag_s"] is not None, entry  # a staircase aborts at 1 m
+    log = mavutil.mavlink_connection(str(only_run(tmp_path / "runs") / entry["tlog"]))
+    stream = (entry["t0"] + 1.0, entry["t0"] + 9.0)
+    echoes = [m for m in iter(lambda: log.recv_match(type="POSITION_TARGET_LOCAL_NED"), None)
+              if stream[0] <= m.time_boot_ms / 1000.0 <= stream[1]]
+    velocity_and_acceleration = 0x1F8  # their IGNORE bits
+    assert len(echoes) >= 5 and all(m.type_mask & velocity_and_acceleration == 0 for m in echoes), \
+        sorted({hex(m.type_mask) for m in echoes})

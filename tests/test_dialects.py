@@ -86,6 +86,7 @@ def test_arming_modes():
 
 def test_only_arducopter_must_be_asked_for_its_stream_groups():
     assert named("ardupilot").stream_groups and "EKF_STATUS_REPORT" in named("ardupilot").extra_telemetry_hz
+    assert "POSITION_TARGET_LOCAL_NED" in named("ardupilot").extra_telemetry_hz  # GUIDED's echo, only when asked
     assert not named("px4").stream_groups and not named("px4").extra_telemetry_hz
 
 

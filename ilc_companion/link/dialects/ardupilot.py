@@ -26,7 +26,9 @@ class ArduCopter(Dialect):
     # in LOITER, and its manual mode is STABILIZE.
     own_names = {"offboard": "guided", "takeoff": "guided", "hold": "brake", "position": "loiter",
                  "manual": "stabilize"}
-    extra_telemetry_hz = {"EKF_STATUS_REPORT": 2.0}  # whether its EKF can fly GUIDED yet
+    # Whether its EKF can fly GUIDED yet; and what GUIDED tracks (it echoes the target only when
+    # asked, with a type_mask of what it uses): a feed-forward it ignores is said so.
+    extra_telemetry_hz = {"EKF_STATUS_REPORT": 2.0, "POSITION_TARGET_LOCAL_NED": 5.0}
     # Its legacy stream groups that carry the same messages: POSITION (LOCAL_POSITION_NED,
     # GLOBAL_POSITION_INT), EXTRA1 (ATTITUDE), EXTENDED_STATUS (SYS_STATUS, EXTENDED_SYS_STATE),
     # EXTRA3 (EKF_STATUS_REPORT). It streams nothing on a port until asked.
