@@ -15,14 +15,14 @@ from pathlib import Path
 
 from .link.signing import load_signing_key
 
-from .embedded import EmbeddedSitl, EmbeddedSitlError, EmbeddedSitlUsageError
+from .embedded import EmbeddedSitl, EmbeddedSitlUsageError
+from .errors import BadInput, CompanionError
 from .flight import Flight
-from .link import BACKENDS, Connection, ConnectionStringError, LinkError, open_link, parse_connection
+from .link import BACKENDS, Connection, open_link, parse_connection
 from .missions import Mission, MissionError, bundled_missions, fields_table, load_mission
 from .progress import Progress, format_floor, format_mse, one_line
 from . import laws
 from .report import ReportError, write_report
-from .plant import FlightError
 from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError
 from .session import Session, SessionError
 
@@ -34,7 +34,7 @@ MAVSDK_SITL_SPEED = "8"
 PLANTS = ("mavlink", "in-process")
 
 
-class UsageError(ValueError):
+class UsageError(BadInput):
     """A bad command line: said before anything starts, exit code 2."""
 
 
@@ -108,7 +108,7 @@ def _mission_to_fly(args: argparse.Namespace) -> Mission:
     if law is None and resume:
         try:
             law = RunDirectory(Path(resume)).read_summary().get("law")
-        except (OSError, ValueError):
+        except (OSError, RunDirectoryError):
             return mission  # Session.resume says what is wrong with the run
     if law is None:
         return mission
@@ -289,8 +289,8 @@ def _fly(args: argparse.Namespace, progress: Progress, signals: Signals) -> Outc
         if bundled and args.backend != "pymavlink":
             # MAVSDK listens on its own port; the SITL is pointed at it.
             connection = Connection("udpin", "127.0.0.1", _free_udp_port())
-    except (MissionError, ConnectionStringError, ValueError) as problem:
-        return Outcome(2, str(problem))
+    except BadInput as problem:
+        return Outcome(problem.exit_code, str(problem))
     with contextlib.ExitStack() as stack:
         try:
             return _fly_session(args, progress, signals, stack, mission, connection, signing_key)
@@ -330,13 +330,11 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
             session.fly(plant, progress)
         finally:
             signals.hold()
-    except EmbeddedSitlUsageError as problem:  # --speed or --wind: refused before anything flew
-        return Outcome(2, str(problem))
-    except (LinkError, FlightError, EmbeddedSitlError, SessionError, RunDirectoryError, laws.LawError,
-            OSError) as problem:
+    except (CompanionError, OSError) as problem:  # OSError: a full disk, a folder that cannot be written
         bundled = args.connect is None
         then = f"; {plant.left_vehicle}" if plant and plant.left_vehicle and not bundled else ""
-        return Outcome(1, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)
+        code = problem.exit_code if isinstance(problem, CompanionError) else 1
+        return Outcome(code, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)
     except KeyboardInterrupt as interrupt:
         code = getattr(interrupt, "exit_code", 130)
         if session is not None and session.flown_to_its_end:  # while it landed, or just after
@@ -389,10 +387,7 @@ def _in_process_plant(args, mission):
     except ModuleNotFoundError:
         raise EmbeddedSitlUsageError("--plant in-process: the bundled SITL is not installed with this copy of "
                                      "ilc-companion") from None
-    try:
-        plant = module.InProcessPlant(mission, args.wind, args.seed)
-    except ValueError as problem:  # the SITL's own check of --wind
-        raise EmbeddedSitlUsageError(f"--wind {args.wind}: {problem}") from None
+    plant = module.InProcessPlant(mission, args.wind, args.seed)  # BadInput for a --wind it has not
     return plant, {"plant": "in-process SITL", "sitl_wind": args.wind}, {"sitl_noise": args.seed}
 
 

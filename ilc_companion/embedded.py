@@ -10,12 +10,14 @@ import subprocess
 import sys
 import threading
 
+from .errors import BadInput, CompanionError
 
-class EmbeddedSitlError(RuntimeError):
+
+class EmbeddedSitlError(CompanionError):
     pass
 
 
-class EmbeddedSitlUsageError(EmbeddedSitlError):
+class EmbeddedSitlUsageError(EmbeddedSitlError, BadInput):
     """The bundled SITL refused its arguments (--speed, --wind): bad input. The SITL checks its own
     arguments; the companion does not import it, so it installs and runs without it."""
 

@@ -217,12 +217,13 @@ class Flight(Plant):
         try:
             command()
             self.left_vehicle = outcome
-        except LinkError:
-            self.left_vehicle = LAST_COMMAND_REFUSED
+        except LinkError as problem:
+            self.left_vehicle = f"{LAST_COMMAND_REFUSED} ({problem})"
 
     def _after_abort(self, action: str) -> None:
         """The mission's action once the vehicle holds: `return` flies back to the first row, hovers
-        and lands there; `land` lands where it is. A failure here leaves the vehicle holding."""
+        and lands there; `land` lands where it is. If that fails the vehicle is told to hold again,
+        and what is left of it says why."""
         if not self.link.status.armed:
             return
         try:
@@ -233,8 +234,13 @@ class Flight(Plant):
                                    start_position_control=True)
             self.finish()
             self.left_vehicle = "the vehicle landed"
-        except (LinkError, FlightError):
-            pass
+        except ControlTaken as problem:  # a pilot or a failsafe has it now: nothing more is commanded
+            self.release()
+            self.left_vehicle = f"the return after the abort was cut short ({problem}); {self.left_vehicle}"
+        except (LinkError, FlightError) as problem:
+            what = "return to the first row and landing" if action == "return" else "landing"
+            self._hold()
+            self.left_vehicle = f"the {what} after the abort failed ({problem}); {self.left_vehicle}"
 
     # -- one repetition -------------------------------------------------------------------------
     def fly(self, index: int, table: np.ndarray, files: FlightFiles | None, speed: float = 1.0) -> FlownTable:

@@ -22,10 +22,11 @@ import numpy as np
 import yaml
 
 from . import guards, laws, shapes, trajectory
+from .errors import BadInput
 from .frames import FRAMES, to_ned
 
 
-class MissionError(ValueError):
+class MissionError(BadInput):
     """A mission that cannot be flown, with the file, line and key path of the problem."""
 
 

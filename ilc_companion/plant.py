@@ -25,7 +25,7 @@ from .frames import wrap_angle
 from .learning import FlownTable
 
 
-class FlightError(CompanionError, RuntimeError):
+class FlightError(CompanionError):
     """A repetition could not be flown or was aborted; the message says why and what to do."""
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CompanionError
+from .errors import BadInput
 from .frames import enu_to_frame
 from .missions import MissionError, load_mission
 from .progress import format_floor, format_mse
@@ -19,7 +19,7 @@ from .trajectory import TablePath
 _REPORT_DIR = "report"
 
 
-class ReportError(CompanionError, RuntimeError):
+class ReportError(BadInput):
     pass
 
 
@@ -28,7 +28,7 @@ def _load(run_dir: Path):
     try:
         summary = run.read_summary()
         mission = load_mission(str(run_dir / "mission.yaml"))
-    except (OSError, ValueError, MissionError) as problem:
+    except (OSError, RunDirectoryError, MissionError) as problem:
         raise ReportError(f"{run_dir} is not a readable run directory ({problem})") from None
     try:
         run.check_mission(summary, mission)  # another mission's figures under this one's title: none

@@ -40,7 +40,7 @@ from .plant import FlightFiles
 from .recorder import recover_unfinished, recovered_path
 
 
-class RunDirectoryError(CompanionError, RuntimeError):
+class RunDirectoryError(CompanionError):
     pass
 
 
@@ -221,14 +221,17 @@ def _read_rows_csv(path: Path, columns: int | tuple[int, ...]) -> tuple[bool, np
 
 
 def read_summary(run_dir: Path) -> dict:
-    """A run's summary.json, read bounded: OSError, or ValueError if it is not a JSON object of sane size."""
+    """A run's summary.json, read bounded: OSError, or RunFileError if it is not a JSON object of sane size."""
     with open(run_dir / "summary.json", "rb") as handle:
         raw = handle.read(RUN_FILE_LIMIT + 1)
     if len(raw) > RUN_FILE_LIMIT:
-        raise ValueError(f"summary.json is over {RUN_FILE_LIMIT // 2**20} MiB")
-    summary = json.loads(raw)
+        raise RunFileError(f"summary.json is over {RUN_FILE_LIMIT // 2**20} MiB")
+    try:
+        summary = json.loads(raw)
+    except ValueError as problem:  # not JSON, not UTF-8
+        raise RunFileError(f"summary.json is not JSON ({problem})") from None
     if not isinstance(summary, dict):
-        raise ValueError("summary.json is not a JSON object")
+        raise RunFileError("summary.json is not a JSON object")
     return summary
 
 
@@ -405,7 +408,7 @@ class RunDirectory:
         summary_path = self.path / "summary.json"
         try:
             summary = self.read_summary()
-        except (OSError, ValueError) as problem:
+        except (OSError, RunFileError) as problem:
             raise RunFileError(f"{self.path} is not a run directory ({problem}); give the folder 'fly' "
                                f"printed") from None
         self.check_mission(summary, mission)

@@ -19,7 +19,7 @@ from .plant import ControlTaken, FlightAborted, FlightFiles, Plant, VehicleDisar
 from .run_directory import IterationRecord, RunDirectory, RunFileError, read_table
 
 
-class SessionError(CompanionError, RuntimeError):
+class SessionError(CompanionError):
     pass
 
 

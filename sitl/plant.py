@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ilc_companion import guards
+from ilc_companion.errors import BadInput
 from ilc_companion.settle import SettleDetector
 from ilc_companion.frames import box_to_ned, positions_from_ned, to_ned, yaw_from_ned
 from ilc_companion.learning import FlownTable
@@ -23,6 +24,7 @@ from ilc_companion.recorder import FlightRecorder
 from ilc_companion.trajectory import TablePath, tracking_figures
 
 from .commander import FlightMode
+from .profiles import PROFILES
 from .simulator import Simulator
 
 # Control periods between the reports this plant looks at (settle check, in-flight limits) and
@@ -32,6 +34,9 @@ REPORT_EVERY = 4
 
 class InProcessPlant(Plant):
     def __init__(self, mission: Mission, profile: str = "lab", seed: int = 0):
+        if profile not in PROFILES:
+            raise BadInput(f"--wind {profile}: unknown disturbance profile {profile!r}; choose one of "
+                           f"{', '.join(PROFILES)}")
         self.mission = mission
         self.sim = Simulator(profile=profile, seed=seed)
         self.origin = np.zeros(3)

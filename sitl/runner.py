@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from ilc_companion.errors import BadInput
 from ilc_companion.link.signing import load_signing_key
 from ilc_companion.progress import one_line
 
@@ -162,7 +163,7 @@ def main(args: argparse.Namespace) -> int:
         for option, path in (("--truth-log", args.truth_log), ("--setpoint-log", args.setpoint_log)):
             if path is not None:
                 _check_writable(option, path)
-    except ValueError as problem:
+    except (ValueError, BadInput) as problem:  # its own checks; the signing key's, shared with the companion
         print(f"ilc-companion sitl: {one_line(str(problem))}", file=sys.stderr)
         return 2
     Simulator.warm_up()

@@ -784,3 +784,30 @@ def test_a_speed_schedule_learns_slow_first_and_judges_only_full_speed(tmp_path)
     assert summary["stop"] == "iteration limit"  # 1e-6 at half speed -> 5e-4 at full: a new stage, no divergence
     assert summary["best_iteration"] == 4  # 1e-6 was flown at half speed: not the path's figure
     assert summary["criterion_met_at"] is None
+
+
+@pytest.mark.parametrize("failure, commanded, said", [
+    ("link", ["hold", "hold"], "the return to the first row and landing after the abort failed (the vehicle "
+                               "refused offboard (denied)); the vehicle was told to hold: land it"),
+    ("taken", ["hold", "release"], "the return after the abort was cut short (the vehicle left offboard); the "
+                                   "vehicle was left to whoever took over"),
+])
+def test_a_return_after_an_abort_that_fails_is_said_not_dropped(failure, commanded, said):
+    """Refused: the vehicle is told to hold again. Taken over by a pilot: nothing more is commanded."""
+    from ilc_companion.flight import Flight
+    from ilc_companion.link.base import LinkError
+    from ilc_companion.plant import ControlTaken
+
+    commands = []
+    link = SimpleNamespace(status=SimpleNamespace(armed=True), clock=SimpleNamespace(valid=False),
+                           hold=lambda: commands.append("hold"), release=lambda: commands.append("release"))
+    flight = Flight(link, load_mission("lemniscate"))
+
+    def fails(*args, **kwargs):
+        raise (LinkError("the vehicle refused offboard (denied)") if failure == "link"
+               else ControlTaken("the vehicle left offboard"))
+
+    flight._stream_until = fails
+    flight.abort("return")
+    assert commands == commanded
+    assert flight.left_vehicle == said

@@ -58,6 +58,8 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from ..errors import BadInput, CompanionError
+
 AXES = ("x", "y", "z", "yaw")
 
 # What one learning step may add to the companion's memory: on a companion computer (a Raspberry Pi
@@ -68,12 +70,16 @@ MOST_FLIGHTS = 101  # a session's flights at most: the baseline and learning.ite
 ROW_BYTES = 4 * 8  # one row of a table: x, y, z, yaw as doubles
 
 
-class LawError(ValueError):
-    """A law that cannot be made or cannot compute; `option` names the option at fault, if one is."""
+class LawError(CompanionError):
+    """A law that cannot compute the next table; `option` names the option at fault, if one is."""
 
     def __init__(self, message: str, option: str | None = None):
         super().__init__(message)
         self.option = option
+
+
+class LawOptionError(LawError, BadInput):
+    """No such law, or an option it does not take or cannot take that value of: bad input."""
 
 
 class Option(NamedTuple):
@@ -125,8 +131,8 @@ class Law:
         declared = {o.name: o for o in cls.options()}
         unknown = sorted(set(given) - set(declared), key=str)
         if unknown:
-            raise LawError(f"law {cls.name} has no option {unknown[0]!r} (it takes: {', '.join(declared) or 'none'})",
-                           str(unknown[0]))
+            takes = ", ".join(declared) or "none"
+            raise LawOptionError(f"law {cls.name} has no option {unknown[0]!r} (it takes: {takes})", str(unknown[0]))
         return cls(**{name: _checked(cls.name, declared[name], value) for name, value in given.items()})
 
     def as_options(self) -> dict[str, Any]:
@@ -168,7 +174,9 @@ class Law:
         try:
             with np.errstate(all="ignore"):  # what garbage history makes of it is judged by the guards
                 return self.learn(tables, positions, errors, np.asarray(gain, dtype=float), reference)
-        except (np.linalg.LinAlgError, ValueError, OverflowError) as problem:  # e.g. an SVD of 1e300 rows
+        except LawOptionError:
+            raise
+        except (LawError, np.linalg.LinAlgError, ValueError, OverflowError) as problem:  # e.g. an SVD of 1e300 rows
             raise LawError(f"the {self.name} law could not compute the next table from this run's flights "
                            f"({problem}); check the run's tables for hand-edited rows") from None
 
@@ -184,15 +192,15 @@ def _checked(law: str, spec: Option, value):
     where = f"law {law} option {spec.name}"
     if spec.kind is bool:
         if not isinstance(value, bool):
-            raise LawError(f"{where}: expected true or false, got {value!r}", spec.name)
+            raise LawOptionError(f"{where}: expected true or false, got {value!r}", spec.name)
         return value
     if isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isfinite(value):
-        raise LawError(f"{where}: expected a finite number, got {value!r}", spec.name)
+        raise LawOptionError(f"{where}: expected a finite number, got {value!r}", spec.name)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or (spec.kind is int and value != int(value)):
-        raise LawError(f"{where}: expected {'a whole number' if spec.kind is int else 'a number'}, got {value!r}",
-                       spec.name)
+        raise LawOptionError(f"{where}: expected {'a whole number' if spec.kind is int else 'a number'}, "
+                             f"got {value!r}", spec.name)
     if not spec.low <= value <= spec.high:
-        raise LawError(f"{where}={value} is outside {spec.bounds()}", spec.name)
+        raise LawOptionError(f"{where}={value} is outside {spec.bounds()}", spec.name)
     return spec.kind(value)
 
 
@@ -208,7 +216,7 @@ def register(law: type[Law]) -> type[Law]:
 def create(name: str, options: dict | None = None) -> Law:
     """The law called `name` with `options` (the others at their tuned defaults)."""
     if name not in LAWS:
-        raise LawError(f"unknown learning law {name!r}; choose one of {', '.join(LAWS)}")
+        raise LawOptionError(f"unknown learning law {name!r}; choose one of {', '.join(LAWS)}")
     return LAWS[name].from_options(options)
 
 
@@ -250,7 +258,7 @@ from .p_type_filtered import PTypeFiltered, p_type_filtered, shift_rows, zero_ph
 from .norm_optimal import NormOptimal  # noqa: E402
 from .lifted_model import consecutive_differences, fit_markov, lifted, where_flown  # noqa: E402
 
-__all__ = ["AXES", "LAWS", "Law", "LawError", "MOST_FLIGHTS", "NormOptimal", "Option", "PType", "PTypeFiltered",
-           "STEP_MEMORY_LIMIT", "STEP_OVERHEAD", "check_shapes",
+__all__ = ["AXES", "LAWS", "Law", "LawError", "LawOptionError", "MOST_FLIGHTS", "NormOptimal", "Option", "PType",
+           "PTypeFiltered", "STEP_MEMORY_LIMIT", "STEP_OVERHEAD", "check_shapes",
            "consecutive_differences", "create", "fit_markov", "initial_table", "lifted", "noise_floor_from_flights",
            "option", "p_type", "p_type_filtered", "register", "shift_rows", "where_flown", "zero_phase_lowpass"]

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import Law, LawError, check_shapes, initial_table, option, register
+from . import Law, LawOptionError, check_shapes, initial_table, option, register
 
 
 def shift_rows(signal: np.ndarray, lead: int) -> np.ndarray:
@@ -26,7 +26,7 @@ def zero_phase_lowpass(signal: np.ndarray, bandwidth: float) -> np.ndarray:
     if bandwidth >= 0.5:
         return signal.copy()
     if bandwidth <= 0:
-        raise LawError(f"q_bandwidth must be > 0 cycles per row, got {bandwidth}")
+        raise LawOptionError(f"q_bandwidth must be > 0 cycles per row, got {bandwidth}")
     # One pass of y = a y + (1 - a) x has |H| = 1/sqrt(2) at omega_c; two passes give 1/2 there.
     omega = 2 * np.pi * bandwidth
     a = 2 - np.cos(omega) - np.sqrt((2 - np.cos(omega)) ** 2 - 1)
@@ -45,7 +45,7 @@ def p_type_filtered(table: np.ndarray, error: np.ndarray, gain, reference: np.nd
     """u_{k+1} = r + Q[(u_k - r) + Γ e_k(· + lead)]."""
     table, error = check_shapes(table, error)
     if lead < 0 or lead >= len(error):
-        raise LawError(f"lead must be 0..{len(error) - 1} rows, got {lead}")
+        raise LawOptionError(f"lead must be 0..{len(error) - 1} rows, got {lead}")
     correction = (table[1:] - reference) + shift_rows(error, lead) * np.asarray(gain, dtype=float)
     return initial_table(reference + zero_phase_lowpass(correction, q_bandwidth))
 

@@ -17,10 +17,11 @@ from typing import BinaryIO, Callable
 import numpy as np
 
 from . import dialects
+from ..errors import CompanionError
 from .dialects import Dialect
 
 
-class LinkError(RuntimeError):
+class LinkError(CompanionError):
     """The vehicle cannot be reached, refused something, or stopped answering. One line, with a fix."""
 
 

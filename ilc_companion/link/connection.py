@@ -7,12 +7,14 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from ..errors import BadInput
+
 EXAMPLES = ("udpin:0.0.0.0:14540, udpout:192.168.1.10:14550, tcp:127.0.0.1:5760, /dev/ttyACM0,57600, "
             "or the MAVSDK forms udpin://0.0.0.0:14540, tcpout://127.0.0.1:5760, serial:///dev/ttyACM0:57600")
 DEFAULT_BAUD = 57600
 
 
-class ConnectionStringError(ValueError):
+class ConnectionStringError(BadInput):
     pass
 
 

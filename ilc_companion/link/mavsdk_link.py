@@ -255,22 +255,22 @@ class MavsdkLink(VehicleLink):
                                                                   AccelerationNed(*acceleration))
 
     def hold(self) -> None:
-        self._stop_offboard()
-        self._call("hold", self._action.hold)
+        self._call("hold" + self._stop_offboard(), self._action.hold)
 
     def land(self) -> None:
-        self._stop_offboard()
-        self._call("landing", self._action.land)
+        self._call("landing" + self._stop_offboard(), self._action.land)
 
     def release(self) -> None:
         # Not Offboard.stop(): that switches the vehicle to Hold, out of the pilot's hands. MAVSDK
         # stops its own setpoint re-sends once the vehicle reports it left offboard.
         self._offboard_active = False
 
-    def _stop_offboard(self) -> None:
-        if self._offboard_active:
-            self._offboard_active = False
-            try:
-                self._offboard.stop()
-            except (OffboardError, MavsdkError):
-                pass  # hold/land below takes over either way
+    def _stop_offboard(self) -> str:
+        """Stop MAVSDK's offboard; '' once stopped (or not on), else why it could not be, for the
+        hold or landing that follows to say if it is refused too (either takes the vehicle out of
+        offboard by itself)."""
+        if not self._offboard_active:
+            return ""
+        self._offboard_active = False
+        refused = self._attempt(self._offboard.stop)
+        return f" after Offboard.stop() failed ({refused})" if refused else ""

@@ -14,11 +14,13 @@ import os
 import re
 from pathlib import Path
 
+from ..errors import BadInput
+
 KEY_FILE_LIMIT = 4096  # bytes: a passphrase or 64 hex digits, with room for a comment-free line ending
 _HEX_KEY = re.compile(r"^[0-9a-fA-F]{64}$")
 
 
-class SigningKeyError(ValueError):
+class SigningKeyError(BadInput):
     pass
 
 
