@@ -7,7 +7,7 @@ import importlib
 import os
 import sys
 
-from . import __version__
+from . import __version__, extras
 
 
 def _bundled_sitl():
@@ -75,6 +75,12 @@ def main(argv: list[str] | None = None) -> int:
         return args.handler(args)
     except KeyboardInterrupt as interrupt:
         return getattr(interrupt, "exit_code", 130)
+    except ModuleNotFoundError as problem:  # an extra this copy was installed without
+        missing = extras.missing_extra(problem)
+        if missing is None:
+            raise
+        print(f"ilc-companion {args.command}: {missing}", file=sys.stderr)
+        return missing.exit_code
     except BrokenPipeError:  # `ilc-companion report RUN | head -1`: the reader left, as with any tool
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return 141

@@ -16,6 +16,7 @@ from pathlib import Path
 from .link.signing import load_signing_key
 
 from .embedded import EmbeddedSitl, EmbeddedSitlUsageError
+from . import extras
 from .errors import BadInput, CompanionError
 from .flight import Flight
 from .link import BACKENDS, Connection, open_link, parse_connection
@@ -384,9 +385,9 @@ def _in_process_plant(args, mission):
     """(the bundled SITL stepped in this process, vehicle facts, seeds)."""
     try:
         module = importlib.import_module("sitl.plant")
-    except ModuleNotFoundError:
-        raise EmbeddedSitlUsageError("--plant in-process: the bundled SITL is not installed with this copy of "
-                                     "ilc-companion") from None
+    except ModuleNotFoundError as problem:
+        raise extras.missing_extra(problem) or EmbeddedSitlUsageError(
+            "--plant in-process: the bundled SITL is not installed with this copy of ilc-companion") from None
     plant = module.InProcessPlant(mission, args.wind, args.seed)  # BadInput for a --wind it has not
     return plant, {"plant": "in-process SITL", "sitl_wind": args.wind}, {"sitl_noise": args.seed}
 

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 
+from . import extras
 from .errors import BadInput, CompanionError
 
 
@@ -73,6 +74,7 @@ class EmbeddedSitl:
         if not _sitl_installed():
             raise EmbeddedSitlError("the bundled SITL is not installed with this copy of ilc-companion: fly a "
                                     "vehicle with --connect, or install the package with its sitl/ folder")
+        extras.require("sitl", " (fly without --connect starts it; with --connect a vehicle flies)")
         # A session of its own: a terminal's Ctrl-C goes to the companion's process group only, and
         # the companion brings its vehicle down in order before it stops the SITL.
         self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import extras
 from .errors import BadInput
 from .frames import enu_to_frame
 from .missions import MissionError, load_mission
@@ -109,6 +110,8 @@ def _plant(entry: dict, summary: dict) -> str:
 
 
 def write_report(run_dir: Path) -> Path:
+    if not extras.installed("report"):
+        raise ReportError(f"{extras.ExtraMissing('report')}; then 'ilc-companion report {run_dir}' writes it")
     import matplotlib
 
     matplotlib.use("Agg")

@@ -18,6 +18,7 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common
 
+from ..extras import missing_extra
 from . import dialects
 from .base import LinkError, Sample, VehicleLink
 from .connection import Connection
@@ -29,9 +30,8 @@ try:
     from mavsdk.plugins.mavlink_direct import MavlinkDirect
     from mavsdk.plugins.offboard import AccelerationNed, Offboard, OffboardError, PositionNedYaw, VelocityNedYaw
     from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
-except ImportError as missing:  # pragma: no cover - mavsdk is a declared dependency
-    raise LinkError(f"the MAVSDK backend needs the mavsdk 4.x package ({missing}); pip install 'mavsdk>=4.1'") \
-        from None
+except ModuleNotFoundError as missing:
+    raise missing_extra(missing) or missing from None
 
 _MODES = {FlightMode.OFFBOARD: "offboard", FlightMode.HOLD: "hold", FlightMode.TAKEOFF: "takeoff",
           FlightMode.LAND: "land", FlightMode.RETURN_TO_LAUNCH: "rtl", FlightMode.POSCTL: "position",
