@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import guards
+from .flight_core import RowSchedule, StreamChecks
 from .frames import box_to_ned, interpolate_angle, positions_from_ned, to_ned, yaw_from_ned
 from .learning import FlownTable
 from .link.base import LinkError, Sample, VehicleLink
@@ -266,29 +266,23 @@ class Flight(Plant):
         self._stream_until(start, settle, timing.settle_timeout, start_position_control=True)
         t0 = math.ceil(self._now() * 10) / 10  # a round start time makes logs easier to read
         self._set_phase("stream")
-        period = 1.0 / (timing.waypoint_rate * speed)
-        path = TablePath(table_ned, t0, period, timing.interpolation)
-        # What the vehicle is judged against at each instant: the smooth path the reference rows sample.
-        reference_path = TablePath(np.vstack([reference[:1], reference]), t0, period, "spline")
-        moving = timing.interpolation != "hold"
         n = len(rows)
-        end = t0 + n * period
+        schedule = RowSchedule(t0, 1.0 / (timing.waypoint_rate * speed), n)
+        path = TablePath(table_ned, t0, schedule.period, timing.interpolation)
+        checks = StreamChecks(self.mission, schedule, self._ground_z)
+        end = schedule.end
         send_period = 1.0 / timing.setpoint_rate
         next_send = t0
         active = -1
         skipped = []
         samples_before, headings_before = len(self._samples), len(self._headings)
-        safety = self.mission.safety
-        limit = safety.max_tracking_error
-        fence_lo, fence_hi = box_to_ned(safety.fence_min, safety.fence_max, self.mission.frame)
-        floor_height = self._ground_z - fence_hi[2]  # the fence's lowest point, above the take-off ground
         while True:
             # Within TICK_EPSILON of a due time is at it: under exact lockstep the clock stands exactly
             # on the tick that was asked for, which float sums of periods miss by an ulp.
             now = self._now() + TICK_EPSILON
             if now >= end:
                 break
-            row = min(int((now - t0) / period), n - 1) if now >= t0 else 0
+            row = schedule.row_at(now)
             if row != active or now >= next_send:
                 if row != active:
                     skipped.extend(range(active + 1, row))
@@ -296,28 +290,22 @@ class Flight(Plant):
                     if recorder:
                         recorder.waypoint(now, row, n)
                         recorder.reference(now, reference[row])
-                if moving:
+                if checks.moving:
                     self._send_point(path.at(now + timing.lead), now)
                 else:
                     self._send(rows[row], now)
                 next_send = max(next_send + send_period, now + 0.5 * send_period)
-            samples = self._pump_until(min(next_send, t0 + (active + 1) * period, end))
+            samples = self._pump_until(min(next_send, schedule.ends(active), end))
             self._check_in_control()  # a disarm or a takeover explains what the samples show: first
             for sample in samples:
-                # A staircase is judged against its active row; a moving path against where it is now.
-                expected = reference_path.positions([sample.time])[0] if moving else reference[active, :3]
+                expected = checks.expected(sample.time, active)
                 error = expected - sample.position
                 if recorder:
                     recorder.error(sample.time, error)
-                broken = guards.broken_in_flight(sample.position, expected, active, limit, fence_lo, fence_hi)
+                broken = checks.broken(sample.position, expected, active, self.link.status.height_above_ground())
                 if broken:
                     self._check_armed(broken)
                     raise FlightAborted(broken)
-                measured = self.link.status.height_above_ground()
-                if measured is not None and measured < floor_height:
-                    raise FlightAborted(f"the vehicle is {measured:.2f} m above the ground by its rangefinder at row "
-                                        f"{active} (its estimate says {self._ground_z - sample.position[2]:.2f} m), "
-                                        f"below the fence's floor {floor_height:.2f} m")
                 self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
                                "error": float(np.linalg.norm(error))})
         self._warn_if_feed_forward_ignored(t0)
@@ -328,11 +316,11 @@ class Flight(Plant):
         flown = self._samples[max(samples_before - 1, 0):]  # from the last report of the hover on
         times = np.array([s.time for s in flown])
         positions = np.array([s.position for s in flown])
-        sample_times = t0 + period * np.arange(0, n + 1)  # the hover's end, then each row's
+        sample_times = schedule.sample_times()  # the hover's end, then each row's
         sampled = np.column_stack([np.interp(sample_times, times, positions[:, i]) for i in range(3)])
         yaw = self._heading_at(sample_times, self._headings[max(headings_before - 1, 0):])
         in_stream = (times >= t0) & (times <= end)
-        tracking = tracking_figures(reference_path, times[in_stream], positions[in_stream])
+        tracking = tracking_figures(checks.reference_path, times[in_stream], positions[in_stream])
         return FlownTable(positions_from_ned(sampled, self.mission.frame), yaw=yaw, t0=t0,
                           rms_continuous=tracking.rms, max_error=tracking.largest, lag=tracking.lag,
                           skipped_rows=skipped, hover_noise=settle.hover_noise)

@@ -141,16 +141,3 @@ def _within_acceleration(correction: np.ndarray, table: np.ndarray, safety, wayp
         else:
             low = share
     return low * correction
-
-
-def broken_in_flight(position: np.ndarray, reference_row: np.ndarray, row: int, max_tracking_error: float,
-                     fence_low: np.ndarray, fence_high: np.ndarray) -> str | None:
-    """Why a vehicle at `position` while `row` is active must be stopped, or None: the tracking error
-    over its limit, or outside the fence. One frame for all (the plants use NED)."""
-    error = float(np.linalg.norm(np.asarray(reference_row[:3], dtype=float) - position))
-    if error > max_tracking_error:
-        return (f"tracking error {error:.2f} m at row {row} is over the mission's max_tracking_error "
-                f"{max_tracking_error} m")
-    if np.any(position < fence_low) or np.any(position > fence_high):
-        return f"the vehicle left the fence at row {row} (NED {[round(float(v), 2) for v in position]})"
-    return None

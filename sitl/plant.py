@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ilc_companion import guards
 from ilc_companion.errors import BadInput
 from ilc_companion.settle import SettleDetector
-from ilc_companion.frames import box_to_ned, positions_from_ned, to_ned, yaw_from_ned
+from ilc_companion.frames import positions_from_ned, to_ned, yaw_from_ned
 from ilc_companion.learning import FlownTable
 from ilc_companion.link.base import Sample
 from ilc_companion.missions import Mission
-from ilc_companion.plant import FlightAborted, FlightError, FlightFiles, Plant
+from ilc_companion.flight_core import RowSchedule, StreamChecks
+from ilc_companion.plant import ControlTaken, FlightAborted, FlightError, FlightFiles, Plant
 from ilc_companion.recorder import FlightRecorder
 from ilc_companion.trajectory import TablePath, tracking_figures
 
@@ -88,7 +88,7 @@ class InProcessPlant(Plant):
     # -- one table ------------------------------------------------------------------------------
     def _fly(self, table_ned: np.ndarray, speed: float) -> FlownTable:
         sim, mission = self.sim, self.mission
-        timing, safety = mission.timing, mission.safety
+        timing = mission.timing
         reference = mission.rows_ned()
         start, rows = table_ned[0], table_ned[1:]
         if self._recorder:
@@ -102,13 +102,10 @@ class InProcessPlant(Plant):
                                   f"{timing.settle_timeout:.0f} s: {settle.explain()}")
             self._hold_row(start, REPORT_EVERY)
         self._phase("stream")
-        t0 = sim.time
-        fence_low, fence_high = box_to_ned(safety.fence_min, safety.fence_max, mission.frame)
         steps_per_row = max(1, int(round(sim.rate / (timing.waypoint_rate * speed))))
-        period = steps_per_row / sim.rate
-        path = TablePath(table_ned, t0, period, timing.interpolation)
-        reference_path = TablePath(np.vstack([reference[:1], reference]), t0, period, "spline")
-        moving = timing.interpolation != "hold"
+        schedule = RowSchedule(sim.time, steps_per_row / sim.rate, len(rows))  # rows end on control periods
+        path = TablePath(table_ned, schedule.t0, schedule.period, timing.interpolation)
+        checks = StreamChecks(mission, schedule)  # no rangefinder on the bundled SITL: no floor by it
         sampled, times, positions = [self._sample().position], [], []
         headings = [float(sim.estimate.euler[2])]  # NED, at the same instants as `sampled`
         for j, row in enumerate(rows):
@@ -117,27 +114,33 @@ class InProcessPlant(Plant):
                 self._recorder.reference(sim.time, reference[j])
             for done in range(0, steps_per_row, REPORT_EVERY):
                 steps = min(REPORT_EVERY, steps_per_row - done)
-                if moving:
+                if checks.moving:
                     self._follow(path, steps)
                 else:
                     self._hold_row(row, steps)
+                self._check_in_control()
                 sample = self._sample()
                 times.append(sample.time)
                 positions.append(sample.position)
-                # A staircase is judged against its active row; a moving path against where it is now.
-                expected = reference_path.positions([sample.time])[0] if moving else reference[j, :3]
-                broken = guards.broken_in_flight(sample.position, expected, j, safety.max_tracking_error,
-                                                 fence_low, fence_high)
+                broken = checks.broken(sample.position, checks.expected(sample.time, j), j)
                 if broken:
                     raise FlightAborted(broken)
             sampled.append(self._sample().position)
             headings.append(float(sim.estimate.euler[2]))
         self._phase("return")
         self._hold_row(start, max(1, int(round(max(timing.hover_after, 0.1) * sim.rate))))
-        tracking = tracking_figures(reference_path, times, positions)
+        tracking = tracking_figures(checks.reference_path, times, positions)
         return FlownTable(positions_from_ned(np.array(sampled), mission.frame),
-                          yaw=yaw_from_ned(headings, mission.frame), t0=t0, rms_continuous=tracking.rms,
+                          yaw=yaw_from_ned(headings, mission.frame), t0=schedule.t0, rms_continuous=tracking.rms,
                           max_error=tracking.largest, lag=tracking.lag, hover_noise=settle.hover_noise)
+
+    def _check_in_control(self) -> None:
+        """The SITL's commander left offboard by itself (a failsafe): it flies the vehicle now."""
+        commander = self.sim.commander
+        if commander.mode != FlightMode.OFFBOARD:
+            why = f", {commander.failsafe_reason}" if commander.failsafe_reason else ""
+            raise ControlTaken(f"the vehicle left offboard mode (now {commander.mode.value}{why}): a failsafe took "
+                               f"over; the companion stopped streaming and does not fight it")
 
     def _sample(self) -> Sample:
         estimate = self.sim.estimate
