@@ -10,7 +10,10 @@ real time.
    rest (starting the SITL, connecting, the report).
 2. Whether the three seed-0 runs are the same run: every MSE (every digit) and every table file
    identical; and seed 1 different.
-3. With --realtime (about 10 minutes): the learning figures at 1 wp/s against a SITL that keeps
+3. What MAVLink costs: the seed's session without its report over MAVLink (the SITL's process in
+   exact lockstep) and on the in-process plant (the same simulator stepped in this process, no
+   link), each three times alternately; the best of each and their ratio.
+4. With --realtime (about 10 minutes): the learning figures at 1 wp/s against a SITL that keeps
    real time whatever the companion does (as a vehicle does; `fly --connect` to `ilc-companion sitl
    --speed 1`): the first flight's MSE and the noise floor (4 flights of the reference table), next
    to the same at exact lockstep.
@@ -108,6 +111,16 @@ def main() -> int:
             print(f"seed 0 {label}: MSE identical {same_mse}, every table identical {same_tables}", flush=True)
         other = [e["mse"] for e in runs[3][0]["iterations"]] != [e["mse"] for e in first[0]["iterations"]]
         print(f"seed 1 differs from seed 0: {other}", flush=True)
+        walls = {"mavlink": [], "in-process": []}
+        for _ in range(3):
+            for plant in walls:
+                walls[plant].append(fly(folder / plant, "--mission", "lemniscate", "--plant", plant, "--quiet",
+                                        "--no-report")[2])
+        best = {plant: min(times) for plant, times in walls.items()}
+        print("seed session without the report: over MAVLink " + " ".join(f"{t:.1f}" for t in walls["mavlink"])
+              + " s, in-process " + " ".join(f"{t:.1f}" for t in walls["in-process"]) + f" s; best of each "
+              f"{best['mavlink']:.1f} s against {best['in-process']:.1f} s: MAVLink costs "
+              f"{best['mavlink'] / best['in-process']:.2f}x the in-process session", flush=True)
         if args.realtime:
             floor_text = mission_text(1.0, "p-type", 3, gain="[0, 0, 0, 0]")
             path = folder / "floor.yaml"

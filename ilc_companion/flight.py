@@ -307,7 +307,7 @@ class Flight(Plant):
                     self._check_armed(broken)
                     raise FlightAborted(broken)
                 self.progress({"phase": "stream", "index": index, "row": active, "rows": n, "time": sample.time,
-                               "error": float(np.linalg.norm(error))})
+                               "error": math.hypot(*error)})
         self._warn_if_feed_forward_ignored(t0)
         # Back to the start on schedule; the reports just after `end`, needed to interpolate the
         # last row, come in while the vehicle returns.

@@ -9,6 +9,7 @@ Positions here are NED about the mission's origin, as the plants use them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,7 +48,7 @@ class TrackingErrorLimit:
     limit: float  # m: safety.max_tracking_error
 
     def broken(self, position: np.ndarray, expected: np.ndarray, row: int) -> str | None:
-        error = float(np.linalg.norm(np.asarray(expected, dtype=float)[:3] - position))
+        error = math.hypot(*(np.asarray(expected, dtype=float)[:3] - position))  # hypot: per report, cheap
         if error > self.limit:
             return f"tracking error {error:.2f} m at row {row} is over the mission's max_tracking_error {self.limit} m"
         return None

@@ -11,6 +11,7 @@ z-up); the vehicle's NED values are converted here, at the edge.
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 import time
@@ -69,10 +70,13 @@ CHANNELS = {
 }
 FRAME = "world"
 _MAGIC = b"\x89MCAP0\r\n"
+# One encoder for every message: json.dumps with options builds a new one per call, which at a few
+# hundred messages per second of flight is most of what recording costs.
+_encode = json.JSONEncoder(separators=(",", ":"), check_circular=False).encode
 
 
 def _stamp(t: float) -> dict:
-    sec = int(np.floor(t))
+    sec = math.floor(t)
     return {"sec": sec, "nsec": int(round((t - sec) * 1e9)) % 1_000_000_000}
 
 
@@ -98,8 +102,7 @@ class FlightRecorder:
     def _write(self, topic: str, t: float, message: dict) -> None:
         self._sequence += 1
         stamp = max(0, int(t * 1e9))
-        self._writer.add_message(self._channels[topic], stamp, json.dumps(message, separators=(",", ":")).encode(),
-                                 stamp, self._sequence)
+        self._writer.add_message(self._channels[topic], stamp, _encode(message).encode(), stamp, self._sequence)
         now = time.monotonic()
         if now - self._last_flush >= self.flush_interval:
             self._file.flush()
@@ -138,7 +141,7 @@ class FlightRecorder:
     def error(self, t: float, error_ned) -> None:
         e = [float(v) for v in error_ned]
         self._write("/error", t, {"time": t, "north": e[0], "east": e[1], "down": e[2],
-                                  "norm": float(np.linalg.norm(e))})
+                                  "norm": math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])})
 
     def close(self, t: float) -> None:
         if self._closed:

@@ -6,13 +6,12 @@ from __future__ import annotations
 import json
 import re
 import signal
-import time
 from pathlib import Path
 
 import pytest
 
 from sitl_process import SitlProcess, free_udp_port
-from test_fly import EXACT, NO_FAILSAFE_TRIP, REPO, fly, fly_until_row, only_run  # noqa: E402
+from flying import EXACT, NO_FAILSAFE_TRIP, REPO, fly, fly_until_row, mode_sequence, only_run, settled_end
 
 
 pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
@@ -29,26 +28,6 @@ def mission(tmp_path: Path, **safety) -> Path:
     path = tmp_path / "mission.yaml"
     path.write_text(text)
     return path
-
-
-def mode_sequence(rows: list[dict]) -> list[str]:
-    """The vehicle's modes in order, each run of the same mode once (armed rows only)."""
-    modes = []
-    for row in rows:
-        if row["armed"] == 1 and (not modes or modes[-1] != row["mode"]):
-            modes.append(row["mode"])
-    return modes
-
-
-def settled_end(sitl: SitlProcess, seconds: float = 60.0) -> dict:
-    """The last truth row once the vehicle has disarmed (or after `seconds` of wall time)."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        rows = sitl.read_truth()
-        if rows and rows[-1]["armed"] == 0 and len(rows) > 100 and any(r["armed"] == 1 for r in rows):
-            return rows[-1]
-        time.sleep(0.5)
-    return sitl.read_truth()[-1]
 
 
 @pytest.mark.parametrize("action", ["land", "return"])

@@ -21,7 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from autopilots import ArduCopter, Px4Sih, ground_truth_heights, missing  # noqa: E402
-from test_fly import fly_until_row, only_run  # noqa: E402
+from flying import fly_until_row, only_run  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SPEED = 5

@@ -19,7 +19,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from link_proxy import LinkProxy  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port, ports_of_fly  # noqa: E402
-from test_fly import fly_until_row  # noqa: E402
+from flying import fly_until_row  # noqa: E402
 
 from ilc_companion.link import lockstep  # noqa: E402
 

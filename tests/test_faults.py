@@ -18,8 +18,7 @@ from pymavlink import mavutil
 
 from link_proxy import LinkProxy
 from sitl_process import SitlProcess, free_udp_port, read_setpoint_times
-from test_aborts import mode_sequence, settled_end
-from test_fly import EXACT_PACED, REPO, fly, fly_until_row, mcap_topics, only_run, tlog_types
+from flying import EXACT_PACED, REPO, fly, fly_until_row, mcap_topics, mode_sequence, only_run, settled_end, tlog_types
 import pytest  # noqa: E402
 
 

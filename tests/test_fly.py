@@ -15,55 +15,14 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from mcap.reader import make_reader  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from link_proxy import LinkProxy  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port  # noqa: E402
-
+from flying import (EXACT, EXACT_PACED, NO_FAILSAFE_TRIP, REPO, fly, fly_until_row, mcap_topics,  # noqa: E402
+                    mode_sequence, only_run, settled_end, tlog_types)
 
 pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
-
-REPO = Path(__file__).resolve().parents[1]
-# SITLs these tests start themselves get what `fly` gives its own: 1 s of wall time before the
-# offboard-loss failsafe, whatever the speed (the failsafe itself: tests/test_sitl_failsafe.py).
-NO_FAILSAFE_TRIP = {"COM_OF_LOSS_T": 10}
-
-
-def fly(*args, timeout=240) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=timeout)
-
-
-# A SITL of the test's own in exact lockstep with the fly the test starts (`fly --exact-lockstep`): as
-# fast as the two processes go, and the same run on any machine. Tests of what a vehicle does while
-# its companion is frozen, killed or cut off keep a free-running SITL: a real vehicle waits for nobody.
-EXACT = {"speed": "max", "extra_args": ["--exact-lockstep"]}
-# Paced to 20x real time: a command from the test's own client lands mid-stream. When `fly` exits
-# it releases the vehicle, whose time then runs on its own (at 20x, or as fast as it goes for EXACT).
-EXACT_PACED = {"speed": 20, "extra_args": ["--exact-lockstep"]}
-
-
-def only_run(out: Path) -> Path:
-    runs = list(out.iterdir())
-    assert len(runs) == 1, runs
-    return runs[0]
-
-
-def mcap_topics(path: Path) -> collections.Counter:
-    counts = collections.Counter()
-    with open(path, "rb") as handle:
-        for _, channel, _ in make_reader(handle).iter_messages():
-            counts[channel.topic] += 1
-    return counts
-
-
-def tlog_types(path: Path) -> collections.Counter:
-    log = mavutil.mavlink_connection(str(path))
-    counts = collections.Counter()
-    while (msg := log.recv_match()) is not None:
-        counts[msg.get_type()] += 1
-    return counts
 
 
 def check_flight_files(run: Path, min_rows=43):
@@ -143,27 +102,6 @@ def test_unreachable_vehicle_is_a_one_line_error(tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing was flown: no run directory to clean up
 
 
-def fly_until_row(vehicle: int | str | None, out: Path, row: int, *extra: str, **popen) -> subprocess.Popen:
-    """Start `fly --connect` against the SITL on UDP port `vehicle` (or a connection string; None:
-    `fly` starts its bundled SITL); return once it streams `row`."""
-    address = f"udpin:127.0.0.1:{vehicle}" if isinstance(vehicle, int) else vehicle
-    connect = [] if vehicle is None else ["--connect", address]
-    process = subprocess.Popen(
-        [sys.executable, "-m", "ilc_companion.cli", "fly", *connect,
-         "--iterations", "0", "--out", str(out), "--json", *extra],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
-    said = []
-    for line in process.stderr:
-        try:
-            event = json.loads(line)
-        except ValueError:
-            said.append(line.strip())  # an error line: the flight ended early
-            continue
-        if event.get("phase") == "stream" and event.get("row", 0) >= row:
-            return process
-    raise AssertionError(f"fly ended before row {row}: exit {process.wait()}: {' / '.join(said)}")
-
-
 def test_vehicle_that_goes_silent_mid_flight(tmp_path):
     """Freeze the vehicle while the table streams: the companion says so, exits non-zero, keeps the logs."""
     port = free_udp_port()
@@ -192,7 +130,6 @@ def test_kill_9_mid_flight_the_vehicle_fails_safe_and_the_files_read_back(tmp_pa
     (COM_OF_LOSS_T = 1 s of wall time, as `fly` sets for its own SITL), and whatever reached the
     disk reads back."""
     from ilc_companion.recorder import read_messages
-    from test_aborts import mode_sequence, settled_end
 
     port = free_udp_port()
     with SitlProcess(api_port=port, speed=5, wind="lab", truth_log=tmp_path / "truth.csv",

@@ -67,7 +67,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from simflight import hovering, run
 from sitl_process import PX4_OFFBOARD, TYPE_MASK_POSITION_YAW
-from test_sitl_hostile import FAR, FORCE, HOVER, Forger
+from forgery import FAR, FORCE, HOVER, Forger
 
 # The commander's limits are what makes a setpoint "unflyable"; imported so the fuzz follows them.
 from sitl.commander import _SETPOINT_LIMIT_DOWN, _SETPOINT_LIMIT_UP, _SETPOINT_LIMIT_XY, FlightMode
@@ -841,7 +841,7 @@ def test_strangers_change_nothing_in_a_signed_fly(tmp_path):
     of its own, send every kind of message (LOCKSTEP grants, releases and answers included) to the
     vehicle's port and to the companion's: the flight is the one flown without them, every digit of
     its MSE, and the vehicle counted their packets as bad."""
-    from test_fly import fly
+    from flying import fly
 
     from sitl_process import REPO, ports_of_fly
 

@@ -12,8 +12,7 @@ import numpy as np
 
 from sitl.lockstep import Lockstep
 from sitl_process import SitlProcess, free_udp_port
-from test_aborts import mode_sequence
-from test_fly import fly_until_row, only_run
+from flying import fly_until_row, mode_sequence, only_run
 import pytest  # noqa: E402
 
 

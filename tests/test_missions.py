@@ -25,17 +25,12 @@ from ilc_companion import cli, commands, laws, shapes
 from ilc_companion.frames import from_ned, to_ned
 from ilc_companion.missions import Mission, MissionError, bundled_missions, load_mission
 
+from mission_texts import GOOD_CSV, LEMNISCATE_TEXT, csv_mission, edit, write
+
 BUNDLED = bundled_missions()
-LEMNISCATE_TEXT = BUNDLED["lemniscate"].read_text(encoding="utf-8")
 
 
 # ---- helpers ----------------------------------------------------------------------------------
-
-
-def edit(text: str, old: str, new: str) -> str:
-    """Replace `old` by `new` exactly once (a test whose edit silently does nothing would prove nothing)."""
-    assert text.count(old) == 1, f"{old!r} occurs {text.count(old)} times"
-    return text.replace(old, new)
 
 
 def line_of(text: str, fragment: str) -> int:
@@ -43,15 +38,6 @@ def line_of(text: str, fragment: str) -> int:
     hits = [n for n, line in enumerate(text.splitlines(), start=1) if fragment in line]
     assert len(hits) == 1, f"{fragment!r} is on lines {hits}"
     return hits[0]
-
-
-def write(tmp_path: Path, text: str | bytes, name: str = "bad.yaml") -> Path:
-    path = tmp_path / name
-    if isinstance(text, bytes):
-        path.write_bytes(text)
-    else:
-        path.write_text(text, encoding="utf-8")
-    return path
 
 
 def mission_error(path: Path) -> str:
@@ -72,12 +58,6 @@ def assert_error(path: Path, line: int, key: str, *fragments: str) -> str:
     for fragment in fragments:
         assert fragment in message, f"{fragment!r} not in {message!r}"
     return message
-
-
-def csv_mission(file: str = "table.csv") -> str:
-    text = edit(LEMNISCATE_TEXT, "  generator: lemniscate\n", f"  generator: csv\n  file: {file}\n")
-    text = edit(text, "  parameters: {amplitude: 1.0, omega: 0.3, z: 1.0, yaw_deg: 0.0}\n", "")
-    return edit(text, "  samples: {start: 0.0, stop: 21.0, step: 0.5}\n", "")
 
 
 # ---- 1. bundled missions ----------------------------------------------------------------------
@@ -436,7 +416,6 @@ def test_missing_file_and_unknown_name(tmp_path):
 
 # ---- 2b. CSV reference tables -----------------------------------------------------------------
 
-GOOD_CSV = "t,x,y,z,yaw_deg\n0,0.0,0.0,1.0,0\n1,0.1,0.0,1.0,90\n2,0.2,0.1,1.1,180\n3,0.3,0.1,1.2,-90\n"
 
 
 def test_good_csv_table_loads_relative_to_the_mission_file(tmp_path, monkeypatch):

@@ -7,7 +7,7 @@ import pytest
 from ilc_companion.cli import main
 from ilc_companion.missions import load_mission
 
-from test_session import FakeFlight, new_session
+from fakes import FakeFlight, new_session
 
 
 @pytest.fixture

@@ -1,6 +1,5 @@
 """The learning session's bookkeeping, with a fake flight (a linear plant) instead of a vehicle."""
 
-import contextlib
 import dataclasses
 import json
 from pathlib import Path
@@ -13,7 +12,7 @@ from hypothesis import strategies as st
 
 from ilc_companion import laws
 from ilc_companion.errors import CompanionError as SessionError  # every damaged run, whichever part found it
-from ilc_companion.frames import positions_from_ned, wrap_angle
+from ilc_companion.frames import wrap_angle
 from ilc_companion.learning import FlownTable, LearningLoop, Stop
 from ilc_companion.missions import load_mission
 from ilc_companion.plant import ControlTaken, LinearPlant
@@ -21,54 +20,7 @@ from ilc_companion.recorder import FlightRecorder
 from ilc_companion.run_directory import RunDirectory, RunFileError, read_rows, read_table, write_table
 from ilc_companion.session import Session
 
-
-class FakeFlight(LinearPlant):
-    """Flies a table through y = a u + offset (+ drift per flight), `offset` in NED, writing the files
-    a plant writes (each .tlog says which file it is); counts calls."""
-
-    def __init__(self, mission, gain=0.8, offset=(0.1, -0.08, 0.0), drift=0.0, yaw_offset=0.0):
-        super().__init__(mission.rows, gain, tuple(positions_from_ned(np.array([offset]), mission.frame)[0]), drift,
-                         yaw_offset)
-        self.mission = mission
-        self.fail_at = None  # (flight index, exception) to raise instead of flying it
-        self.open_tlogs = set()
-        self.speeds = []  # the speed factor each flight was flown at
-
-    prepared = property(lambda self: self.calls.count("prepare"))
-    finished = property(lambda self: self.calls.count("finish"))
-    aborted = property(lambda self: sum(c.startswith("abort") for c in self.calls))
-    released = property(lambda self: self.calls.count("release"))
-    interrupts = property(lambda self: sum(c.startswith("interrupted") for c in self.calls))
-
-    @contextlib.contextmanager
-    def session_log(self, path):
-        Path(path).write_text(f"log {Path(path).name}")
-        self.open_tlogs.add(str(path))
-        try:
-            yield
-        finally:
-            self.open_tlogs.discard(str(path))
-
-    def fly(self, index, table, files, speed=1.0):
-        self.speeds.append(speed)
-        recorder = FlightRecorder(files.recording)
-        files.link_log.write_text(f"log {files.link_log.name}")
-        try:
-            recorder.phase(0.0, "stream")
-            if self.fail_at and self.fail_at[0] == index:
-                raise self.fail_at[1]
-            return super().fly(index, table, files, speed)
-        finally:
-            recorder.close(0.0)
-
-
-def new_session(tmp_path, mission, iterations=None):
-    run = RunDirectory.create(tmp_path, mission)
-    return Session(mission, run, mission.learning.iterations if iterations is None else iterations)
-
-
-def new_run_directory(tmp_path, mission):
-    return RunDirectory.create(tmp_path, mission).path
+from fakes import FakeFlight, new_run_directory, new_session
 
 
 def test_seed_session_flies_every_iteration_and_never_overwrites_a_table(tmp_path):
@@ -432,7 +384,7 @@ def test_a_run_directory_has_one_owner_at_a_time(tmp_path):
 def test_resume_recovers_a_recording_a_kill_cut_short_and_keeps_it_with_its_flight(tmp_path):
     from mcap.reader import make_reader
 
-    from ilc_companion.recorder import FlightRecorder, read_messages
+    from ilc_companion.recorder import read_messages
 
     mission, run = flown_then_pending(tmp_path)
     cut = run / "flights" / "flight_001.mcap"
@@ -741,7 +693,7 @@ def test_a_run_directory_of_the_c961c0f_format_resumes_by_another_law_and_report
 
 
 def test_the_mission_digest_covers_the_csv_table_a_run_brought_along(tmp_path):
-    from test_missions import GOOD_CSV, csv_mission, write
+    from mission_texts import GOOD_CSV, csv_mission, write
 
     from ilc_companion.run_directory import RunFileError
 
