@@ -95,10 +95,13 @@ def child_pids(pid: int) -> list[int]:
 
 
 def ports_of_fly(process) -> tuple[int, int]:
-    """(the companion's UDP port, its bundled SITL's) of a running `fly` (a Popen)."""
+    """(the companion's UDP port, its bundled SITL's) of a running `fly` (a Popen); ValueError while
+    they are not both open yet."""
     (sitl,) = child_pids(process.pid)
     (companion,) = udp_ports_of(process.pid)
     (vehicle,) = udp_ports_of(sitl)
+    if vehicle == companion:  # forked, not yet the SITL: the child still holds the companion's socket
+        raise ValueError("the bundled SITL has not opened its port yet")
     return companion, vehicle
 
 
