@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.handler(args)
     except KeyboardInterrupt as interrupt:
         return getattr(interrupt, "exit_code", 130)
-    except ModuleNotFoundError as problem:  # an extra this copy was installed without
+    except ImportError as problem:  # an extra this copy was installed without, or one that fails to import
         missing = extras.missing_extra(problem)
         if missing is None:
             raise

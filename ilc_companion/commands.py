@@ -385,9 +385,14 @@ def _in_process_plant(args, mission):
     """(the bundled SITL stepped in this process, vehicle facts, seeds)."""
     try:
         module = importlib.import_module("sitl.plant")
-    except ModuleNotFoundError as problem:
-        raise extras.missing_extra(problem) or EmbeddedSitlUsageError(
-            "--plant in-process: the bundled SITL is not installed with this copy of ilc-companion") from None
+    except ImportError as problem:
+        missing = extras.missing_extra(problem)
+        if missing is not None:
+            raise missing from None
+        if isinstance(problem, ModuleNotFoundError) and (problem.name or "").split(".")[0] == "sitl":
+            raise EmbeddedSitlUsageError("--plant in-process: the bundled SITL is not installed with this copy of "
+                                         "ilc-companion") from None
+        raise
     plant = module.InProcessPlant(mission, args.wind, args.seed)  # BadInput for a --wind it has not
     return plant, {"plant": "in-process SITL", "sitl_wind": args.wind}, {"sitl_noise": args.seed}
 

@@ -5,8 +5,11 @@ backend and the report's plots each install as an extra (pyproject.toml)."""
 from __future__ import annotations
 
 import importlib.util
+import os
+import traceback
 
 from .errors import BadInput
+from .progress import one_line
 
 # The package each extra brings, by the name it is imported as.
 EXTRAS = {"numba": "sitl", "mavsdk": "mavsdk", "matplotlib": "report"}
@@ -16,8 +19,10 @@ NEEDS = {"sitl": "the bundled SITL needs", "mavsdk": "the MAVSDK backend needs",
 class ExtraMissing(BadInput):
     """A part of ilc-companion that was not installed: the fix is one pip command."""
 
-    def __init__(self, extra: str, why: str = ""):
-        super().__init__(f"{NEEDS[extra]} {_package(extra)}, not installed{why}: pip install "
+    def __init__(self, extra: str, why: str = "", broken: str = ""):
+        state = f"which is installed but cannot be imported ({broken})" if broken else "not installed"
+        upgrade = "--upgrade " if broken else ""
+        super().__init__(f"{NEEDS[extra]} {_package(extra)}, {state}{why}: pip install {upgrade}"
                          f"'ilc-companion[{extra}]' (or '[all]')")
         self.extra = extra
 
@@ -38,7 +43,14 @@ def require(extra: str, why: str = "") -> None:
         raise ExtraMissing(extra, why)
 
 
-def missing_extra(problem: ModuleNotFoundError) -> ExtraMissing | None:
-    """The extra an import failed for, as its error; None for any other module (a bug to show)."""
-    extra = EXTRAS.get((problem.name or "").split(".")[0])
-    return ExtraMissing(extra) if extra else None
+def missing_extra(problem: ImportError) -> ExtraMissing | None:
+    """The extra an import failed for, as its error: not installed, or installed and failing to
+    import (numba often lags a new numpy); None for any other module (a bug to show)."""
+    package = (problem.name or "").split(".")[0]
+    if isinstance(problem, ModuleNotFoundError) and package in EXTRAS:
+        return ExtraMissing(EXTRAS[package])
+    raised_in = {frame.filename for frame in traceback.extract_tb(problem.__traceback__)}
+    for package, extra in EXTRAS.items():
+        if any(f"{os.sep}{package}{os.sep}" in filename for filename in raised_in):
+            return ExtraMissing(extra, broken=one_line(str(problem))[:200])
+    return None

@@ -49,6 +49,9 @@ class TrackingErrorLimit:
 
     def broken(self, position: np.ndarray, expected: np.ndarray, row: int) -> str | None:
         error = math.hypot(*(np.asarray(expected, dtype=float)[:3] - position))  # hypot: per report, cheap
+        if not math.isfinite(error):  # NaN passes every comparison: a report nothing can be judged by
+            where = [round(float(v), 2) for v in position]
+            return f"the vehicle reported a position that is not finite at row {row} (NED {where}): its estimate failed"
         if error > self.limit:
             return f"tracking error {error:.2f} m at row {row} is over the mission's max_tracking_error {self.limit} m"
         return None

@@ -228,8 +228,9 @@ def read_summary(run_dir: Path) -> dict:
         raise RunFileError(f"summary.json is over {RUN_FILE_LIMIT // 2**20} MiB")
     try:
         summary = json.loads(raw)
-    except ValueError as problem:  # not JSON, not UTF-8
-        raise RunFileError(f"summary.json is not JSON ({problem})") from None
+    except (ValueError, RecursionError) as problem:  # not JSON, not UTF-8, nested past Python's stack
+        raise RunFileError(f"summary.json is not JSON as fly writes it ({type(problem).__name__}: "
+                           f"{str(problem)[:100]})") from None
     if not isinstance(summary, dict):
         raise RunFileError("summary.json is not a JSON object")
     return summary

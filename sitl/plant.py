@@ -101,6 +101,7 @@ class InProcessPlant(Plant):
                 raise FlightError(f"the vehicle did not hover still at the start within "
                                   f"{timing.settle_timeout:.0f} s: {settle.explain()}")
             self._hold_row(start, REPORT_EVERY)
+            self._check_in_control()
         self._phase("stream")
         steps_per_row = max(1, int(round(sim.rate / (timing.waypoint_rate * speed))))
         schedule = RowSchedule(sim.time, steps_per_row / sim.rate, len(rows))  # rows end on control periods
@@ -129,6 +130,7 @@ class InProcessPlant(Plant):
             headings.append(float(sim.estimate.euler[2]))
         self._phase("return")
         self._hold_row(start, max(1, int(round(max(timing.hover_after, 0.1) * sim.rate))))
+        self._check_in_control()
         tracking = tracking_figures(checks.reference_path, times, positions)
         return FlownTable(positions_from_ned(np.array(sampled), mission.frame),
                           yaw=yaw_from_ned(headings, mission.frame), t0=schedule.t0, rms_continuous=tracking.rms,

@@ -7,6 +7,7 @@ them all)."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -63,3 +64,19 @@ def test_the_core_alone_flies_a_vehicle_and_says_how_to_get_the_report(tmp_path)
     later = core("report", str(run))
     assert later.returncode == 2 and "ilc-companion[report]" in later.stderr
     assert not (run / "report.md").exists()
+
+
+@pytest.mark.parametrize("argv", [("fly", "--plant", "in-process", "--iterations", "0"), ("sitl", "--duration", "1")])
+def test_an_extra_installed_but_failing_to_import_is_one_line_too(tmp_path, argv):
+    """numba often lags a new numpy: its import raises ImportError from inside numba itself."""
+    fake = tmp_path / "site" / "numba"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text('raise ImportError("Numba needs NumPy 2.2 or less. Got NumPy 2.4.")\n')
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path / "site"), str(REPO)])}
+    result = subprocess.run([sys.executable, "-m", "ilc_companion.cli", *argv,
+                             *(("--out", str(tmp_path / "runs")) if argv[0] == "fly" else ())],
+                            cwd=REPO, capture_output=True, text=True, timeout=120, env=env)
+    assert result.returncode == 2, result.stderr
+    assert "numba, which is installed but cannot be imported (Numba needs NumPy 2.2 or less" in result.stderr
+    assert "pip install --upgrade 'ilc-companion[sitl]'" in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr

@@ -28,6 +28,13 @@ def test_the_tracking_error_limit_breaks_only_beyond_it_and_names_row_and_limit(
     assert said == "tracking error 0.85 m at row 7 is over the mission's max_tracking_error 0.8 m"
 
 
+def test_a_position_that_is_not_finite_breaks_the_flight():
+    """NaN passes every comparison: without this a failed estimate would fly on unjudged."""
+    said = TrackingErrorLimit(1.0).broken(np.array([np.nan, 0.0, -1.0]), np.array([0.0, 0.0, -1.0, 0.0]), 3)
+    assert said == ("the vehicle reported a position that is not finite at row 3 (NED [nan, 0.0, -1.0]): its "
+                    "estimate failed")
+
+
 def test_the_fence_breaks_outside_its_box_on_any_axis():
     fence = Fence(np.array([-1.0, -1.0, -2.0]), np.array([1.0, 1.0, -0.3]))
     assert fence.broken(np.array([0.9, -0.9, -1.0]), 2) is None
@@ -74,9 +81,9 @@ def test_the_checks_come_in_order_tracking_fence_floor():
 FAST = Path(__file__).resolve().parents[1] / "missions" / "lemniscate-fast.yaml"
 
 
-def flown_in_process(mission, during_stream=None):
+def flown_in_process(mission, during_stream=None, phase="stream"):
     """Fly the reference once on the in-process plant; `during_stream(plant)` runs after each of its
-    control periods in the stream."""
+    control periods in `phase`."""
     from sitl.plant import InProcessPlant
 
     plant = InProcessPlant(mission)
@@ -86,7 +93,7 @@ def flown_in_process(mission, during_stream=None):
 
     def stepped():
         step()
-        if during_stream and phases and phases[-1] == "stream":
+        if during_stream and phases and phases[-1] == phase:
             during_stream(plant)
 
     plant.sim.step = stepped
@@ -110,8 +117,10 @@ def test_the_in_process_plant_aborts_on_the_tracking_error_and_the_fence(tmp_pat
 
 
 @pytest.mark.sitl
-def test_the_in_process_plant_stops_when_a_failsafe_takes_the_vehicle_out_of_offboard():
-    """Before, it went on commanding a vehicle its own failsafe held, and called the flight flown."""
+@pytest.mark.parametrize("phase", ["go-to-start", "stream"])
+def test_the_in_process_plant_stops_when_a_failsafe_takes_the_vehicle_out_of_offboard(phase):
+    """Before, it went on commanding a vehicle its own failsafe held: in the stream it called the
+    flight flown, before it it waited out the settle timeout and blamed the hover."""
     from sitl.commander import FlightMode
 
     from ilc_companion.plant import ControlTaken
@@ -124,5 +133,5 @@ def test_the_in_process_plant_stops_when_a_failsafe_takes_the_vehicle_out_of_off
             plant.sim.commander._failsafe("a test's failsafe")
 
     with pytest.raises(ControlTaken, match=r"left offboard mode \(now hold, a test's failsafe\): a failsafe took"):
-        flown_in_process(load_mission("lemniscate-fast"), failsafe_after_a_second)
+        flown_in_process(load_mission("lemniscate-fast"), failsafe_after_a_second, phase)
     assert len(periods) < 250  # stopped within the next report, not at the end of the table

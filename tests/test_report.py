@@ -42,6 +42,7 @@ def test_report_writes_the_figures_and_the_table(run, capsys):
     (lambda run: (run / "summary.json").write_text(json.dumps({"iterations": [{"index": "x"}]})),
      "summary.json is not one fly wrote"),
     (lambda run: (run / "summary.json").write_text("{"), "is not a readable run directory"),
+    (lambda run: (run / "summary.json").write_text("[" * 100_000 + "]" * 100_000), "RecursionError"),
 ])
 def test_a_damaged_run_directory_is_one_line_naming_the_file(run, capsys, damage, says):
     damage(run)
