@@ -21,7 +21,7 @@ from .trajectory import TablePath
 @dataclass(frozen=True)
 class Violation:
     row: int | str  # the timed row, or "start"
-    limit: str  # finite | fence | max_correction | max_step | max_acceleration
+    limit: str  # finite | fence | max_correction | max_step | max_acceleration | lead
     value: float  # m: how far the row is out (fence) or how long the correction/step is; m/s^2
     allowed: float  # m (m/s^2)
 
@@ -31,6 +31,9 @@ class Violation:
         value = f"{self.value:.3f}" if self.value < 1e6 else f"{self.value:.3g}"  # not 150 digits of a 1e150
         if self.limit == "fence":
             return f"{self.where} is {value} m outside the fence"
+        if self.limit == "lead":
+            return (f"the first setpoint, timing.lead ahead, is {value} m from the start, over max_step "
+                    f"{self.allowed:.3f} m")
         unit = "m/s^2" if self.limit == "max_acceleration" else "m"
         return (f"{self.where} has {self.limit.replace('max_', '')} {value} {unit} over {self.limit} "
                 f"{self.allowed:.3f} {unit}")
@@ -61,6 +64,17 @@ def acceleration_violation(table: np.ndarray, safety, waypoint_rate: float, inte
     if peak > safety.max_acceleration + 1e-9:
         return Violation(_row(min(knot, len(table) - 1)), "max_acceleration", peak, safety.max_acceleration)
     return None
+
+
+def lead_violation(table: np.ndarray, safety, waypoint_rate: float, interpolation: str,
+                   lead: float) -> Violation | None:
+    """With `timing.lead` the first setpoint is the path's point `lead` s on, not the start: that
+    jump is a step like any other, within max_step."""
+    if not lead or interpolation == "hold":
+        return None
+    path = TablePath(table, 0.0, 1.0 / waypoint_rate, interpolation)
+    jump = float(np.linalg.norm(path.positions([lead])[0] - np.asarray(table, dtype=float)[0, :3]))
+    return Violation("start", "lead", jump, safety.max_step) if jump > safety.max_step + 1e-9 else None
 
 
 def violations(table: np.ndarray, reference: np.ndarray, safety, waypoint_rate: float,

@@ -185,10 +185,10 @@ class LearningLoop:
         broken = self.violations(u)
         if broken and mission.safety.on_violation == "clip":
             try:
-                u, broken = guards.clip(u, self.first_table(), mission.safety, mission.timing.waypoint_rate,
-                                       mission.timing.interpolation)
-                self.clips += [{"table": f"u_{k:03d}", **v.as_dict()} for v in broken]
-                broken = []
+                u, clipped = guards.clip(u, self.first_table(), mission.safety, mission.timing.waypoint_rate,
+                                         mission.timing.interpolation)
+                self.clips += [{"table": f"u_{k:03d}", **v.as_dict()} for v in clipped]
+                broken = self.violations(u)  # what clipping cannot mend (the lead's first jump) still refuses
             except ValueError:
                 pass
         if broken:
@@ -199,8 +199,13 @@ class LearningLoop:
 
     def violations(self, table: np.ndarray) -> list:
         """What in `table` breaks the mission's guards (the start's own reference is the first row)."""
-        return guards.violations(table, self.first_table(), self.mission.safety, self.mission.timing.waypoint_rate,
-                                 self.mission.timing.interpolation)
+        timing = self.mission.timing
+        found = guards.violations(table, self.first_table(), self.mission.safety, timing.waypoint_rate,
+                                  timing.interpolation)
+        if not found:
+            found += filter(None, [guards.lead_violation(table, self.mission.safety, timing.waypoint_rate,
+                                                         timing.interpolation, timing.lead)])
+        return found
 
     def speed(self, k: int) -> float:
         return self.mission.learning.speed_of_flight(k)

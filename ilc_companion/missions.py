@@ -922,10 +922,8 @@ def _check_mission(doc: _Doc, m: Mission) -> None:
                         f"the reference flown as a {m.timing.interpolation} path asks {too_fast.value:.2f} m/s^2 at "
                         f"{too_fast.where}, over max_acceleration {m.safety.max_acceleration:g}: slow the path or "
                         f"raise the limit if the vehicle can")
-    if m.timing.lead:
-        path = trajectory.TablePath(reference, 0.0, 1.0 / m.timing.waypoint_rate, m.timing.interpolation)
-        jump = float(np.linalg.norm(path.positions([m.timing.lead])[0] - reference[0, :3]))
-        if jump > m.safety.max_step:
-            raise doc.error(("timing", "lead"), f"{m.timing.lead} s: the first setpoint would be {jump:.3f} m ahead of "
-                                                f"the start, over max_step {m.safety.max_step}: start the path at rest "
-                                                f"(reference.samples.ramp) or shorten the lead")
+    jump = guards.lead_violation(reference, m.safety, m.timing.waypoint_rate, m.timing.interpolation, m.timing.lead)
+    if jump:
+        raise doc.error(("timing", "lead"), f"{m.timing.lead} s: the first setpoint would be {jump.value:.3f} m ahead "
+                                            f"of the start, over max_step {m.safety.max_step}: start the path at rest "
+                                            f"(reference.samples.ramp) or shorten the lead")

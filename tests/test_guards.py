@@ -92,3 +92,30 @@ def test_a_learned_table_that_asks_too_much_acceleration_is_refused_or_clipped()
     assert found == broken and guards.violations(clipped, reference, safety, rate, "spline") == []
     # Clipped towards the reference, not past it: the zig-zag is smaller, the reference rows untouched.
     assert 0 < np.abs(clipped - reference).max() < 0.03 and np.array_equal(clipped[:40], reference[:40])
+
+
+def test_a_learned_table_whose_first_setpoint_leaps_ahead_by_the_lead_is_refused_even_when_clipping():
+    """With timing.lead the first setpoint is the path's point lead s on: a learned table that
+    moves its first rows away from the start makes that a jump the mission check of the reference
+    never saw. It is refused, and clipping (which knows steps between rows) does not let it by."""
+    import dataclasses
+
+    from ilc_companion.learning import LearningLoop
+
+    mission = load_mission("lemniscate-fast")
+    for on_violation in ("refuse", "clip"):
+        led = dataclasses.replace(mission, timing=dataclasses.replace(mission.timing, lead=0.5),
+                                  safety=dataclasses.replace(mission.safety, max_step=0.2,
+                                                             on_violation=on_violation))
+        loop = LearningLoop(led, iteration_limit=2)
+        table = loop.first_table()
+        assert loop.violations(table) == []  # the reference, ramped from rest: 0.5 s on is near the start
+        # Learned rows easing 0.4 m away from the start, each step and the acceleration within limits.
+        table[1:, 0] += np.cumsum(0.025 * np.r_[1, 2, 3, 4, 3, 2, 1, np.zeros(len(table) - 8)])
+        assert guards.violations(table, loop.first_table(), led.safety, 10.0, "spline") == []
+        (broken,) = loop.violations(table)
+        assert broken.limit == "lead" and broken.value > 0.2
+        assert broken.describe().startswith("the first setpoint, timing.lead ahead, is 0.")
+        assert "over max_step 0.200 m" in broken.describe()
+    lagless = LearningLoop(mission, iteration_limit=2)
+    assert lagless.violations(table) == []  # no lead: the same table flies
