@@ -16,7 +16,7 @@ import numpy as np
 
 from .frames import box_to_ned
 from .missions import Mission
-from .trajectory import TablePath
+from .trajectory import reference_path
 
 
 @dataclass(frozen=True)
@@ -89,8 +89,7 @@ class StreamChecks:
         self.reference = mission.rows_ned()
         # A staircase is judged against its active row; a moving path against where it is now.
         self.moving = mission.timing.interpolation != "hold"
-        self.reference_path = TablePath(np.vstack([self.reference[:1], self.reference]), schedule.t0,
-                                        schedule.period, "spline")
+        self.reference_path = reference_path(self.reference, schedule.t0, schedule.period)
         safety = mission.safety
         self.tracking = TrackingErrorLimit(safety.max_tracking_error)
         low, high = box_to_ned(safety.fence_min, safety.fence_max, mission.frame)

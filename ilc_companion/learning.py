@@ -202,7 +202,7 @@ class LearningLoop:
         timing = self.mission.timing
         found = guards.violations(table, self.first_table(), self.mission.safety, timing.waypoint_rate,
                                   timing.interpolation)
-        if not found:
+        if not found:  # a table inside every other limit (finite among them) can be flown as a path
             found += filter(None, [guards.lead_violation(table, self.mission.safety, timing.waypoint_rate,
                                                          timing.interpolation, timing.lead)])
         return found

@@ -15,7 +15,7 @@ from .progress import format_floor, format_mse
 from .recorder import read_messages
 from .learning import row_errors
 from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, read_rows
-from .trajectory import TablePath
+from .trajectory import reference_path
 
 _REPORT_DIR = "report"
 
@@ -187,13 +187,12 @@ def write_report(run_dir: Path) -> Path:
     # The distance to the reference at the same instant, over every report of the stream: what the
     # continuous RMS sums, row errors and between them.
     fig, ax = plt.subplots(figsize=(7, 4))
-    start_and_rows = np.vstack([reference[:1], reference])
     for k in chosen:
         times, points = paths[k]
         entry = entries[index.index(k)]
         if not len(times) or not entry.get("waypoint_rate"):
             continue
-        path = TablePath(start_and_rows, float(entry["t0"]), 1.0 / float(entry["waypoint_rate"]), "spline")
+        path = reference_path(reference, float(entry["t0"]), 1.0 / float(entry["waypoint_rate"]))
         distance = np.linalg.norm(points - path.positions(times), axis=1)
         ax.plot(times - float(entry["t0"]), distance * 100, lw=1,
                 label=f"iteration {k} (RMS {float(entry['rms_continuous']) * 100:.1f} cm)")

@@ -115,6 +115,13 @@ class TablePath:
         return float(norms[k]), k
 
 
+def reference_path(rows: np.ndarray, t0: float, period: float) -> TablePath:
+    """What a flight is judged against at each instant: the smooth path the reference `rows` (no
+    start row) sample, starting from the first of them at t0, as their first table does."""
+    rows = np.asarray(rows, dtype=float)
+    return TablePath(np.vstack([rows[:1], rows]), t0, period, "spline")
+
+
 def _natural_spline_curvature(knots: np.ndarray, h: float) -> np.ndarray:
     """Second derivatives at the knots of the natural cubic spline through `knots` (uniform spacing
     h): zero at both ends, M[k-1] + 4 M[k] + M[k+1] = 6 / h^2 (y[k-1] - 2 y[k] + y[k+1]) between,
