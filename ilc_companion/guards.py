@@ -21,9 +21,9 @@ from .trajectory import TablePath
 @dataclass(frozen=True)
 class Violation:
     row: int | str  # the timed row, or "start"
-    limit: str  # finite | fence | max_correction | max_step | max_acceleration | lead
-    value: float  # m: how far the row is out (fence) or how long the correction/step is; m/s^2
-    allowed: float  # m (m/s^2)
+    limit: str  # finite | fence | max_correction | max_step | max_speed | max_acceleration | lead
+    value: float  # m: how far the row is out (fence), how long the correction/step is; m/s; m/s^2
+    allowed: float  # in the value's unit
 
     def describe(self) -> str:
         if self.limit == "finite":
@@ -34,7 +34,7 @@ class Violation:
         if self.limit == "lead":
             return (f"the first setpoint, timing.lead ahead, is {value} m from the start, over max_step "
                     f"{self.allowed:.3f} m")
-        unit = "m/s^2" if self.limit == "max_acceleration" else "m"
+        unit = {"max_acceleration": "m/s^2", "max_speed": "m/s"}.get(self.limit, "m")
         return (f"{self.where} has {self.limit.replace('max_', '')} {value} {unit} over {self.limit} "
                 f"{self.allowed:.3f} {unit}")
 
@@ -98,7 +98,12 @@ def violations(table: np.ndarray, reference: np.ndarray, safety, waypoint_rate: 
     found += [Violation(_row(j), "max_correction", float(correction[j]), safety.max_correction)
               for j in np.flatnonzero(correction > safety.max_correction + 1e-9)]
     limit = step_limit(safety, waypoint_rate)
-    found += [Violation(_row(j + 1), "max_step", float(steps[j]), limit) for j in np.flatnonzero(steps > limit + 1e-9)]
+    too_long = np.flatnonzero(steps > limit + 1e-9)
+    if limit < safety.max_step:  # the speed limit binds: say so, in its unit
+        found += [Violation(_row(j + 1), "max_speed", float(steps[j]) * waypoint_rate, safety.max_speed)
+                  for j in too_long]
+    else:
+        found += [Violation(_row(j + 1), "max_step", float(steps[j]), limit) for j in too_long]
     if np.all(np.isfinite(p)):
         found += filter(None, [acceleration_violation(table, safety, waypoint_rate, interpolation)])
     return sorted(found, key=lambda v: (-1 if v.row == "start" else v.row, v.limit))

@@ -10,7 +10,7 @@ asked for it. Between knots the table is interpolated (`timing.interpolation`):
 - linear: straight from knot to knot at constant speed; the velocity jumps at each knot.
 - spline: a cubic spline through every knot, continuous in velocity and acceleration, with no
   curvature at its first and last knot (a natural spline): a table that starts and ends at rest
-  (a reference whose clock is ramped, missions.py) starts and ends the path at rest, and a learned
+  (a reference whose clock is ramped, missions/loading.py) starts and ends the path at rest, and a learned
   row near an end asks no jolt of the vehicle to stop there.
 
 Yaw is interpolated the same way after unwrapping, so a path that turns through ±180° turns the

@@ -48,7 +48,7 @@ def test_every_error_the_companion_defines_is_a_companion_error():
 
 
 @pytest.mark.parametrize("name, code", [
-    ("missions.MissionError", 2), ("commands.UsageError", 2), ("link.connection.ConnectionStringError", 2),
+    ("missions.document.MissionError", 2), ("commands.UsageError", 2), ("link.connection.ConnectionStringError", 2),
     ("link.signing.SigningKeyError", 2), ("laws.LawOptionError", 2), ("embedded.EmbeddedSitlUsageError", 2),
     ("report.ReportError", 2),
     ("link.base.LinkError", 1), ("plant.FlightError", 1), ("plant.FlightAborted", 1), ("session.SessionError", 1),

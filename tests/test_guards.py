@@ -40,10 +40,12 @@ def test_the_start_is_guarded_as_a_row_of_its_own():
     assert guards.violations(clipped, REFERENCE, MISSION.safety, 1.0) == []
 
 
-def test_a_slower_speed_limit_tightens_the_step_limit():
+def test_a_slower_speed_limit_tightens_the_step_limit_and_is_the_one_named():
     safety = dataclasses.replace(MISSION.safety, max_speed=0.1)  # 0.1 m/s at 1 row/s: 0.1 m steps
     found = guards.violations(REFERENCE, REFERENCE, safety, 1.0)
-    assert found and all(v.limit == "max_step" and v.allowed == pytest.approx(0.1) for v in found)
+    assert found and all(v.limit == "max_speed" and v.allowed == pytest.approx(0.1) for v in found)
+    assert found[0].describe().endswith("m/s over max_speed 0.100 m/s")
+    assert all(v.value > 0.1 for v in found)  # m/s: the step over one row's hold
     assert guards.violations(REFERENCE, REFERENCE, safety, 0.5) != found  # 0.2 m steps at 0.5 row/s
 
 

@@ -213,12 +213,12 @@ def test_a_law_without_options_is_the_one_tuned_on_the_bundled_sitl():
 @pytest.mark.parametrize("law, options, says", [
     ("p-type-filtered", {"gamma": 1}, "law p-type-filtered has no option 'gamma' (it takes: lead, q_bandwidth)"),
     ("p-type", {"lead": 1}, "law p-type has no option 'lead' (it takes: none)"),
-    ("p-type-filtered", {"q_bandwidth": 0.9}, "law p-type-filtered option q_bandwidth=0.9 is outside 0.01..0.5 "
-                                              "cycles/row"),
-    ("norm-optimal", {"average": 0}, "law norm-optimal option average=0 is outside 1..10 flights"),
-    ("p-type-filtered", {"lead": 1.5}, "law p-type-filtered option lead: expected a whole number, got 1.5"),
+    ("p-type-filtered", {"q_bandwidth": 0.9}, "law p-type-filtered option q_bandwidth: 0.9 is out of "
+                                              "range (expected 0.01 to 0.5 cycles/row)"),
+    ("norm-optimal", {"average": 0}, "law norm-optimal option average: 0 is out of range (expected 1 to 10 flights)"),
+    ("p-type-filtered", {"lead": 1.5}, "law p-type-filtered option lead: expected a whole number, got 1.5 (float)"),
     ("norm-optimal", {"weight": float("nan")}, "law norm-optimal option weight: expected a finite number, got nan"),
-    ("norm-optimal", {"path_gain": 1}, "law norm-optimal option path_gain: expected true or false, got 1"),
+    ("norm-optimal", {"path_gain": 1}, "law norm-optimal option path_gain: expected true or false, got 1 (int)"),
     ("pid", {}, "unknown learning law 'pid'; choose one of p-type, p-type-filtered, norm-optimal"),
 ])
 def test_a_bad_law_or_option_is_one_line_naming_what_is_allowed(law, options, says):

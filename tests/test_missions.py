@@ -7,6 +7,7 @@ Fast and in-process: nothing here starts a SITL or opens a socket.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import random
@@ -263,7 +264,7 @@ BAD = [
     ("option-for-a-law-without-options", edit(T, "law: p-type", "law: p-type\n  options: {lead: 1}"), "options:",
      "learning.options.lead", ["no option 'lead'"]),
     ("law-option-out-of-range", edit(T, "law: p-type", "law: norm-optimal\n  options:\n    q_bandwidth: 0.9"),
-     "q_bandwidth", "learning.options.q_bandwidth", ["outside"]),
+     "q_bandwidth", "learning.options.q_bandwidth", ["out of range"]),
     ("law-option-not-a-number", edit(T, "law: p-type", "law: norm-optimal\n  options: {memory: lots}"),
      "options:", "learning.options.memory", ["whole number"]),
     ("options-not-a-mapping", edit(T, "law: p-type", "law: norm-optimal\n  options: [1]"), "options:",
@@ -1092,9 +1093,9 @@ def test_csv_file_that_never_ends_is_refused_at_once(tmp_path, device):
 
 
 def test_csv_file_over_the_size_limit_is_refused_without_reading_it_all(tmp_path, monkeypatch):
-    import ilc_companion.missions as missions
+    from ilc_companion.missions import schema
 
-    monkeypatch.setattr(missions, "REFERENCE_FILE_LIMIT", 2**20)
+    monkeypatch.setattr(schema, "REFERENCE_FILE_LIMIT", 2**20)
     (tmp_path / "table.csv").write_text("t,x,y,z\n" + "".join(f"{i},0,0,1\n" for i in range(120_000)))
     text = csv_mission()
     assert_error(write(tmp_path, text), line_of(text, "file:"), "reference.file", "is over 1 MiB")
@@ -1170,7 +1171,7 @@ def test_a_law_without_a_gain_of_its_own_needs_the_mission_s(tmp_path, monkeypat
 def test_a_shape_registered_in_one_file_is_a_generator_missions_name(tmp_path, monkeypatch):
     monkeypatch.setattr(shapes, "SHAPES", dict(shapes.SHAPES))
 
-    @shapes.shape("line", shapes.Parameter("length", "positive", 1.0, "m", "along x", high=3.0), shapes.HEIGHT)
+    @shapes.shape("line", shapes.Setting("length", "positive", 1.0, "m", "along x", high=3.0), shapes.HEIGHT)
     def line(t, p):
         """A line along x, out and back."""
         x = p["length"] * np.abs(np.sin(0.1 * t))
@@ -1181,7 +1182,7 @@ def test_a_shape_registered_in_one_file_is_a_generator_missions_name(tmp_path, m
                                               "length: 1.5, z: 1.0"), "line.yaml")))
     np.testing.assert_allclose(m.rows[:, 0], 1.5 * np.abs(np.sin(0.1 * m.times)))
     too_long = write(tmp_path, edit(text, "amplitude: 1.0, omega: 0.3, z: 1.0, yaw_deg: 0.0", "length: 4.0, z: 1"))
-    assert mission_error(too_long).endswith("reference.parameters.length: 4.0 is out of range (expected at most 3.0)")
+    assert mission_error(too_long).endswith("reference.parameters.length: 4.0 is out of range (expected at most 3.0 m)")
     unknown = write(tmp_path, edit(T, "generator: lemniscate", "generator: spiral"))
     assert "is not one of: lemniscate, circle, rectangle, figure-eight-3d, line, csv" in mission_error(unknown)
 
@@ -1202,8 +1203,8 @@ def test_a_law_registered_in_one_file_is_a_law_missions_name(tmp_path, monkeypat
     m = load_mission(str(write(tmp_path, edit(text, "law: p-type", "law: cautious"), "cautious.yaml")))
     assert m.learning.gain == (0.1, 0.1, 0.0, 0.0) and m.summary()["options"] == {"patience": 2}
     bad = write(tmp_path, edit(text, "law: p-type", "law: cautious\n  options: {patience: 9}"))
-    assert mission_error(bad).endswith("learning.options.patience: law cautious option patience=9 is outside "
-                                       "1..5 flights")
+    assert mission_error(bad).endswith("learning.options.patience: law cautious option patience: 9 is out of range "
+                                       "(expected 1 to 5 flights)")
 
 
 def test_every_mission_field_is_declared_once_and_read_from_its_declaration(monkeypatch):
@@ -1211,13 +1212,13 @@ def test_every_mission_field_is_declared_once_and_read_from_its_declaration(monk
 
     table = "\n".join(missions.fields_table())
     for f in missions.FIELDS:
-        assert f"| `{f.key}` | {f.unit} | {f.default_shown()} |" in table
+        assert f"| `{f.name}` | {f.unit} | {f.default_shown()} |" in table
     # The readers take defaults and bounds from the declaration: change one and the mission follows.
     hover = missions.FIELD["timing.hover_after"]
-    monkeypatch.setitem(missions.FIELD, hover.key, missions.Field(hover.key, hover.kind, 7.5, high=60.0))
+    monkeypatch.setitem(missions.FIELD, hover.name, dataclasses.replace(hover, default=7.5))
     assert load_mission("circle").timing.hover_after == 7.5
-    monkeypatch.setitem(missions.FIELD, hover.key, missions.Field(hover.key, hover.kind, 2.0, high=1.0))
-    with pytest.raises(MissionError, match=r"timing.hover_after: 2.0 is out of range \(expected at most 1.0\)"):
+    monkeypatch.setitem(missions.FIELD, hover.name, dataclasses.replace(hover, default=2.0, high=1.0))
+    with pytest.raises(MissionError, match=r"timing.hover_after: 2.0 is out of range \(expected 0.0 to 1.0 s\)"):
         load_mission("lemniscate")
 
 
@@ -1364,9 +1365,9 @@ def test_the_issue_s_100000_row_table_is_refused_by_check_and_fly_with_the_limit
 
 
 def test_rows_up_to_the_limit_load_and_one_more_is_refused(tmp_path, monkeypatch):
-    from ilc_companion import missions
+    from ilc_companion.missions import schema
 
-    monkeypatch.setattr(missions, "MAX_ROWS", 300)  # the rule, at a size that loads fast
+    monkeypatch.setattr(schema, "MAX_ROWS", 300)  # the rule, at a size that loads fast
     (tmp_path / "table.csv").write_text(slow_path_csv(300), encoding="utf-8")
     assert len(load_mission(str(write(tmp_path, fast_mission("p-type"), "limit.yaml"))).rows) == 300
     (tmp_path / "table.csv").write_text(slow_path_csv(301), encoding="utf-8")

@@ -51,14 +51,14 @@ and one line at the end of this file: `from .p_type_damped import PTypeDamped`.
 from __future__ import annotations
 
 import dataclasses
-import math
 import typing
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ..errors import BadInput, CompanionError
+from ..settings import Setting, SettingError
 
 AXES = ("x", "y", "z", "yaw")
 
@@ -82,26 +82,13 @@ class LawOptionError(LawError, BadInput):
     """No such law, or an option it does not take or cannot take that value of: bad input."""
 
 
-class Option(NamedTuple):
-    """One option of a law, as declared beside its field."""
-
-    name: str
-    kind: type  # bool, int or float
-    default: Any
-    low: float | None
-    high: float | None
-    unit: str
-    help: str
-
-    def bounds(self) -> str:
-        if self.kind is bool:
-            return "true or false"
-        return f"{self.low:g}..{self.high:g}" + (f" {self.unit}" if self.unit else "")
-
-
 def option(default, low=None, high=None, unit: str = "", help: str = ""):
-    """A law's option: a dataclass field with its tuned default, bounds (inclusive), unit and help."""
+    """A law's option: a dataclass field with its tuned default, bounds (inclusive), unit and help;
+    `Law.options()` declares it as a Setting, of the kind its annotation says."""
     return dataclasses.field(default=default, metadata={"low": low, "high": high, "unit": unit, "help": help})
+
+
+_OPTION_KINDS = {bool: "bool", int: "int", float: "number"}
 
 
 @dataclass(frozen=True)
@@ -119,10 +106,10 @@ class Law:
     max_rows_why: ClassVar[str] = ""  # what max_rows keeps short, for the message that refuses a table
 
     @classmethod
-    def options(cls) -> tuple[Option, ...]:
+    def options(cls) -> tuple[Setting, ...]:
         kinds = typing.get_type_hints(cls)
-        return tuple(Option(f.name, kinds[f.name], f.default, f.metadata["low"], f.metadata["high"],
-                            f.metadata["unit"], f.metadata["help"]) for f in dataclasses.fields(cls))
+        return tuple(Setting(f.name, _OPTION_KINDS[kinds[f.name]], f.default, f.metadata["unit"], f.metadata["help"],
+                             f.metadata["low"], f.metadata["high"]) for f in dataclasses.fields(cls))
 
     @classmethod
     def from_options(cls, given: dict | None) -> "Law":
@@ -133,7 +120,13 @@ class Law:
         if unknown:
             takes = ", ".join(declared) or "none"
             raise LawOptionError(f"law {cls.name} has no option {unknown[0]!r} (it takes: {takes})", str(unknown[0]))
-        return cls(**{name: _checked(cls.name, declared[name], value) for name, value in given.items()})
+        checked = {}
+        for name, value in given.items():
+            try:
+                checked[name] = declared[name].check(value)
+            except SettingError as problem:
+                raise LawOptionError(f"law {cls.name} option {name}: {problem}", name) from None
+        return cls(**checked)
 
     def as_options(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -186,22 +179,6 @@ class Law:
 
 def _bytes(count: int) -> str:
     return f"{count / 2**30:.1f} GiB" if count >= 2**30 else f"{count / 2**20:.0f} MiB"
-
-
-def _checked(law: str, spec: Option, value):
-    where = f"law {law} option {spec.name}"
-    if spec.kind is bool:
-        if not isinstance(value, bool):
-            raise LawOptionError(f"{where}: expected true or false, got {value!r}", spec.name)
-        return value
-    if isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isfinite(value):
-        raise LawOptionError(f"{where}: expected a finite number, got {value!r}", spec.name)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or (spec.kind is int and value != int(value)):
-        raise LawOptionError(f"{where}: expected {'a whole number' if spec.kind is int else 'a number'}, "
-                             f"got {value!r}", spec.name)
-    if not spec.low <= value <= spec.high:
-        raise LawOptionError(f"{where}={value} is outside {spec.bounds()}", spec.name)
-    return spec.kind(value)
 
 
 LAWS: dict[str, type[Law]] = {}  # by name, in the order registered
@@ -258,7 +235,7 @@ from .p_type_filtered import PTypeFiltered, p_type_filtered, shift_rows, zero_ph
 from .norm_optimal import NormOptimal  # noqa: E402
 from .lifted_model import consecutive_differences, fit_markov, lifted, where_flown  # noqa: E402
 
-__all__ = ["AXES", "LAWS", "Law", "LawError", "LawOptionError", "MOST_FLIGHTS", "NormOptimal", "Option", "PType",
+__all__ = ["AXES", "LAWS", "Law", "LawError", "LawOptionError", "MOST_FLIGHTS", "NormOptimal", "PType",
            "PTypeFiltered", "STEP_MEMORY_LIMIT", "STEP_OVERHEAD", "check_shapes",
            "consecutive_differences", "create", "fit_markov", "initial_table", "lifted", "noise_floor_from_flights",
            "option", "p_type", "p_type_filtered", "register", "shift_rows", "where_flown", "zero_phase_lowpass"]

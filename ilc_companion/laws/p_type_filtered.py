@@ -26,7 +26,7 @@ def zero_phase_lowpass(signal: np.ndarray, bandwidth: float) -> np.ndarray:
     if bandwidth >= 0.5:
         return signal.copy()
     if bandwidth <= 0:
-        raise LawOptionError(f"q_bandwidth must be > 0 cycles per row, got {bandwidth}")
+        raise LawOptionError(f"q_bandwidth must be above 0 cycles per row, got {bandwidth}")
     # One pass of y = a y + (1 - a) x has |H| = 1/sqrt(2) at omega_c; two passes give 1/2 there.
     omega = 2 * np.pi * bandwidth
     a = 2 - np.cos(omega) - np.sqrt((2 - np.cos(omega)) ** 2 - 1)

@@ -2,12 +2,12 @@ import math
 
 import numpy as np
 
-from . import CENTER, HEIGHT, YAW, Parameter, shape
+from . import CENTER, HEIGHT, YAW, Setting, shape
 
 
-@shape("circle", Parameter("radius", "positive", 1.0, "m", "radius"),
-       Parameter("omega", "nonzero", 0.3, "rad/s", "angular rate; negative flies clockwise"), HEIGHT, YAW,
-       Parameter("face_along_path", "bool", False, "", "nose along the path (instead of yaw_deg)"), CENTER)
+@shape("circle", Setting("radius", "positive", 1.0, "m", "radius"),
+       Setting("omega", "nonzero", 0.3, "rad/s", "angular rate; negative flies clockwise"), HEIGHT, YAW,
+       Setting("face_along_path", "bool", False, "", "nose along the path (instead of yaw_deg)"), CENTER)
 def circle(t, p):
     """A circle, the nose fixed or along the path."""
     w, r = p["omega"], p["radius"]

@@ -1,12 +1,12 @@
 import numpy as np
 
-from . import CENTER, HEIGHT, Parameter, shape
+from . import CENTER, HEIGHT, Setting, shape
 
 
-@shape("figure-eight-3d", Parameter("amplitude", "positive", 1.0, "m", "half the width along x"),
-       Parameter("omega", "positive", 0.3, "rad/s", "angular rate: one lap in 2π/omega s"), HEIGHT,
-       Parameter("z_amplitude", "number", 0.3, "m", "climb and sink about z"),
-       Parameter("yaw_amplitude_deg", "number", 30.0, "deg", "nose swing each way"), CENTER)
+@shape("figure-eight-3d", Setting("amplitude", "positive", 1.0, "m", "half the width along x"),
+       Setting("omega", "positive", 0.3, "rad/s", "angular rate: one lap in 2π/omega s"), HEIGHT,
+       Setting("z_amplitude", "number", 0.3, "m", "climb and sink about z"),
+       Setting("yaw_amplitude_deg", "number", 30.0, "deg", "nose swing each way"), CENTER)
 def figure_eight_3d(t, p):
     """A figure-eight that climbs, sinks and swings its nose: all four setpoint axes move."""
     w, a = p["omega"], p["amplitude"]

@@ -2,11 +2,11 @@ import math
 
 import numpy as np
 
-from . import CENTER, HEIGHT, YAW, Parameter, shape
+from . import CENTER, HEIGHT, YAW, Setting, shape
 
 
-@shape("lemniscate", Parameter("amplitude", "positive", 1.0, "m", "half the width along x"),
-       Parameter("omega", "positive", 0.3, "rad/s", "angular rate: one lap in 2π/omega s"), HEIGHT, YAW, CENTER)
+@shape("lemniscate", Setting("amplitude", "positive", 1.0, "m", "half the width along x"),
+       Setting("omega", "positive", 0.3, "rad/s", "angular rate: one lap in 2π/omega s"), HEIGHT, YAW, CENTER)
 def lemniscate(t, p):
     """The seed's figure-eight: x = a sin(ωt), y = a sin(ωt) cos(ωt)."""
     w, a = p["omega"], p["amplitude"]

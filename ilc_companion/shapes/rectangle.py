@@ -2,12 +2,12 @@ import math
 
 import numpy as np
 
-from . import CENTER, HEIGHT, YAW, Parameter, shape
+from . import CENTER, HEIGHT, YAW, Setting, shape
 
 
-@shape("rectangle", Parameter("width", "positive", 2.0, "m", "side along x"),
-       Parameter("length", "positive", 1.0, "m", "side along y"),
-       Parameter("period", "positive", 20.0, "s", "time of one lap"), HEIGHT, YAW, CENTER)
+@shape("rectangle", Setting("width", "positive", 2.0, "m", "side along x"),
+       Setting("length", "positive", 1.0, "m", "side along y"),
+       Setting("period", "positive", 20.0, "s", "time of one lap"), HEIGHT, YAW, CENTER)
 def rectangle(t, p):
     """An inspection loop around a width x length box, one lap per `period` seconds, corners included."""
     w, length = p["width"], p["length"]

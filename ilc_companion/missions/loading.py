@@ -1,0 +1,285 @@
+"""Loading a mission: finding the file, reading each section against its declaration, building
+the reference rows (a shape, or a CSV table), then the mission's own checks (checks.py)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .. import laws, shapes
+from .checks import check_mission
+from .document import Document, MissionError, Section
+from .records import Learning, Mission, Safety, Timing
+from . import schema  # its limits read when used, so that a test may lower one
+
+
+def bundled_missions() -> dict[str, Path]:
+    """Missions shipped with the package, by name."""
+    folder = resources.files("ilc_companion.mission_files")
+    return {Path(entry.name).stem: Path(str(entry)) for entry in folder.iterdir() if entry.name.endswith(".yaml")}
+
+
+def resolve(name_or_path: str) -> Path:
+    path = Path(name_or_path)
+    try:
+        exists, is_file = path.exists(), path.is_file()
+    except OSError as problem:  # a name over 255 bytes, a symlink loop
+        raise MissionError(f"{_one_line(str(path))}: cannot read: {problem.strerror or problem}") from None
+    if path.suffix in (".yaml", ".yml") or exists:
+        if not is_file:
+            raise MissionError(f"{_one_line(str(path))}: no such mission file")
+        return path
+    bundled = bundled_missions()
+    if name_or_path in bundled:
+        return bundled[name_or_path]
+    raise MissionError(f"no mission named {name_or_path!r}: give a file path or one of "
+                       f"{', '.join(sorted(bundled))} (see 'ilc-companion missions')")
+
+
+def load_mission(name_or_path: str) -> Mission:
+    source = resolve(name_or_path)
+    try:
+        with open(source, "rb") as handle:
+            raw = handle.read(schema.MISSION_FILE_LIMIT + 1)
+        text = raw.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as problem:
+        raise MissionError(f"{source}: cannot read: {problem}") from None
+    if len(raw) > schema.MISSION_FILE_LIMIT:
+        raise MissionError(f"{source}: over {schema.MISSION_FILE_LIMIT // 2**20} MiB, not a mission (a reference that "
+                           f"large goes in a CSV table: reference.generator csv)")
+    return parse_mission(text, source)
+
+
+def parse_mission(text: str, source: Path) -> Mission:
+    doc = Document(text, source)
+    if doc.data is None:
+        raise MissionError(f"{source}:1: (top level): the file is empty (write a mission; see the bundled "
+                           f"lemniscate.yaml)")
+    top = Section(doc, doc.data, ())
+    name = top.read("name", default=source.stem)
+    if not name.strip() or name in (".", "..") or any(c in name for c in "/\\") or not name.isprintable():
+        raise doc.error(("name",), f"{name!r} cannot name a run directory (write letters, digits, - or _)")
+    if len(name.encode("utf-8")) > schema.MAX_NAME_BYTES:  # run directories add a time stamp; file names stop at 255
+        raise doc.error(("name",), f"{len(name)} characters are too long to name a run directory: at most "
+                                   f"{schema.MAX_NAME_BYTES} bytes")
+    description = top.read("description")
+    frame = top.read("frame")
+    origin = top.read("origin")
+    times, rows, generator = _reference(doc, top.section("reference"), source)
+    timing = _timing(top.section("timing"))
+    learning = _learning(top.section("learning"))
+    safety = _safety(top.section("safety"))
+    top.finish()
+    mission = Mission(name, description, source, frame, generator, times, rows, timing, learning, safety, origin)
+    check_mission(doc, mission)
+    return mission
+
+
+def _reference(doc: Document, ref: Section, source: Path):
+    generator = ref.read("generator")
+    if generator == "csv":
+        file = ref.read("file")
+        ref.finish()
+        times, rows = _read_csv(doc, ref.path + ("file",), (source.parent / file))
+        return times, rows, f"csv:{file}"
+    times, shape_times = _sample_times(doc, ref.section("samples"))
+    shape = shapes.SHAPES[generator]
+    params_section = ref.section("parameters")
+    params = {spec.name: params_section.read_setting(spec) for spec in shape.parameters}
+    params_section.finish()
+    ref.finish()
+    with np.errstate(all="ignore"):  # huge parameters overflow: refused just below, not warned about
+        rows = shape.rows(shape_times, params)
+    bad = np.flatnonzero(~np.all(np.isfinite(rows), axis=1))
+    if bad.size:
+        raise doc.error(ref.path + ("parameters",), f"reference row {int(bad[0])} is not finite (at t = "
+                                                    f"{times[bad[0]]}): the parameters are too large")
+    return times, rows, generator
+
+
+def _sample_times(doc: Document, samples: Section) -> tuple[np.ndarray, np.ndarray]:
+    """The rows' times, and the shape's clock at them (reference.samples.ramp)."""
+    start = samples.read("start")
+    stop = samples.read("stop")
+    step = samples.read("step")
+    ramp = samples.read("ramp")
+    dwell = samples.read("dwell")
+    samples.finish()
+    if stop <= start:
+        raise doc.error(samples.path + ("stop",), f"must be after start ({start}), got {stop}")
+    if dwell >= stop - start:
+        raise doc.error(samples.path + ("dwell",), f"{dwell} s is not shorter than the {stop - start:g} s from start "
+                                                   f"to stop: the path would not move")
+    moving = stop - dwell - start
+    if 2 * ramp > moving:
+        raise doc.error(samples.path + ("ramp",), f"{ramp} s at each end is more than the {moving:g} s the path "
+                                                  f"moves: write at most {moving / 2:g}")
+    ratio = (stop - start) / step
+    if not math.isfinite(ratio) or ratio + 1e-9 >= schema.MAX_ROWS:
+        raise doc.error(samples.path + ("step",), f"gives {ratio + 1:.0f} rows, over the {schema.MAX_ROWS} a mission "
+                                                  f"may have: write a larger step")
+    count = int(math.floor(ratio + 1e-9)) + 1
+    times = start + step * np.arange(count)
+    if np.any(np.diff(times) <= 0):  # a step below the float resolution at start: t repeats (as for csv)
+        raise doc.error(samples.path + ("step",), f"{step} is too small a step from {start}: the sample times "
+                                                  f"do not increase")
+    return times, ramped_clock(times, start, stop - dwell, ramp)
+
+
+def ramped_clock(t: np.ndarray, start: float, stop: float, ramp: float) -> np.ndarray:
+    """The shape's clock at times `t`: its rate rises from 0 to 1 over `ramp` s after `start` and
+    falls back to 0 over `ramp` s before `stop`, where it stops (smoothstep rates, so the
+    acceleration starts from 0 as well); each ramp costs the shape ramp / 2 s of its own time.
+    ramp 0: the clock is t up to `stop`."""
+    if ramp <= 0:
+        return np.minimum(t, stop)
+    def gained(x):  # the integral of the smoothstep 3x^2 - 2x^3 from 0 to x, x in [0, 1]
+        x = np.clip(x, 0.0, 1.0)
+        return x ** 3 - x ** 4 / 2
+    return (start + ramp * gained((t - start) / ramp) + np.clip(np.minimum(t, stop) - start - ramp, 0.0, None)
+            - ramp * gained((t - (stop - ramp)) / ramp))
+
+
+def _one_line(text: str) -> str:
+    return text if text.isprintable() else repr(text)
+
+
+def _read_csv(doc: Document, path: tuple, file: Path):
+    """A table of rows: header t,x,y,z[,yaw_deg]; one row per line."""
+    shown = _one_line(str(file))  # a name with a line break must not break the message
+    if file.exists() and not file.is_file():  # /dev/zero, a FIFO: a read would never end
+        raise doc.error(path, f"cannot read the table {shown}: not a regular file (name a CSV table)")
+    try:
+        with open(file, "rb") as handle:
+            raw = handle.read(schema.REFERENCE_FILE_LIMIT + 1)
+    except OSError as problem:
+        raise doc.error(path, f"cannot read the table {shown}: {problem.strerror or problem}") from None
+    if len(raw) > schema.REFERENCE_FILE_LIMIT:
+        raise doc.error(path, f"{shown} is over {schema.REFERENCE_FILE_LIMIT // 2**20} MiB: a reference table is "
+                              f"at most {schema.MAX_ROWS} rows")
+    try:
+        text = raw.decode("utf-8-sig")  # -sig: spreadsheets write a BOM
+        lines = list(csv.reader(io.StringIO(text, newline="")))
+    except (UnicodeDecodeError, csv.Error, ValueError) as problem:
+        raise doc.error(path, f"cannot read the table {shown}: {problem}") from None
+    if not lines:
+        raise doc.error(path, f"{shown} is empty")
+    header = [h.strip() for h in lines[0]]
+    if header[:4] != ["t", "x", "y", "z"] or header[4:] not in ([], ["yaw_deg"]):
+        raise doc.error(path, f"{shown}:1: header must be t,x,y,z or t,x,y,z,yaw_deg, "
+                              f"got {_one_line(','.join(header))}")
+    count = sum(1 for line in lines[1:] if line and any(cell.strip() for cell in line))
+    if count > schema.MAX_ROWS:
+        raise doc.error(path, f"{shown} has {count} rows, over the {schema.MAX_ROWS} a mission may have: sample the "
+                              f"path more coarsely, or split it into missions")
+    values = []
+    for number, line in enumerate(lines[1:], start=2):
+        if not line or all(not cell.strip() for cell in line):
+            continue
+        if len(line) != len(header):
+            raise doc.error(path, f"{shown}:{number}: expected {len(header)} columns, got {len(line)}")
+        try:
+            row = [float(cell) for cell in line]
+        except ValueError:
+            raise doc.error(path, f"{shown}:{number}: not a number in {_one_line(','.join(line))}") from None
+        if not all(math.isfinite(v) for v in row):
+            raise doc.error(path, f"{shown}:{number}: values must be finite")
+        values.append(row if len(row) == 5 else row + [0.0])
+    if len(values) < 2:
+        raise doc.error(path, f"{shown}: needs at least 2 rows")
+    table = np.array(values)
+    if np.any(np.diff(table[:, 0]) <= 0):
+        raise doc.error(path, f"{shown}: times in column t must increase")
+    table[:, 4] = np.radians(table[:, 4])
+    return table[:, 0], table[:, 1:]
+
+
+def _timing(s: Section) -> Timing:
+    waypoint_rate = s.read("waypoint_rate")
+    setpoint_rate = s.read("setpoint_rate")
+    settle = s.section("settle")
+    timing = Timing(
+        waypoint_rate=waypoint_rate,
+        setpoint_rate=setpoint_rate,
+        settle_position=settle.read("position_tolerance"),
+        settle_speed=settle.read("speed_tolerance"),
+        settle_drift=settle.read("drift_tolerance"),
+        settle_hold=settle.read("hold"),
+        settle_start=settle.read("start_tolerance"),
+        settle_timeout=settle.read("timeout"),
+        hover_after=s.read("hover_after"),
+        interpolation=s.read("interpolation"),
+        feed_forward=s.read("feed_forward"),
+        lead=s.read("lead"),
+    )
+    settle.finish()
+    s.finish()
+    if setpoint_rate < waypoint_rate:
+        raise s.doc.error(s.path + ("setpoint_rate",),
+                          f"{setpoint_rate} Hz is below the waypoint rate {waypoint_rate}: every row must be sent")
+    if timing.feed_forward != "none" and timing.interpolation == "hold":
+        raise s.doc.error(s.path + ("feed_forward",), f"{timing.feed_forward}: a held row does not move; set "
+                                                      f"timing.interpolation to spline (or linear)")
+    if timing.lead and timing.interpolation == "hold":
+        raise s.doc.error(s.path + ("lead",), f"{timing.lead} s: a held row has no point ahead of it; set "
+                                              f"timing.interpolation to spline (or linear), or the lead to 0")
+    if timing.settle_timeout <= timing.settle_hold:  # the hold's window fills no sooner than `hold` s
+        raise s.doc.error(settle.path + ("timeout",),
+                          f"{timing.settle_timeout} s is not longer than the hold {timing.settle_hold} s, so "
+                          f"settling would always time out: write a timeout longer than the hold (default 60)")
+    return timing
+
+
+def _learning(s: Section) -> Learning:
+    law_name = s.read("law")
+    # Before the gain: without one the mission flies the law's own, and a law may have none.
+    options = s.section("options")
+    try:
+        law = laws.create(law_name, options.value)  # unknown or out-of-range options: refused before flying
+    except laws.LawError as problem:
+        raise s.doc.error(options.path + ((problem.option,) if problem.option else ()), str(problem)) from None
+    if "gain" in s.value or law.default_gain is None:
+        gain = s.read("gain")
+    else:
+        s.used.add("gain")
+        gain = law.default_gain
+    stop_mse = s.read("stop_mse")
+    iterations = s.read("iterations")
+    stop_on_criterion = s.read("stop_on_criterion")
+    speeds = s.read("speeds")
+    flights_per_speed = s.read("flights_per_speed")
+    s.finish()
+    return Learning(law_name, gain, stop_mse, iterations, dict(options.value), stop_on_criterion, speeds,
+                    flights_per_speed)
+
+
+def _safety(s: Section) -> Safety:
+    fence = s.section("fence")
+    fence_min = fence.read("min")
+    fence_max = fence.read("max")
+    fence.finish()
+    if any(abs(v) > schema.MAX_FENCE for v in fence_min + fence_max):
+        raise s.doc.error(fence.path, f"a fence reaches beyond {schema.MAX_FENCE:g} m: no flight room is that large "
+                                      f"(min {list(fence_min)}, max {list(fence_max)})")
+    if any(lo >= hi for lo, hi in zip(fence_min, fence_max)):
+        raise s.doc.error(fence.path + ("max",), f"every max must exceed its min: min {list(fence_min)}, "
+                                                 f"max {list(fence_max)}")
+    safety = Safety(
+        fence_min=fence_min,
+        fence_max=fence_max,
+        max_correction=s.read("max_correction"),
+        max_step=s.read("max_step"),
+        max_speed=s.read("max_speed"),
+        max_tracking_error=s.read("max_tracking_error"),
+        on_violation=s.read("on_violation"),
+        on_abort=s.read("on_abort"),
+        on_interrupt=s.read("on_interrupt"),
+        max_acceleration=s.read("max_acceleration"),
+    )
+    s.finish()
+    return safety
