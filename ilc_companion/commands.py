@@ -108,7 +108,7 @@ def _mission_to_fly(args: argparse.Namespace) -> Mission:
     law = args.law
     if law is None and resume:
         try:
-            law = RunDirectory(Path(resume)).read_summary().get("law")
+            law = RunDirectory(Path(resume)).read_summary().law
         except (OSError, RunDirectoryError):
             return mission  # Session.resume says what is wrong with the run
     if law is None:

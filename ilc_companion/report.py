@@ -14,7 +14,7 @@ from .missions import MissionError, load_mission
 from .progress import format_floor, format_mse
 from .recorder import read_messages
 from .learning import row_errors
-from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, read_rows
+from .run_directory import IterationRecord, RunDirectory, RunDirectoryBusy, RunDirectoryError, Summary, read_rows
 from .trajectory import reference_path
 
 _REPORT_DIR = "report"
@@ -35,7 +35,7 @@ def _load(run_dir: Path):
         run.check_mission(summary, mission)  # another mission's figures under this one's title: none
     except RunDirectoryError as problem:
         raise ReportError(str(problem)) from None
-    if not summary.get("iterations"):
+    if not summary.iterations:
         raise ReportError(f"{run_dir} has no completed flight to report on")
     return summary, mission
 
@@ -81,8 +81,7 @@ def _flown_path(mcap_path: Path | None, frame: str) -> tuple[np.ndarray, np.ndar
     return np.array(times), np.array(points).reshape(-1, 3)
 
 
-def noise_floor_sentence(summary: dict) -> str:
-    floor = summary.get("noise_floor")
+def noise_floor_sentence(floor: dict | None) -> str:
     if not isinstance(floor, dict):
         return "Noise floor: not measured (no flight of this run hovered still at its start)."
     return (f"Noise floor (the MSE no table removes on this vehicle; from below by the hover before each "
@@ -90,19 +89,17 @@ def noise_floor_sentence(summary: dict) -> str:
             f"Learning cannot bring the MSE much below it.")
 
 
-def _learned_by(entry: dict, summary: dict) -> str:
+def _learned_by(entry: IterationRecord, summary: Summary) -> str:
     """The law, Γ and options that learned a flight's table, as the report says it. Entries of
     releases that did not record them have the run's own (what that release knew)."""
-    if entry.get("law") is None:
-        entry = summary
-    options = entry.get("options")
-    return f"**{entry['law']}**, Γ = {entry['gain']}" + (f", options {options}" if options else "")
+    said = entry if entry.law is not None else summary
+    return f"**{said.law}**, Γ = {said.gain}" + (f", options {said.options}" if said.options else "")
 
 
-def _plant(entry: dict, summary: dict) -> str:
+def _plant(entry: IterationRecord, summary: Summary) -> str:
     """What flew a flight, in a few words: the plant or connection, then the backend, wind and seed."""
-    vehicle = entry.get("vehicle") or summary.get("vehicle") or {}
-    seeds = entry.get("seeds") or summary.get("seeds") or {}
+    vehicle = entry.vehicle or summary.vehicle
+    seeds = entry.seeds or summary.seeds
     words = [vehicle.get("plant") or vehicle.get("connect") or "not recorded", vehicle.get("backend"),
              f"wind {vehicle['sitl_wind']}" if "sitl_wind" in vehicle else None,
              f"seed {seeds['sitl_noise']}" if "sitl_noise" in seeds else None]
@@ -133,14 +130,14 @@ def write_report(run_dir: Path) -> Path:
                               f"{', '.join(str(p.relative_to(run_dir)) for p in recovered)})") from None
         raise
     reference = mission.rows
-    entries = summary["iterations"]
+    entries = summary.iterations
     try:
-        index = [int(e["index"]) for e in entries]
-        mse = np.array([float(e["mse"]) for e in entries])
-        best = int(summary["best_iteration"])
+        index = [e.index for e in entries]
+        mse = np.array([e.mse for e in entries])
+        best = int(summary.best_iteration)
         chosen = sorted({index[0], best, index[-1]})
         errors = {k: _row_errors(run_dir, k, reference) for k in chosen}
-        recordings = {k: entries[index.index(k)].get("flight") for k in chosen}
+        recordings = {k: entries[index.index(k)].flight for k in chosen}
         paths = {k: _flown_path(run_dir / recordings[k] if recordings[k] else None, mission.frame) for k in chosen}
         learned_by = [_learned_by(entry, summary) for entry in entries]
         plants = [_plant(entry, summary) for entry in entries]
@@ -154,7 +151,7 @@ def write_report(run_dir: Path) -> Path:
     # Figure 9: MSE per iteration.
     fig, ax = plt.subplots(figsize=(7, 4))
     one_law = len(set(learned_by)) == 1
-    first_law = entries[0].get("law") or summary["law"]
+    first_law = entries[0].law or summary.law
     ax.semilogy(index, mse, "o-", label=f"{first_law} (this run)" if one_law else "this run")
     ax.axhline(mission.learning.stop_mse, color="tab:red", ls="--", label=f"stop criterion {mission.learning.stop_mse}")
     ax.set_xlabel("iteration k")
@@ -190,12 +187,12 @@ def write_report(run_dir: Path) -> Path:
     for k in chosen:
         times, points = paths[k]
         entry = entries[index.index(k)]
-        if not len(times) or not entry.get("waypoint_rate"):
+        if not len(times) or not entry.waypoint_rate:
             continue
-        path = reference_path(reference, float(entry["t0"]), 1.0 / float(entry["waypoint_rate"]))
+        path = reference_path(reference, float(entry.t0), 1.0 / float(entry.waypoint_rate))
         distance = np.linalg.norm(points - path.positions(times), axis=1)
-        ax.plot(times - float(entry["t0"]), distance * 100, lw=1,
-                label=f"iteration {k} (RMS {float(entry['rms_continuous']) * 100:.1f} cm)")
+        ax.plot(times - float(entry.t0), distance * 100, lw=1,
+                label=f"iteration {k} (RMS {float(entry.rms_continuous) * 100:.1f} cm)")
     ax.set_xlabel("time since row 0 [s]")
     ax.set_ylabel("distance to the reference [cm]")
     ax.set_title(f"{mission.name}: tracking error over time")
@@ -216,7 +213,7 @@ def write_report(run_dir: Path) -> Path:
                 label="reference (held rows)")
         for k in chosen:
             t, p = paths[k]
-            t0 = entries[index.index(k)].get("t0", t[0] if len(t) else 0.0)
+            t0 = entries[index.index(k)].t0
             ax.plot(t - t0, p[:, axis], lw=1, label=f"iteration {k}")
         ax.set_ylabel(f"{name} [{unit}]")
         ax.grid(True, alpha=0.3)
@@ -238,32 +235,34 @@ def write_report(run_dir: Path) -> Path:
 
     # A resume may have changed the law or the plant: then the table says each flight's.
     one_plant = len(set(plants)) == 1
-    one_speed = len({e.get("speed", 1.0) for e in entries}) == 1  # a speed schedule: say each flight's
+    one_speed = len({e.speed for e in entries}) == 1  # a speed schedule: say each flight's
     laws_line = f"Law {learned_by[0]}" if one_law else "Laws: each table's below, the first learned by " + learned_by[0]
     lines = [
         f"# {mission.name}: learning report", "",
         f"{laws_line}; stop criterion {mission.learning.stop_mse} m², "
         f"{mission.timing.waypoint_rate:g} waypoint/s, {len(reference)} rows.", "",
-        f"Stopped by {summary['stop_reason']}. Best iteration: {best} "
-        f"(table `{summary.get('best_table')}`).", "",
-        noise_floor_sentence(summary), "",
+        f"Stopped by {summary.stop_reason}. Best iteration: {best} "
+        f"(table `{summary.best_table}`).", "",
+        noise_floor_sentence(summary.noise_floor), "",
         "| iteration |" + ("" if one_speed else " speed |") + " MSE [m²] | continuous RMS [m] | largest error [m] "
         "| behind the path [s] | yaw RMS [°] | table |" + ("" if one_law else " law |")
         + ("" if one_plant else " plant |"),
         "|---:|" + ("" if one_speed else "---:|") + "---:|---:|---:|---:|---:|---|" + ("" if one_law else "---|")
         + ("" if one_plant else "---|"),
     ]
-    lines += [f"| {e['index']} |" + ("" if one_speed else f" {e.get('speed', 1.0):g}x |")
-              + f" {format_mse(e['mse'])} | {e['rms_continuous']:.4f} | "
-              f"{'–' if e.get('max_error') is None else format(e['max_error'], '.4f')} | "
-              f"{'–' if e.get('lag_s') is None else format(e['lag_s'], '.2f')} | "
-              f"{'–' if e.get('yaw_rms_deg') is None else format(e['yaw_rms_deg'], '.3f')} | `{e['table']}` |"
+    lines += [f"| {e.index} |" + ("" if one_speed else f" {e.speed:g}x |")
+              + f" {format_mse(e.mse)} | {_figure(e.rms_continuous, '.4f')} | {_figure(e.max_error, '.4f')} | "
+              f"{_figure(e.lag_s, '.2f')} | {_figure(e.yaw_rms_deg, '.3f')} | `{e.table}` |"
               + ("" if one_law else f" {law} |") + ("" if one_plant else f" {plant} |")
               for e, law, plant in zip(entries, learned_by, plants)]
-    vehicle = entries[-1].get("vehicle") or summary.get("vehicle", {})
-    seeds = entries[-1].get("seeds") or summary.get("seeds", {})
+    vehicle = entries[-1].vehicle or summary.vehicle
+    seeds = entries[-1].seeds or summary.seeds
     lines += ["", f"Vehicle{'' if one_plant else ' of the last flight'}: {vehicle}; seeds: {seeds}.", "",
               "![MSE per iteration](mse.png)", "", "![Top view](top_view.png)", "",
               "![Tracking error over time](tracking_error.png)", "", "![Per axis](axes.png)", ""]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
     return out
+
+
+def _figure(value: float | None, form: str) -> str:
+    return "–" if value is None else format(value, form)

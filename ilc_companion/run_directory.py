@@ -13,7 +13,7 @@ back by `fly --resume` and `report`. Nothing here knows how a table was learned 
     flights/*.recovered.mcap a complete, indexed copy of a recording cut short by a kill (--resume, report)
     summary.json             per flight: MSE, the files it wrote, the law that learned its table and the
                              plant that flew it; the stop reason, seeds, versions, and the digest of the
-                             mission it belongs to (rewritten atomically)
+                             mission it belongs to (rewritten atomically; `Summary` is its record)
     .lock                    held (an OS lock) by the one `fly` that owns the folder, with its PID
 """
 
@@ -220,8 +220,9 @@ def _read_rows_csv(path: Path, columns: int | tuple[int, ...]) -> tuple[bool, np
     return has_start, np.array(rows)
 
 
-def read_summary(run_dir: Path) -> dict:
-    """A run's summary.json, read bounded: OSError, or RunFileError if it is not a JSON object of sane size."""
+def _read_summary_json(run_dir: Path) -> dict:
+    """A run's summary.json as JSON, read bounded: OSError, or RunFileError if it is not a JSON
+    object of sane size."""
     with open(run_dir / "summary.json", "rb") as handle:
         raw = handle.read(RUN_FILE_LIMIT + 1)
     if len(raw) > RUN_FILE_LIMIT:
@@ -234,8 +235,6 @@ def read_summary(run_dir: Path) -> dict:
     if not isinstance(summary, dict):
         raise RunFileError("summary.json is not a JSON object")
     return summary
-
-
 
 
 @dataclass
@@ -286,22 +285,86 @@ class IterationRecord:
         return record
 
 
+_NUMBER = (int, float)
+
+
+@dataclass
+class Summary:
+    """summary.json, the run's account of itself: rewritten by the session after every step, read
+    by a resume, `report` and `fly --resume`. Every key may be missing (an earlier release's run);
+    keys another release wrote are kept as they were (`others`)."""
+
+    mission: str = ""
+    mission_file: str = "mission.yaml"
+    mission_digest: str | None = None  # of mission.yaml (and its CSV table): the mission it belongs to
+    law: str | None = None  # what learns the run's next tables: the law of its latest fly
+    gain: list | None = None
+    options: dict | None = None
+    stop_mse: float | None = None
+    iteration_limit: int | None = None
+    iterations: list[IterationRecord] = field(default_factory=list)
+    stop_reason: str = "running"
+    stop: str | None = None  # the typed stop reason (session.Stop), None while running
+    criterion_met_at: int | None = None
+    best_iteration: int | None = None
+    best_table: str | None = None
+    noise_floor: dict | None = None
+    origin: dict | None = None  # the mission frame's origin in the autopilot's local frame
+    model: dict | None = None
+    clips: list = field(default_factory=list)
+    next_table: dict | None = None  # written, not flown yet: its path and what learned it
+    seeds: dict = field(default_factory=dict)  # of the latest fly's plant; each flight's entry says its own
+    vehicle: dict = field(default_factory=dict)
+    versions: dict = field(default_factory=dict)
+    others: dict = field(default_factory=dict)
+
+    _KINDS = {"mission": str, "mission_file": str, "mission_digest": str, "law": str, "gain": list, "options": dict,
+              "stop_mse": _NUMBER, "iteration_limit": int, "iterations": list, "stop_reason": str, "stop": str,
+              "criterion_met_at": int, "best_iteration": int, "best_table": str, "noise_floor": dict,
+              "origin": dict, "model": dict, "clips": list, "next_table": dict, "seeds": dict, "vehicle": dict,
+              "versions": dict}
+
+    def to_json(self) -> dict:
+        entry = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "others"}
+        entry["iterations"] = [record.to_json() for record in self.iterations]
+        return {**entry, **{k: v for k, v in self.others.items() if k not in entry}}
+
+    @classmethod
+    def from_json(cls, data: dict) -> "Summary":
+        """RunFileError naming the key of a summary no fly wrote."""
+        known = {f.name for f in dataclasses.fields(cls)} - {"others"}
+        values = {}
+        for key in known & set(data):
+            value = data[key]
+            if value is None:
+                continue
+            kind = cls._KINDS[key]
+            if isinstance(value, bool) or not isinstance(value, kind):
+                raise RunFileError(f"summary.json is not one fly wrote ({key} is {json.dumps(value)[:40]})")
+            values[key] = value
+        try:
+            values["iterations"] = [IterationRecord.from_json(entry) for entry in values.get("iterations", [])]
+        except (AttributeError, KeyError, TypeError, ValueError, OverflowError) as problem:
+            raise RunFileError(f"summary.json is not one fly wrote (iterations: {type(problem).__name__}: "
+                               f"{problem})") from None
+        return cls(**values, others={k: v for k, v in data.items() if k not in known})
+
+
 @dataclass
 class FlightsOnDisk:
     """What a run directory holds of its flights, checked against the mission it flies."""
 
-    summary: dict
+    summary: Summary
     records: list[IterationRecord]
     flights: list[tuple[np.ndarray, np.ndarray]]  # (table, samples: read_rows) of each record, mission frame
     origin: dict | None  # the mission frame's origin in the autopilot's local frame, once known
     pending: Path | None  # a table written and not flown yet
 
 
-def _checked_origin(summary: dict) -> dict | None:
+def _checked_origin(origin: dict | None) -> dict | None:
     """The take-off origin a run recorded: a known mode and three finite numbers."""
     from .missions import ORIGINS
 
-    origin = summary.get("origin")
     if origin is None:
         return None
     local = [float(v) for v in origin["local_ned"]]
@@ -369,11 +432,12 @@ class RunDirectory:
     def table_files(self) -> list[Path]:
         return sorted((self.path / "tables").glob("u_*.csv"))
 
-    def read_summary(self) -> dict:
-        return read_summary(self.path)
+    def read_summary(self) -> Summary:
+        """OSError, or RunFileError for a summary.json no fly wrote."""
+        return Summary.from_json(_read_summary_json(self.path))
 
-    def write_summary(self, summary: dict) -> None:
-        atomic_write(self.path / "summary.json", json.dumps(summary, indent=2) + "\n")
+    def write_summary(self, summary: Summary) -> None:
+        atomic_write(self.path / "summary.json", json.dumps(summary.to_json(), indent=2) + "\n")
 
     def mission_digest(self, mission: Mission) -> str:
         """What summary.json records of the mission it belongs to: the sha256 of this folder's
@@ -386,10 +450,10 @@ class RunDirectory:
                     digest.update(block)
         return f"sha256:{digest.hexdigest()}"
 
-    def check_mission(self, summary: dict, mission: Mission) -> None:
+    def check_mission(self, summary: Summary, mission: Mission) -> None:
         """RunFileError unless `summary` was written for this folder's mission.yaml; summaries of
         earlier releases recorded no digest and are not checked."""
-        recorded = summary.get("mission_digest")
+        recorded = summary.mission_digest
         if recorded is None:
             return
         try:
@@ -409,13 +473,15 @@ class RunDirectory:
         summary_path = self.path / "summary.json"
         try:
             summary = self.read_summary()
-        except (OSError, RunFileError) as problem:
+        except OSError as problem:
             raise RunFileError(f"{self.path} is not a run directory ({problem}); give the folder 'fly' "
                                f"printed") from None
+        except RunFileError as problem:
+            raise RunFileError(f"{self.path}: {problem}; restore it from a copy of this run") from None
         self.check_mission(summary, mission)
+        records = summary.iterations
         try:
-            records = [IterationRecord.from_json(entry) for entry in summary.get("iterations", [])]
-            origin = _checked_origin(summary)
+            origin = _checked_origin(summary.origin)
         except (AttributeError, KeyError, TypeError, ValueError, OverflowError) as problem:
             raise RunFileError(f"{summary_path} is not one fly wrote ({type(problem).__name__}: {problem}); "
                                f"restore it from a copy") from None

@@ -16,7 +16,7 @@ from .errors import CompanionError
 from .learning import FlownTable, LearningLoop, Stop, StopReason, yaw_rms
 from .missions import Mission, load_mission
 from .plant import ControlTaken, FlightAborted, FlightFiles, Plant, VehicleDisarmed
-from .run_directory import IterationRecord, RunDirectory, RunFileError, read_table
+from .run_directory import IterationRecord, RunDirectory, RunFileError, Summary, read_table
 
 
 class SessionError(CompanionError):
@@ -52,7 +52,7 @@ class Session:
         except OSError as problem:
             raise RunFileError(f"{run.path / 'mission.yaml'}: cannot read it ({problem.strerror or problem}); "
                                f"restore it from a copy of this run") from None
-        self.kept: dict = {}  # the summary a resumed run had: keys this release does not write are kept
+        self.kept: dict = {}  # keys of a resumed run's summary this release does not write: kept
 
     @property
     def learned_by(self) -> dict:
@@ -93,19 +93,16 @@ class Session:
         run = run if isinstance(run, RunDirectory) else RunDirectory(run)
         on_disk = run.read_flights(mission)
         summary = on_disk.summary
-        try:
-            if iterations is None:  # the limit the run was started with, unless told otherwise
-                iterations = summary.get("iteration_limit", mission.learning.iterations)
-            if not 0 <= int(iterations) <= 100:
-                raise ValueError(f"iteration limit {iterations} is outside 0..100")
-            session = cls(mission, run, int(iterations), seeds=dict(summary.get("seeds", {})),
-                          vehicle=dict(summary.get("vehicle", {})))
-            session.loop.criterion_met_at = summary.get("criterion_met_at")
-        except (AttributeError, TypeError, ValueError, OverflowError) as problem:
-            raise RunFileError(f"{run.path / 'summary.json'} is not one fly wrote ({type(problem).__name__}: "
-                               f"{problem}); restore it from a copy") from None
+        if iterations is None:  # the limit the run was started with, unless told otherwise
+            iterations = summary.iteration_limit if summary.iteration_limit is not None else \
+                mission.learning.iterations
+            if not 0 <= iterations <= 100:
+                raise RunFileError(f"{run.path / 'summary.json'} is not one fly wrote (iteration limit {iterations} "
+                                   f"is outside 0..100); restore it from a copy")
+        session = cls(mission, run, int(iterations), seeds=dict(summary.seeds), vehicle=dict(summary.vehicle))
+        session.loop.criterion_met_at = summary.criterion_met_at
         session.origin = on_disk.origin
-        session.kept = summary
+        session.kept = summary.others
         if len(on_disk.records) > session.iterations:
             raise RunFileError(f"{run.path} has flown all {len(on_disk.records)} flights of its limit "
                                f"({session.iterations} learning iterations): give --iterations "
@@ -119,7 +116,7 @@ class Session:
             if record.law is None:
                 record.law, record.gain, record.options = recorded["law"], recorded["gain"], recorded["options"]
             if record.vehicle is None:
-                record.vehicle, record.seeds = (_if_a(dict, summary.get(key)) for key in ("vehicle", "seeds"))
+                record.vehicle, record.seeds = summary.vehicle or None, summary.seeds or None
         session.records = on_disk.records
         try:
             run.recover()
@@ -133,7 +130,7 @@ class Session:
                                    f"delete it to learn it again from the flights")
             session._check_before_flight(pending)  # it was written by whoever had the folder
             session.pending_table = pending
-            written = summary.get("next_table")
+            written = summary.next_table
             learned = written if isinstance(written, dict) and written.get("table") == run.relative(on_disk.pending) \
                 else recorded  # an earlier release: the law the run had when it wrote the table
             session.next_table_learned_by = {key: learned.get(key) for key in ("law", "gain", "options")}
@@ -268,37 +265,35 @@ class Session:
         next_table = None
         if self.next_table_path is not None:  # written, not flown yet: what learned it, for a resume
             next_table = {"table": self.run.relative(self.next_table_path), **(self.next_table_learned_by or {})}
-        summary = {
-            "mission": self.mission.name,
-            "mission_file": "mission.yaml",
-            "mission_digest": self.mission_digest,
-            **self.learned_by,  # what learns the run's next tables: the law of its latest fly
-            "stop_mse": self.mission.learning.stop_mse,
-            "iteration_limit": self.iterations,
-            "iterations": self.results,
-            "stop_reason": self.stop_reason or "running",
-            "stop": self.stop.kind.value if self.stop else None,
-            "criterion_met_at": loop.criterion_met_at,
-            "best_iteration": self.records[best].index if best is not None else None,
-            "best_table": self.records[best].table if best is not None else None,
-            "noise_floor": loop.noise_floor,
-            "origin": self.origin,
-            "model": loop.model,
-            "clips": loop.clips,
-            "next_table": next_table,
-            "seeds": self.seeds,  # of the latest fly's plant; each flight's entry says its own
-            "vehicle": self.vehicle,
-            "versions": {"ilc-companion": __version__, "python": platform.python_version(),
-                         "numpy": np.__version__},
-        }
-        self.run.write_summary({**summary, **{k: v for k, v in self.kept.items() if k not in summary}})
+        summary = Summary(
+            mission=self.mission.name,
+            mission_digest=self.mission_digest,
+            **self.learned_by,
+            stop_mse=self.mission.learning.stop_mse,
+            iteration_limit=self.iterations,
+            iterations=self.records,
+            stop_reason=self.stop_reason or "running",
+            stop=self.stop.kind.value if self.stop else None,
+            criterion_met_at=loop.criterion_met_at,
+            best_iteration=self.records[best].index if best is not None else None,
+            best_table=self.records[best].table if best is not None else None,
+            noise_floor=loop.noise_floor,
+            origin=self.origin,
+            model=loop.model,
+            clips=loop.clips,
+            next_table=next_table,
+            seeds=self.seeds,
+            vehicle=self.vehicle,
+            versions={"ilc-companion": __version__, "python": platform.python_version(), "numpy": np.__version__},
+            others=self.kept,
+        )
+        self.run.write_summary(summary)
 
 
-def _learned_by_as_recorded(summary: dict, run: RunDirectory) -> dict:
+def _learned_by_as_recorded(summary: Summary, run: RunDirectory) -> dict:
     """The law, gain and options a run's own keys say its latest tables were learned by. Releases
     that recorded no options flew the law with those its mission.yaml gives it (`fly --law`)."""
-    law, gain = _if_a(str, summary.get("law")), _if_a(list, summary.get("gain"))
-    options = _if_a(dict, summary.get("options"))
+    law, gain, options = summary.law, summary.gain, summary.options
     if options is None and law is not None:
         try:
             learning = load_mission(str(run.path / "mission.yaml")).with_law(law).learning
@@ -306,9 +301,3 @@ def _learned_by_as_recorded(summary: dict, run: RunDirectory) -> dict:
         except (CompanionError, OSError, ValueError):  # unknown then: the entries say so (None)
             options = None
     return {"law": law, "gain": gain, "options": options}
-
-
-def _if_a(kind: type, value):
-    """`value` if it is a `kind`, else None: what a damaged summary says is not recorded."""
-    return value if isinstance(value, kind) else None
-

@@ -578,6 +578,25 @@ def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
             IterationRecord.from_json(broken)
 
 
+def test_the_summary_record_round_trips_keeps_other_keys_and_names_a_damaged_one(tmp_path):
+    from ilc_companion.run_directory import RunFileError, Summary
+
+    mission = load_mission("lemniscate")
+    session = new_session(tmp_path, mission, iterations=1)
+    session.fly(FakeFlight(mission))
+    written = json.loads((session.run_dir / "summary.json").read_text())
+    summary = RunDirectory(session.run_dir).read_summary()
+    assert summary.to_json() == written and list(summary.to_json()) == list(written)  # every key, in order
+    assert [r.index for r in summary.iterations] == [0, 1] and summary.stop == "iteration limit"
+    older = Summary.from_json({"iterations": [], "operator": {"name": "someone"}})  # a release that knew more
+    assert older.others == {"operator": {"name": "someone"}} and older.to_json()["operator"] == {"name": "someone"}
+    assert Summary.from_json({}).stop_reason == "running"  # an earlier release's keys may all be missing
+    for key, value in (("law", 3), ("vehicle", []), ("iteration_limit", 1e300), ("best_iteration", True),
+                       ("iterations", [{"index": "x"}])):
+        with pytest.raises(RunFileError, match=f"summary.json is not one fly wrote \\({key}"):
+            Summary.from_json({**written, key: value})
+
+
 def test_a_run_directory_of_the_previous_format_reads_back_resumes_and_reports(tmp_path):
     """tests/data/run-format-0.1: a run `fly --iterations 2` wrote before the loop, the plant and the
     run directory were parts of their own (its recordings left out, as a copy without them is)."""
@@ -695,12 +714,12 @@ def test_a_run_directory_of_the_c961c0f_format_resumes_by_another_law_and_report
 def test_the_mission_digest_covers_the_csv_table_a_run_brought_along(tmp_path):
     from mission_texts import GOOD_CSV, csv_mission, write
 
-    from ilc_companion.run_directory import RunFileError
+    from ilc_companion.run_directory import RunFileError, Summary
 
     (tmp_path / "table.csv").write_text(GOOD_CSV)
     mission = load_mission(str(write(tmp_path, csv_mission(), "csv.yaml")))
     run = RunDirectory.create(tmp_path / "runs", mission)
-    summary = {"mission_digest": run.mission_digest(mission)}
+    summary = Summary(mission_digest=run.mission_digest(mission))
     run.check_mission(summary, mission)
     table = run.path / "table.csv"
     table.write_text(GOOD_CSV.replace("0.3,0.1,1.2", "0.3,0.1,1.3"))  # another reference, same mission.yaml
