@@ -15,7 +15,7 @@ from pathlib import Path
 
 from .link.signing import load_signing_key
 
-from .embedded import EmbeddedSitl, EmbeddedSitlUsageError
+from .sitl_child import SitlChildProcess, SitlChildUsageError
 from . import extras
 from .errors import BadInput, CompanionError
 from .flight import Flight
@@ -368,7 +368,7 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
     if bundled:
         port = link.local_port() if connection.port == 0 else connection.port
         lockstep = "exact" if exact else "off"  # MAVSDK keeps its own time: no lockstep through it
-        sitl = stack.enter_context(EmbeddedSitl(port, speed, args.wind, args.seed, signing_key=signing_key,
+        sitl = stack.enter_context(SitlChildProcess(port, speed, args.wind, args.seed, signing_key=signing_key,
                                                 lockstep=lockstep, on_stop=progress.message))
         seeds = {"sitl_noise": args.seed}
         vehicle.update({"sitl_speed": speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
@@ -390,7 +390,7 @@ def _in_process_plant(args, mission):
         if missing is not None:
             raise missing from None
         if isinstance(problem, ModuleNotFoundError) and (problem.name or "").split(".")[0] == "sitl":
-            raise EmbeddedSitlUsageError("--plant in-process: the bundled SITL is not installed with this copy of "
+            raise SitlChildUsageError("--plant in-process: the bundled SITL is not installed with this copy of "
                                          "ilc-companion") from None
         raise
     plant = module.InProcessPlant(mission, args.wind, args.seed)  # BadInput for a --wind it has not

@@ -192,7 +192,7 @@ class Flight(Plant):
         """Stop streaming and let the autopilot hold: never leave a flying vehicle without a mode."""
         self._if_armed(self.link.hold, HOLD_TOLD)
 
-    def release(self) -> None:
+    def hand_over(self) -> None:
         """Stop streaming and command nothing: whoever took over keeps the vehicle."""
         self.link.release()
         self.left_vehicle = ("the vehicle was left to whoever took over" if self.link.status.armed
@@ -235,7 +235,7 @@ class Flight(Plant):
             self.finish()
             self.left_vehicle = "the vehicle landed"
         except ControlTaken as problem:  # a pilot or a failsafe has it now: nothing more is commanded
-            self.release()
+            self.hand_over()
             self.left_vehicle = f"the return after the abort was cut short ({problem}); {self.left_vehicle}"
         except (LinkError, FlightError) as problem:
             what = "return to the first row and landing" if action == "return" else "landing"

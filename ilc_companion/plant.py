@@ -8,7 +8,7 @@
 
 A plant flies whole tables in the mission frame and returns what it sampled (learning.FlownTable).
 Between the tables it hovers at the last one's start; `finish` lands it. When a session stops early
-the session calls exactly one of `abort`, `release` or `interrupted`, and then reads `left_vehicle`.
+the session calls exactly one of `abort`, `hand_over` or `interrupted`, and then reads `left_vehicle`.
 """
 
 from __future__ import annotations
@@ -73,8 +73,8 @@ class Plant(ABC):
         """A safety limit stopped a flight: hold, then the mission's on_abort action (return, land, hold)."""
 
     @abstractmethod
-    def release(self) -> None:
-        """Someone else took the vehicle: stop commanding it, command nothing."""
+    def hand_over(self) -> None:
+        """Someone else took the vehicle (a pilot, a failsafe): stop commanding it, command nothing."""
 
     @abstractmethod
     def interrupted(self, land: bool) -> None:
@@ -123,8 +123,8 @@ class LinearPlant(Plant):
     def abort(self, action):
         self.calls.append(f"abort {action}")
 
-    def release(self):
-        self.calls.append("release")
+    def hand_over(self):
+        self.calls.append("hand over")
 
     def interrupted(self, land):
         self.calls.append("interrupted, land" if land else "interrupted")

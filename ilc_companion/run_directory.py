@@ -412,9 +412,9 @@ class RunDirectory:
         """The link log of one `fly`, from flight k on: a new file per attempt."""
         return unused_path(self.path / "flights" / f"link_from_{k:03d}.tlog")
 
-    def flight_files(self, k: int) -> FlightFiles:
-        """Flight k's recording and link log. Files an attempt at flight k left when it never
-        finished are kept, set aside as *.unfinished.*, with their recovered copies."""
+    def new_flight_files(self, k: int) -> FlightFiles:
+        """Flight k's recording and link log, to be written: files an attempt at flight k left when
+        it never finished are kept, set aside as *.unfinished.*, with their recovered copies."""
         mcap, tlog = (self.path / "flights" / f"flight_{k:03d}{ext}" for ext in (".mcap", ".tlog"))
         for left in (mcap, tlog):
             if left.exists():

@@ -168,7 +168,7 @@ class Session:
             while True:
                 k = len(self.records)
                 self._check_before_flight(u)
-                files = self.run.flight_files(k)
+                files = self.run.new_flight_files(k)
                 flown = plant.fly(k, u, files, speed=self.loop.speed(k))
                 if self._record(k, u, flown, files, progress):
                     break
@@ -184,7 +184,7 @@ class Session:
         except ControlTaken as problem:
             kind = Stop.DISARMED if isinstance(problem, VehicleDisarmed) else Stop.CONTROL_TAKEN
             self._stopped(StopReason(kind, f"stopped: {problem}"))
-            plant.release()
+            plant.hand_over()
             raise
         except BaseException as problem:
             interrupted = isinstance(problem, KeyboardInterrupt)

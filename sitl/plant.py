@@ -79,7 +79,7 @@ class InProcessPlant(Plant):
     def abort(self, action):
         self.left_vehicle = "the in-process SITL was stopped"
 
-    def release(self):
+    def hand_over(self):
         self.left_vehicle = "the in-process SITL was stopped"
 
     def interrupted(self, land):

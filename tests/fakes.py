@@ -29,7 +29,7 @@ class FakeFlight(LinearPlant):
     prepared = property(lambda self: self.calls.count("prepare"))
     finished = property(lambda self: self.calls.count("finish"))
     aborted = property(lambda self: sum(c.startswith("abort") for c in self.calls))
-    released = property(lambda self: self.calls.count("release"))
+    handed_over = property(lambda self: self.calls.count("hand over"))
     interrupts = property(lambda self: sum(c.startswith("interrupted") for c in self.calls))
 
     @contextlib.contextmanager

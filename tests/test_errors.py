@@ -49,10 +49,10 @@ def test_every_error_the_companion_defines_is_a_companion_error():
 
 @pytest.mark.parametrize("name, code", [
     ("missions.document.MissionError", 2), ("commands.UsageError", 2), ("link.connection.ConnectionStringError", 2),
-    ("link.signing.SigningKeyError", 2), ("laws.LawOptionError", 2), ("embedded.EmbeddedSitlUsageError", 2),
+    ("link.signing.SigningKeyError", 2), ("laws.LawOptionError", 2), ("sitl_child.SitlChildUsageError", 2),
     ("report.ReportError", 2),
     ("link.base.LinkError", 1), ("plant.FlightError", 1), ("plant.FlightAborted", 1), ("session.SessionError", 1),
-    ("embedded.EmbeddedSitlError", 1), ("laws.LawError", 1), ("run_directory.RunDirectoryError", 1),
+    ("sitl_child.SitlChildError", 1), ("laws.LawError", 1), ("run_directory.RunDirectoryError", 1),
 ])
 def test_the_class_of_an_error_is_its_exit_code(name, code):
     cls = error_classes()[f"ilc_companion.{name}"]

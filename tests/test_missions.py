@@ -571,7 +571,7 @@ def no_vehicle(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("fly tried to connect before validating its arguments")
     monkeypatch.setattr(commands, "open_link", refuse)
-    monkeypatch.setattr(commands, "EmbeddedSitl", refuse)
+    monkeypatch.setattr(commands, "SitlChildProcess", refuse)
 
 
 def test_cli_fly_refuses_a_bad_mission_before_connecting(tmp_path, capsys, no_vehicle):
@@ -1332,7 +1332,7 @@ def refuse_plants(monkeypatch):
         raise AssertionError("fly made a plant for a mission it must refuse")
     monkeypatch.setattr(commands, "_in_process_plant", refuse)
     monkeypatch.setattr(commands, "open_link", refuse)
-    monkeypatch.setattr(commands, "EmbeddedSitl", refuse)
+    monkeypatch.setattr(commands, "SitlChildProcess", refuse)
 
 
 def one_json_line(out: str) -> dict:

@@ -135,7 +135,7 @@ def fly_until_it_fails(tmp_path, at: int, problem: Exception):
 
 def test_an_error_keeps_the_files_and_says_why(tmp_path):
     session, flight, summary = fly_until_it_fails(tmp_path, 0, RuntimeError("link lost"))
-    assert summary["stop_reason"] == "stopped: link lost" and flight.interrupts == 1 and flight.released == 0
+    assert summary["stop_reason"] == "stopped: link lost" and flight.interrupts == 1 and flight.handed_over == 0
     assert (session.run_dir / "tables" / "u_000.csv").exists()
     assert (session.run_dir / "flights" / "link_from_000.tlog").exists() and not flight.open_tlogs
 
@@ -143,7 +143,7 @@ def test_an_error_keeps_the_files_and_says_why(tmp_path):
 def test_a_pilot_who_takes_over_is_left_alone(tmp_path):
     _, flight, summary = fly_until_it_fails(tmp_path, 1, ControlTaken("the vehicle left offboard mode (now position)"))
     # No hold, no landing: only the stream stopped.
-    assert (flight.released, flight.aborted, flight.finished) == (1, 0, 0)
+    assert (flight.handed_over, flight.aborted, flight.finished) == (1, 0, 0)
     assert summary["stop_reason"] == "stopped: the vehicle left offboard mode (now position)"
     assert len(summary["iterations"]) == 1
 

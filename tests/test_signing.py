@@ -179,11 +179,11 @@ def test_a_signed_command_captured_before_a_restart_is_refused_after_it(tmp_path
 
 
 def test_the_bundled_sitl_keeps_its_signing_state_where_no_key_can_be_read_from_it(tmp_path, monkeypatch):
-    from ilc_companion.embedded import EmbeddedSitl
+    from ilc_companion.sitl_child import SitlChildProcess
 
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
     key = bytes(range(32))
-    with EmbeddedSitl(free_udp_port(), "5", "calm", 0, signing_key=key):
+    with SitlChildProcess(free_udp_port(), "5", "calm", 0, signing_key=key):
         pass
     (state,) = (tmp_path / "state" / "ilc-companion").glob("signing-*.json")
     assert key.hex() not in state.read_text() and key.hex()[:16] not in state.name

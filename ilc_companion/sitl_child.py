@@ -14,11 +14,11 @@ from . import extras
 from .errors import BadInput, CompanionError
 
 
-class EmbeddedSitlError(CompanionError):
+class SitlChildError(CompanionError):
     pass
 
 
-class EmbeddedSitlUsageError(EmbeddedSitlError, BadInput):
+class SitlChildUsageError(SitlChildError, BadInput):
     """The bundled SITL refused its arguments (--speed, --wind): bad input. The SITL checks its own
     arguments; the companion does not import it, so it installs and runs without it."""
 
@@ -46,7 +46,9 @@ def _sitl_installed() -> bool:
         return False
 
 
-class EmbeddedSitl:
+class SitlChildProcess:
+    """The bundled SITL (`python -m sitl`) started as this process's child for one `fly`: a context
+    manager that waits for it to be ready and always stops it."""
     def __init__(self, api_port: int, speed: str, wind: str, seed: int, autopilot: str = "px4",
                  signing_key: bytes | None = None, lockstep: str = "off", on_stop=lambda line: None):
         # In exact lockstep the vehicle waits for the companion, which keeps the stream alive on the
@@ -70,9 +72,9 @@ class EmbeddedSitl:
         self._on_stop = on_stop  # given the SITL's closing line (time simulated, wall, the lockstep's split)
         self._collector: threading.Thread | None = None
 
-    def __enter__(self) -> "EmbeddedSitl":
+    def __enter__(self) -> "SitlChildProcess":
         if not _sitl_installed():
-            raise EmbeddedSitlError("the bundled SITL is not installed with this copy of ilc-companion: fly a "
+            raise SitlChildError("the bundled SITL is not installed with this copy of ilc-companion: fly a "
                                     "vehicle with --connect, or install the package with its sitl/ folder")
         extras.require("sitl", " (fly without --connect starts it; with --connect a vehicle flies)")
         # A session of its own: a terminal's Ctrl-C goes to the companion's process group only, and
@@ -91,8 +93,8 @@ class EmbeddedSitl:
             said = [text.strip() for text in self._stderr if text.strip()]
             if self.process.returncode == 2 and said:  # its one-line refusal of an argument
                 last = said[-1]
-                raise EmbeddedSitlUsageError(last.split(": error: ", 1)[-1].removeprefix("ilc-companion sitl: "))
-            raise EmbeddedSitlError("the bundled SITL did not start: " + (" / ".join(said[-5:])
+                raise SitlChildUsageError(last.split(": error: ", 1)[-1].removeprefix("ilc-companion sitl: "))
+            raise SitlChildError("the bundled SITL did not start: " + (" / ".join(said[-5:])
                                                                           or line.strip() or "no output")) from None
         return self
 
