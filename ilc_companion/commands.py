@@ -20,7 +20,7 @@ from . import extras
 from .errors import BadInput, CompanionError
 from .flight import Flight
 from .link import BACKENDS, Connection, open_link, parse_connection
-from .missions import Mission, MissionError, bundled_missions, fields_table, load_mission
+from .missions import Mission, MissionError, Override, bundled_missions, fields_table, load_mission
 from .progress import Progress, format_floor, format_mse, one_line
 from . import laws
 from .report import ReportError, write_report
@@ -90,6 +90,13 @@ def _add_law_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--law", metavar="NAME",
                         help=f"fly this learning law instead of the mission's ({', '.join(laws.LAWS)}), with its tuned "
                              f"gain, and the mission's options if they fit it (else its tuned ones)")
+    parser.add_argument("--gain", metavar="G|X,Y,Z,YAW",
+                        help="the learning gain Γ: one number for every axis the mission learns (its non-zero "
+                             "entries), or four for x, y, z and yaw; kept in the run's mission.yaml")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                        help="set a mission key, checked as the file's own (e.g. learning.options.weight=0.05, "
+                             "timing.lead=0.2; the keys: 'ilc-companion check --fields'); repeatable; kept in the "
+                             "run's mission.yaml")
 
 
 def add_check_arguments(parser: argparse.ArgumentParser) -> None:
@@ -102,24 +109,63 @@ def add_check_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _mission_to_fly(args: argparse.Namespace) -> Mission:
-    """The mission `fly` (or `check`) is given, flown by --law, or on --resume by the law the run flew."""
+    """The mission `fly` (or `check`) is given, flown by --law, or on --resume by the law the run
+    flew; --set and --gain applied to its keys (and then --law recorded with them)."""
     resume = getattr(args, "resume", None)
-    mission = load_mission(str(Path(resume) / "mission.yaml") if resume else args.mission)
+    if resume and (args.set or args.gain is not None):
+        raise UsageError(f"--resume {resume}: a run flies its own mission.yaml; --set and --gain are for a new run")
+    if resume:
+        mission = load_mission(str(Path(resume) / "mission.yaml"))
+    else:
+        sets = tuple(Override.parse(text) for text in args.set)
+        if args.law is not None:
+            mission = _with_law(load_mission(args.mission), args.law, None)
+            if not sets and args.gain is None:
+                return mission  # its run records the law in summary.json, as a resume reads it
+            # Written into the run's mission.yaml with the other keys: a resume flies what flew.
+            learned = mission.learning
+            sets = (Override.of("learning.law", learned.law, f"--law {args.law}"),
+                    Override.of("learning.options", dict(learned.options), f"--law {args.law}"),
+                    Override.of("learning.gain", list(learned.gain), f"--law {args.law}")) + sets
+        mission = load_mission(args.mission, sets)
+        if args.gain is not None:
+            gain = Override.of("learning.gain", _gain(args.gain, mission.learning.gain), f"--gain {args.gain}")
+            mission = load_mission(args.mission, sets + (gain,))
+        return mission
     law = args.law
     if law is None and resume:
         try:
             law = RunDirectory(Path(resume)).read_summary().law
         except (OSError, RunDirectoryError):
             return mission  # Session.resume says what is wrong with the run
+    return _with_law(mission, law, resume)
+
+
+def _gain(text: str, learned: tuple[float, ...]) -> list[float]:
+    """--gain G (every axis `learned` has non-zero) or X,Y,Z,YAW, as numbers the mission then checks."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 4) or not all(math.isfinite(v) for v in values):
+        raise UsageError(f"--gain {text}: give one number (every axis the mission learns) or four, x,y,z,yaw "
+                         f"(e.g. --gain 0.5 or --gain 0.5,0.5,0,0)")
+    if len(values) == 1:
+        return [values[0] if g else 0.0 for g in learned]
+    return values
+
+
+def _with_law(mission: Mission, law: str | None, resume: str | None) -> Mission:
+    """`mission` flown by `law` (--law, or the law a resumed run flew); UsageError naming the fix."""
     if law is None:
         return mission
     try:
         return mission.with_law(law)
     except laws.LawError as problem:
         if law in laws.LAWS:  # a law that cannot learn this mission's table
-            given = f"--law {law}" if args.law is not None else f"--resume {resume}: its law {law}"
+            given = f"--law {law}" if resume is None else f"--resume {resume}: its law {law}"
             raise UsageError(f"{given}: {problem}") from None
-        given = (f"--law {law!r}" if args.law is not None
+        given = (f"--law {law!r}" if resume is None
                  else f"--resume {resume}: its summary.json names the law {law!r}, which")
         raise UsageError(f"{given} is not a learning law here; choose one of {', '.join(laws.LAWS)}") from None
 

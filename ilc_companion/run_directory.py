@@ -138,7 +138,10 @@ def _new_run_directory(out: Path, mission: Mission) -> Path:
             continue
     (run / "tables").mkdir()
     (run / "flights").mkdir()
-    shutil.copyfile(mission.source, run / "mission.yaml")
+    if mission.overrides:  # the mission as flown, keys set on the command line (or by a sweep) applied
+        atomic_write(run / "mission.yaml", mission.text)
+    else:
+        shutil.copyfile(mission.source, run / "mission.yaml")
     table = _table_brought_along(mission)
     if table:  # the copy must fly (resume) and report on its own
         (run / table).parent.mkdir(parents=True, exist_ok=True)

@@ -276,6 +276,45 @@ def test_law_flies_the_mission_by_another_law(capsys):
     assert check_json(capsys, "lemniscate", "--law", "p-type") == plain
 
 
+def test_gain_and_set_change_a_mission_s_keys_checked_as_the_file_s_own(capsys):
+    assert check_json(capsys, "lemniscate", "--gain", "0.5")["gain"] == [0.5, 0.5, 0.0, 0.0]  # the axes it learns
+    assert check_json(capsys, "lemniscate", "--gain", "0.1,0.2,0.3,0")["gain"] == [0.1, 0.2, 0.3, 0.0]
+    tuned = check_json(capsys, "lemniscate", "--law", "norm-optimal", "--gain", "0.3",
+                       "--set", "learning.options.weight=0.05", "--set", "timing.hover_after=1.5")
+    assert (tuned["law"], tuned["gain"], tuned["options"]["weight"]) == ("norm-optimal", [0.3, 0.3, 0.0, 0.0], 0.05)
+    # Set on the command line, a gain stays what it was set to whatever the law.
+    assert check_json(capsys, "lemniscate", "--set", "learning.gain=[0.1, 0.1, 0, 0]", "--law",
+                      "norm-optimal")["gain"] == [0.1, 0.1, 0.0, 0.0]
+    for argv, says in ((["--gain", "0.5,x"], "--gain 0.5,x: give one number"),
+                       (["--gain", "3"], "--gain 3: learning.gain: 3.0 is out of range (expected 0.0 to 2.0)"),
+                       (["--set", "learning.gian=1"], "--set learning.gian=1: learning.gian: unknown key (known here:"),
+                       (["--set", "timing"], "--set timing: give KEY.PATH=VALUE"),
+                       (["--set", "frame.x=1"], "--set frame.x=1: frame is not a section of keys"),
+                       (["--set", "learning.gain=!!python/object:os.system x"], "could not determine a constructor"),
+                       (["--set", "timing.lead=0.2"], "--set timing.lead=0.2: timing.lead: 0.2 s: a held row")):
+        code, out, err = run(capsys, "check", "lemniscate", *argv)
+        assert code == 2 and out == "" and says in one_line(err, "check"), err
+
+
+def test_a_run_keeps_what_was_set_in_its_mission_yaml_and_a_resume_flies_it(tmp_path, capsys):
+    pytest.importorskip("numba", reason="the in-process plant is the bundled SITL's")
+    code, _, err = run(capsys, "fly", "--plant", "in-process", "--law", "norm-optimal", "--gain", "0.4", "--set",
+                       "learning.options.weight=0.05", "--iterations", "1", "--out", str(tmp_path), "--quiet",
+                       "--no-report")
+    assert code == 0, err
+    (run_dir,) = tmp_path.iterdir()
+    kept = (run_dir / "mission.yaml").read_text()
+    assert kept.startswith("# lemniscate.yaml with --law norm-optimal") and "--gain 0.4" in kept.splitlines()[0]
+    code, _, err = run(capsys, "fly", "--resume", str(run_dir), "--iterations", "2", "--plant", "in-process",
+                       "--quiet", "--no-report")
+    assert code == 0, err
+    flights = json.loads((run_dir / "summary.json").read_text())["iterations"]
+    assert [(f["law"], f["gain"], f["options"]["weight"]) for f in flights] == [("norm-optimal", [0.4, 0.4, 0, 0],
+                                                                                 0.05)] * 3
+    code, _, err = run(capsys, "fly", "--resume", str(run_dir), "--gain", "0.2")
+    assert code == 2 and "--set and --gain are for a new run" in one_line(err, "fly")
+
+
 def test_a_resumed_run_keeps_the_law_it_was_flown_by(tmp_path, capsys):
     import argparse
 
@@ -287,9 +326,11 @@ def test_a_resumed_run_keeps_the_law_it_was_flown_by(tmp_path, capsys):
     run_directory = RunDirectory.create(tmp_path, mission)
     run_dir = run_directory.path
     Session(mission.with_law("norm-optimal"), run_directory, 5)._write_summary()  # what fly --law norm-optimal wrote
-    resumed = commands._mission_to_fly(argparse.Namespace(resume=str(run_dir), law=None, mission="lemniscate"))
+    resumed = commands._mission_to_fly(argparse.Namespace(resume=str(run_dir), law=None, mission="lemniscate", set=[],
+                                                           gain=None))
     assert resumed.learning == mission.with_law("norm-optimal").learning
-    told = commands._mission_to_fly(argparse.Namespace(resume=str(run_dir), law="p-type", mission="lemniscate"))
+    told = commands._mission_to_fly(argparse.Namespace(resume=str(run_dir), law="p-type", mission="lemniscate", set=[],
+                                                        gain=None))
     assert told.learning == mission.learning
     summary = json.loads((run_dir / "summary.json").read_text())
     (run_dir / "summary.json").write_text(json.dumps({**summary, "law": "q-type"}))

@@ -15,10 +15,10 @@ does not load. Values are data only: nothing in a mission file is ever evaluated
 
 from ..settings import yaml_float
 from .document import MissionError
-from .loading import bundled_missions, load_mission, parse_mission, ramped_clock, resolve
+from .loading import Override, bundled_missions, load_mission, parse_mission, ramped_clock, resolve
 from .records import Learning, Mission, Safety, Timing
-from .schema import (FIELD, FIELDS, MAX_DURATION, MAX_FENCE, MAX_ROWS, ORIGINS, fields_table)
+from .schema import FIELD, FIELDS, MAX_DURATION, MAX_FENCE, MAX_ROWS, ORIGINS, fields_table
 
 __all__ = ["FIELD", "FIELDS", "Learning", "MAX_DURATION", "MAX_FENCE", "MAX_ROWS", "Mission", "MissionError", "ORIGINS",
-           "Safety", "Timing", "bundled_missions", "fields_table", "load_mission", "parse_mission", "ramped_clock",
-           "resolve", "yaml_float"]
+           "Override", "Safety", "Timing", "bundled_missions", "fields_table", "load_mission", "parse_mission",
+           "ramped_clock", "resolve", "yaml_float"]

@@ -27,6 +27,7 @@ class Document:
         self.lines: dict[tuple, int] = {}
         self._nodes = 0
         self._open: set[int] = set()  # collection nodes being built: an alias to one of them is a cycle
+        self.overridden: dict[tuple, str] = {}  # key paths set by `override`, and what set them
         loader = None
         try:
             loader = yaml.SafeLoader(text)  # the reader checks the characters here already
@@ -112,11 +113,31 @@ class Document:
         return [self._build(item, path + (i,), loader) for i, item in enumerate(node.value)]
 
     def error(self, path: tuple, message: str) -> MissionError:
+        for length in range(len(path), 0, -1):  # a key given on the command line: the message names it
+            if path[:length] in self.overridden:
+                return MissionError(f"{self.overridden[path[:length]]}: {self._where(path)}: {message}")
         probe = path
         while probe and probe not in self.lines:
             probe = probe[:-1]
         line = self.lines.get(probe, 1)
         return MissionError(f"{self.source}:{line}: {self._where(path)}: {message}")
+
+    def override(self, path: tuple, value: Any, label: str) -> None:
+        """Set the key at `path` (sections made as needed) as `label` (--set KEY=VALUE, a sweep's
+        axis) gives it; it is then checked like the file's own keys, and errors about it name `label`."""
+        if not isinstance(self.data, dict):
+            raise MissionError(f"{label}: {self.source} is not a mapping of keys")
+        mapping = self.data
+        for depth, key in enumerate(path[:-1]):
+            inner = mapping.setdefault(key, {})
+            if inner is None:
+                inner = mapping[key] = {}
+            if not isinstance(inner, dict):
+                raise MissionError(f"{label}: {self._where(path[:depth + 1])} is not a section of keys in "
+                                   f"{self.source}, so it holds no {path[depth + 1]}")
+            mapping = inner
+        mapping[path[-1]] = value
+        self.overridden[path] = label
 
 
 class Section:

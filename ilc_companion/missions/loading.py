@@ -6,10 +6,13 @@ from __future__ import annotations
 import csv
 import io
 import math
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import yaml
 
 from .. import laws, shapes
 from .checks import check_mission
@@ -41,7 +44,43 @@ def resolve(name_or_path: str) -> Path:
                        f"{', '.join(sorted(bundled))} (see 'ilc-companion missions')")
 
 
-def load_mission(name_or_path: str) -> Mission:
+@dataclass(frozen=True)
+class Override:
+    """A mission key set from outside the file: `fly --set KEY.PATH=VALUE`, `--gain`, a sweep's axis."""
+
+    path: tuple[str, ...]  # the key's path: ("learning", "gain")
+    value: Any  # plain data, as YAML reads the text given
+    label: str  # what gave it, as messages about it name it: "--set learning.gain=[0.5, 0.5, 0, 0]"
+
+    @classmethod
+    def of(cls, key: str, value: Any, label: str) -> "Override":
+        """A key set to plain data (a list, a number, a mapping), e.g. from --gain or a sweep's axis."""
+        return cls(tuple(key.split(".")), value, label)
+
+    @classmethod
+    def parse(cls, text: str, option: str = "--set") -> "Override":
+        """KEY.PATH=VALUE, the value read as YAML (plain data: no tags); MissionError naming the fix."""
+        key, equals, value = text.partition("=")
+        label = f"{option} {_one_line(text)}"
+        path = tuple(key.strip().split("."))
+        if not equals or not all(part.strip() and part.isprintable() for part in path):
+            raise MissionError(f"{label}: give KEY.PATH=VALUE, e.g. learning.gain=[0.5, 0.5, 0, 0] (the keys of "
+                               f"'ilc-companion check --fields')")
+        try:
+            data = Document(value, Path("VALUE")).data
+        except MissionError as problem:
+            raise MissionError(f"{label}: {str(problem).split(': ', 1)[-1]}") from None
+        return cls(tuple(part.strip() for part in path), data, label)
+
+    def __str__(self) -> str:
+        """KEY.PATH=VALUE, the value as YAML writes it in one line."""
+        value = yaml.safe_dump(self.value, default_flow_style=True, width=10**6).strip()
+        return f"{'.'.join(self.path)}={value.removesuffix(chr(10) + '...').strip()}"
+
+
+def load_mission(name_or_path: str, overrides: tuple[Override, ...] = ()) -> Mission:
+    """The mission of a bundled name or a file, with `overrides` applied to its keys before they
+    are checked; MissionError for the first problem."""
     source = resolve(name_or_path)
     try:
         with open(source, "rb") as handle:
@@ -52,14 +91,16 @@ def load_mission(name_or_path: str) -> Mission:
     if len(raw) > schema.MISSION_FILE_LIMIT:
         raise MissionError(f"{source}: over {schema.MISSION_FILE_LIMIT // 2**20} MiB, not a mission (a reference that "
                            f"large goes in a CSV table: reference.generator csv)")
-    return parse_mission(text, source)
+    return parse_mission(text, source, overrides)
 
 
-def parse_mission(text: str, source: Path) -> Mission:
+def parse_mission(text: str, source: Path, overrides: tuple[Override, ...] = ()) -> Mission:
     doc = Document(text, source)
     if doc.data is None:
         raise MissionError(f"{source}:1: (top level): the file is empty (write a mission; see the bundled "
                            f"lemniscate.yaml)")
+    for override in overrides:
+        doc.override(override.path, override.value, override.label)
     top = Section(doc, doc.data, ())
     name = top.read("name", default=source.stem)
     if not name.strip() or name in (".", "..") or any(c in name for c in "/\\") or not name.isprintable():
@@ -75,9 +116,20 @@ def parse_mission(text: str, source: Path) -> Mission:
     learning = _learning(top.section("learning"))
     safety = _safety(top.section("safety"))
     top.finish()
-    mission = Mission(name, description, source, frame, generator, times, rows, timing, learning, safety, origin)
+    given = tuple(str(o) for o in overrides)
+    flown_text = _with_overrides(doc.data, source, overrides) if overrides else ""
+    mission = Mission(name, description, source, frame, generator, times, rows, timing, learning, safety, origin,
+                      given, flown_text)
     check_mission(doc, mission)
     return mission
+
+
+def _with_overrides(data: dict, source: Path, overrides: tuple[Override, ...]) -> str:
+    """The mission as flown, as YAML: what the run directory keeps, so a resume flies it again."""
+    header = [f"# {source.name} with " + ", ".join(o.label for o in overrides),
+              "# (written by ilc-companion from the file and those keys; the file's comments are not kept)"]
+    return "\n".join(_one_line(line) for line in header) + "\n" + yaml.safe_dump(data, sort_keys=False,
+                                                                                allow_unicode=True)
 
 
 def _reference(doc: Document, ref: Section, source: Path):

@@ -76,6 +76,10 @@ class Mission:
     # ground); local: the autopilot's local frame as it is (a motion-capture room whose origin is
     # surveyed).
     origin: str = "takeoff"
+    # Keys set from outside the file (--set, --gain, a sweep's axis) as KEY.PATH=VALUE; `text` is then
+    # the mission as flown, the file with them applied, which the run directory keeps as mission.yaml.
+    overrides: tuple[str, ...] = ()
+    text: str = ""
 
     @property
     def duration(self) -> float:
