@@ -45,6 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("run_dir", metavar="RUN_DIR")
     report.set_defaults(handler=commands.report)
 
+    sweep = sub.add_parser("sweep", help="fly many learning sessions (laws, gains, seeds, winds, ...) as Ray tasks",
+                           description="Fly every trial of a sweep spec as one learning session, as 'fly' flies it, "
+                                       "on this machine or a Ray cluster; results.csv and sweep.md in its folder.")
+    commands.add_sweep_arguments(sweep)
+    sweep.set_defaults(handler=commands.sweep)
+
     listing = sub.add_parser("missions", help="list the bundled missions")
     listing.set_defaults(handler=commands.missions)
 

@@ -10,6 +10,7 @@ import math
 import os
 import signal
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from .missions import Mission, MissionError, Override, bundled_missions, fields_
 from .progress import Progress, format_floor, format_mse, one_line
 from . import laws
 from .report import ReportError, write_report
-from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError
+from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, atomic_write
 from .session import Session, SessionError
 
 # The bundled SITL's pace under the MAVSDK backend, which cannot lockstep: the fastest at which the
@@ -193,8 +194,9 @@ class Signals:
     def __init__(self):
         self.received: int | None = None
         self._holding = False
-        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            signal.signal(signum, self._on_signal)
+        if threading.current_thread() is threading.main_thread():  # elsewhere (a sweep's worker) Python has none
+            for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                signal.signal(signum, self._on_signal)
 
     def _on_signal(self, signum, frame):
         if self.received is not None:
@@ -315,6 +317,36 @@ def fly(args: argparse.Namespace) -> int:
               f"{run_dir / 'summary.json'}", file=sys.stderr)
         return 1
     return 0
+
+
+class _Listener(Progress):
+    """Progress that prints nothing and hands each flight's figures to `on_iteration`."""
+
+    def __init__(self, on_iteration):
+        super().__init__("quiet")
+        self.on_iteration = on_iteration
+
+    def __call__(self, info: dict) -> None:
+        if info.get("phase") == "iteration":
+            self.on_iteration(info)
+
+
+def fly_quietly(argv: list[str], on_iteration=lambda info: None) -> Outcome:
+    """`fly ARGV` as a program runs it (a sweep's trial): the same checks, plants, session and
+    files as the command line; nothing printed, each flight's figures to `on_iteration`; how it
+    ended as an Outcome (an interrupt's code is 128 + its signal, the vehicle told to hold first)."""
+    from .cli import build_parser
+
+    try:
+        args = build_parser().parse_args(["fly", *argv])
+    except SystemExit:
+        return Outcome(2, f"not a fly command line: {' '.join(argv)}")
+    signals = Signals()
+    try:
+        return _fly(args, _Listener(on_iteration), signals)
+    except Interrupted as interrupt:  # before there was a vehicle to tell anything
+        signals.hold()
+        return Outcome(interrupt.exit_code, "interrupted before a vehicle answered; nothing was commanded")
 
 
 def _report_later(run_dir: Path) -> str:
@@ -462,6 +494,63 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
+
+
+def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("spec", metavar="SPEC.yaml", help="the sweep: base mission, plant and axes (docs/sweeps.md)")
+    parser.add_argument("--out", metavar="DIR", help="the sweep's folder (default sweeps/SPEC-NAME); running the "
+                                                     "same command again flies only the trials not finished")
+    parser.add_argument("--dry-run", action="store_true", help="print the trials and their fly command lines, fly "
+                                                                "nothing")
+    parser.add_argument("--address", metavar="HOST:PORT",
+                        help="run the trials on this Ray cluster ('ray start --head' prints it; 'auto': the one this "
+                             "machine belongs to); default: a Ray started for the sweep on this machine")
+    parser.add_argument("--workers", type=int, metavar="N",
+                        help="trials at once on this machine (default: one per CPU); not with --address")
+
+
+def sweep(args: argparse.Namespace) -> int:
+    from .sweep import results, runner, spec as specs
+
+    signals = Signals()
+    try:
+        spec = specs.load_spec(args.spec)
+        if args.workers is not None and (args.workers < 1 or args.address):
+            raise UsageError(f"--workers {args.workers}: give 1 or more, and only without --address")
+        out = Path(args.out) if args.out else Path("sweeps") / spec.source.stem
+        plan = runner.planned(spec, out)
+        if args.dry_run:
+            for name, trial, row in plan:
+                state = "finished" if row else "to fly"
+                argv = specs.fly_arguments(spec, trial, out / "trials" / name / "runs")
+                print(f"{name} ({state}): {json.dumps(trial)}\n  ilc-companion fly {' '.join(argv)}")
+            print(f"{len(plan)} trials, {sum(row is None for _, _, row in plan)} to fly, into {out}")
+            return 0
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write(out / "sweep.yaml", spec.text)
+        rows = runner.run_sweep(spec, out, args.address, args.workers, runner.print_line)
+    except BadInput as problem:
+        print(f"ilc-companion sweep: {one_line(str(problem))}", file=sys.stderr)
+        return problem.exit_code
+    except CompanionError as problem:
+        print(f"ilc-companion sweep: {one_line(str(problem))}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM (Ray may hand it on as a plain KeyboardInterrupt)
+        signals.hold()
+        done = [row for _, _, row in runner.planned(spec, out) if row]
+        if done:
+            results.write_results(spec, done, out)
+        print(f"ilc-companion sweep: interrupted; {len(done)} of {len(plan)} trials finished, kept in {out}: run the "
+              f"same command to fly the rest", file=sys.stderr)
+        return signals.exit_code if signals.received is not None else 130
+    signals.hold()
+    written = results.write_results(spec, rows, out)
+    best = results.configurations(spec, rows)
+    if best and results.figure(spec, best[0][1][0]) is not None:
+        print(f"best: {results._said(best[0][0])}")
+    for path in written:
+        print(path)
+    return 0
 
 
 def report(args: argparse.Namespace) -> int:

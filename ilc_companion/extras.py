@@ -1,6 +1,6 @@
 """The optional parts of ilc-companion and what each needs: the core flies a vehicle from its
 companion computer with pymavlink, numpy, pyyaml, mcap and pyserial; the bundled SITL, the MAVSDK
-backend and the report's plots each install as an extra (pyproject.toml)."""
+backend, the report's plots and sweeps (Ray) each install as an extra (pyproject.toml)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ from .errors import BadInput
 from .progress import one_line
 
 # The package each extra brings, by the name it is imported as.
-EXTRAS = {"numba": "sitl", "mavsdk": "mavsdk", "matplotlib": "report"}
-NEEDS = {"sitl": "the bundled SITL needs", "mavsdk": "the MAVSDK backend needs", "report": "the report's plots need"}
+EXTRAS = {"numba": "sitl", "mavsdk": "mavsdk", "matplotlib": "report", "ray": "sweep"}
+NEEDS = {"sitl": "the bundled SITL needs", "mavsdk": "the MAVSDK backend needs", "report": "the report's plots need",
+         "sweep": "sweeps need"}
 
 
 class ExtraMissing(BadInput):

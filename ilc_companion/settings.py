@@ -16,7 +16,7 @@ KIND_TEXT = {
     "number": "a number", "positive": "a number > 0", "nonzero": "a non-zero number", "int": "a whole number",
     "str": "text", "bool": "true or false", "pair": "a list of 2 numbers", "triple": "a list of 3 numbers",
     "gain": "a list of 4 numbers (x, y, z, yaw)", "mapping": "a mapping",
-    "speeds": "a list of 1 to 10 increasing numbers in (0, 1], the last 1",
+    "speeds": "a list of 1 to 10 increasing numbers in (0, 1], the last 1", "texts": "a list of texts",
 }
 _LIST_LENGTH = {"pair": 2, "triple": 3, "gain": 4}
 
@@ -173,6 +173,10 @@ def _coerce(value: Any, kind: str, choices: tuple[str, ...] | None) -> Any:
         if speeds[-1] != 1.0 or any(not 0 < a < b for a, b in zip(speeds, speeds[1:])) or speeds[0] <= 0:
             raise SettingError(f"{list(speeds)}: the factors must rise, each above 0, to a last 1.0 (full speed)")
         return speeds
+    if kind == "texts":
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise SettingError(f"expected {KIND_TEXT[kind]}, got {describe(value)}")
+        return tuple(value)
     if kind in _LIST_LENGTH:
         if not isinstance(value, list) or len(value) != _LIST_LENGTH[kind]:
             raise SettingError(f"expected {KIND_TEXT[kind]}, got {describe(value)}")
