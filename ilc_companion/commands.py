@@ -519,6 +519,11 @@ def sweep(args: argparse.Namespace) -> int:
             raise UsageError(f"--workers {args.workers}: give 1 or more, and only without --address")
         out = Path(args.out) if args.out else Path("sweeps") / spec.source.stem
         plan = runner.planned(spec, out)
+        if args.dry_run and spec.search == "tune":
+            print(f"Ray Tune: {spec.samples} configurations of " + ", ".join(
+                f"{a.name} {'log-' if a.log else ''}uniform {a.low:g}..{a.high:g}" if a.is_range else
+                f"{a.name} one of {list(a.values)}" for a in spec.axes) + f", scheduler {spec.scheduler}, into {out}")
+            return 0
         if args.dry_run:
             for name, trial, row in plan:
                 state = "finished" if row else "to fly"
@@ -547,7 +552,7 @@ def sweep(args: argparse.Namespace) -> int:
     written = results.write_results(spec, rows, out)
     best = results.configurations(spec, rows)
     if best and results.figure(spec, best[0][1][0]) is not None:
-        print(f"best: {results._said(best[0][0])}")
+        print(f"best: {results.said(best[0][0])}")
     for path in written:
         print(path)
     return 0

@@ -30,6 +30,8 @@ def figure(spec: Spec, row: dict) -> float | None:
         return None
     if spec.rank_by == "mse-best":
         return min(mse)
+    if spec.rank_by == "mse-sum":
+        return sum(mse)
     at = spec.rank_iteration()
     if at is None:
         return mse[-1]
@@ -107,7 +109,7 @@ def _summary(spec: Spec, rows: list[dict], out: Path) -> Path:
         spread = (f"{format_mse(float(np.mean(values)))} | {format_mse(min(values))} | {format_mse(max(values))}"
                   if values else "– | – | –")
         curve = _mean_curve(group)
-        lines.append(f"| {rank} | {_said(settings)} | {len(group)} | {spread} | "
+        lines.append(f"| {rank} | {said(settings)} | {len(group)} | {spread} | "
                      + " ".join(format_mse(m) for m in curve) + " |")
     if failed:
         lines += ["", "Failed trials:", ""] + [f"- {r['trial']}: {r['error']}" for r in failed]
@@ -118,8 +120,10 @@ def _summary(spec: Spec, rows: list[dict], out: Path) -> Path:
     return path
 
 
-def _said(settings: dict) -> str:
-    return ", ".join(f"{k} {v}" for k, v in settings.items()) or "(the mission as written)"
+def said(settings: dict) -> str:
+    """A configuration in words: its settings, numbers to 4 significant digits."""
+    return ", ".join(f"{k} {f'{v:.4g}' if isinstance(v, float) else v}" for k, v in settings.items()) or \
+        "(the mission as written)"
 
 
 def _mean_curve(group: list[dict]) -> list[float]:
@@ -144,7 +148,7 @@ def _plots(spec: Spec, ranked: list[tuple[dict, list[dict]]], out: Path) -> list
             continue
         k = np.arange(longest)
         per = [[r["mse"][i] for r in group if len(r.get("mse") or []) > i] for i in k]
-        line, = ax.semilogy(k, [np.mean(v) for v in per], "o-", ms=3, label=_said(settings))
+        line, = ax.semilogy(k, [np.mean(v) for v in per], "o-", ms=3, label=said(settings))
         ax.fill_between(k, [min(v) for v in per], [max(v) for v in per], color=line.get_color(), alpha=0.15)
     if ax.lines:
         ax.set_xlabel("iteration k")

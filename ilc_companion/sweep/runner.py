@@ -5,6 +5,7 @@ Ray this sweep started."""
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import sys
 import time
@@ -41,6 +42,11 @@ def run_sweep(spec: Spec, out: Path, address: str | None = None, workers: int | 
     plan = planned(spec, out)
     todo = [(name, trial) for name, trial, row in plan if row is None]
     rows = {name: row for name, _, row in plan if row is not None}
+    if spec.search == "tune":  # Tune chooses the trials as it goes: each search is new
+        with _ray_session(spec, address, workers) as ray:
+            from .tune import run_search
+
+            return run_search(spec, out, ray, workers, say)
     if rows:
         say(f"{len(rows)} of {len(plan)} trials finished before: not flown again")
     if todo:
@@ -70,14 +76,15 @@ def _reachable(address: str) -> None:
                               f"machine") from None
 
 
-def _fly_on_ray(spec, out, todo, address, workers, say, total) -> dict[str, dict]:
+@contextlib.contextmanager
+def _ray_session(spec: Spec, address: str | None, workers: int | None):
+    """Ray for one sweep: started here (and stopped after, whatever happens), or the cluster at `address`."""
     ray = _ray()
     if address is not None:
         _reachable(address)
     vehicles = {f"vehicle-{i}": 1.0 for i in range(len(spec.connect))}
-    started_here = address is None
     try:
-        if started_here:
+        if address is None:
             ray.init(num_cpus=workers, resources=vehicles or None, include_dashboard=False, log_to_driver=False,
                      configure_logging=False)
         else:
@@ -86,13 +93,25 @@ def _fly_on_ray(spec, out, todo, address, workers, say, total) -> dict[str, dict
         raise RayAddressError(f"--address {address}: no Ray cluster there ({str(problem).splitlines()[0][:160]}); "
                               f"start one with 'ray start --head' and give its address, or leave --address out "
                               f"to sweep on this machine") from None
-    rows: dict[str, dict] = {}
-    pending = {}
     try:
         missing = [v for v in vehicles if v not in ray.cluster_resources()]
         if missing:
             raise SweepError(f"the Ray cluster has no resource {missing[0]}: start each node that reaches a "
                              f"vehicle with ray start --resources '{{\"{missing[0]}\": 1}}'")
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+def _fly_on_ray(spec, out, todo, address, workers, say, total) -> dict[str, dict]:
+    with _ray_session(spec, address, workers) as ray:
+        return _fly_trials(ray, spec, out, todo, say, total)
+
+
+def _fly_trials(ray, spec, out, todo, say, total) -> dict[str, dict]:
+    rows: dict[str, dict] = {}
+    pending = {}
+    try:
         task = ray.remote(num_cpus=1, max_retries=0)(_trial_task)
         for name, trial in todo:
             index = int(name.split("-")[1])
@@ -123,8 +142,8 @@ def _fly_on_ray(spec, out, todo, address, workers, say, total) -> dict[str, dict
         for ref in pending:
             ray.cancel(ref, force=True)
         raise
-    finally:
-        ray.shutdown()
+    elapsed = time.monotonic() - started
+    say(f"flew {len(rows)} trials in {elapsed:.1f} s: {len(rows) / elapsed * 60:.1f} trials per minute")
     return rows
 
 

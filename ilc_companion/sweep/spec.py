@@ -6,7 +6,7 @@ the line of every key (the mission reader's), each key declared as a Setting.
     plant: in-process            # in-process | mavlink (the bundled SITL, one per trial) | connect
     connect: [udpin:0.0.0.0:14540]   # plant connect: the vehicles, each flies one trial at a time
     search: grid                 # grid: every combination; random: `draws` of them; tune: Ray Tune
-    rank_by: mse-last            # mse-last | mse-best | mse-at-K | rms-last: what ranks configurations
+    rank_by: mse-last            # mse-last | mse-best | mse-at-K | mse-sum | rms-last: what ranks them
     axes:
       law: [p-type, norm-optimal]
       gain: [0.2, 0.5]           # as fly --gain: one number for the learned axes, or four
@@ -33,7 +33,7 @@ PLANTS = ("in-process", "mavlink", "connect")
 SEARCHES = ("grid", "random", "tune")
 SPEC_FILE_LIMIT = 1024 * 1024
 MAX_TRIALS = 100_000
-_RANK = re.compile(r"^(mse-last|mse-best|rms-last|mse-at-(\d+))$")
+_RANK = re.compile(r"^(mse-last|mse-best|mse-sum|rms-last|mse-at-(\d+))$")
 
 KEYS = {s.name: s for s in (
     Setting("mission", "str", None, help="the base mission: a bundled name, or a path relative to the spec"),
@@ -44,7 +44,8 @@ KEYS = {s.name: s for s in (
     Setting("search", "str", "grid", choices=SEARCHES, help="every combination, random draws, or Ray Tune"),
     Setting("draws", "int", 10, help="random: how many configurations are drawn", low=1, high=MAX_TRIALS),
     Setting("random_seed", "int", 0, help="random and tune: the seed of the draws", low=0),
-    Setting("rank_by", "str", "mse-last", help="what ranks configurations: mse-last, mse-best, mse-at-K, rms-last"),
+    Setting("rank_by", "str", "mse-last", help="what ranks configurations: mse-last, mse-best, mse-at-K, mse-sum "
+                                                "(over the session's flights: how fast it learns), rms-last"),
     Setting("wind", "str", "lab", help="the bundled SITL's disturbance profile, unless an axis varies it"),
     Setting("seed", "int", 0, help="the bundled SITL's noise seed, unless an axis varies it", low=0),
     Setting("samples", "int", 8, help="tune: configurations tried", low=1, high=10_000),
@@ -144,8 +145,8 @@ def _parse(text: str, source: Path) -> Spec:
     if relative.suffix in (".yaml", ".yml") or relative.exists():
         mission = str(relative.resolve())
     if not _RANK.match(read["rank_by"]):
-        raise doc.error(("rank_by",), f"{read['rank_by']!r} is not one of: mse-last, mse-best, rms-last, mse-at-K "
-                                      f"(K an iteration, e.g. mse-at-3)")
+        raise doc.error(("rank_by",), f"{read['rank_by']!r} is not one of: mse-last, mse-best, mse-sum, rms-last, "
+                                      f"mse-at-K (K an iteration, e.g. mse-at-3)")
     if read["plant"] == "connect" and not read["connect"]:
         raise doc.error(("connect",), "plant connect needs the vehicles: connect: [udpin:0.0.0.0:14540, ...]")
     if read["plant"] != "connect" and read["connect"]:
