@@ -2,7 +2,7 @@
 inside this process, no MAVLink): a whole session in seconds, for tuning laws and for the figures
 docs/learning.md gives on what limits them.
 
-    python benchmarks/learning_in_process.py [--flights 6] [--seeds 1]
+    python benchmarks/learning_in_process.py [--flights 6]
 
 Every session is the one `fly` runs (ilc_companion/session.py: the same loop, guards, settle check
 and stop rules), on the in-process plant, each law with its tuned defaults (ilc_companion/laws/)
@@ -10,8 +10,10 @@ and every flight flown (no stop on the criterion). It prints:
 - the noise floor in-process (spread of 4 flights of the same table, as reproduce_seed measures it);
 - MSE per iteration for each law, the share of iteration 3's MSE that sits in rows 0-2, and the
   session's wall time;
-- the loop's Markov parameters measured directly in `calm` (a 5 cm change of one row);
-- with --seeds K > 1, each law's iteration 3 over K noise seeds, as a multiple of the floor.
+- the loop's Markov parameters measured directly in `calm` (a 5 cm change of one row).
+
+The same sessions over nine noise seeds are a sweep: `ilc-companion sweep
+benchmarks/sweeps/nine_seeds.yaml` (benchmarks/sweeps.py prints them over this floor).
 """
 
 from __future__ import annotations
@@ -76,7 +78,6 @@ def session_mse(rate: float, law: str, flights: int, seed: int = 0) -> tuple[lis
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", type=int, default=6, help="flights per session (default 6)")
-    parser.add_argument("--seeds", type=int, default=1, help="noise seeds per law (default 1)")
     args = parser.parse_args()
     for rate in (1.0, 0.5):
         mission = load_mission("lemniscate" if rate == 1.0 else "lemniscate-slow")
@@ -89,10 +90,6 @@ def main() -> int:
             print(f"{rate:g} waypoint/s {law:16s} MSE " + " ".join(f"{m:.1e}" for m in mse)
                   + f"; rows 0-2 hold {third[:3].sum() / third.sum():.0%} of iteration 3's; session {wall:.1f} s wall",
                   flush=True)
-            if args.seeds > 1:
-                ratios = [session_mse(rate, law, 4, seed)[0][3] / noise for seed in range(args.seeds)]
-                print(f"{rate:g} waypoint/s {law:16s} iteration 3 over {args.seeds} seeds: mean {np.mean(ratios):.2f}x "
-                      f"the floor, {min(ratios):.2f}x to {max(ratios):.2f}x", flush=True)
     return 0
 
 

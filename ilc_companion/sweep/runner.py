@@ -139,12 +139,30 @@ def _fly_trials(ray, spec, out, todo, say, total) -> dict[str, dict]:
                     + (f"failed: {row['error']}" if row.get("error") else _figures_said(row))
                     + f" ({failed} failed; {elapsed:.0f} s, about {left:.0f} s left)")
     except KeyboardInterrupt:
-        for ref in pending:
-            ray.cancel(ref, force=True)
+        _cancel(ray, list(pending), CANCEL_GRACE_S if spec.plant != "in-process" else 2.0)
         raise
     elapsed = time.monotonic() - started
     say(f"flew {len(rows)} trials in {elapsed:.1f} s: {len(rows) / elapsed * 60:.1f} trials per minute")
     return rows
+
+
+# Seconds a trial in flight is given, once cancelled, to tell its vehicle to hold and land (as fly
+# does on Ctrl-C) before its worker is killed.
+CANCEL_GRACE_S = 30.0
+
+
+def _cancel(ray, refs: list, grace: float) -> None:
+    """Cancel the trials in flight: first as Ctrl-C reaches `fly` (the vehicle told to hold), then,
+    after `grace` s or a second Ctrl-C, by killing their workers."""
+    for ref in refs:
+        ray.cancel(ref, force=False)
+    try:
+        ray.wait(refs, num_returns=len(refs), timeout=grace)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for ref in refs:  # a task that ended meanwhile: nothing happens
+            ray.cancel(ref, force=True)
 
 
 def _trial_task(spec: Spec, trial: dict, folder: str, vehicle: str | None) -> dict:
