@@ -23,8 +23,9 @@ class ExtraMissing(BadInput):
     def __init__(self, extra: str, why: str = "", broken: str = ""):
         state = f"which is installed but cannot be imported ({broken})" if broken else "not installed"
         upgrade = "--upgrade " if broken else ""
+        also = "" if extra == "sweep" else " (or '[all]')"
         super().__init__(f"{NEEDS[extra]} {_package(extra)}, {state}{why}: pip install {upgrade}"
-                         f"'ilc-companion[{extra}]' (or '[all]')")
+                         f"'ilc-companion[{extra}]'{also}")
         self.extra = extra
 
 
