@@ -8,6 +8,7 @@ import importlib
 import json
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -144,10 +145,9 @@ def _mission_to_fly(args: argparse.Namespace) -> Mission:
 
 def _gain(text: str, learned: tuple[float, ...]) -> list[float]:
     """--gain G (every axis `learned` has non-zero) or X,Y,Z,YAW, as numbers the mission then checks."""
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
+    parts = [part.strip() for part in text.split(",")]
+    numbers = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+    values = [float(part) for part in parts] if all(numbers.match(part) for part in parts) else []
     if len(values) not in (1, 4) or not all(math.isfinite(v) for v in values):
         raise UsageError(f"--gain {text}: give one number (every axis the mission learns) or four, x,y,z,yaw "
                          f"(e.g. --gain 0.5 or --gain 0.5,0.5,0,0)")
