@@ -104,6 +104,15 @@ def test_a_trial_flies_exactly_what_fly_flies_and_a_refused_one_is_a_row_with_it
     assert refused["exit_code"] == 2 and refused["mse"] == [] and "has no option 'weight'" in refused["error"]
 
 
+@needs_sitl
+@pytest.mark.sitl  # the bundled SITL as a process, in exact lockstep
+def test_a_trial_of_plant_mavlink_flies_its_own_bundled_sitl_as_fly_does(tmp_path):
+    spec = load_spec(write(tmp_path, SPEC.replace("plant: in-process", "plant: mavlink")))
+    row = run_trial(spec, {"law": "p-type", "seed": 0}, tmp_path / "trial")
+    assert row["error"] is None
+    assert row["mse"] == [0.016033367332622016, 0.010232964560207192]  # the seed's session in exact lockstep
+
+
 def sweep(*argv, timeout=600, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "ilc_companion.cli", "sweep", *argv], capture_output=True, text=True,
                           timeout=timeout, cwd=REPO, **kwargs)
