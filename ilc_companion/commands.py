@@ -569,13 +569,25 @@ def report(args: argparse.Namespace) -> int:
 
 
 def missions(args: argparse.Namespace) -> int:
+    rows = []
     for name, path in sorted(bundled_missions().items()):
         try:
             m = load_mission(str(path))
-            print(f"{name:18s} {len(m.rows):4d} rows  {m.duration:6.1f} s  {m.timing.waypoint_rate:g} wp/s  "
-                  f"{m.learning.law}  {m.description.splitlines()[0][:60] if m.description else ''}")
         except MissionError as problem:
-            print(f"{name:18s} BROKEN: {problem}")
+            rows.append((name, f"BROKEN: {one_line(str(problem))}"))
+            continue
+        words = " ".join(m.description.split())
+        first = words.split(". ")[0].rstrip(".")  # the first sentence, never cut inside a word
+        rows.append((name, f"{len(m.rows)} rows", f"{m.duration:.1f} s", f"{m.timing.waypoint_rate:g} wp/s",
+                     m.learning.law, first if len(first) <= 90 else first[:first.rfind(" ", 0, 88)] + " ..."))
+    widths = [max(len(row[i]) for row in rows if len(row) > 2) for i in range(5)]
+    for row in rows:
+        if len(row) == 2:
+            print(f"{row[0]:{widths[0]}}  {row[1]}")
+            continue
+        cells = [row[0].ljust(widths[0]), row[1].rjust(widths[1]), row[2].rjust(widths[2]), row[3].rjust(widths[3]),
+                 row[4].ljust(widths[4]), row[5]]
+        print("  ".join(cells))
     return 0
 
 

@@ -521,6 +521,14 @@ def test_cli_missions_lists_every_bundled_mission(capsys):
     assert "BROKEN" not in out
     assert re.search(r"^lemniscate\s+43 rows\s+43\.0 s\s+1 wp/s", out, re.M)
     assert re.search(r"^lemniscate-slow\s+43 rows\s+86\.0 s\s+0\.5 wp/s", out, re.M)
+    lines = out.splitlines()
+    for column in ("rows", " s ", "wp/s"):  # the columns line up
+        assert len({line.index(column) + len(column) for line in lines}) == 1, column
+    for line in lines:  # descriptions end on a whole word (or ...), never cut inside one
+        description = line.split("  ")[-1]
+        assert description.endswith(" ...") or description == description.rstrip(), line
+        words = set(" ".join(m.description.split()) for m in map(load_mission, BUNDLED))
+        assert description.removesuffix(" ...") in " ".join(words), line
 
 
 def test_cli_check_prints_the_summary(capsys):
