@@ -22,7 +22,9 @@ import numpy as np
 from .flight_core import RowSchedule, StreamChecks
 from .frames import box_to_ned, interpolate_angle, positions_from_ned, to_ned, yaw_from_ned
 from .learning import FlownTable
-from .link.base import LinkError, Sample, VehicleLink
+from .link.base import VehicleLink
+from .link.errors import LinkError
+from .link.status import Sample
 from .missions import Mission
 from .plant import ControlTaken, FlightAborted, FlightError, FlightFiles, Plant, VehicleDisarmed
 from .recorder import FlightRecorder

@@ -8,7 +8,7 @@ from typing import Callable
 
 import numpy as np
 
-from .link.base import Sample
+from .link.status import Sample
 from .missions import Mission
 
 MIN_START_TOLERANCE = 0.3  # m: the default distance from the start a settled hover may be

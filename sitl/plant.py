@@ -16,7 +16,7 @@ from ilc_companion.errors import BadInput
 from ilc_companion.settle import SettleDetector
 from ilc_companion.frames import positions_from_ned, to_ned, yaw_from_ned
 from ilc_companion.learning import FlownTable
-from ilc_companion.link.base import Sample
+from ilc_companion.link.status import Sample
 from ilc_companion.missions import Mission
 from ilc_companion.flight_core import RowSchedule, StreamChecks
 from ilc_companion.plant import ControlTaken, FlightAborted, FlightError, FlightFiles, Plant

@@ -51,7 +51,7 @@ def test_every_error_the_companion_defines_is_a_companion_error():
     ("missions.document.MissionError", 2), ("commands.UsageError", 2), ("link.connection.ConnectionStringError", 2),
     ("link.signing.SigningKeyError", 2), ("laws.LawOptionError", 2), ("sitl_child.SitlChildUsageError", 2),
     ("report.ReportError", 2),
-    ("link.base.LinkError", 1), ("plant.FlightError", 1), ("plant.FlightAborted", 1), ("session.SessionError", 1),
+    ("link.errors.LinkError", 1), ("plant.FlightError", 1), ("plant.FlightAborted", 1), ("session.SessionError", 1),
     ("sitl_child.SitlChildError", 1), ("laws.LawError", 1), ("run_directory.RunDirectoryError", 1),
 ])
 def test_the_class_of_an_error_is_its_exit_code(name, code):

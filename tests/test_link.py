@@ -2,7 +2,9 @@
 
 import pytest
 
-from ilc_companion.link.base import LinkError, VehicleClock, VehicleStatus
+from ilc_companion.link.clocks import VehicleClock
+from ilc_companion.link.errors import LinkError
+from ilc_companion.link.status import VehicleStatus
 from ilc_companion.link.connection import ConnectionStringError, parse_connection
 
 
@@ -272,7 +274,7 @@ def test_a_vehicle_that_ignores_the_feed_forward_is_said_once():
     from types import SimpleNamespace
 
     from ilc_companion.flight import Flight
-    from ilc_companion.link.base import SetpointEcho
+    from ilc_companion.link.status import SetpointEcho
     from ilc_companion.missions import load_mission
 
     said = []

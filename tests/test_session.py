@@ -505,7 +505,7 @@ def test_a_vehicle_found_flying_far_from_the_run_s_origin_is_not_flown(tmp_path)
     """Resuming the wrong run while the vehicle hovers: its recorded origin would move the fence."""
     from ilc_companion.flight import Flight
     from ilc_companion.plant import FlightError
-    from ilc_companion.link.base import Sample
+    from ilc_companion.link.status import Sample
 
     mission = load_mission("lemniscate")  # fence +-1.6 m, tracking-error limit 1 m
     link = SimpleNamespace(last_sample=Sample(0.0, np.array([0.7, 0.8, -1.0]), np.zeros(3)))
@@ -766,7 +766,7 @@ def test_a_speed_schedule_learns_slow_first_and_judges_only_full_speed(tmp_path)
 def test_a_return_after_an_abort_that_fails_is_said_not_dropped(failure, commanded, said):
     """Refused: the vehicle is told to hold again. Taken over by a pilot: nothing more is commanded."""
     from ilc_companion.flight import Flight
-    from ilc_companion.link.base import LinkError
+    from ilc_companion.link.errors import LinkError
     from ilc_companion.plant import ControlTaken
 
     commands = []

@@ -5,7 +5,7 @@ import time
 import numpy as np
 
 from ilc_companion.settle import SettleDetector
-from ilc_companion.link.base import Sample, VehicleStatus
+from ilc_companion.link.status import Sample, VehicleStatus
 from ilc_companion.missions import load_mission
 from ilc_companion.progress import format_mse
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from .base import LinkError, Sample, VehicleLink, VehicleStatus
+from .base import VehicleLink
+from .errors import LinkError
+from .status import Sample, VehicleStatus
 from .connection import Connection, ConnectionStringError, parse_connection
 
 BACKENDS = ("pymavlink", "mavsdk")

@@ -20,7 +20,9 @@ from pymavlink.dialects.v20 import common
 
 from ..extras import missing_extra
 from . import dialects
-from .base import LinkError, Sample, VehicleLink
+from .base import VehicleLink
+from .errors import LinkError
+from .status import Sample
 from .connection import Connection
 from .mavlink2 import mavutil
 
@@ -100,14 +102,14 @@ class MavsdkLink(VehicleLink):
                 continue
             if not data:
                 continue
-            if self._tlogs:
+            if self._tlog.recording:
                 for message in self._in_framer.messages(bytes(data)):
                     self._tlog_write(message)
             self._mavsdk.pass_received_raw_bytes(bytes(data))
 
     def _outgoing(self, data: bytes) -> None:
         with self._write_lock:
-            if self._tlogs:
+            if self._tlog.recording:
                 for message in self._out_framer.messages(data):
                     self._tlog_write(message)
             try:

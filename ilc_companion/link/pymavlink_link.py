@@ -11,7 +11,9 @@ from collections import deque
 import numpy as np
 
 from . import dialects, lockstep
-from .base import LinkError, Sample, SetpointEcho, VehicleLink
+from .base import VehicleLink
+from .errors import LinkError
+from .status import Sample, SetpointEcho
 from .connection import Connection
 from .mavlink2 import mavlink, mavutil
 from .signing import verify_signature_before_timestamp
