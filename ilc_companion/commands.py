@@ -21,7 +21,8 @@ from .sitl_child import SitlChildProcess, SitlChildUsageError
 from . import extras
 from .errors import BadInput, CompanionError
 from .flight import Flight
-from .link import BACKENDS, Connection, open_link, parse_connection
+from .link import BACKENDS, Connection, LinkError, open_link, parse_connection
+from .plant import FlightAborted
 from .missions import Mission, MissionError, Override, bundled_missions, fields_table, load_mission
 from .progress import Progress, format_floor, format_mse, one_line
 from . import laws
@@ -265,13 +266,36 @@ def _check_fly_arguments(args: argparse.Namespace) -> None:
         _check_output_folder(Path(args.out))
 
 
-def _failed(args: argparse.Namespace, code: int, message: str, run_dir: Path | None = None) -> int:
-    """One line on stderr; with --json also the one JSON result line a script reads, on stdout."""
-    message = one_line(message)
+def _failed(args: argparse.Namespace, outcome: "Outcome") -> int:
+    """One line on stderr; with --json also the one JSON result line a script reads, on stdout:
+    the error, its kind, the exit code, the run directory and the stop code where a session began."""
+    message = one_line(outcome.message)
     print(f"ilc-companion fly: {message}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"error": message, "exit_code": code, "run_dir": str(run_dir) if run_dir else None}))
-    return code
+        session = outcome.session
+        print(json.dumps({"error": message, "kind": outcome.kind, "exit_code": outcome.code,
+                          "run_dir": str(outcome.run_dir) if outcome.run_dir else None,
+                          "stop": session.stop.kind.value if session and session.stop else None}))
+    return outcome.code
+
+
+def failure_kind(problem: BaseException) -> str:
+    """What failed, in a word a script can act on: input (a bad argument, file or run directory,
+    said before anything flew), guard (a safety limit stopped a flight or refused a table), vehicle
+    (it refused, disarmed or was taken over), link (it stopped answering), disk, interrupted."""
+    from .session import SessionError
+
+    if isinstance(problem, KeyboardInterrupt):
+        return "interrupted"
+    if isinstance(problem, BadInput):
+        return "input"
+    if isinstance(problem, (FlightAborted, SessionError)):
+        return "guard"
+    if isinstance(problem, LinkError):
+        return "link"
+    if isinstance(problem, OSError):
+        return "disk"
+    return "vehicle"
 
 
 @dataclass
@@ -283,6 +307,7 @@ class Outcome:
     message: str = ""
     run_dir: Path | None = None
     session: Session | None = None
+    kind: str | None = None  # failure_kind of what ended it; None when it flew to its end
 
 
 def fly(args: argparse.Namespace) -> int:
@@ -292,13 +317,15 @@ def fly(args: argparse.Namespace) -> int:
         outcome = _fly(args, progress, signals)
     except Interrupted as interrupt:  # before there was a vehicle to tell anything
         signals.hold()
-        outcome = Outcome(interrupt.exit_code, "interrupted before a vehicle answered; nothing was commanded")
+        outcome = Outcome(interrupt.exit_code, "interrupted before a vehicle answered; nothing was commanded",
+                          kind="interrupted")
     if outcome.code:
-        return _failed(args, outcome.code, outcome.message, outcome.run_dir)
+        return _failed(args, outcome)
     run_dir = outcome.run_dir
     rerun = _report_later(run_dir)
     if signals.received is not None:  # while the link and the bundled SITL shut down
-        return _failed(args, signals.exit_code, f"interrupted after the last flight; {rerun}", run_dir)
+        return _failed(args, Outcome(signals.exit_code, f"interrupted after the last flight; {rerun}", run_dir,
+                                     outcome.session, "interrupted"))
     if not args.no_report:
         try:
             with signals.interruptible():
@@ -307,7 +334,8 @@ def fly(args: argparse.Namespace) -> int:
         except ReportError as problem:
             print(f"ilc-companion fly: no report: {one_line(str(problem))}", file=sys.stderr)
         except Interrupted as interrupt:
-            return _failed(args, interrupt.exit_code, f"interrupted while writing the report; {rerun}", run_dir)
+            return _failed(args, Outcome(interrupt.exit_code, f"interrupted while writing the report; {rerun}",
+                                         run_dir, outcome.session, "interrupted"))
     try:
         _report(outcome.session, run_dir, args)
     except BrokenPipeError:
@@ -340,13 +368,14 @@ def fly_quietly(argv: list[str], on_iteration=lambda info: None) -> Outcome:
     try:
         args = build_parser().parse_args(["fly", *argv])
     except SystemExit:
-        return Outcome(2, f"not a fly command line: {' '.join(argv)}")
+        return Outcome(2, f"not a fly command line: {' '.join(argv)}", kind="input")
     signals = Signals()
     try:
         return _fly(args, _Listener(on_iteration), signals)
     except Interrupted as interrupt:  # before there was a vehicle to tell anything
         signals.hold()
-        return Outcome(interrupt.exit_code, "interrupted before a vehicle answered; nothing was commanded")
+        return Outcome(interrupt.exit_code, "interrupted before a vehicle answered; nothing was commanded",
+                       kind="interrupted")
 
 
 def _report_later(run_dir: Path) -> str:
@@ -369,7 +398,7 @@ def _fly(args: argparse.Namespace, progress: Progress, signals: Signals) -> Outc
             # MAVSDK listens on its own port; the SITL is pointed at it.
             connection = Connection("udpin", "127.0.0.1", _free_udp_port())
     except BadInput as problem:
-        return Outcome(problem.exit_code, str(problem))
+        return Outcome(problem.exit_code, str(problem), kind="input")
     with contextlib.ExitStack() as stack:
         try:
             return _fly_session(args, progress, signals, stack, mission, connection, signing_key)
@@ -387,9 +416,9 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
             stack.enter_context(run.lock())
             session = Session.resume(run, mission, args.iterations)
         except RunDirectoryBusy as problem:
-            return Outcome(1, str(problem), run_dir)
+            return Outcome(1, str(problem), run_dir, kind="input")
         except (SessionError, RunDirectoryError) as problem:  # damaged, or its next table unsafe: bad input
-            return Outcome(2, f"{problem} (run kept in {run_dir})", run_dir)
+            return Outcome(2, f"{problem} (run kept in {run_dir})", run_dir, kind="input")
     try:
         try:
             if args.plant == "in-process":
@@ -413,12 +442,14 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
         bundled = args.connect is None
         then = f"; {plant.left_vehicle}" if plant and plant.left_vehicle and not bundled else ""
         code = problem.exit_code if isinstance(problem, CompanionError) else 1
-        return Outcome(code, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir)
+        return Outcome(code, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir,
+                       session, failure_kind(problem))
     except KeyboardInterrupt as interrupt:
         code = getattr(interrupt, "exit_code", 130)
         if session is not None and session.flown_to_its_end:  # while it landed, or just after
             what = f"; {plant.left_vehicle}" if plant.left_vehicle else ""
-            return Outcome(code, f"interrupted after the last flight{what}; {_report_later(run_dir)}", run_dir)
+            return Outcome(code, f"interrupted after the last flight{what}; {_report_later(run_dir)}", run_dir,
+                           session, "interrupted")
         if plant and plant.left_vehicle:
             what = plant.left_vehicle
         elif isinstance(plant, Flight) and plant.link.status.armed:
@@ -426,7 +457,7 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
         else:
             what = "the vehicle was not armed, so nothing was commanded"
         return Outcome(code, f"interrupted; {what}" + (f"; resume with --resume {run_dir}" if run_dir else ""),
-                       run_dir)
+                       run_dir, session, "interrupted")
     return Outcome(0, run_dir=run_dir, session=session)
 
 
@@ -476,9 +507,13 @@ def _in_process_plant(args, mission):
 
 
 def _report(session: Session, run_dir: Path, args) -> None:
-    if args.json:
+    if args.json:  # what a script acts on: the best table, the floor, why it stopped, what learned
+        best = session.loop.best_iteration
         print(json.dumps({"run_dir": str(run_dir), "iterations": session.results,
-                          "stop_reason": session.stop_reason}))
+                          "stop_reason": session.stop_reason, "stop": session.stop.kind.value if session.stop else None,
+                          "best_iteration": session.records[best].index if best is not None else None,
+                          "best_table": session.records[best].table if best is not None else None,
+                          "noise_floor": session.noise_floor, **session.learned_by}))
         return
     for entry in session.results:
         print(f"iteration {entry['index']}: MSE {format_mse(entry['mse'])} m^2")

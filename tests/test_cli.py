@@ -71,7 +71,7 @@ def test_bad_fly_arguments_are_one_line_and_exit_2_before_anything_starts(tmp_pa
     if json_output:
         (line,) = out.splitlines()
         assert json.loads(line) == {"error": err.strip().removeprefix("ilc-companion fly: "), "exit_code": 2,
-                                    "run_dir": None}
+                                    "kind": "input", "run_dir": None, "stop": None}
     else:
         assert out == ""
 
@@ -313,6 +313,25 @@ def test_a_run_keeps_what_was_set_in_its_mission_yaml_and_a_resume_flies_it(tmp_
                                                                                  0.05)] * 3
     code, _, err = run(capsys, "fly", "--resume", str(run_dir), "--gain", "0.2")
     assert code == 2 and "--set and --gain are for a new run" in one_line(err, "fly")
+
+
+@pytest.mark.sitl  # in-process sessions
+def test_json_results_say_the_best_table_floor_stop_and_law_and_a_failure_its_kind(tmp_path, capsys):
+    pytest.importorskip("numba", reason="the in-process plant is the bundled SITL's")
+    code, out, _ = run(capsys, "fly", "--plant", "in-process", "--iterations", "1", "--out", str(tmp_path), "--json",
+                       "--no-report")
+    result = json.loads(out.splitlines()[-1])
+    assert code == 0 and result["stop"] == "iteration limit" and result["best_iteration"] in (0, 1)
+    assert result["best_table"] == f"tables/u_00{result['best_iteration']}.csv"
+    assert set(result["noise_floor"]) == {"hover", "flights"}
+    assert (result["law"], result["gain"], result["options"]) == ("p-type", [0.2, 0.2, 0.0, 0.0], {})
+    code, out, _ = run(capsys, "fly", "--plant", "in-process", "--iterations", "1", "--out", str(tmp_path), "--json",
+                       "--set", "safety.max_tracking_error=0.01")
+    failed = json.loads(out.splitlines()[-1])
+    assert code == 1 and (failed["kind"], failed["stop"]) == ("guard", "aborted"), failed
+    assert "max_tracking_error 0.01 m" in failed["error"]
+    code, out, _ = run(capsys, "fly", "--plant", "in-process", "--out", str(tmp_path), "--json", "--gain", "9")
+    assert code == 2 and json.loads(out)["kind"] == "input"
 
 
 def test_a_resumed_run_keeps_the_law_it_was_flown_by(tmp_path, capsys):
