@@ -56,6 +56,40 @@ _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupport
             6: "cancelled"}
 
 
+# Bytes of MAVLink packets one datagram carries at most when the outbox coalesces them (a UDP
+# payload that fits a 1500-byte Ethernet MTU).
+DATAGRAM_BYTES = 1472
+
+
+class _Outbox:
+    """Where pymavlink writes the packets it packs, under exact lockstep: they are held and go out
+    together, in the order written, when the link grants time or waits (`flush`). The vehicle reads
+    its links only where it stands, so a setpoint sent just before the grant is handled at the
+    same tick as before; one datagram instead of several costs both ends a system call and a
+    wake-up less for each packet."""
+
+    def __init__(self, connection):
+        self._connection = connection
+        self._packets: list[bytes] = []
+
+    def write(self, packet) -> None:
+        self._packets.append(bytes(packet))
+
+    def flush(self) -> None:
+        packets = self._packets
+        if not packets:
+            return
+        self._packets = []
+        datagram, size = [], 0
+        for packet in packets:
+            if size + len(packet) > DATAGRAM_BYTES and datagram:
+                self._connection.write(b"".join(datagram))
+                datagram, size = [], 0
+            datagram.append(packet)
+            size += len(packet)
+        self._connection.write(b"".join(datagram))
+
+
 class CommandUnanswered(LinkError):
     """A command the vehicle never acknowledged (it may not have heard it)."""
 
@@ -86,6 +120,9 @@ class PymavlinkLink(VehicleLink):
             self._conn.setup_signing(signing_key, sign_outgoing=True)
             verify_signature_before_timestamp(self._conn.mav)
         self._conn.mav.set_send_callback(self._on_send)
+        self._outbox = None
+        if exact_lockstep:  # what is sent waits for the grant (or a wait) to go out with it
+            self._outbox = self._conn.mav.file = _Outbox(self._conn)
         self._target = (1, 1)
         # (system, component, address) of the first autopilot heartbeat: the vehicle connected to,
         # the only sender whose lockstep answers move the clock.
@@ -173,6 +210,10 @@ class PymavlinkLink(VehicleLink):
                                                     lockstep.RELEASE)
             except OSError:
                 pass
+        try:
+            self._flush()  # the release too
+        except OSError:
+            pass
         self.stop_tlog()
         try:
             self._conn.close()
@@ -182,6 +223,7 @@ class PymavlinkLink(VehicleLink):
     def pump(self, timeout: float = 0.0) -> list[Sample]:
         if self.lockstep and self._heard:  # once the vehicle is heard it has an address to grant to
             return self.pump_until(self.clock.now() + timeout)
+        self._flush()
         samples: list[Sample] = []
         deadline = time.monotonic() + timeout
         while True:
@@ -273,6 +315,12 @@ class PymavlinkLink(VehicleLink):
 
     def _send_grant(self, now_ms: int, grant_ms: int) -> None:
         self._conn.mav.named_value_int_send(now_ms & 0xFFFFFFFF, lockstep.NAME, grant_ms)
+        self._flush()  # with what was sent since the last grant, before it
+
+    def _flush(self) -> None:
+        """Send what the outbox holds (exact lockstep): before the link waits for anything."""
+        if self._outbox is not None:
+            self._outbox.flush()
 
     def _receive_until(self, now_ms: int, grant_ms: int) -> list[Sample]:
         """Handle what the vehicle sends until it says it stands at `grant_ms`, granting the same
