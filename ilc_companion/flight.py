@@ -40,6 +40,9 @@ TAKEOFF_TOLERANCE = 0.15  # m from the take-off height at which the climb counts
 TAKEOFF_SHARE = 0.7  # of the take-off height climbed, with the autopilot's take-off over: done too
 TICK_EPSILON = 1e-6  # s: a vehicle clock counts milliseconds
 ARM_ANSWER_WAIT = 1.0  # s (link clock) an interrupted arming waits to hear whether the vehicle armed
+# Recording calls written at a time while the link waits for the vehicle under exact lockstep (a
+# few tens of us): an answer that comes meanwhile is read soon, the rest written at the next wait.
+RECORDED_WHILE_WAITING = 4
 
 
 Progress = Callable[[dict], None]
@@ -244,13 +247,20 @@ class Flight(Plant):
 
     # -- one repetition -------------------------------------------------------------------------
     def fly(self, index: int, table: np.ndarray, files: FlightFiles | None, speed: float = 1.0) -> FlownTable:
-        recorder = FlightRecorder(files.recording) if files else None
+        # Under exact lockstep the vehicle waits for the companion's turn: the recording is written
+        # while it steps instead (the link calls while_waiting then), everything and in order.
+        defer = files is not None and self.link.lockstep and hasattr(self.link, "while_waiting")
+        recorder = FlightRecorder(files.recording, deferred=defer) if files else None
         self._recorder = recorder
+        if defer:
+            self.link.while_waiting = lambda: recorder.catch_up(RECORDED_WHILE_WAITING)
         with self._tlog(files.link_log) if files else contextlib.nullcontext():
             try:
                 return self._repetition(index, to_ned(table, self.mission.frame), recorder, speed)
             finally:
                 self._recorder = None
+                if defer:
+                    self.link.while_waiting = None
                 if recorder:
                     recorder.close(self.link.clock.now())
 

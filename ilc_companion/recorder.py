@@ -10,11 +10,13 @@ z-up); the vehicle's NED values are converted here, at the edge.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
 import struct
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -80,12 +82,34 @@ def _stamp(t: float) -> dict:
     return {"sec": sec, "nsec": int(round((t - sec) * 1e9)) % 1_000_000_000}
 
 
+def _deferrable(record):
+    """A recording method that, on a recorder that defers, is called later by `catch_up`: what it
+    records, and the order, stay the same; its arguments must not change meanwhile."""
+    @functools.wraps(record)
+    def recorded(self, *args):
+        pending = self._deferred
+        if pending is None:
+            record(self, *args)
+            return
+        if len(pending) >= self.max_behind:  # never far behind: a kill loses little more than unflushed
+            oldest, oldest_args = pending.popleft()
+            oldest(self, *oldest_args)
+        pending.append((record, args))
+    return recorded
+
+
 class FlightRecorder:
-    """One MCAP file per flight; log times are the vehicle's clock."""
+    """One MCAP file per flight; log times are the vehicle's clock.
+
+    With `deferred` what it is given is written when `catch_up()` is called (or at `close`): a
+    link in exact lockstep calls it while the vehicle steps, so that the recording costs the
+    companion's turn nothing (the vehicle waits for that turn, not for the file)."""
 
     flush_interval = 0.5  # s of wall time between flushes to disk
+    max_behind = 1000  # deferred calls at most not written yet (a few seconds of flight)
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, deferred: bool = False):
+        self._deferred: deque | None = deque() if deferred else None
         self.path = Path(path)
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, compression=CompressionType.NONE, use_chunking=False)
@@ -108,10 +132,12 @@ class FlightRecorder:
             self._file.flush()
             self._last_flush = now
 
+    @_deferrable
     def reference_path(self, t: float, rows_ned: np.ndarray) -> None:
         poses = [{"position": enu_point(r[:3]), "orientation": enu_yaw_quaternion(r[3])} for r in rows_ned]
         self._write("/reference/path", t, {"timestamp": _stamp(t), "frame_id": FRAME, "poses": poses})
 
+    @_deferrable
     def vehicle(self, t: float, position, velocity, attitude) -> None:
         pose = {"position": enu_point(position), "orientation": enu_attitude_quaternion(*attitude)}
         self._write("/vehicle/pose", t, {"timestamp": _stamp(t), "frame_id": FRAME, "pose": pose})
@@ -119,33 +145,51 @@ class FlightRecorder:
                                              "down": float(velocity[2])})
         self._path_points.append(pose)
 
+    @_deferrable
     def attitude(self, t: float, attitude) -> None:
         roll, pitch, yaw = np.degrees(attitude)
         self._write("/vehicle/attitude", t, {"time": t, "roll_deg": float(roll), "pitch_deg": float(pitch),
                                              "yaw_deg": float(yaw)})
 
+    @_deferrable
     def setpoint(self, t: float, position_ned, yaw: float) -> None:
         pose = {"position": enu_point(position_ned), "orientation": enu_yaw_quaternion(yaw)}
         self._write("/setpoint", t, {"timestamp": _stamp(t), "frame_id": FRAME, "pose": pose})
 
+    @_deferrable
     def reference(self, t: float, row_ned) -> None:
         pose = {"position": enu_point(row_ned[:3]), "orientation": enu_yaw_quaternion(row_ned[3])}
         self._write("/reference", t, {"timestamp": _stamp(t), "frame_id": FRAME, "pose": pose})
 
+    @_deferrable
     def waypoint(self, t: float, index: int, rows: int) -> None:
         self._write("/waypoint", t, {"time": t, "index": index, "rows": rows})
 
+    @_deferrable
     def phase(self, t: float, phase: str) -> None:
         self._write("/phase", t, {"time": t, "phase": phase})
 
+    @_deferrable
     def error(self, t: float, error_ned) -> None:
         e = [float(v) for v in error_ned]
         self._write("/error", t, {"time": t, "north": e[0], "east": e[1], "down": e[2],
                                   "norm": math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])})
 
+    def catch_up(self, at_most: int | None = None) -> bool:
+        """Write what was deferred, in order (the `at_most` oldest calls, if given); whether there
+        was anything to write."""
+        pending = self._deferred
+        if not pending:
+            return False
+        for _ in range(len(pending) if at_most is None else min(at_most, len(pending))):
+            record, args = pending.popleft()
+            record(self, *args)
+        return True
+
     def close(self, t: float) -> None:
         if self._closed:
             return
+        self.catch_up()
         self._closed = True
         # The flown path as one message too, decimated so the panel stays quick.
         step = max(1, len(self._path_points) // 2000)

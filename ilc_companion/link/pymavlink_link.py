@@ -7,6 +7,7 @@ import math
 import threading
 import time
 from collections import deque
+from typing import Callable
 
 import numpy as np
 
@@ -104,6 +105,10 @@ class PymavlinkLink(VehicleLink):
     # its time per grant, far below this on any machine).
     lockstep_patience = 5.0
     waits_for_grants = False  # a vehicle in exact lockstep said where it stands, to a link that grants nothing
+    # Exact lockstep: called, when set, while the link waits for the vehicle to reach a grant and
+    # nothing has come in, to do a little of what can wait for it (the flight's recording); True
+    # if it did some (then the link looks at its socket and calls it again), False if none is left.
+    while_waiting: Callable[[], bool] | None = None
 
     def __init__(self, connection: Connection, signing_key: bytes | None = None, exact_lockstep: bool = False):
         super().__init__(lockstep=exact_lockstep)
@@ -346,7 +351,7 @@ class PymavlinkLink(VehicleLink):
                 granted = wall
                 with self._send_lock:
                     self._send_grant(now_ms, grant_ms)
-            if msg is None:
+            if msg is None and (self.while_waiting is None or not self.while_waiting()):
                 self._conn.select(0.01)
 
     def _send_heartbeat(self) -> None:
