@@ -172,8 +172,8 @@ class Flight(Plant):
             return
         if self._phase == "land":
             # Landing as told, or about to: a hold would stop it in the air, and a landing follows.
-            if self.link.status.mode == self.link.dialect.reported_mode("land"):
-                self.link.release()
+            if self.link.status.mode == self.link.autopilot_profile.reported_mode("land"):
+                self.link.stop_commanding()
                 self.left_vehicle = "the vehicle was left landing"
             else:
                 self._if_armed(self.link.land, "the vehicle was told to land")
@@ -199,7 +199,7 @@ class Flight(Plant):
 
     def hand_over(self) -> None:
         """Stop streaming and command nothing: whoever took over keeps the vehicle."""
-        self.link.release()
+        self.link.stop_commanding()
         self.left_vehicle = ("the vehicle was left to whoever took over" if self.link.status.armed
                              else "nothing more was commanded")
 

@@ -141,9 +141,9 @@ class Commander:
             raise ValueError(f"unknown autopilot personality {personality!r}; choose one of {tuple(PERSONALITIES)}")
         self.parameters = parameters
         self.personality = PERSONALITIES[personality]
-        self._streamed_mode = FlightMode(self.personality.dialect.companion_mode)
+        self._streamed_mode = FlightMode(self.personality.autopilot_profile.companion_mode)
         # PX4 climbs in a TAKEOFF mode of its own; ArduCopter takes off in GUIDED and stays there.
-        self._takeoff_mode = FlightMode(self.personality.dialect.takeoff_mode)
+        self._takeoff_mode = FlightMode(self.personality.autopilot_profile.takeoff_mode)
         # s after boot during which the pre-arm checks fail although a position is reported (PX4:
         # "heading estimate not stable" until its EKF's yaw has settled).
         self.preflight_time = preflight_time

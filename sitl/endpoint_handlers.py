@@ -1,7 +1,7 @@
 """What the SITL's MAVLink endpoint does with each message and command it understands.
 
 `Handlers` is a mixin of `MavlinkEndpoint`: the handlers read its `_commander`, `_parameters`,
-`_personality`, `_dialect`, `stats` and `_now`, and answer through its `_reply`, `_send_now`,
+`_personality`, `_autopilot_profile`, `stats` and `_now`, and answer through its `_reply`, `_send_now`,
 `_statustext` and `_warn_once`. A message handler gets (link, message, sender's address); a
 command handler (COMMAND_LONG or COMMAND_INT, their parameters as seven floats) returns the
 COMMAND_ACK result.
@@ -19,15 +19,15 @@ from .endpoint_streams import (AUTOPILOT_VERSION, DEFAULT_STREAM_INTERVALS_US, D
                                TYPEMASK_POSITION, TYPEMASK_VELOCITY)
 from .parameters import ParameterError
 from ilc_companion.link import lockstep
-from ilc_companion.link.dialects import CUSTOM_MODE, whole_number
+from ilc_companion.link.autopilots import CUSTOM_MODE, whole_number
 
 
-def _flight_modes_by_name(dialect) -> dict:
-    """The commander's mode for each of the dialect's own mode names. Where several report one
+def _flight_modes_by_name(autopilot_profile) -> dict:
+    """The commander's mode for each of the autopilot profile's own mode names. Where several report one
     name (ArduCopter's OFFBOARD, TAKEOFF and GUIDED are all GUIDED), the mode of that name wins."""
     modes = {}
     for mode in FlightMode:
-        reported = dialect.reported_mode(mode.value)
+        reported = autopilot_profile.reported_mode(mode.value)
         if reported == mode.value or reported not in modes:
             modes[reported] = mode
     return modes
@@ -59,8 +59,8 @@ def _flown_fields(type_mask: int) -> frozenset | None:
 
 class Handlers:
     def _setup_handlers(self) -> None:
-        """The tables `_dispatch` and `_command` look handlers up in, and the dialect's modes."""
-        self._flight_modes = _flight_modes_by_name(self._dialect)
+        """The tables `_dispatch` and `_command` look handlers up in, and the autopilot profile's modes."""
+        self._flight_modes = _flight_modes_by_name(self._autopilot_profile)
         self._handlers = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
             mavlink.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
@@ -256,7 +256,7 @@ class Handlers:
         elif frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
             amsl = False
         else:
-            amsl = self._dialect.takeoff_altitude_amsl
+            amsl = self._autopilot_profile.takeoff_altitude_amsl
         if amsl:
             home = self._commander.home
             reference = home if home is not None else self._sim.estimate.position
@@ -321,11 +321,11 @@ class Handlers:
     # ---- mode numbers -------------------------------------------------------------------------
 
     def _mode_from_command(self, params) -> FlightMode | None:
-        """DO_SET_MODE param1..3, as the dialect encodes them."""
-        return self._flight_modes.get(self._dialect.mode_from_set_mode(params[:3]))
+        """DO_SET_MODE param1..3, as the autopilot profile encodes them."""
+        return self._flight_modes.get(self._autopilot_profile.mode_from_set_mode(params[:3]))
 
     def _mode_from_custom(self, base_mode: int, custom_mode: int) -> FlightMode | None:
         """SET_MODE: custom_mode as it appears in HEARTBEAT."""
         if not base_mode & CUSTOM_MODE:
             return None
-        return self._flight_modes.get(self._dialect.mode_name(custom_mode))
+        return self._flight_modes.get(self._autopilot_profile.mode_name(custom_mode))

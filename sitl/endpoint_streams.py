@@ -78,7 +78,7 @@ def _centidegrees(angle: float) -> int:
 
 class Telemetry:
     """The payload builders of `MavlinkEndpoint`, a mixin: they read its `_sim`, `_commander`,
-    `_personality`, `_dialect`, `stats` and `_now` (simulated us)."""
+    `_personality`, `_autopilot_profile`, `stats` and `_now` (simulated us)."""
 
     def _boot_ms(self) -> int:
         return (self._now // 1000) & 0xFFFFFFFF
@@ -96,8 +96,8 @@ class Telemetry:
         else:
             status = mavlink.MAV_STATE_STANDBY
         return _HEARTBEAT.unpacker.pack(
-            self._dialect.custom_mode(mode.value), mavlink.MAV_TYPE_QUADROTOR, self._dialect.autopilots[0], base_mode,
-            status, 3
+            self._autopilot_profile.custom_mode(mode.value), mavlink.MAV_TYPE_QUADROTOR,
+            self._autopilot_profile.autopilots[0], base_mode, status, 3
         )
 
     def _armable(self) -> bool:

@@ -88,7 +88,7 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self.lockstep_grant_listener = None  # called with (link, address, message) of every LOCKSTEP grant
         self._parameters = sim.parameters
         self._personality = PERSONALITIES[sim.personality]
-        self._dialect = self._personality.dialect
+        self._autopilot_profile = self._personality.autopilot_profile
         self._now = sim.time_us
         self.stats = {"packets": 0, "bad": 0, "unknown": 0, "ignored": 0, "errors": 0, "send_errors": 0}
         self._warned: set[str] = set()

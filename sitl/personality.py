@@ -1,6 +1,6 @@
 """The autopilots this SITL can pretend to be (`--autopilot`), each in one place.
 
-A personality is the companion's own `Dialect` object (its modes on the wire, take-off and
+A personality is the companion's own `AutopilotProfile` object (its modes on the wire, take-off and
 telemetry conventions, which the SITL must speak exactly as the companion reads them) plus what
 the simulated vehicle does differently as that autopilot: how it boots, refuses and disarms, and
 the HEARTBEAT and AUTOPILOT_VERSION details of its firmware. Mode names here are the companion's
@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from ilc_companion.link.dialects import Dialect, named
+from ilc_companion.link.autopilots import AutopilotProfile, named
 
 _CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 _STABILIZE = mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -36,7 +36,7 @@ def _version(major: int, minor: int, patch: int) -> int:
 
 @dataclass(frozen=True)
 class Personality:
-    dialect: Dialect
+    autopilot_profile: AutopilotProfile
     # -- the vehicle (sitl.commander) --
     boot_mode: str
     prearm_refusal: int  # the MAV_RESULT of an arm a failed pre-arm check refuses
@@ -59,7 +59,7 @@ class Personality:
 
     @property
     def name(self) -> str:
-        return self.dialect.name
+        return self.autopilot_profile.name
 
     def heartbeat_base_mode(self, mode: str) -> int:
         return self.base_mode_of.get(mode, self.base_mode)

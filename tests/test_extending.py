@@ -1,5 +1,5 @@
 """The README's "Extending" examples, applied as written to a copy of the package: each is one new
-file and one registration line, and each works (the law learns, the shape flies, the dialect is
+file and one registration line, and each works (the law learns, the shape flies, the autopilot profile is
 chosen), so the front page cannot drift from the code."""
 
 import os
@@ -45,12 +45,12 @@ def apply_readme_examples(root: Path) -> list[str]:
     return written
 
 
-def test_the_readme_s_law_shape_and_dialect_work_as_written(tmp_path):
+def test_the_readme_s_law_shape_and_autopilot_profile_work_as_written(tmp_path):
     root = tmp_path / "copy"
     for package in ("ilc_companion", "sitl", "missions", "tests"):
         shutil.copytree(REPO / package, root / package, ignore=shutil.ignore_patterns("__pycache__"))
     assert apply_readme_examples(root) == ["ilc_companion/laws/p_type_damped.py", "ilc_companion/shapes/spiral.py",
-                                           "ilc_companion/link/dialects/px4_generic.py"]
+                                           "ilc_companion/link/autopilots/px4_generic.py"]
     mission = (REPO / "missions" / "lemniscate.yaml").read_text()
     mission = mission.replace("generator: lemniscate\n", "generator: spiral\n")
     mission = re.sub(r"^  parameters: .*$", "  parameters: {radius: 1.0, omega: 0.3, turns: 1.0, z: 1.0}", mission,
@@ -63,11 +63,11 @@ def test_the_readme_s_law_shape_and_dialect_work_as_written(tmp_path):
         from pathlib import Path
         from ilc_companion import laws
         from ilc_companion.cli import main
-        from ilc_companion.link import dialects
+        from ilc_companion.link import autopilots
         from ilc_companion.link.mavlink2 import mavlink
 
         assert laws.create("p-type-damped").forgetting == 0.05
-        assert dialects.for_autopilot(mavlink.MAV_AUTOPILOT_GENERIC).name == "px4-generic"
+        assert autopilots.for_autopilot(mavlink.MAV_AUTOPILOT_GENERIC).name == "px4-generic"
         assert main(["fly", "--plant", "in-process", "--mission", {str(tmp_path / 'spiral.yaml')!r}, "--iterations",
                      "2", "--out", {str(tmp_path / 'runs')!r}, "--quiet", "--no-report"]) == 0
         run = next(Path({str(tmp_path / 'runs')!r}).iterdir())
@@ -81,10 +81,10 @@ def test_the_readme_s_law_shape_and_dialect_work_as_written(tmp_path):
                            timeout=300)
     assert flown.returncode == 0, flown.stderr[-3000:]
     assert flown.stdout.splitlines()[-1].startswith("p-type-damped [0.2, 0.2, 0.0, 0.0]")
-    dialect_tests = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider",
-                                    "tests/test_dialects.py"], cwd=root, env=env, capture_output=True, text=True,
-                                   timeout=300)
-    assert dialect_tests.returncode == 0, dialect_tests.stdout[-3000:]
+    profile_tests = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider",
+                                    "tests/test_autopilot_profiles.py"], cwd=root, env=env, capture_output=True,
+                                   text=True, timeout=300)
+    assert profile_tests.returncode == 0, profile_tests.stdout[-3000:]
     assert "px4-generic" in subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "--collect-only",
-                                             "tests/test_dialects.py"], cwd=root, env=env, capture_output=True,
-                                            text=True, timeout=300).stdout
+                                             "tests/test_autopilot_profiles.py"], cwd=root, env=env,
+                                            capture_output=True, text=True, timeout=300).stdout

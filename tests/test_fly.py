@@ -394,12 +394,12 @@ def test_ctrl_c_while_the_last_landing_is_under_way_leaves_it_landing(tmp_path):
 
 def iter_modes(tlog: Path):
     """The modes the companion commanded of the bundled SITL (as PX4), in order."""
-    from ilc_companion.link import dialects
+    from ilc_companion.link import autopilots
 
     log = mavutil.mavlink_connection(str(tlog))
     for msg in iter(lambda: log.recv_match(type="COMMAND_LONG"), None):
         if msg.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE and msg.get_srcSystem() == 255:
-            yield dialects.named("px4").mode_from_set_mode((msg.param1, msg.param2, msg.param3))
+            yield autopilots.named("px4").mode_from_set_mode((msg.param1, msg.param2, msg.param3))
 
 
 @pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])

@@ -760,7 +760,7 @@ def test_a_speed_schedule_learns_slow_first_and_judges_only_full_speed(tmp_path)
 @pytest.mark.parametrize("failure, commanded, said", [
     ("link", ["hold", "hold"], "the return to the first row and landing after the abort failed (the vehicle "
                                "refused offboard (denied)); the vehicle was told to hold: land it"),
-    ("taken", ["hold", "release"], "the return after the abort was cut short (the vehicle left offboard); the "
+    ("taken", ["hold", "stop commanding"], "the return after the abort was cut short (the vehicle left offboard); the "
                                    "vehicle was left to whoever took over"),
 ])
 def test_a_return_after_an_abort_that_fails_is_said_not_dropped(failure, commanded, said):
@@ -771,7 +771,8 @@ def test_a_return_after_an_abort_that_fails_is_said_not_dropped(failure, command
 
     commands = []
     link = SimpleNamespace(status=SimpleNamespace(armed=True), clock=SimpleNamespace(valid=False),
-                           hold=lambda: commands.append("hold"), release=lambda: commands.append("release"))
+                           hold=lambda: commands.append("hold"),
+                           stop_commanding=lambda: commands.append("stop commanding"))
     flight = Flight(link, load_mission("lemniscate"))
 
     def fails(*args, **kwargs):

@@ -12,9 +12,9 @@ from typing import Callable
 
 import numpy as np
 
-from . import dialects
+from . import autopilots
 from .clocks import Clock, LockstepClock, VehicleClock
-from .dialects import Dialect
+from .autopilots import AutopilotProfile
 from .errors import LinkError
 from .status import Sample, VehicleStatus
 from .tlog import TlogWriter
@@ -31,7 +31,7 @@ class VehicleLink(abc.ABC):
     A backend implements the abstract methods and reports what it hears only through the
     `_heard_*` hooks below: they keep `last_sample`, the vehicle clock, the attitude queue the
     recorder drains and the heartbeat watchdog consistent whichever MAVLink library is underneath.
-    It chooses the autopilot's dialect once, with `_use_dialect`, from the first heartbeat."""
+    It chooses the autopilot's autopilot profile once, with `_use_autopilot_profile`, from the first heartbeat."""
 
     backend = "abstract"
     heartbeat_timeout = 3.5  # s on the link's clock without a heartbeat before the vehicle counts as lost
@@ -41,7 +41,7 @@ class VehicleLink(abc.ABC):
         self._tlog = TlogWriter()
         self.status = VehicleStatus()
         # Chosen once, from the first autopilot heartbeat; until then the MAVLink common reading.
-        self.dialect: Dialect = dialects.UNKNOWN
+        self.autopilot_profile: AutopilotProfile = autopilots.UNKNOWN
         # Exact lockstep (the bundled SITL only): the vehicle's time moves when this link grants it,
         # and every wait and stamp of the link counts on that clock instead of the wall's.
         self.lockstep = lockstep
@@ -147,7 +147,7 @@ class VehicleLink(abc.ABC):
         ...
 
     @abc.abstractmethod
-    def release(self) -> None:
+    def stop_commanding(self) -> None:
         """Stop streaming and command nothing: someone else (the pilot, a failsafe) flies now."""
 
     # -- recording ------------------------------------------------------------------------------
@@ -188,12 +188,12 @@ class VehicleLink(abc.ABC):
             raise LinkError(f"the vehicle stopped sending heartbeats {silent:.1f} s ago: check the radio/"
                             f"network link and that the autopilot is running")
 
-    def _use_dialect(self, dialect: Dialect) -> None:
-        self.dialect = dialect
-        self.status.autopilot = dialect.name
+    def _use_autopilot_profile(self, autopilot_profile: AutopilotProfile) -> None:
+        self.autopilot_profile = autopilot_profile
+        self.status.autopilot = autopilot_profile.name
 
     def position_control_mode(self) -> str:
-        return self.dialect.companion_mode
+        return self.autopilot_profile.companion_mode
 
     def pump_for(self, seconds: float) -> None:
         """Handle telemetry for `seconds` on the link's clock (a pause between attempts)."""

@@ -19,7 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common
 
 from ..extras import missing_extra
-from . import dialects
+from . import autopilots
 from .base import VehicleLink
 from .errors import LinkError
 from .status import Sample
@@ -128,7 +128,7 @@ class MavsdkLink(VehicleLink):
         if system.autopilot_type() == Autopilot.ARDUPILOT:
             raise LinkError("the MAVSDK backend flies PX4-style vehicles; for ArduPilot use --backend pymavlink")
         self._system = system
-        self._use_dialect(dialects.named("px4"))  # MAVSDK itself speaks the PX4 dialect
+        self._use_autopilot_profile(autopilots.named("px4"))  # MAVSDK itself speaks the PX4 autopilot profile
         self._heard_heartbeat()
         self._action = Action(system)
         self._offboard = Offboard(system)
@@ -217,7 +217,7 @@ class MavsdkLink(VehicleLink):
         return None
 
     def arm(self, timeout: float) -> None:
-        if self.dialect.mode_before_arming(self.status.mode) == "hold":  # PX4 found in offboard: hold first
+        if self.autopilot_profile.mode_before_arming(self.status.mode) == "hold":  # PX4 found in offboard: hold first
             self._call("hold", self._action.hold)
         deadline = time.monotonic() + timeout
         while True:
@@ -241,7 +241,7 @@ class MavsdkLink(VehicleLink):
     def start_position_control(self) -> None:
         self._call("offboard mode", self._offboard.start)
         self._offboard_active = True
-        self.wait_for(lambda: self.status.mode == self.dialect.companion_mode, 3.0,
+        self.wait_for(lambda: self.status.mode == self.autopilot_profile.companion_mode, 3.0,
                       "the vehicle to report offboard mode",
                       "it accepted offboard but did not switch; check its messages")
 
@@ -262,7 +262,7 @@ class MavsdkLink(VehicleLink):
     def land(self) -> None:
         self._call("landing" + self._stop_offboard(), self._action.land)
 
-    def release(self) -> None:
+    def stop_commanding(self) -> None:
         # Not Offboard.stop(): that switches the vehicle to Hold, out of the pilot's hands. MAVSDK
         # stops its own setpoint re-sends once the vehicle reports it left offboard.
         self._offboard_active = False

@@ -11,7 +11,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import dialects, lockstep
+from . import autopilots, lockstep
 from .base import VehicleLink
 from .errors import LinkError
 from .status import Sample, SetpointEcho
@@ -41,7 +41,7 @@ POSITION_AND_YAW = IGNORE_VELOCITY | IGNORE_ACCELERATION | IGNORE_YAW_RATE  # 0x
 
 _LANDED = {1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 # What the companion needs from the vehicle, asked for on connect (Hz of the vehicle's clock): a
-# real autopilot streams what its configuration says; its dialect may add messages of its own.
+# real autopilot streams what its configuration says; its autopilot profile may add messages of its own.
 TELEMETRY_HZ = {
     "LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0, "SYS_STATUS": 2.0, "EXTENDED_SYS_STATE": 5.0,
     "GLOBAL_POSITION_INT": 5.0, "HOME_POSITION": 0.5, "DISTANCE_SENSOR": 10.0,
@@ -161,10 +161,10 @@ class PymavlinkLink(VehicleLink):
 
     def request_telemetry(self, wait_for_answers: bool = True) -> None:
         """Ask for every message the companion needs at its rate (MAV_CMD_SET_MESSAGE_INTERVAL),
-        and for the dialect's stream groups that carry them too (REQUEST_DATA_STREAM, on ArduPilot),
+        and for the autopilot profile's stream groups that carry them too (REQUEST_DATA_STREAM, on ArduPilot),
         which firmware that ignores message intervals still honours. A refusal is noted, not
         fatal: whether the messages come is what counts, and `wait_position` checks that."""
-        wanted = {**TELEMETRY_HZ, **self.dialect.extra_telemetry_hz}
+        wanted = {**TELEMETRY_HZ, **self.autopilot_profile.extra_telemetry_hz}
         if self.lockstep:
             wanted.update(dict.fromkeys(UNREAD_IN_LOCKSTEP, 0.0))
         for name, hz in wanted.items():
@@ -180,7 +180,7 @@ class PymavlinkLink(VehicleLink):
             else:
                 self._send_command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *params)
         with self._send_lock:
-            for stream, hz in self.dialect.stream_groups.items():
+            for stream, hz in self.autopilot_profile.stream_groups.items():
                 self._conn.mav.request_data_stream_send(self._target[0], self._target[1], stream, hz, 1)
         self._telemetry_asked = self.now()
 
@@ -196,7 +196,7 @@ class PymavlinkLink(VehicleLink):
             if self.now() >= deadline:
                 raise LinkError(f"timed out after {timeout:.0f} s waiting for a position estimate "
                                 f"(LOCAL_POSITION_NED): "
-                                + self.dialect.why_no_position(self._heard, self.status.ekf_flags,
+                                + self.autopilot_profile.why_no_position(self._heard, self.status.ekf_flags,
                                                                self.telemetry_refused))
             if self.now() - self._telemetry_asked >= 1.0:
                 self.request_telemetry(wait_for_answers=False)
@@ -218,7 +218,7 @@ class PymavlinkLink(VehicleLink):
             except OSError:
                 pass
         try:
-            self._flush()  # the release too
+            self._flush()  # the lockstep RELEASE too
         except OSError:
             pass
         self.stop_tlog()
@@ -384,7 +384,7 @@ class PymavlinkLink(VehicleLink):
 
     # -- commands -------------------------------------------------------------------------------
     def arm(self, timeout: float) -> None:
-        before = self.dialect.mode_before_arming(self.status.mode)
+        before = self.autopilot_profile.mode_before_arming(self.status.mode)
         if before is not None:
             self.set_mode(before)
         deadline = self.now() + timeout
@@ -408,7 +408,7 @@ class PymavlinkLink(VehicleLink):
         # may still be on its way.
         ground = self.status.altitude_amsl if self.status.altitude_amsl is not None else self.status.home_amsl
         try:
-            self._command(mavlink.MAV_CMD_NAV_TAKEOFF, *self.dialect.takeoff_params(altitude, ground),
+            self._command(mavlink.MAV_CMD_NAV_TAKEOFF, *self.autopilot_profile.takeoff_params(altitude, ground),
                           what="take-off")
         except LinkError:
             # A try whose answer was lost was taken: the vehicle climbs, and refuses the next one
@@ -418,8 +418,9 @@ class PymavlinkLink(VehicleLink):
 
     def set_mode(self, wanted: str) -> None:
         """Enter the `wanted` mode and wait until the vehicle reports its own name for it."""
-        self._command(mavlink.MAV_CMD_DO_SET_MODE, *self.dialect.set_mode_params(wanted), what=f"mode {wanted}")
-        reported = self.dialect.reported_mode(wanted)
+        self._command(mavlink.MAV_CMD_DO_SET_MODE, *self.autopilot_profile.set_mode_params(wanted),
+                      what=f"mode {wanted}")
+        reported = self.autopilot_profile.reported_mode(wanted)
         self.wait_for(lambda: self.status.mode == reported, 3.0, f"the vehicle to report mode {reported}",
                       "it accepted the mode but did not switch; check its messages")
 
@@ -427,11 +428,11 @@ class PymavlinkLink(VehicleLink):
         self.set_mode(self.position_control_mode())
 
     def hold(self) -> None:
-        self.release()
+        self.stop_commanding()
         self.set_mode("hold")
 
     def land(self) -> None:
-        self.release()
+        self.stop_commanding()
         self.set_mode("land")
 
     def _send_setpoint(self, position, yaw, velocity, acceleration, yaw_rate) -> None:
@@ -442,7 +443,7 @@ class PymavlinkLink(VehicleLink):
                               yaw_rate or 0.0)
             self._transmit_setpoint()
 
-    def release(self) -> None:
+    def stop_commanding(self) -> None:
         with self._send_lock:
             self._setpoint = None
 
@@ -479,11 +480,11 @@ class PymavlinkLink(VehicleLink):
             self._target = (msg.get_srcSystem(), msg.get_srcComponent())
             s = self.status
             if not s.heartbeats:
-                self._use_dialect(dialects.for_autopilot(msg.autopilot))
+                self._use_autopilot_profile(autopilots.for_autopilot(msg.autopilot))
                 self._vehicle = (*self._target, sender)
             self._heard_heartbeat()
             s.heard_heartbeat_armed(bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
-            s.mode = self.dialect.mode_name(msg.custom_mode)
+            s.mode = self.autopilot_profile.mode_name(msg.custom_mode)
         elif kind == "LOCAL_POSITION_NED":
             return self._heard_position(msg.time_boot_ms / 1000.0, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif kind == "ATTITUDE":

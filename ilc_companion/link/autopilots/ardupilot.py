@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Sequence
 
 from ..mavlink2 import mavutil
-from . import CUSTOM_MODE, Dialect, mavlink, whole_number
+from . import CUSTOM_MODE, AutopilotProfile, mavlink, whole_number
 
 _MODES = {number: name.lower() for number, name in mavutil.mode_mapping_acm.items()}
 _NUMBERS = {name: number for number, name in _MODES.items()}
@@ -16,7 +16,7 @@ EKF_POSITION_FLAGS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlin
                       | mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_POS_VERT_ABS)
 
 
-class ArduCopter(Dialect):
+class ArduCopter(AutopilotProfile):
     name = "ardupilot"
     autopilots = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,)
     companion_mode = "guided"
@@ -68,4 +68,4 @@ class ArduCopter(Dialect):
                 "(SR1_POSITION/SR1_EXTRA1 before ArduPilot 4.7)")
 
 
-DIALECT = ArduCopter()
+PROFILE = ArduCopter()

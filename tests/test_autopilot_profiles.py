@@ -1,5 +1,5 @@
-"""The autopilot dialects: mode encodings round-trip, wanted modes report the autopilot's own names,
-and a heartbeat picks the right dialect (or the unknown one)."""
+"""The autopilot profiles: mode encodings round-trip, wanted modes report the autopilot's own names,
+and a heartbeat picks the right autopilot profile (or the unknown one)."""
 
 from __future__ import annotations
 
@@ -8,26 +8,27 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from ilc_companion.link import dialects
-from ilc_companion.link.dialects import DIALECTS, UNKNOWN, for_autopilot, named
+from ilc_companion.link import autopilots
+from ilc_companion.link.autopilots import PROFILES, UNKNOWN, for_autopilot, named
 
 # Every mode the companion or the bundled SITL asks a vehicle for, by its wanted name.
 WANTED = ("offboard", "guided", "hold", "position", "land", "rtl", "takeoff", "manual")
 
 
-@pytest.mark.parametrize("dialect", [*DIALECTS.values(), UNKNOWN], ids=lambda d: d.name)
+@pytest.mark.parametrize("autopilot_profile", [*PROFILES.values(), UNKNOWN], ids=lambda d: d.name)
 @pytest.mark.parametrize("wanted", WANTED)
-def test_every_wanted_mode_round_trips_through_do_set_mode_and_heartbeat(dialect, wanted):
-    reported = dialect.reported_mode(wanted)
-    assert dialect.mode_from_set_mode(dialect.set_mode_params(wanted)) == reported
-    if dialect is not UNKNOWN:  # its heartbeats carry only numbers
-        assert dialect.mode_name(dialect.custom_mode(wanted)) == reported
+def test_every_wanted_mode_round_trips_through_do_set_mode_and_heartbeat(autopilot_profile, wanted):
+    reported = autopilot_profile.reported_mode(wanted)
+    assert autopilot_profile.mode_from_set_mode(autopilot_profile.set_mode_params(wanted)) == reported
+    if autopilot_profile is not UNKNOWN:  # its heartbeats carry only numbers
+        assert autopilot_profile.mode_name(autopilot_profile.custom_mode(wanted)) == reported
 
 
-@pytest.mark.parametrize("dialect", DIALECTS.values(), ids=lambda d: d.name)
-def test_the_companion_mode_is_its_own_name_and_reported_as_such(dialect):
-    assert dialect.reported_mode(dialect.companion_mode) == dialect.companion_mode
-    assert dialect.mode_name(dialect.custom_mode(dialect.companion_mode)) == dialect.companion_mode
+@pytest.mark.parametrize("autopilot_profile", PROFILES.values(), ids=lambda d: d.name)
+def test_the_companion_mode_is_its_own_name_and_reported_as_such(autopilot_profile):
+    assert autopilot_profile.reported_mode(autopilot_profile.companion_mode) == autopilot_profile.companion_mode
+    companion = autopilot_profile.companion_mode
+    assert autopilot_profile.mode_name(autopilot_profile.custom_mode(companion)) == companion
 
 
 def test_px4_modes_are_what_its_heartbeat_and_do_set_mode_say():
@@ -51,10 +52,10 @@ def test_arducopter_reports_its_own_names_for_the_wanted_modes():
     assert copter.mode_name(200) == "copter-200"
 
 
-@pytest.mark.parametrize("dialect", [*DIALECTS.values(), UNKNOWN], ids=lambda d: d.name)
+@pytest.mark.parametrize("autopilot_profile", [*PROFILES.values(), UNKNOWN], ids=lambda d: d.name)
 @pytest.mark.parametrize("params", [(0, 4, 3), (1, math.nan, 0), (1, 4.5, 0), (math.inf, 4, 3), (1, 250, 0)])
-def test_do_set_mode_without_the_custom_bit_or_whole_known_numbers_names_no_mode(dialect, params):
-    assert dialect.mode_from_set_mode(params) is None
+def test_do_set_mode_without_the_custom_bit_or_whole_known_numbers_names_no_mode(autopilot_profile, params):
+    assert autopilot_profile.mode_from_set_mode(params) is None
 
 
 def test_px4_do_set_mode_needs_a_whole_sub_mode_only_in_auto():
@@ -64,9 +65,9 @@ def test_px4_do_set_mode_needs_a_whole_sub_mode_only_in_auto():
 
 
 def test_unknown_wanted_modes_are_refused_before_anything_is_sent():
-    for dialect in DIALECTS.values():
+    for autopilot_profile in PROFILES.values():
         with pytest.raises(KeyError):
-            dialect.set_mode_params("no-such-mode")
+            autopilot_profile.set_mode_params("no-such-mode")
 
 
 def test_take_off_altitude_is_amsl_on_px4_and_above_home_on_arducopter():
@@ -90,24 +91,24 @@ def test_only_arducopter_must_be_asked_for_its_stream_groups():
     assert not named("px4").stream_groups and not named("px4").extra_telemetry_hz
 
 
-def test_a_heartbeat_picks_its_dialect_and_an_unknown_autopilot_gets_the_unknown_one():
+def test_a_heartbeat_picks_its_autopilot_profile_and_an_unknown_autopilot_gets_the_unknown_one():
     assert for_autopilot(mavlink.MAV_AUTOPILOT_PX4) is named("px4")
     assert for_autopilot(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA) is named("ardupilot")
-    claimed = {autopilot for dialect in DIALECTS.values() for autopilot in dialect.autopilots}
+    claimed = {autopilot for autopilot_profile in PROFILES.values() for autopilot in autopilot_profile.autopilots}
     unclaimed = for_autopilot(min(set(range(256)) - claimed))
     assert unclaimed is UNKNOWN and unclaimed.name == "unknown"
     assert unclaimed.mode_name(1234) == "custom-1234"
     assert unclaimed.companion_mode == "offboard"  # commanded the PX4 way
 
 
-def test_no_two_dialects_claim_one_autopilot_and_names_are_unique():
-    claimed = [autopilot for dialect in DIALECTS.values() for autopilot in dialect.autopilots]
+def test_no_two_autopilot_profiles_claim_one_autopilot_and_names_are_unique():
+    claimed = [autopilot for autopilot_profile in PROFILES.values() for autopilot in autopilot_profile.autopilots]
     assert len(claimed) == len(set(claimed))
-    assert len(DIALECTS) == len(dialects.REGISTERED) and {"px4", "ardupilot"} <= set(DIALECTS)
+    assert len(PROFILES) == len(autopilots.REGISTERED) and {"px4", "ardupilot"} <= set(PROFILES)
 
 
 def test_an_unregistered_name_is_a_clear_error():
-    with pytest.raises(ValueError, match="unknown autopilot dialect 'no-such'; choose one of px4, ardupilot"):
+    with pytest.raises(ValueError, match="unknown autopilot profile 'no-such'; choose one of px4, ardupilot"):
         named("no-such")
 
 
@@ -115,7 +116,7 @@ def test_the_companion_never_imports_the_sitl():
     import pathlib
     import re
 
-    package = pathlib.Path(dialects.__file__).parents[2]
+    package = pathlib.Path(autopilots.__file__).parents[2]
     offenders = [str(path) for path in package.rglob("*.py")
                  if re.search(r"^\s*(from|import) sitl\b", path.read_text(), re.MULTILINE)]
     assert offenders == []

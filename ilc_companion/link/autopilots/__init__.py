@@ -1,6 +1,6 @@
-"""Autopilot dialects: what differs between PX4, ArduCopter and the rest on the wire.
+"""Autopilot profiles: what differs between PX4, ArduCopter and the rest on the wire.
 
-A `Dialect` is chosen once per link, from the `autopilot` field of the first autopilot HEARTBEAT
+An `AutopilotProfile` is chosen once per link, from the `autopilot` field of the first autopilot HEARTBEAT
 (`for_autopilot`), and from then on the link asks it instead of branching on names: how a
 HEARTBEAT's custom_mode reads as a mode name, which MAV_CMD_DO_SET_MODE parameters enter a mode,
 what name the vehicle will report once it is in it (ArduCopter's hold is BRAKE), which mode flies
@@ -14,17 +14,17 @@ the companion asks for: "offboard" or "guided" (the companion's mode, see `compa
 name for it, what `mode_name` reads from its heartbeat: the same words on PX4, ArduCopter's own
 on ArduPilot ("brake", "loiter", "stabilize").
 
-Adding a dialect takes one new file and one registration line:
+Adding an autopilot profile takes one new file and one registration line:
 
-1. `ilc_companion/link/dialects/<name>.py`: a subclass of `Dialect` that sets `name` (what
+1. `ilc_companion/link/autopilots/<name>.py`: a subclass of `AutopilotProfile` that sets `name` (what
    `VehicleStatus.autopilot` will say), `autopilots` (the MAV_AUTOPILOT values that select it),
    `companion_mode`, `takeoff_mode` and `own_names` (wanted -> its own names), and implements
    `mode_name`, `custom_mode`, `set_mode_params`, `mode_from_set_mode` and `takeoff_params`;
    override the other methods where it differs from the defaults. The module ends with
-   `DIALECT = <TheClass>()`.
+   `PROFILE = <TheClass>()`.
 2. Add the module's name to `REGISTERED` below.
 
-`tests/test_dialects.py` checks every registered dialect: each mode it can enter round-trips
+`tests/test_autopilot_profiles.py` checks every registered autopilot profile: each mode it can enter round-trips
 through DO_SET_MODE and HEARTBEAT encoding, and no two claim the same MAV_AUTOPILOT value.
 """
 
@@ -38,7 +38,7 @@ from ..mavlink2 import mavlink
 
 CUSTOM_MODE = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
-# The dialect modules of this package, in the order they are tried: one line per dialect.
+# The autopilot profile modules of this package, in the order they are tried: one line per autopilot profile.
 REGISTERED = ("px4", "ardupilot")
 
 
@@ -49,7 +49,7 @@ def whole_number(value: float) -> int | None:
     return int(value)
 
 
-class Dialect:
+class AutopilotProfile:
     """One autopilot's MAVLink conventions. Stateless: one instance serves every link."""
 
     name = "unknown"  # VehicleStatus.autopilot
@@ -100,31 +100,31 @@ class Dialect:
         raise NotImplementedError
 
     def __repr__(self) -> str:
-        return f"<{type(self).__name__} dialect {self.name!r}>"
+        return f"<{type(self).__name__} autopilot profile {self.name!r}>"
 
 
-def _load(module: str) -> Dialect:
-    return importlib.import_module(f"{__name__}.{module}").DIALECT
+def _load(module: str) -> AutopilotProfile:
+    return importlib.import_module(f"{__name__}.{module}").PROFILE
 
 
-DIALECTS: dict[str, Dialect] = {dialect.name: dialect for dialect in map(_load, REGISTERED)}
+PROFILES: dict[str, AutopilotProfile] = {profile.name: profile for profile in map(_load, REGISTERED)}
 
 
-def for_autopilot(autopilot: int) -> Dialect:
-    """The dialect of a HEARTBEAT's `autopilot` field; `UNKNOWN` if no registered dialect claims it."""
-    for dialect in DIALECTS.values():
-        if autopilot in dialect.autopilots:
-            return dialect
+def for_autopilot(autopilot: int) -> AutopilotProfile:
+    """The autopilot profile of a HEARTBEAT's `autopilot` field; `UNKNOWN` if no registered one claims it."""
+    for autopilot_profile in PROFILES.values():
+        if autopilot in autopilot_profile.autopilots:
+            return autopilot_profile
     return UNKNOWN
 
 
-def named(name: str) -> Dialect:
-    """A registered dialect by its name ("px4", "ardupilot")."""
+def named(name: str) -> AutopilotProfile:
+    """A registered autopilot profile by its name ("px4", "ardupilot")."""
     try:
-        return DIALECTS[name]
+        return PROFILES[name]
     except KeyError:
-        raise ValueError(f"unknown autopilot dialect {name!r}; choose one of {', '.join(DIALECTS)}") from None
+        raise ValueError(f"unknown autopilot profile {name!r}; choose one of {', '.join(PROFILES)}") from None
 
 
-# An autopilot no dialect claims: its modes are only numbers, and it is commanded the PX4 way.
-from .unknown import DIALECT as UNKNOWN  # noqa: E402 - it subclasses a dialect, which needs Dialect above
+# An autopilot no autopilot profile claims: its modes are only numbers, and it is commanded the PX4 way.
+from .unknown import PROFILE as UNKNOWN  # noqa: E402 - it subclasses an autopilot profile, which needs AutopilotProfile above

@@ -6,7 +6,7 @@ import math
 from typing import Sequence
 
 from ..mavlink2 import mavutil
-from . import CUSTOM_MODE, Dialect, mavlink, whole_number
+from . import CUSTOM_MODE, AutopilotProfile, mavlink, whole_number
 
 _AUTO = mavutil.PX4_CUSTOM_MAIN_MODE_AUTO
 # pymavlink's names for PX4's modes (px4_map), where the companion says it otherwise.
@@ -22,7 +22,7 @@ def _numbers(custom_mode: int) -> tuple[int, int]:
     return main, sub if main == _AUTO else 0
 
 
-class PX4(Dialect):
+class PX4(AutopilotProfile):
     name = "px4"
     autopilots = (mavlink.MAV_AUTOPILOT_PX4,)
     companion_mode = "offboard"
@@ -75,4 +75,4 @@ class PX4(Dialect):
                 "stream settings for this link (PX4: MAV_n_MODE, MAV_n_RATE) and the link's bandwidth")
 
 
-DIALECT = PX4()
+PROFILE = PX4()

@@ -1,4 +1,4 @@
-"""An autopilot no registered dialect claims (MAV_AUTOPILOT_GENERIC, or one the companion does not
+"""An autopilot no registered autopilot profile claims (MAV_AUTOPILOT_GENERIC, or one the companion does not
 know): its modes are only numbers, and it is commanded the PX4 way, the MAVLink common set's
 nearest reading. A vehicle is taken for one until its first heartbeat."""
 
@@ -15,4 +15,4 @@ class Unknown(PX4):
         return f"custom-{custom_mode}"
 
 
-DIALECT = Unknown()
+PROFILE = Unknown()
