@@ -9,6 +9,7 @@ import json
 import math
 import os
 import re
+import shlex
 import signal
 import sys
 import threading
@@ -27,7 +28,7 @@ from .missions import Mission, MissionError, Override, bundled_missions, fields_
 from .progress import Progress, format_floor, format_mse, one_line
 from . import laws
 from .report import ReportError, write_report
-from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, atomic_write
+from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, atomic_write, unused_path
 from .session import Session, SessionError
 
 # The bundled SITL's pace under the MAVSDK backend, which cannot lockstep: the fastest at which the
@@ -121,6 +122,8 @@ def _mission_to_fly(args: argparse.Namespace) -> Mission:
         mission = load_mission(str(Path(resume) / "mission.yaml"))
     else:
         sets = tuple(Override.parse(text) for text in args.set)
+        if args.gain is not None and any(o.path == ("learning", "gain") for o in sets):
+            raise UsageError("--gain and --set learning.gain both set the gain: give one of them")
         if args.law is not None:
             mission = _with_law(load_mission(args.mission), args.law, None)
             if not sets and args.gain is None:
@@ -548,40 +551,44 @@ def sweep(args: argparse.Namespace) -> int:
     from .sweep import results, runner, spec as specs
 
     signals = Signals()
+    spec = out = plan = None
     try:
         spec = specs.load_spec(args.spec)
-        if args.workers is not None and (args.workers < 1 or args.address):
-            raise UsageError(f"--workers {args.workers}: give 1 or more, and only without --address")
-        out = Path(args.out) if args.out else Path("sweeps") / spec.source.stem
+        if args.workers is not None and (not 1 <= args.workers <= 1024 or args.address):
+            raise UsageError(f"--workers {args.workers}: give 1 to 1024, and only without --address")
+        out = Path(args.out or Path("sweeps") / spec.source.stem)
+        _check_output_folder(out)
+        out = out.resolve()  # trials run in other working folders (Ray Tune's): one absolute path for all
         plan = runner.planned(spec, out)
-        if args.dry_run and spec.search == "tune":
-            print(f"Ray Tune: {spec.samples} configurations of " + ", ".join(
-                f"{a.name} {'log-' if a.log else ''}uniform {a.low:g}..{a.high:g}" if a.is_range else
-                f"{a.name} one of {list(a.values)}" for a in spec.axes) + f", scheduler {spec.scheduler}, into {out}")
-            return 0
         if args.dry_run:
-            for name, trial, row in plan:
-                state = "finished" if row else "to fly"
-                argv = specs.fly_arguments(spec, trial, out / "trials" / name / "runs")
-                print(f"{name} ({state}): {json.dumps(trial)}\n  ilc-companion fly {' '.join(argv)}")
-            print(f"{len(plan)} trials, {sum(row is None for _, _, row in plan)} to fly, into {out}")
+            _print_plan(spec, plan, out)
             return 0
+        if args.address:
+            runner.check_address(args.address)
         out.mkdir(parents=True, exist_ok=True)
-        atomic_write(out / "sweep.yaml", spec.text)
+        _keep_spec(out, spec.text)
         rows = runner.run_sweep(spec, out, args.address, args.workers, runner.print_line)
+        if signals.received is not None:  # Ray Tune ends a search on a signal: its finished trials come back
+            raise KeyboardInterrupt
     except BadInput as problem:
         print(f"ilc-companion sweep: {one_line(str(problem))}", file=sys.stderr)
         return problem.exit_code
-    except CompanionError as problem:
+    except (CompanionError, OSError) as problem:
         print(f"ilc-companion sweep: {one_line(str(problem))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:  # Ctrl-C, SIGTERM (Ray may hand it on as a plain KeyboardInterrupt)
         signals.hold()
-        done = [row for _, _, row in runner.planned(spec, out) if row]
+        if spec.search == "tune":
+            from .sweep.tune import finished_rows
+
+            done = finished_rows(out)
+            said = f"{len(done)} configurations flew to their end, kept in {out} (a search starts anew)"
+        else:
+            done = [row for _, _, row in runner.planned(spec, out) if row]
+            said = f"{len(done)} of {len(plan)} trials finished, kept in {out}: run the same command to fly the rest"
         if done:
             results.write_results(spec, done, out)
-        print(f"ilc-companion sweep: interrupted; {len(done)} of {len(plan)} trials finished, kept in {out}: run the "
-              f"same command to fly the rest", file=sys.stderr)
+        print(f"ilc-companion sweep: interrupted; {said}", file=sys.stderr)
         return signals.exit_code if signals.received is not None else 130
     signals.hold()
     written = results.write_results(spec, rows, out)
@@ -590,7 +597,34 @@ def sweep(args: argparse.Namespace) -> int:
         print(f"best: {results.said(best[0][0])}")
     for path in written:
         print(path)
+    if rows and all(row.get("error") for row in rows):
+        print(f"ilc-companion sweep: every trial failed (the first: {one_line(rows[0]['error'])}); see "
+              f"{out / 'sweep.md'}", file=sys.stderr)
+        return 1
     return 0
+
+
+def _print_plan(spec, plan, out: Path) -> None:
+    from .sweep import spec as specs
+
+    if spec.search == "tune":
+        print(f"Ray Tune: {spec.samples} configurations of " + ", ".join(
+            f"{a.name} {'log-' if a.log else ''}uniform {a.low:g}..{a.high:g}" if a.is_range else
+            f"{a.name} one of {list(a.values)}" for a in spec.axes) + f", scheduler {spec.scheduler}, into {out}")
+        return
+    for name, trial, row in plan:
+        argv = specs.fly_arguments(spec, trial, out / "trials" / name / "runs")
+        line = shlex.join(["ilc-companion", "fly", *argv])
+        print(f"{name} ({'finished' if row else 'to fly'}): {json.dumps(trial)}\n  {line}")
+    print(f"{len(plan)} trials, {sum(row is None for _, _, row in plan)} to fly, into {out}")
+
+
+def _keep_spec(out: Path, text: str) -> None:
+    """The spec as flown, in the sweep's folder; one it held before, if other, is kept beside it."""
+    kept = out / "sweep.yaml"
+    if kept.is_file() and kept.read_text(encoding="utf-8", errors="replace") != text:
+        kept.rename(unused_path(out / "sweep.previous.yaml"))
+    atomic_write(kept, text)
 
 
 def report(args: argparse.Namespace) -> int:

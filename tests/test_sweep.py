@@ -3,6 +3,7 @@ failures as rows, resuming, Ctrl-C, and a Ray cluster reached by --address."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import shutil
@@ -70,11 +71,84 @@ def test_a_grid_is_every_combination_in_a_fixed_order_and_random_draws_repeat(tm
     (("iterations: 1", "iterations: 1\nrank_by: mse-at-x"), "rank_by", "is not one of: mse-last"),
     (("plant: in-process", "plant: connect"), "connect", "plant connect needs the vehicles"),
     (("mission: lemniscate", "mission: nowhere.yaml"), "mission", "the base mission does not load"),
+    (("seed: {from: 0, to: 1}", "gain: [0.1]\n  set.learning.gain: [[0.3, 0.3, 0, 0]]"), "axes.set.learning.gain",
+     "sets learning.gain, which the axis gain sets too"),
+    (("seed: {from: 0, to: 1}", "speed: [2]\n  set.timing.waypoint_rate: [3]"), "axes.set.timing.waypoint_rate",
+     "which the axis speed sets too"),
+    (("seed: {from: 0, to: 1}", "options.weight: [2024-01-01]"), "axes.options.weight.0", "YAML read a date"),
+    (("iterations: 1", "iterations: 1\nrank_by: mse-at-2"), "rank_by", "a trial flies 2 flights"),
+    (("plant: in-process", "plant: in-process\nwind: hurricane"), "wind", "not one of the bundled SITL's profiles"),
 ])
 def test_a_bad_spec_names_its_file_line_and_key(tmp_path, edit, where, says):
     path = write(tmp_path, SPEC.replace(*edit))
     message = spec_error(path)
     assert message.startswith(f"{path}:") and f": {where}: " in message and says in message, message
+
+
+def test_a_range_too_wide_to_draw_from_is_refused(tmp_path):
+    text = SPEC.replace("plant: in-process", "plant: in-process\nsearch: random").replace(
+        "seed: {from: 0, to: 1}", "gain: {low: -1.0e+308, high: 1.0e+308}")
+    assert "too wide to draw from" in spec_error(write(tmp_path, text))
+
+
+def test_a_trial_is_named_by_what_it_flies_so_a_resume_flies_what_an_edit_changed(tmp_path):
+    from ilc_companion.sweep.runner import planned
+
+    names = [name for name, _, _ in planned(load_spec(write(tmp_path, SPEC)), tmp_path)]
+    reordered = SPEC.replace("  law: [p-type, norm-optimal]\n  seed: {from: 0, to: 1}\n",
+                             "  seed: [1, 0]\n  law: [norm-optimal, p-type]\n")
+    assert sorted(n for n, _, _ in planned(load_spec(write(tmp_path, reordered, "b.yaml")), tmp_path)) == sorted(names)
+    for edit in (("iterations: 1", "iterations: 2"), ("mission: lemniscate", "mission: lemniscate-fast"),
+                 ("plant: in-process", "plant: in-process\nwind: calm")):
+        edited = load_spec(write(tmp_path, SPEC.replace(*edit), "c.yaml"))
+        assert not set(n for n, _, _ in planned(edited, tmp_path)) & set(names), edit
+
+
+def test_random_draws_over_lists_are_distinct_and_a_repeated_value_is_one_trial(tmp_path):
+    drawn = SPEC.replace("plant: in-process", "plant: in-process\nsearch: random\ndraws: 8")
+    trials = load_spec(write(tmp_path, drawn)).trials()
+    assert len(trials) == 4 and len({json.dumps(t, sort_keys=True) for t in trials}) == 4  # the whole grid, once
+    assert len(load_spec(write(tmp_path, SPEC.replace("{from: 0, to: 1}", "[0, 0]"))).trials()) == 2
+
+
+def test_a_result_json_that_is_not_one_a_trial_wrote_is_flown_again(tmp_path):
+    from ilc_companion.sweep.trials import finished
+
+    folder = tmp_path / "trial-x"
+    folder.mkdir()
+    good = {"trial": "trial-x", "mse": [0.1, 0.01], "error": None, "exit_code": 0, "stop": "criterion",
+            "stop_reason": "criterion", "run_dir": None, "rms_continuous": 0.1, "lag_s": None, "floor_hover": None,
+            "floor_flights": None, "wall_s": 1.0}
+    (folder / "result.json").write_text(json.dumps(good))
+    assert finished(folder) == good
+    for damage in ({"mse": 5}, {"mse": [0.1, "a"]}, {"exit_code": "0"}, {"trial": "trial-y"}, {"error": 3}):
+        (folder / "result.json").write_text(json.dumps({**good, **damage}))
+        assert finished(folder) is None, damage
+
+
+def test_results_of_an_axis_mixing_numbers_and_lists_are_written(tmp_path):
+    pytest.importorskip("pyarrow")
+    from ilc_companion.sweep.results import write_results
+
+    spec = load_spec(write(tmp_path, SPEC.replace("seed: {from: 0, to: 1}", "gain: [0.3, [0.3, 0.3, 0, 0]]")))
+    rows = [{"trial": f"t{i}", "axis:law": "p-type", "axis:gain": gain, "mse": [0.1, 0.01 * (i + 1)], "error": None,
+             "exit_code": 0} for i, gain in enumerate((0.3, [0.3, 0.3, 0.0, 0.0]))]
+    written = write_results(spec, rows, tmp_path)
+    assert [p.name for p in written] == ["results.csv", "results.parquet", "sweep.md"]
+    assert "| 1 | law p-type, gain 0.3 | 1 | 0.0100 |" in (tmp_path / "sweep.md").read_text()
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--out", "FILE"], "is not a folder"),
+    (["--workers", "100000"], "--workers 100000: give 1 to 1024"),
+    (["--workers", "2", "--address", "127.0.0.1:1"], "only without --address"),
+])
+def test_bad_sweep_arguments_are_one_line_and_exit_2(tmp_path, capsys, argv, says):
+    (tmp_path / "FILE").write_text("")
+    argv = [str(tmp_path / "FILE") if a == "FILE" else a for a in argv]
+    assert main(["sweep", str(write(tmp_path, SPEC)), "--dry-run", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and says in err, err
 
 
 def test_each_axis_is_the_fly_option_or_mission_key_it_names(tmp_path):
@@ -113,9 +187,9 @@ def test_a_trial_of_plant_mavlink_flies_its_own_bundled_sitl_as_fly_does(tmp_pat
     assert row["mse"] == [0.016033367332622016, 0.010232964560207192]  # the seed's session in exact lockstep
 
 
-def sweep(*argv, timeout=600, **kwargs) -> subprocess.CompletedProcess:
+def sweep(*argv, timeout=600, cwd=REPO, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "ilc_companion.cli", "sweep", *argv], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO, **kwargs)
+                          timeout=timeout, cwd=cwd, **kwargs)
 
 
 @needs_sitl
@@ -127,7 +201,8 @@ def test_a_sweep_on_ray_records_every_trial_a_failing_one_too_and_resumes_withou
     out = tmp_path / "out"
     done = sweep(str(spec), "--out", str(out), "--workers", "2")
     assert done.returncode == 0, done.stderr
-    rows = [json.loads(p.read_text()) for p in sorted((out / "trials").glob("*/result.json"))]
+    rows = sorted((json.loads(p.read_text()) for p in (out / "trials").glob("*/result.json")),
+                  key=lambda r: r["axis:law"], reverse=True)
     assert [(r["axis:law"], r["exit_code"]) for r in rows] == [("p-type", 2), ("norm-optimal", 0)]
     assert "law p-type has no option 'weight'" in rows[0]["error"] and len(rows[1]["mse"]) == 2
     table = (out / "results.csv").read_text().splitlines()
@@ -164,7 +239,8 @@ def _descendants(pid: int) -> set[int]:
 @needs_ray
 @pytest.mark.sitl  # starts Ray, flies a few trials
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="finds Ray's processes in /proc (Linux)")
-def test_ctrl_c_exits_130_keeps_the_finished_trials_and_leaves_no_ray_process(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_exits_130_keeps_the_finished_trials_and_leaves_no_ray_process(tmp_path, signum):
     text = SPEC.replace("iterations: 1", "iterations: 3").replace("seed: {from: 0, to: 1}", "seed: {from: 0, to: 5}")
     out = tmp_path / "out"
     process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "sweep", str(write(tmp_path, text)),
@@ -176,15 +252,33 @@ def test_ctrl_c_exits_130_keeps_the_finished_trials_and_leaves_no_ray_process(tm
         seen |= _descendants(process.pid)
         time.sleep(0.2)
     seen |= _descendants(process.pid)
-    process.send_signal(signal.SIGINT)
+    process.send_signal(signum)
     _, err = process.communicate(timeout=120)
-    assert process.returncode == 130, err
+    assert process.returncode == 128 + signum, err
     assert "interrupted;" in err and "run the same command to fly the rest" in err
     finished = list((out / "trials").glob("*/result.json"))
     assert 1 <= len(finished) < 12 and (out / "results.csv").is_file()
     time.sleep(2)
     left = seen & set(_parents())
     assert seen and left == set()  # Ray's own processes (raylet, GCS, workers) among them, all gone
+
+
+@needs_sitl
+@needs_ray
+@pytest.mark.sitl  # Ray Tune over in-process sessions
+def test_a_tune_search_keeps_its_trials_in_the_sweep_s_folder_with_their_figures(tmp_path):
+    text = SPEC.replace("plant: in-process", "plant: in-process\nsearch: tune\nsamples: 3\nrank_by: mse-sum").replace(
+        "law: [p-type, norm-optimal]\n  seed: {from: 0, to: 1}", "gain: {low: 0.1, high: 0.5}")
+    write(tmp_path, text)
+    done = sweep("spec.yaml", "--out", "relative-out", "--workers", "2", cwd=tmp_path)  # Tune runs trials elsewhere
+    assert done.returncode == 0, done.stderr
+    with open(tmp_path / "relative-out" / "results.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 3 and all(0.1 <= float(r["gain"]) <= 0.5 for r in rows)
+    full = [r for r in rows if r["mse_1"]]
+    assert full and all(r["rms_continuous"] and r["stop"] for r in full)  # the trial's own row, read back
+    assert all(Path(r["run_dir"]).is_relative_to(tmp_path / "relative-out" / "trials") for r in full)
+    assert all(float(r["figure"]) == pytest.approx(float(r["mse_0"]) + float(r["mse_1"])) for r in full)
 
 
 def _free_port() -> int:

@@ -61,7 +61,8 @@ class Override:
     def parse(cls, text: str, option: str = "--set") -> "Override":
         """KEY.PATH=VALUE, the value read as YAML (plain data: no tags); MissionError naming the fix."""
         key, equals, value = text.partition("=")
-        label = f"{option} {_one_line(text)}"
+        shown = _one_line(text)
+        label = f"{option} {shown if len(shown) <= 80 else shown[:77] + '...'}"
         path = tuple(key.strip().split("."))
         if not equals or not all(part.strip() and part.isprintable() for part in path):
             raise MissionError(f"{label}: give KEY.PATH=VALUE, e.g. learning.gain=[0.5, 0.5, 0, 0] (the keys of "

@@ -53,6 +53,11 @@ def table(spec: Spec, rows: list[dict]) -> tuple[list[str], list[dict]]:
                  "mse_last": mse[-1] if mse else None, "mse_best": min(mse) if mse else None,
                  "figure": figure(spec, row), **{name: row.get(name) for name in _FIGURES}}
         flat.append(entry)
+    for axis in axes:  # a column of numbers and texts (gain 0.3 and [0.3, 0.3, 0, 0]): all texts, as the CSV
+        kinds = {type(entry[axis]) for entry in flat if entry[axis] is not None}
+        if len(kinds - {int, float}) > 1 or (kinds - {int, float} and kinds & {int, float}):
+            for entry in flat:
+                entry[axis] = None if entry[axis] is None else str(entry[axis])
     return columns, flat
 
 

@@ -6,6 +6,8 @@ Ray this sweep started."""
 from __future__ import annotations
 
 import contextlib
+import re
+import signal
 import socket
 import sys
 import time
@@ -14,6 +16,7 @@ from typing import Any, Callable
 
 from .. import extras
 from ..errors import BadInput, CompanionError
+from ..progress import one_line
 from .spec import Spec
 from .trials import finished, run_trial, trial_id
 
@@ -29,8 +32,8 @@ class RayAddressError(SweepError, BadInput):
 def planned(spec: Spec, out: Path) -> list[tuple[str, dict[str, Any], dict | None]]:
     """(trial id, settings, its row if it already finished) for every trial of the spec."""
     rows = []
-    for index, trial in enumerate(spec.trials()):
-        name = trial_id(index, trial)
+    for trial in spec.trials():
+        name = trial_id(spec, trial)
         rows.append((name, trial, finished(out / "trials" / name)))
     return rows
 
@@ -61,7 +64,7 @@ def _ray():
     return ray
 
 
-def _reachable(address: str) -> None:
+def check_address(address: str) -> None:
     """RayAddressError at once for HOST:PORT where nothing listens (Ray itself retries for minutes)."""
     if address == "auto" or "://" in address:
         return
@@ -81,18 +84,22 @@ def _ray_session(spec: Spec, address: str | None, workers: int | None):
     """Ray for one sweep: started here (and stopped after, whatever happens), or the cluster at `address`."""
     ray = _ray()
     if address is not None:
-        _reachable(address)
+        check_address(address)
     vehicles = {f"vehicle-{i}": 1.0 for i in range(len(spec.connect))}
+    handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
-        if address is None:
-            ray.init(num_cpus=workers, resources=vehicles or None, include_dashboard=False, log_to_driver=False,
-                     configure_logging=False)
+        if address is None:  # "local": a Ray of its own, whatever RAY_ADDRESS says
+            ray.init(address="local", num_cpus=workers, resources=vehicles or None, include_dashboard=False,
+                     log_to_driver=False, configure_logging=False)
         else:
             ray.init(address=address, log_to_driver=False, configure_logging=False)
     except (ConnectionError, RuntimeError, ValueError) as problem:
         raise RayAddressError(f"--address {address}: no Ray cluster there ({str(problem).splitlines()[0][:160]}); "
                               f"start one with 'ray start --head' and give its address, or leave --address out "
                               f"to sweep on this machine") from None
+    for signum, handler in handlers.items():  # Ray sets its own: SIGTERM must stop the sweep in order too
+        if handler is not None:
+            signal.signal(signum, handler)
     try:
         missing = [v for v in vehicles if v not in ray.cluster_resources()]
         if missing:
@@ -113,8 +120,7 @@ def _fly_trials(ray, spec, out, todo, say, total) -> dict[str, dict]:
     pending = {}
     try:
         task = ray.remote(num_cpus=1, max_retries=0)(_trial_task)
-        for name, trial in todo:
-            index = int(name.split("-")[1])
+        for index, (name, trial) in enumerate(todo):
             vehicle = spec.connect[index % len(spec.connect)] if spec.connect else None
             options = {"resources": {f"vehicle-{index % len(spec.connect)}": 1.0}} if spec.connect else {}
             ref = task.options(**options).remote(spec, trial, str(out / "trials" / name), vehicle)
@@ -128,8 +134,8 @@ def _fly_trials(ray, spec, out, todo, say, total) -> dict[str, dict]:
                 try:
                     row = ray.get(ref)
                 except ray.exceptions.RayError as problem:  # the worker died: the trial is a row with why
-                    row = {"trial": name, "error": f"the trial's worker failed: {str(problem).splitlines()[0][:200]}",
-                           "exit_code": 1, "mse": []}
+                    row = {"trial": name, "error": f"the trial's worker failed: {_cause(problem)}", "exit_code": 1,
+                           "mse": [], **{f"axis:{k}": v for k, v in dict(todo)[name].items()}}
                 rows[name] = row
                 failed += bool(row.get("error"))
                 finished_now = len(rows)
@@ -163,6 +169,13 @@ def _cancel(ray, refs: list, grace: float) -> None:
     finally:
         for ref in refs:  # a task that ended meanwhile: nothing happens
             ray.cancel(ref, force=True)
+
+
+def _cause(problem: Exception) -> str:
+    """What made a Ray task fail, in one line without the terminal's colours."""
+    cause = getattr(problem, "cause", None) or problem
+    text = re.sub(r"\x1b\[[0-9;]*m", "", f"{type(cause).__name__}: {cause}")
+    return one_line(text.strip().splitlines()[-1] if text.strip() else type(cause).__name__)[:300]
 
 
 def _trial_task(spec: Spec, trial: dict, folder: str, vehicle: str | None) -> dict:

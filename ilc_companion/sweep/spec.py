@@ -17,6 +17,7 @@ the line of every key (the mission reader's), each key declared as a Setting.
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import random
 import re
@@ -96,15 +97,28 @@ class Spec:
     def trials(self) -> list[dict[str, Any]]:
         """Every trial's settings (axis name -> value), in a fixed order: a grid's combinations,
         or `draws` random ones (a range axis drawn uniformly, or log-uniformly)."""
-        if self.search == "grid":
-            names = [a.name for a in self.axes]
-            return [dict(zip(names, combo)) for combo in itertools.product(*(a.values for a in self.axes))]
+        names = [a.name for a in self.axes]
         draw = random.Random(self.random_seed)
-        return [{a.name: _drawn(a, draw) for a in self.axes} for _ in range(self.draws)]
+        if self.search == "grid" or not any(a.is_range for a in self.axes):
+            grid = _unique(dict(zip(names, combo)) for combo in itertools.product(*(a.values for a in self.axes)))
+            # random over lists only: distinct draws from the grid (a repeated trial would fly the same flights)
+            return grid if self.search == "grid" else draw.sample(grid, min(self.draws, len(grid)))
+        return _unique({a.name: _drawn(a, draw) for a in self.axes} for _ in range(self.draws))
 
     def rank_iteration(self) -> int | None:
         match = _RANK.match(self.rank_by)
         return int(match.group(2)) if match and match.group(2) else None
+
+
+def _unique(trials) -> list[dict]:
+    """The trials in order, each setting once (`seed: [0, 0]` is one trial)."""
+    seen, kept = set(), []
+    for trial in trials:
+        key = json.dumps(trial, sort_keys=True)
+        if key not in seen:
+            seen.add(key)
+            kept.append(trial)
+    return kept
 
 
 def _drawn(axis: Axis, draw: random.Random):
@@ -152,6 +166,8 @@ def _parse(text: str, source: Path) -> Spec:
     if read["plant"] != "connect" and read["connect"]:
         raise doc.error(("connect",), f"given with plant {read['plant']}: set plant: connect to fly those vehicles")
     axes = _axes(doc, axes_value, read["search"])
+    _check_no_axis_sets_another(doc, axes)
+    _check_winds(doc, read["wind"], next((a for a in axes if a.name == "wind"), None))
     spec = Spec(source, mission, None if read["iterations"] < 0 else read["iterations"], read["plant"],
                 tuple(read["connect"]), read["search"], read["draws"], read["random_seed"], read["rank_by"],
                 read["wind"], read["seed"], axes, read["samples"], read["grace"], read["scheduler"], text)
@@ -159,10 +175,48 @@ def _parse(text: str, source: Path) -> Spec:
         raise doc.error(("axes",), f"the grid has {math.prod(len(a.values) for a in axes)} trials, over "
                                    f"{MAX_TRIALS}: use search: random with draws")
     try:
-        load_mission(spec.mission)
+        base = load_mission(spec.mission)
     except MissionError as problem:
         raise doc.error(("mission",), f"the base mission does not load: {problem}") from None
+    flights = (base.learning.iterations if spec.iterations is None else spec.iterations) + 1
+    if spec.rank_iteration() is not None and spec.rank_iteration() >= flights:
+        raise doc.error(("rank_by",), f"{spec.rank_by}: a trial flies {flights} flights, iterations 0 to "
+                                      f"{flights - 1}: rank by one of them, or give more iterations")
     return spec
+
+
+# What each axis sets, so that two axes never set one key (the later would silently win). The law
+# axis sets only the law: a gain or an option axis beside it sets those as fly --law --gain does.
+def _keys_set(name: str) -> set[str]:
+    if name in ("gain", "law"):
+        return {"learning." + name}
+    if name == "speed":
+        return {"timing.waypoint_rate", "timing.setpoint_rate"}
+    if name.startswith("options."):
+        return {"learning." + name}
+    return {name[4:]} if name.startswith("set.") else set()
+
+
+def _check_no_axis_sets_another(doc: Document, axes: tuple[Axis, ...]) -> None:
+    for i, first in enumerate(axes):
+        for second in axes[i + 1:]:
+            for a in _keys_set(first.name):
+                for b in _keys_set(second.name):
+                    if a == b or b.startswith(a + ".") or a.startswith(b + "."):
+                        raise doc.error(("axes", second.name), f"sets {b}, which the axis {first.name} sets too: "
+                                                               f"keep one of them")
+
+
+def _check_winds(doc: Document, wind: str, axis: Axis | None) -> None:
+    """The bundled SITL's profiles, where this copy has the SITL (the companion never needs it)."""
+    try:
+        from sitl.profiles import PROFILES
+    except ImportError:
+        return
+    for path, value in [(("wind",), wind)] + [(("axes", "wind", i), v) for i, v in enumerate(axis.values if axis
+                                                                                            else ())]:
+        if value not in PROFILES:
+            raise doc.error(path, f"{value!r} is not one of the bundled SITL's profiles: {', '.join(PROFILES)}")
 
 
 def _axes(doc: Document, value: Any, search: str) -> tuple[Axis, ...]:
@@ -206,6 +260,8 @@ def _range_axis(doc: Document, path: tuple, name: str, values: dict, search: str
         raise doc.error(path, str(problem)) from None
     if not low < high or (log and low <= 0):
         raise doc.error(path, f"low {low} must be below high {high}" + (", both above 0 with log" if log else ""))
+    if not math.isfinite(high - low) or max(abs(low), abs(high)) > 1e12:
+        raise doc.error(path, f"low {low} to high {high} is too wide to draw from: give at most 1.0e+12 either way")
     if name in ("law", "wind", "seed"):
         raise doc.error(path, f"the {name} axis takes a list of values, not a range")
     return Axis(name, (), low, high, log)
@@ -213,6 +269,9 @@ def _range_axis(doc: Document, path: tuple, name: str, values: dict, search: str
 
 def _checked_value(doc: Document, path: tuple, name: str, value: Any) -> Any:
     """What can be checked of one axis value without its mission (the mission checks the rest)."""
+    if not _plain(value):
+        raise doc.error(path, f"{value!r} is not a number, text, list or mapping (YAML read a date or time: "
+                              f"quote it if it is text)")
     kinds = {"law": Setting("law", "str", None), "wind": Setting("wind", "str", None),
              "seed": Setting("seed", "int", None, low=0), "speed": Setting("speed", "positive", None, high=100.0)}
     try:
@@ -224,6 +283,14 @@ def _checked_value(doc: Document, path: tuple, name: str, value: Any) -> Any:
     except SettingError as problem:
         raise doc.error(path + problem.inside, str(problem)) from None
     return value
+
+
+def _plain(value: Any) -> bool:
+    if isinstance(value, (list, tuple)):
+        return all(_plain(v) for v in value)
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _plain(v) for k, v in value.items())
+    return value is None or isinstance(value, (str, int, float, bool))
 
 
 def fly_arguments(spec: Spec, trial: dict[str, Any], out: Path, vehicle: str | None = None) -> list[str]:

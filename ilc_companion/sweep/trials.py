@@ -16,20 +16,30 @@ from .spec import Spec, fly_arguments
 RESULT_FILE = "result.json"
 
 
-def trial_id(index: int, trial: dict[str, Any]) -> str:
-    """A trial's folder name: its place in the spec's order and a digest of its settings, so a
-    resume of an edited spec never takes one trial's result for another's."""
-    digest = hashlib.sha256(json.dumps(trial, sort_keys=True).encode()).hexdigest()[:8]
-    return f"trial-{index:05d}-{digest}"
+def trial_id(spec: Spec, trial: dict[str, Any]) -> str:
+    """A trial's folder name: a digest of everything that decides what it flies (the spec's base
+    settings and the trial's own), so a resume of an edited or re-ordered spec flies what changed
+    and never takes one trial's result for another's."""
+    flown = {"mission": spec.mission, "iterations": spec.iterations, "plant": spec.plant, "connect": spec.connect,
+             "wind": spec.wind, "seed": spec.seed, "trial": trial}
+    return "trial-" + hashlib.sha256(json.dumps(flown, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def finished(folder: Path) -> dict | None:
-    """The row a trial already wrote, or None: a trial without one is flown (again)."""
+    """The row a trial already wrote, or None: a trial without a row as this release writes it
+    is flown (again)."""
     try:
         row = json.loads((folder / RESULT_FILE).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
-    return row if isinstance(row, dict) and "trial" in row else None
+    if not isinstance(row, dict) or row.get("trial") != folder.name:
+        return None
+    mse = row.get("mse")
+    numbers = isinstance(mse, list) and all(isinstance(m, (int, float)) and not isinstance(m, bool) for m in mse)
+    texts = all(isinstance(row.get(k), (str, type(None))) for k in ("error", "stop", "stop_reason", "run_dir"))
+    figures = all(isinstance(row.get(k), (int, float, type(None))) and not isinstance(row.get(k), bool)
+                  for k in ("rms_continuous", "lag_s", "floor_hover", "floor_flights", "wall_s"))
+    return row if numbers and texts and figures and isinstance(row.get("exit_code"), int) else None
 
 
 def run_trial(spec: Spec, trial: dict[str, Any], folder: Path, on_iteration=lambda info: None,
