@@ -8,8 +8,10 @@ tuned settings.
    at 1 and 0.5 wp/s, as a multiple of the in-process noise floor (4 flights of one table, as
    benchmarks/learning_in_process.py measures it); and one trial's MSE list against `fly --plant
    in-process` with the same seed and settings (every digit).
-2. benchmarks/sweeps/throughput.yaml (12 sessions) with --workers 1, then --workers 2: the trials
-   per minute of each (the trials' phase, from Ray's start to the last result) and their ratio.
+2. benchmarks/sweeps/throughput.yaml (36 sessions) with --workers 1, then --workers 2: the trials
+   per minute of each (the trials' phase, from Ray's start to the last result) and their ratio;
+   beside it the machine's own: the same sessions as plain `fly` processes, one stream of 8
+   against two at once (what two cores give two independent processes here).
 3. benchmarks/sweeps/tune_fast.yaml: Ray Tune (ASHA) over lemniscate-fast's gain and low-pass,
    ranked by how fast a configuration learns (the sum of its session's MSE); its best against the
    mission's own settings flown with the same seed, by that sum and by the last flight's MSE.
@@ -33,6 +35,14 @@ from learning_in_process import floor
 REPO = Path(__file__).resolve().parents[1]
 SPECS = Path(__file__).resolve().parent / "sweeps"
 FLEW = re.compile(r"flew (\d+) trials in ([\d.]+) s")
+# One stream of 8 sessions as throughput.yaml's, each its own `fly` process, one after the other.
+PLAIN_STREAM = """
+import subprocess, sys
+for seed in range(8):
+    subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--plant", "in-process", "--iterations", "2",
+                    "--seed", str(seed), "--out", sys.argv[1], "--quiet", "--no-report"], check=True,
+                   stdout=subprocess.DEVNULL)
+"""
 
 
 def sweep(spec: str, out: Path, *extra: str) -> tuple[list[dict], str, float]:
@@ -80,6 +90,17 @@ def throughput(folder: Path) -> None:
         print(f"{workers} worker{'s' if workers > 1 else ''}: {count} trials in {float(seconds):.1f} s "
               f"({rates[workers]:.1f} trials per minute; {wall:.1f} s with Ray's start)", flush=True)
     print(f"2 workers against 1: {rates[2] / rates[1]:.2f}x the trials per minute", flush=True)
+    plain = {}
+    for streams in (1, 2):
+        started = time.monotonic()
+        flying = [subprocess.Popen([sys.executable, "-c", PLAIN_STREAM, str(folder / f"plain-{streams}-{i}")],
+                                   cwd=REPO) for i in range(streams)]
+        for process in flying:
+            process.wait()
+        plain[streams] = 8 * streams / (time.monotonic() - started) * 60
+    print("without Ray, 2 streams of 8 plain fly processes against 1: "
+          f"{plain[2] / plain[1]:.2f}x the sessions per "
+          f"minute ({plain[1]:.1f} and {plain[2]:.1f})", flush=True)
 
 
 def tune(folder: Path) -> None:
