@@ -282,6 +282,9 @@ def test_gain_and_set_change_a_mission_s_keys_checked_as_the_file_s_own(capsys):
     tuned = check_json(capsys, "lemniscate", "--law", "norm-optimal", "--gain", "0.3",
                        "--set", "learning.options.weight=0.05", "--set", "timing.hover_after=1.5")
     assert (tuned["law"], tuned["gain"], tuned["options"]["weight"]) == ("norm-optimal", [0.3, 0.3, 0.0, 0.0], 0.05)
+    # null is the default, for a law's option as for a mission key.
+    assert check_json(capsys, "lemniscate", "--law", "norm-optimal", "--set",
+                      "learning.options.weight=null")["options"]["weight"] == 0.01
     # Set on the command line, a gain stays what it was set to whatever the law.
     assert check_json(capsys, "lemniscate", "--set", "learning.gain=[0.1, 0.1, 0, 0]", "--law",
                       "norm-optimal")["gain"] == [0.1, 0.1, 0.0, 0.0]
@@ -291,7 +294,9 @@ def test_gain_and_set_change_a_mission_s_keys_checked_as_the_file_s_own(capsys):
                        (["--set", "timing"], "--set timing: give KEY.PATH=VALUE"),
                        (["--set", "frame.x=1"], "--set frame.x=1: frame is not a section of keys"),
                        (["--set", "learning.gain=!!python/object:os.system x"], "could not determine a constructor"),
-                       (["--set", "timing.lead=0.2"], "--set timing.lead=0.2: timing.lead: 0.2 s: a held row")):
+                       (["--set", "timing.lead=0.2"], "--set timing.lead=0.2: timing.lead: 0.2 s: a held row"),
+                       (["--set", "learning.iterations=010"], "'010' reads as 8 in YAML 1.1 (octal)"),
+                       (["--set", "timing.hover_after=1:30"], "'1:30' reads as 90 in YAML 1.1 (base 60)")):
         code, out, err = run(capsys, "check", "lemniscate", *argv)
         assert code == 2 and out == "" and says in one_line(err, "check"), err
 

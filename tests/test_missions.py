@@ -513,6 +513,14 @@ def test_python_tags_are_refused_and_nothing_runs(tmp_path, old, new, key):
 # ---- 4. command line --------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("written, read", [("010", 8), ("1:30", 90), ("-0_7", -7)])
+def test_numbers_yaml_1_1_reads_as_another_number_are_refused(tmp_path, written, read):
+    text = edit(T, "hover_after: 2.0", f"hover_after: {written}")
+    message = mission_error(write(tmp_path, text))
+    assert f"timing.hover_after: '{written}' reads as {read} in YAML 1.1" in message, message
+    assert load_mission(str(write(tmp_path, edit(T, "hover_after: 2.0", "hover_after: 0.5"), "ok.yaml")))
+
+
 def test_cli_missions_lists_every_bundled_mission(capsys):
     assert cli.main(["missions"]) == 0
     out = capsys.readouterr().out
@@ -525,10 +533,9 @@ def test_cli_missions_lists_every_bundled_mission(capsys):
     for column in ("rows", " s ", "wp/s"):  # the columns line up
         assert len({line.index(column) + len(column) for line in lines}) == 1, column
     for line in lines:  # descriptions end on a whole word (or ...), never cut inside one
-        description = line.split("  ")[-1]
-        assert description.endswith(" ...") or description == description.rstrip(), line
-        words = set(" ".join(m.description.split()) for m in map(load_mission, BUNDLED))
-        assert description.removesuffix(" ...") in " ".join(words), line
+        name, description = line.split()[0], re.split(r"\s{2,}", line, maxsplit=5)[5].removesuffix(" ...")
+        full = " ".join(load_mission(name).description.split())
+        assert full.startswith(description) and full[len(description):][:1] in ("", " ", "."), line
 
 
 def test_cli_check_prints_the_summary(capsys):

@@ -113,8 +113,9 @@ class Law:
 
     @classmethod
     def from_options(cls, given: dict | None) -> "Law":
-        """The law with `given` options, the others at their defaults; LawError naming the first bad one."""
-        given = dict(given or {})
+        """The law with `given` options, the others (and those given as null) at their defaults;
+        LawError naming the first bad one."""
+        given = {name: value for name, value in (given or {}).items() if value is not None}  # null: the default
         declared = {o.name: o for o in cls.options()}
         unknown = sorted(set(given) - set(declared), key=str)
         if unknown:

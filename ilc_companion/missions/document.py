@@ -91,6 +91,14 @@ class Document:
         if isinstance(value, int) and value.bit_length() > 1024:  # beyond any float; str() of it may fail
             raise MissionError(f"{self.source}:{line}: {self._where(path)}: expected a finite number, "
                                f"got a too large integer {shown}")
+        if node.style is None and isinstance(value, (int, float)) and not isinstance(value, bool):
+            digits = text.replace("_", "").lstrip("+-")
+            if ":" in digits or (len(digits) > 1 and digits[0] == "0" and digits[1].isdigit()):
+                # YAML 1.1 (PyYAML) reads 1:30 as 90 (base 60) and 010 as 8 (octal): never what a mission means
+                meant = "" if ":" in digits else f" or {text.replace('0', '', 1)}"
+                raise MissionError(f"{self.source}:{line}: {self._where(path)}: {shown} reads as {value} in YAML 1.1 "
+                                   f"({'base 60' if ':' in digits else 'octal'}): write the number as you mean it "
+                                   f"({value}{meant}), or quote it if it is text")
         return value
 
     def _build_collection(self, node, path, loader):

@@ -70,7 +70,7 @@ class Override:
         try:
             data = Document(value, Path("VALUE")).data
         except MissionError as problem:
-            raise MissionError(f"{label}: {str(problem).split(': ', 1)[-1]}") from None
+            raise MissionError(f"{label}: {str(problem).split(': ', 1)[-1].removeprefix('(top level): ')}") from None
         return cls(tuple(part.strip() for part in path), data, label)
 
     def __str__(self) -> str:
