@@ -187,6 +187,16 @@ def test_a_trial_of_plant_mavlink_flies_its_own_bundled_sitl_as_fly_does(tmp_pat
     assert row["mse"] == [0.016033367332622016, 0.010232964560207192]  # the seed's session in exact lockstep
 
 
+@pytest.mark.slow  # waits out the trial's --timeout
+def test_a_trial_whose_vehicle_never_answers_is_a_row_with_that_error(tmp_path):
+    text = SPEC.replace("plant: in-process", f"plant: connect\nconnect: [udpin:127.0.0.1:{_free_port()}]\n"
+                                              f"timeout: 2").replace("law: [p-type, norm-optimal]", "law: [p-type]")
+    spec = load_spec(write(tmp_path, text))
+    row = run_trial(spec, spec.trials()[0], tmp_path / "trial", vehicle=spec.connect[0])
+    assert row["exit_code"] == 1 and row["mse"] == [] and row["run_dir"] is None
+    assert "heartbeat" in row["error"] and (tmp_path / "trial" / "result.json").is_file(), row["error"]
+
+
 def sweep(*argv, timeout=600, cwd=REPO, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "ilc_companion.cli", "sweep", *argv], capture_output=True, text=True,
                           timeout=timeout, cwd=cwd, **kwargs)

@@ -5,6 +5,7 @@ the line of every key (the mission reader's), each key declared as a Setting.
     iterations: 3                # learning iterations per trial (default: the mission's)
     plant: in-process            # in-process | mavlink (the bundled SITL, one per trial) | connect
     connect: [udpin:0.0.0.0:14540]   # plant connect: the vehicles, each flies one trial at a time
+    timeout: 60                  # s each trial waits for its vehicle (fly --timeout)
     search: grid                 # grid: every combination; random: `draws` of them; tune: Ray Tune
     rank_by: mse-last            # mse-last | mse-best | mse-at-K | mse-sum | rms-last: what ranks them
     axes:
@@ -16,6 +17,7 @@ the line of every key (the mission reader's), each key declared as a Setting.
 
 from __future__ import annotations
 
+import importlib
 import itertools
 import json
 import math
@@ -42,6 +44,7 @@ KEYS = {s.name: s for s in (
             default_text="the mission's"),
     Setting("plant", "str", "in-process", choices=PLANTS, help="what flies each trial"),
     Setting("connect", "texts", (), help="with plant connect: the vehicles, each flies one trial at a time"),
+    Setting("timeout", "positive", 60.0, "s", "what each trial waits for its vehicle, as fly --timeout", high=3600.0),
     Setting("search", "str", "grid", choices=SEARCHES, help="every combination, random draws, or Ray Tune"),
     Setting("draws", "int", 10, help="random: how many configurations are drawn", low=1, high=MAX_TRIALS),
     Setting("random_seed", "int", 0, help="random and tune: the seed of the draws", low=0),
@@ -89,6 +92,7 @@ class Spec:
     wind: str
     seed: int
     axes: tuple[Axis, ...]
+    timeout: float = 60.0
     samples: int = 8
     grace: int = 1
     scheduler: str = "asha"
@@ -170,7 +174,8 @@ def _parse(text: str, source: Path) -> Spec:
     _check_winds(doc, read["wind"], next((a for a in axes if a.name == "wind"), None))
     spec = Spec(source, mission, None if read["iterations"] < 0 else read["iterations"], read["plant"],
                 tuple(read["connect"]), read["search"], read["draws"], read["random_seed"], read["rank_by"],
-                read["wind"], read["seed"], axes, read["samples"], read["grace"], read["scheduler"], text)
+                read["wind"], read["seed"], axes, read["timeout"], read["samples"], read["grace"], read["scheduler"],
+                text)
     if spec.search == "grid" and math.prod(len(a.values) for a in axes) > MAX_TRIALS:
         raise doc.error(("axes",), f"the grid has {math.prod(len(a.values) for a in axes)} trials, over "
                                    f"{MAX_TRIALS}: use search: random with draws")
@@ -208,9 +213,10 @@ def _check_no_axis_sets_another(doc: Document, axes: tuple[Axis, ...]) -> None:
 
 
 def _check_winds(doc: Document, wind: str, axis: Axis | None) -> None:
-    """The bundled SITL's profiles, where this copy has the SITL (the companion never needs it)."""
+    """The bundled SITL's profiles, where this copy has the SITL: looked up as `fly --plant
+    in-process` loads it, by name at run time (the companion never depends on it)."""
     try:
-        from sitl.profiles import PROFILES
+        PROFILES = importlib.import_module("sitl.profiles").PROFILES
     except ImportError:
         return
     for path, value in [(("wind",), wind)] + [(("axes", "wind", i), v) for i, v in enumerate(axis.values if axis
@@ -296,7 +302,7 @@ def _plain(value: Any) -> bool:
 def fly_arguments(spec: Spec, trial: dict[str, Any], out: Path, vehicle: str | None = None) -> list[str]:
     """The `fly` command line of one trial: its run directory goes under `out`; `vehicle` the
     --connect of plant connect."""
-    argv = ["--mission", spec.mission, "--out", str(out), "--no-report", "--quiet",
+    argv = ["--mission", spec.mission, "--out", str(out), "--no-report", "--quiet", "--timeout", repr(spec.timeout),
             "--wind", str(trial.get("wind", spec.wind)), "--seed", str(trial.get("seed", spec.seed))]
     if spec.plant == "in-process":
         argv += ["--plant", "in-process"]
