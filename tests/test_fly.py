@@ -186,6 +186,9 @@ def position_gaps(tlog: Path) -> list[float]:
     return [later - earlier for earlier, later in zip(stamps, stamps[1:]) if later - earlier > 0.3]
 
 
+# The ground station's command races the paced SITL on the wall clock: on a loaded machine it may
+# land after the companion's re-ask, which then comes 0.4 s later again (CI saw 0.8 s gaps).
+@pytest.mark.alone
 def test_a_position_stream_turned_off_is_asked_for_again(tmp_path):
     """A ground station switches LOCAL_POSITION_NED off once mid-flight: the companion asks for it
     again and flies on (it used to stop with 'telemetry stalled')."""
