@@ -286,8 +286,6 @@ def failure_kind(problem: BaseException) -> str:
     """What failed, in a word a script can act on: input (a bad argument, file or run directory,
     said before anything flew), guard (a safety limit stopped a flight or refused a table), vehicle
     (it refused, disarmed or was taken over), link (it stopped answering), disk, interrupted."""
-    from .session import SessionError
-
     if isinstance(problem, KeyboardInterrupt):
         return "interrupted"
     if isinstance(problem, BadInput):
@@ -578,6 +576,10 @@ def sweep(args: argparse.Namespace) -> int:
         return 1
     except KeyboardInterrupt:  # Ctrl-C, SIGTERM (Ray may hand it on as a plain KeyboardInterrupt)
         signals.hold()
+        code = signals.exit_code if signals.received is not None else 130
+        if plan is None:  # before any trial was planned: nothing flew
+            print("ilc-companion sweep: interrupted before any trial flew", file=sys.stderr)
+            return code
         if spec.search == "tune":
             from .sweep.tune import finished_rows
 
@@ -589,7 +591,7 @@ def sweep(args: argparse.Namespace) -> int:
         if done:
             results.write_results(spec, done, out)
         print(f"ilc-companion sweep: interrupted; {said}", file=sys.stderr)
-        return signals.exit_code if signals.received is not None else 130
+        return code
     signals.hold()
     written = results.write_results(spec, rows, out)
     best = results.configurations(spec, rows)
