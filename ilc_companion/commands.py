@@ -26,7 +26,7 @@ from .link import BACKENDS, Connection, LinkError, open_link, parse_connection
 from .plant import FlightAborted
 from .missions import Mission, MissionError, Override, bundled_missions, fields_table, load_mission
 from .progress import Progress, format_floor, format_mse, one_line
-from . import laws
+from . import feasibility, laws
 from .report import ReportError, write_report
 from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, atomic_write, unused_path
 from .session import Session, SessionError
@@ -107,6 +107,9 @@ def add_check_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("mission", nargs="?", help="mission name or path to a YAML file")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     _add_law_argument(parser)
+    parser.add_argument("--vehicle", choices=tuple(feasibility.VEHICLE_CLASSES),
+                        help="predict the first flight on this class of vehicle only (default: each of them); "
+                             "the prediction is a linear model of its loops, without wind")
     parser.add_argument("--fields", action="store_true",
                         help="print every key a mission file may hold (unit, default, allowed values), each shape's "
                              "parameters and each law's options, as Markdown tables")
@@ -436,6 +439,8 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
                 stack.enter_context(run.lock())
                 progress.message(f"run directory {run_dir}")
                 session = Session(mission, run, iterations, seeds=seeds, vehicle=vehicle)
+            if not session.records:
+                _warn_if_first_flight_breaks(mission, plant, args, progress)
             session.fly(plant, progress)
         finally:
             signals.hold()
@@ -489,6 +494,19 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
     link.connect(args.timeout)
     link.wait_position(args.timeout)  # a vehicle that cannot tell where it is leaves no run directory
     return Flight(link, mission, progress, connect_timeout=args.timeout), vehicle, seeds
+
+
+def _warn_if_first_flight_breaks(mission: Mission, plant, args, progress: Progress) -> None:
+    """Before take-off: say so if the first flight is predicted to break its tracking-error limit on
+    this vehicle's class (the bundled SITL's Mambo, or the autopilot it turned out to be)."""
+    if args.plant == "in-process" or args.connect is None:
+        name = "mambo"
+    else:
+        name = plant.link.status.autopilot  # px4 | ardupilot | unknown: a vehicle of no known class
+    vehicle = feasibility.VEHICLE_CLASSES.get(name)
+    why = vehicle and feasibility.warning(mission, vehicle)
+    if why:
+        progress.message(f"warning: {why}; flying it anyway: the limit stops it if so")
 
 
 def _in_process_plant(args, mission):
@@ -674,9 +692,16 @@ def check(args: argparse.Namespace) -> int:
         print(f"ilc-companion check: {one_line(str(problem))}", file=sys.stderr)
         return 2
     summary = mission.summary()
+    classes = [feasibility.VEHICLE_CLASSES[args.vehicle]] if args.vehicle else feasibility.VEHICLE_CLASSES.values()
+    predictions = [feasibility.predict_first_flight(mission, vehicle) for vehicle in classes]
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps({**summary, "first_flight": [p.to_json() for p in predictions]}))
     else:
         for key, value in summary.items():
             print(f"{key:14s} {value}")
+        for p in predictions:
+            print(f"{'first_flight':14s} {p.line()}")
+    for p in predictions:
+        if p.breaks:
+            print(f"ilc-companion check: warning: {feasibility.warning(mission, p.vehicle)}", file=sys.stderr)
     return 0

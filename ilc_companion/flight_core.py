@@ -53,7 +53,8 @@ class TrackingErrorLimit:
             where = [round(float(v), 2) for v in position]
             return f"the vehicle reported a position that is not finite at row {row} (NED {where}): its estimate failed"
         if error > self.limit:
-            return f"tracking error {error:.2f} m at row {row} is over the mission's max_tracking_error {self.limit} m"
+            return (f"tracking error {error:.2f} m at row {row} is over the mission's safety.max_tracking_error "
+                    f"{self.limit} m")
         return None
 
 

@@ -42,7 +42,7 @@ def test_tracking_error_over_the_limit_aborts_then_lands_or_returns(tmp_path, ac
                      "--iterations", "0", "--out", str(tmp_path / "runs"), "--quiet", timeout=180)
         final = settled_end(sitl)
     assert result.returncode == 1
-    assert "over the mission's max_tracking_error 0.15 m" in result.stderr.strip().splitlines()[-1]
+    assert "over the mission's safety.max_tracking_error 0.15 m" in result.stderr.strip().splitlines()[-1]
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
     # What the link saw, not what was planned: the mode sequence below tells land from return.
     assert summary["stop_reason"].startswith("aborted: tracking error")

@@ -25,7 +25,7 @@ def test_the_tracking_error_limit_breaks_only_beyond_it_and_names_row_and_limit(
     check = TrackingErrorLimit(0.8)
     assert check.broken(np.zeros(3), np.array([0.79, 0.0, 0.0, 1.0]), 3) is None  # yaw is not a distance
     said = check.broken(np.zeros(3), np.array([0.6, 0.6, 0.0]), 7)
-    assert said == "tracking error 0.85 m at row 7 is over the mission's max_tracking_error 0.8 m"
+    assert said == "tracking error 0.85 m at row 7 is over the mission's safety.max_tracking_error 0.8 m"
 
 
 def test_a_position_that_is_not_finite_breaks_the_flight():
@@ -102,7 +102,7 @@ def flown_in_process(mission, during_stream=None, phase="stream"):
 
 @pytest.mark.sitl
 @pytest.mark.parametrize("old, new, said", [
-    ("max_tracking_error: 1.0", "max_tracking_error: 0.1", "over the mission's max_tracking_error 0.1 m"),
+    ("max_tracking_error: 1.0", "max_tracking_error: 0.1", "over the mission's safety.max_tracking_error 0.1 m"),
     ("fence: {min: [-2.0, -2.0, 0.3], max: [2.0, 2.0, 2.2]}", "fence: {min: [-1.01, -0.6, 0.3], max: [1.01, 0.6, 2.2]}",
      "the vehicle left the fence at row"),
 ])
