@@ -504,7 +504,7 @@ def _warn_if_first_flight_breaks(mission: Mission, plant, args, progress: Progre
     else:
         name = plant.link.status.autopilot  # px4 | ardupilot | unknown: a vehicle of no known class
     vehicle = feasibility.VEHICLE_CLASSES.get(name)
-    why = vehicle and feasibility.warning(mission, vehicle)
+    why = vehicle and feasibility.warning(mission, feasibility.predict_first_flight(mission, vehicle))
     if why:
         progress.message(f"warning: {why}; flying it anyway: the limit stops it if so")
 
@@ -703,5 +703,5 @@ def check(args: argparse.Namespace) -> int:
             print(f"{'first_flight':14s} {p.line()}")
     for p in predictions:
         if p.breaks:
-            print(f"ilc-companion check: warning: {feasibility.warning(mission, p.vehicle)}", file=sys.stderr)
+            print(f"ilc-companion check: warning: {feasibility.warning(mission, p)}", file=sys.stderr)
     return 0

@@ -147,16 +147,15 @@ def advice(mission: Mission, prediction: Prediction) -> str:
     return "; or ".join(fixes)
 
 
-def warning(mission: Mission, vehicle: VehicleClass) -> str | None:
-    """One line saying the first flight is predicted to abort on `vehicle`, and what to change; None
-    if it keeps within its limit."""
-    p = predict_first_flight(mission, vehicle)
+def warning(mission: Mission, p: Prediction) -> str | None:
+    """One line saying the first flight is predicted (`p`) to abort, and what to change; None if it
+    keeps within its limit."""
     if not p.breaks:
         return None
     lag = f"{p.lag:.2f} s behind the path, " if p.lag is not None else ""
     speed = f" at {p.speed:g} of its speed" if p.speed != 1.0 else ""
     return (f"the first flight{speed} is predicted to break safety.max_tracking_error {p.limit:g} m at row {p.row} "
-            f"({p.at:.1f} s in) on {vehicle.what} ({lag}{p.largest:.2f} m off at most; a linear model's estimate, "
+            f"({p.at:.1f} s in) on {p.vehicle.what} ({lag}{p.largest:.2f} m off at most; a linear model's estimate, "
             f"without wind): {advice(mission, p)}")
 
 
@@ -183,22 +182,34 @@ def _streamed(mission: Mission, table: np.ndarray, schedule: RowSchedule, moving
 def _respond(vehicle: VehicleClass, start: np.ndarray, setpoint: np.ndarray, velocity: np.ndarray,
              acceleration: np.ndarray) -> np.ndarray:
     """Positions at the end of each STEP, from a hover at `start`, the setpoint held over each
-    step: the exact response of the linear loops (each axis its own), by their discrete form."""
+    step: the exact response of the linear loops (each axis its own, about the hover), as the
+    input convolved with the loops' response to one step of it (by FFT: a long flight is 10^5 steps)."""
     positions = np.empty_like(setpoint)
     for axis in range(3):
         loops = vehicle.vertical if axis == 2 else vehicle.horizontal
         kp, tau, lag = loops.position_gain, loops.velocity_time_constant, loops.acceleration_time_constant
-        # State (x, v, a): x' = v, v' = a, a' = (a_cmd - a) / lag, where
+        # State (x, v, a) about the hover: x' = v, v' = a, a' = (a_cmd - a) / lag, where
         # a_cmd = (kp (sp - x) + v_ff - v) / tau + a_ff.
         system = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-kp / (tau * lag), -1.0 / (tau * lag), -1.0 / lag]])
-        transition, gain = _discrete(system, STEP)
-        drive = (kp * setpoint[:, axis] + velocity[:, axis]) / (tau * lag) + acceleration[:, axis] / lag
-        state = np.array([float(start[axis]), 0.0, 0.0])
-        out = positions[:, axis]
-        for i, u in enumerate(drive.tolist()):
-            state = transition @ state + gain * u
-            out[i] = state[0]
+        drive = (kp * (setpoint[:, axis] - start[axis]) + velocity[:, axis]) / (tau * lag) + acceleration[:, axis] / lag
+        response = _step_response(system, len(drive))
+        size = 1 << (len(drive) + len(response)).bit_length()  # a power of two: the FFT's fastest
+        swept = np.fft.irfft(np.fft.rfft(drive, size) * np.fft.rfft(response, size), size)[:len(drive)]
+        positions[:, axis] = start[axis] + swept
     return positions
+
+
+def _step_response(system: np.ndarray, most: int) -> np.ndarray:
+    """x after k + 1 steps (k = 0, 1, ...) for a unit input held over the first step only, from
+    rest: the loops' memory, up to `most` steps or until it has died away."""
+    transition, gain = _discrete(system, STEP)
+    out, state = [], gain
+    for _ in range(most):
+        out.append(state[0])
+        if len(out) % 100 == 0 and np.abs(state).max() < 1e-13 * max(abs(v) for v in out):
+            break
+        state = transition @ state
+    return np.array(out)
 
 
 def _discrete(system: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
