@@ -39,10 +39,19 @@ def build_parser() -> argparse.ArgumentParser:
     commands.add_fly_arguments(fly)
     fly.set_defaults(handler=commands.fly)
 
-    report = sub.add_parser("report", help="write plots and a Markdown report of a run directory",
-                            description="Plots like the seed's Figures 9-11 (MSE per iteration, top view, per-axis "
-                                        "position and error) and report.md, into RUN_DIR/report/.")
-    report.add_argument("run_dir", metavar="RUN_DIR")
+    report = sub.add_parser(
+        "report", help="write plots and a Markdown report of a run directory, or compare runs",
+        description="One run: figures of every iteration (MSE and its x, y, z terms with the noise floor, top view, "
+                    "tracking error over time, per-axis position and row error, the learned correction u_k - r, "
+                    "yaw where the mission turns), report.md and iterations.csv, into RUN_DIR/report/; a flight "
+                    "that did not finish (an abort) is drawn from its recording. Several runs: their MSE curves "
+                    "overlaid and a table side by side, into --out.")
+    report.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    report.add_argument("--iterations", metavar="LIST",
+                        help="the flights a run's figures draw: 0,3,5 or 0-2,5 (default: all of them)")
+    report.add_argument("--out", metavar="DIR",
+                        help="where to write: one run's report (default RUN_DIR/report), or several runs' "
+                             "comparison (default beside the first run, comparison-RUN1-vs-RUN2)")
     report.set_defaults(handler=commands.report)
 
     sweep = sub.add_parser("sweep", help="fly many learning sessions (laws, gains, seeds, winds, ...) as Ray tasks",

@@ -27,7 +27,8 @@ from .plant import FlightAborted
 from .missions import Mission, MissionError, Override, bundled_missions, fields_table, load_mission
 from .progress import Progress, format_floor, format_mse, one_line
 from . import laws
-from .report import ReportError, write_report
+from .comparison import write_comparison
+from .report import ReportError, parse_iterations, write_report
 from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, atomic_write, unused_path
 from .session import Session, SessionError
 
@@ -630,12 +631,20 @@ def _keep_spec(out: Path, text: str) -> None:
 
 
 def report(args: argparse.Namespace) -> int:
+    """One run's report, or several runs compared."""
+    out = Path(args.out) if args.out else None
     try:
-        out = write_report(Path(args.run_dir))
+        if len(args.run_dirs) == 1:
+            written = write_report(Path(args.run_dirs[0]), parse_iterations(args.iterations), out) / "report.md"
+        elif args.iterations is not None:
+            raise ReportError("--iterations chooses the figures of one run's report; a comparison shows every "
+                              "iteration of each run: leave it out, or report one run")
+        else:
+            written = write_comparison([Path(r) for r in args.run_dirs], out) / "comparison.md"
     except ReportError as problem:
         print(f"ilc-companion report: {one_line(str(problem))}", file=sys.stderr)
         return 2
-    print(out / "report.md")
+    print(written)
     return 0
 
 

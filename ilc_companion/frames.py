@@ -103,3 +103,11 @@ def enu_to_frame(point_enu, frame: str) -> tuple[float, float, float]:
     """An ENU point read back from a recording, in the mission frame."""
     x, y, z = (float(v) for v in point_enu)
     return (x, y, z) if frame == "enu" else tuple(float(v) for v in swap_positions((x, y, z)))
+
+
+def yaw_from_enu_quaternion(orientation: dict, frame: str) -> float:
+    """The heading (radians, mission frame) of an ENU/FLU orientation quaternion read back from a
+    recording (enu_attitude_quaternion's inverse, for the yaw alone)."""
+    x, y, z, w = (float(orientation[k]) for k in "xyzw")
+    yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return float(wrap_angle(yaw_enu)) if frame == "enu" else float(yaw_swap(yaw_enu))

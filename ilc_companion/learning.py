@@ -63,6 +63,12 @@ def mean_square_error(errors: np.ndarray) -> float:
     return float(np.mean(np.asarray(errors, dtype=float)[:, :3] ** 2))
 
 
+def mean_square_terms(errors: np.ndarray) -> np.ndarray:
+    """The MSE's x, y and z terms: each axis's squared row error, meaned over the rows and divided
+    by three, so that the three add up to `mean_square_error` (what the report draws per axis)."""
+    return np.mean(np.asarray(errors, dtype=float)[:, :3] ** 2, axis=0) / 3.0
+
+
 def yaw_rms(reference: np.ndarray, positions: np.ndarray) -> float | None:
     """rad: the root mean square over the rows of the heading's error, or None if not measured."""
     positions = np.asarray(positions, dtype=float)

@@ -411,6 +411,10 @@ class RunDirectory:
         _write_rows(path, samples, frame)
         return path
 
+    def recording_path(self, k: int) -> Path:
+        """Flight k's MCAP recording (written while it flies: one that did not finish is there too)."""
+        return self.path / "flights" / f"flight_{k:03d}.mcap"
+
     def session_log(self, k: int) -> Path:
         """The link log of one `fly`, from flight k on: a new file per attempt."""
         return unused_path(self.path / "flights" / f"link_from_{k:03d}.tlog")
@@ -418,7 +422,8 @@ class RunDirectory:
     def new_flight_files(self, k: int) -> FlightFiles:
         """Flight k's recording and link log, to be written: files an attempt at flight k left when
         it never finished are kept, set aside as *.unfinished.*, with their recovered copies."""
-        mcap, tlog = (self.path / "flights" / f"flight_{k:03d}{ext}" for ext in (".mcap", ".tlog"))
+        mcap = self.recording_path(k)
+        tlog = mcap.with_suffix(".tlog")
         for left in (mcap, tlog):
             if left.exists():
                 aside = unused_path(left.with_name(f"{left.stem}.unfinished{left.suffix}"))
