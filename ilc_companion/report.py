@@ -205,7 +205,8 @@ def _recording(run_dir: Path, name: str | None, frame: str, notes: list[str], wh
                      f"over time is not drawn.")
         return None
     if not len(recording.times):
-        notes.append(f"{what}: {name} holds no pose while the table streamed: its path over time is not drawn.")
+        notes.append(f"{what}: {name} holds no pose while the table streamed (an empty or damaged recording): its "
+                     f"path over time is not drawn.")
         return None
     return recording
 

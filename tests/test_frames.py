@@ -52,3 +52,13 @@ def test_a_heading_interpolated_through_180_degrees_turns_the_short_way():
     assert abs(abs(halfway) - np.pi) < 1e-9
     assert angle_difference(np.pi, -np.pi) == 0.0 and abs(angle_difference(-3.1, 3.1) - (2 * np.pi - 6.2)) < 1e-12
     assert angle_difference(0.0, np.pi) == np.pi  # half a turn is +pi, in (-pi, pi]
+
+
+@given(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-10, 10))
+def test_a_recorded_attitude_gives_back_its_heading_in_either_frame(roll, pitch, yaw_ned):
+    from ilc_companion.frames import angle_difference, yaw_from_enu_quaternion, yaw_from_ned
+
+    q = enu_attitude_quaternion(roll, pitch, yaw_ned)  # what a recording keeps of a report
+    for frame in ("enu", "ned"):
+        heading = yaw_from_enu_quaternion(q, frame)
+        assert abs(angle_difference(heading, yaw_from_ned(yaw_ned, frame))) < 1e-9
