@@ -684,7 +684,7 @@ def _unfinished_lines(view: RunView) -> list[str]:
     rows = len(view.mission.rows)
     said = f"Flight {flight.index} (table `{flight.table_name}`) did not finish: {view.summary.stop_reason}."
     if flight.recording is None:
-        return ["## The flight that did not finish", "", said + " Its recording cannot be read, so what it flew "
+        return ["## The flight that did not finish", "", said + " Its recording holds nothing of its stream, so what it flew "
                 "is not drawn.", ""]
     times, distance = _distance(view, flight)
     reached = int(flight.recording.rows.max()) if len(flight.recording.rows) else None
@@ -771,6 +771,9 @@ def write_report(run_dir: Path, iterations: list[int] | None = None, out: Path |
             raise ReportError(f"{problem} (recordings cut short were recovered as "
                               f"{', '.join(str(p.relative_to(run_dir)) for p in recovered)})") from None
         raise
+    if recovered:
+        view.notes.append("recordings a kill cut short were recovered as complete, indexed copies (the originals "
+                          "are kept): " + ", ".join(f"`{p.relative_to(run_dir)}`" for p in recovered) + ".")
     out = Path(out) if out is not None else run_dir / _REPORT_DIR
     try:
         out.mkdir(parents=True, exist_ok=True)

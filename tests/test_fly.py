@@ -153,11 +153,15 @@ def test_kill_9_mid_flight_the_vehicle_fails_safe_and_the_files_read_back(tmp_pa
     topics = collections.Counter(topic for topic, _, _ in read_messages(cut))
     assert topics["/waypoint"] >= 8 and topics["/vehicle/pose"] >= 50 * 8 and topics["/reference/path"] == 1
     assert tlog_types(run / "flights" / "flight_000.tlog")["LOCAL_POSITION_NED"] >= 50 * 8
-    # `report` makes a complete, indexed copy that mcap's own reader opens; the original is kept.
+    # `report` makes a complete, indexed copy that mcap's own reader opens; the original is kept. The
+    # flight cut short is reported from its recording.
     original = cut.read_bytes()
     report = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "report", str(run)], cwd=REPO,
                             capture_output=True, text=True, timeout=60)
-    assert report.returncode == 2 and "recovered as flights/flight_000.recovered.mcap" in report.stderr, report.stderr
+    assert report.returncode == 0 and report.stderr == "", report.stderr
+    text = (run / "report" / "report.md").read_text()
+    assert "`flights/flight_000.recovered.mcap`" in text
+    assert "Flight 0 (table `tables/u_000.csv`) did not finish" in text
     assert mcap_topics(run / "flights" / "flight_000.recovered.mcap") == topics and cut.read_bytes() == original
 
 
