@@ -684,8 +684,8 @@ def _unfinished_lines(view: RunView) -> list[str]:
     rows = len(view.mission.rows)
     said = f"Flight {flight.index} (table `{flight.table_name}`) did not finish: {view.summary.stop_reason}."
     if flight.recording is None:
-        return ["## The flight that did not finish", "", said + " Its recording holds nothing of its stream, so what it flew "
-                "is not drawn.", ""]
+        return ["## The flight that did not finish", "",
+                said + " Its recording holds nothing of its stream, so what it flew is not drawn.", ""]
     times, distance = _distance(view, flight)
     reached = int(flight.recording.rows.max()) if len(flight.recording.rows) else None
     done = 0 if flight.errors is None else len(flight.errors)
