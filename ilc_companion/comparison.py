@@ -11,7 +11,7 @@ import numpy as np
 
 from . import extras
 from .progress import format_mse
-from .report import ReportError, RunView, floor_bracket, learned_by, plant_words, read_run
+from .report import ReportError, RunView, floor_bracket, options_words, plant_words, read_run
 
 COMPARISON_NAME_LIMIT = 120  # characters of the default folder's name: runs' names joined, then cut
 
@@ -79,13 +79,15 @@ def write_comparison(run_dirs: list[Path], out: Path | None = None) -> Path:
 
 
 def _mse_figure(plt, runs: list[Compared], same: bool, out: Path) -> None:
-    fig, ax = plt.subplots(figsize=(9, 5))
+    fig, ax = plt.subplots(figsize=(9, 4.5))
     colours = plt.get_cmap("tab10")
     for i, run in enumerate(runs):
         colour = colours(i % 10)
         summary = run.view.summary
-        law = learned_by(run.view.entries[-1] if run.view.entries else None, summary).replace("**", "")
-        label = f"{run.name}: {law}; {plant_words(run.view.entries[-1] if run.view.entries else None, summary)}"
+        last = run.view.entries[-1] if run.view.entries else None
+        said = last if last is not None and last.law is not None else summary
+        # The options are in comparison.md: a legend line of them would be wider than the figure.
+        label = f"{run.name}: {said.law}, Γ = {said.gain}; {plant_words(last, summary)}"
         if run.view.entries:
             ax.semilogy(run.index, run.mse, "o-", color=colour, lw=1.6, label=label)
         else:
@@ -102,11 +104,10 @@ def _mse_figure(plt, runs: list[Compared], same: bool, out: Path) -> None:
     ax.set_ylabel("MSE of row errors [m²]")
     ax.set_title("MSE per iteration" + ("" if same else " (different missions: different paths)"))
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
     ax.text(0.99, 0.01, "bands: each run's noise floor; ×: the last finished flight before one that did not",
             transform=ax.transAxes, ha="right", va="bottom", fontsize=7, color="0.3")
-    fig.tight_layout()
-    fig.savefig(out / "mse.png", dpi=110)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=1, frameon=False)
+    fig.savefig(out / "mse.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -134,8 +135,8 @@ def _markdown(runs: list[Compared], same: bool) -> list[str]:
                                              else f"{format_mse(bracket[0])} to {format_mse(bracket[1])}")
         flights = f"{len(view.entries)}" + (" + 1 unfinished" if view.unfinished is not None else "")
         stop = str(summary.stop_reason).replace("|", "\\|")
-        lines.append(f"| `{run.name}` | {view.mission.name} | {said.law} | {said.gain} | {said.options or '–'} | "
-                     f"{plant_words(last, summary)} | {flights} | "
+        lines.append(f"| `{run.name}` | {view.mission.name} | {said.law} | {said.gain} | "
+                     f"{options_words(said.options)} | {plant_words(last, summary)} | {flights} | "
                      + (f"{best}: {format_mse(best_mse)}" if best is not None else "–")
                      + f" | {ratio} | {floor} | {stop} |")
     longest = max((max(run.index) + 1 for run in runs if run.index), default=0)

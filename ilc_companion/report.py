@@ -324,7 +324,14 @@ def learned_by(entry: IterationRecord | None, summary: Summary) -> str:
     """The law, Γ and options that learned a flight's table, as the report says it. Entries of
     releases that did not record them have the run's own (what that release knew)."""
     said = entry if entry is not None and entry.law is not None else summary
-    return f"**{said.law}**, Γ = {said.gain}" + (f", options {said.options}" if said.options else "")
+    return f"**{said.law}**, Γ = {said.gain}" + (f", options {options_words(said.options)}" if said.options else "")
+
+
+def options_words(options: dict | None) -> str:
+    """A law's options as people write them: 'lead 2, q_bandwidth 0.2' (not a Python dict)."""
+    def said(value) -> str:  # as the mission's YAML writes it
+        return str(value).lower() if isinstance(value, bool) else _fact(value)
+    return ", ".join(f"{key} {said(value)}" for key, value in (options or {}).items()) or "–"
 
 
 def plant_words(entry: IterationRecord | None, summary: Summary) -> str:
@@ -503,10 +510,12 @@ def _top_view(plt, view: RunView, colours, out: Path) -> bool:
 def _tracking_figure(plt, view: RunView, colours, out: Path) -> bool:
     fig, ax = plt.subplots(figsize=(8, 4.5))
     best = view.summary.best_iteration
+    largest = 0.0
     for flight in view.flights:
         if flight.recording is None:
             continue
         times, distance = _distance(view, flight)
+        largest = max(largest, float(distance.max()))
         rms = flight.entry.rms_continuous if flight.finished else float(np.sqrt(np.mean(distance ** 2)))
         ax.plot(times, distance * 100, lw=1 if flight.finished else 2, color=colours[flight.index],
                 label=f"{_label(flight, best)}, RMS {_figure(None if rms is None else rms * 100, '.1f')} cm")
@@ -514,8 +523,7 @@ def _tracking_figure(plt, view: RunView, colours, out: Path) -> bool:
         ax.text(0.5, 0.5, "no recording of the chosen flights holds a pose: nothing to draw", ha="center",
                 transform=ax.transAxes, color="0.3")
     limit = view.mission.safety.max_tracking_error
-    _, top = ax.get_ylim()
-    if top > 40 * limit:  # where the errors come near the limit: far below it, it would flatten them
+    if largest > 0.6 * limit:  # where the errors come near the limit: far below it, it would flatten them
         ax.axhline(limit * 100, color="tab:red", ls=":", label=f"max_tracking_error {limit:g} m (abort)")
     else:
         ax.plot([], [], color="tab:red", ls=":", label=f"max_tracking_error {limit:g} m (abort), off the scale")
@@ -631,7 +639,9 @@ def _correction_figure(plt, view: RunView, colours, out: Path, with_yaw: bool) -
         low, high = ax.get_ylim()
         if high > 0.5 * limit or low < -0.5 * limit:  # the guard, where the corrections come near it
             ax.axhline(limit, color="tab:red", ls=":", lw=1)
-            ax.axhline(-limit, color="tab:red", ls=":", lw=1, label=f"max_correction {limit / 100:g} m")
+            ax.axhline(-limit, color="tab:red", ls=":", lw=1)
+            ax.text(0.99, 0.97, f"±max_correction {limit / 100:g} m", transform=ax.transAxes, ha="right",
+                    va="top", fontsize=8, color="tab:red")
     axes[0].legend(fontsize=7, loc="best", ncol=2)
     axes[-1].set_xlabel("time since row 0 [s] (row j becomes active at j / waypoint rate)")
     fig.suptitle(f"{mission.name}: learned correction per axis, the table flown minus the reference")

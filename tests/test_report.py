@@ -133,6 +133,7 @@ def test_the_markdown_has_the_vehicle_as_a_table_not_a_raw_dict(run, capsys):
     summary["seeds"] = {"sitl_noise": 7}
     for entry in summary["iterations"]:
         entry["vehicle"], entry["seeds"] = summary["vehicle"], summary["seeds"]
+        entry["options"] = {"lead": 2, "q_bandwidth": 0.2}
     (run / "summary.json").write_text(json.dumps(summary))
     code, _, err = report(run, capsys)
     text = (run / "report" / "report.md").read_text()
@@ -140,6 +141,7 @@ def test_the_markdown_has_the_vehicle_as_a_table_not_a_raw_dict(run, capsys):
     assert "{'" not in text and "{\"" not in text  # no Python or JSON dict printed
     assert "| connection | udpin:0.0.0.0:14540 |" in text and "| signed link | yes |" in text
     assert "| bundled SITL's noise seed | 7 |" in text
+    assert "options lead 2, q_bandwidth 0.2" in text  # a law's options as words too
 
 
 def test_iterations_chooses_the_flights_drawn_and_names_the_ones_there_are(run, capsys):
@@ -274,7 +276,7 @@ def test_report_of_two_runs_writes_the_comparison_where_asked(tmp_path, capsys):
     assert "the same path" in text and "different missions" not in text
     runs = [line for line in text.splitlines() if line.startswith("| `")]
     assert len(runs) == 4  # each run in the facts table and in the MSE table
-    assert "p-type" in runs[0] and "norm-optimal" in runs[1]
+    assert "p-type" in runs[0] and "norm-optimal" in runs[1] and "{'" not in text  # options as words
     for run, line in zip((a, b), runs[2:]):
         mse = [e["mse"] for e in json.loads((run / "summary.json").read_text())["iterations"]]
         cells = [c.strip().strip("*") for c in line.strip("|").split("|")][1:]
