@@ -104,7 +104,9 @@ def _mse_figure(plt, runs: list[Compared], same: bool, out: Path) -> None:
     ax.set_ylabel("MSE of row errors [m²]")
     ax.set_title("MSE per iteration" + ("" if same else " (different missions: different paths)"))
     ax.grid(True, which="both", alpha=0.3)
-    ax.text(0.99, 0.01, "bands: each run's noise floor; ×: the last finished flight before one that did not",
+    aborted = any(run.view.unfinished is not None for run in runs)
+    ax.text(0.99, 0.01, "bands: each run's noise floor" + ("; ×: the last finished flight before one that did not"
+                                                            if aborted else ""),
             transform=ax.transAxes, ha="right", va="bottom", fontsize=7, color="0.3")
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=1, frameon=False)
     fig.savefig(out / "mse.png", dpi=110, bbox_inches="tight")

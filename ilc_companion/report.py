@@ -18,7 +18,7 @@ from mcap.exceptions import McapError
 
 from . import extras
 from .errors import BadInput
-from .frames import enu_to_frame, interpolate_angle, yaw_from_enu_quaternion
+from .frames import angle_difference, enu_to_frame, interpolate_angle, yaw_from_enu_quaternion
 from .learning import mean_square_terms, row_errors
 from .missions import Mission, MissionError, load_mission
 from .progress import format_floor, format_mse
@@ -433,7 +433,7 @@ def _has_yaw(mission: Mission, flights: list[FlightView]) -> bool:
     """Whether the mission's yaw is worth a figure: its reference turns, or a table's heading does."""
     turns = np.ptp(np.unwrap(mission.rows[:, 3])) > 1e-6
     learned = mission.learning.gain[3] != 0.0 or any(
-        np.max(np.abs(f.table[1:, 3] - mission.rows[:, 3])) > 1e-6 for f in flights)
+        np.max(np.abs(angle_difference(f.table[1:, 3], mission.rows[:, 3]))) > 1e-6 for f in flights)
     return bool(turns or learned)
 
 
@@ -622,7 +622,7 @@ def _correction_figure(plt, view: RunView, colours, out: Path, with_yaw: bool) -
         for flight in view.flights:
             correction = flight.table[1:, axis] - mission.rows[:, axis]
             if name == "yaw":
-                correction = np.degrees((correction + np.pi) % (2 * np.pi) - np.pi)
+                correction = np.degrees(angle_difference(flight.table[1:, 3], mission.rows[:, 3]))
             else:
                 correction = correction * 100
             times = np.arange(len(correction)) * flight.period
