@@ -640,8 +640,8 @@ def _correction_figure(plt, view: RunView, colours, out: Path, with_yaw: bool) -
         if high > 0.5 * limit or low < -0.5 * limit:  # the guard, where the corrections come near it
             ax.axhline(limit, color="tab:red", ls=":", lw=1)
             ax.axhline(-limit, color="tab:red", ls=":", lw=1)
-            ax.text(0.99, 0.97, f"±max_correction {limit / 100:g} m", transform=ax.transAxes, ha="right",
-                    va="top", fontsize=8, color="tab:red")
+            ax.text(0.99, 0.95 * limit, f"±max_correction {limit / 100:g} m", transform=ax.get_yaxis_transform(),
+                    ha="right", va="top", fontsize=8, color="tab:red")  # just under the upper line
     axes[0].legend(fontsize=7, loc="best", ncol=2)
     axes[-1].set_xlabel("time since row 0 [s] (row j becomes active at j / waypoint rate)")
     fig.suptitle(f"{mission.name}: learned correction per axis, the table flown minus the reference")
