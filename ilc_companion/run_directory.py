@@ -2,12 +2,17 @@
 back by `fly --resume` and `report`. Nothing here knows how a table was learned or flown.
 
     mission.yaml             copy of the mission flown
-    tables/u_000.csv ...     every waypoint table, never overwritten (mission frame, yaw in degrees):
-                             a `start` row (where the vehicle hovers still first), then the timed rows
+    tables/u_000.csv ...     every waypoint table, never overwritten: a plain CSV (pandas.read_csv reads
+                             it as is), header row,t,x,y,z,yaw_deg,frame; row 0 is the start (its `row`
+                             reads `start`, its t is empty: where the vehicle hovers still first), then
+                             one row per sample time (`row` 0, 1, ...), in the mission frame the `frame`
+                             column names, yaw in degrees. Earlier releases wrote a comment line first
+                             and the start's label in the t column: those still read.
     flights/flight_000.mcap  one MCAP recording per flight
     flights/flight_000.tlog  one MAVLink log per flight
-    flights/flight_000_rows.csv  the positions and the yaw (degrees; earlier releases: none) sampled:
-                             at the end of the hover, then of each row
+    flights/flight_000_rows.csv  the positions and the yaw (degrees; earlier releases: none) sampled at
+                             the end of the hover (row `start`), then of each row: plain CSV too,
+                             header row,x,y,z[,yaw_deg],frame (earlier releases: a comment line first)
     flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
     flights/*.unfinished.*   recordings of a flight that did not finish, set aside when it is flown again
     flights/*.recovered.mcap a complete, indexed copy of a recording cut short by a kill (--resume, report)
@@ -26,6 +31,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
 import stat
 import time
@@ -52,8 +58,9 @@ class RunDirectoryBusy(RunDirectoryError):
     pass
 
 
-TABLE_HEADER = "t,x,y,z,yaw_deg"
-ROWS_HEADER = "row,x,y,z"  # then ",yaw_deg" when the flown yaw was measured
+TABLE_COLUMNS = ("row", "t", "x", "y", "z", "yaw_deg", "frame")
+ROWS_COLUMNS = ("row", "x", "y", "z")  # then yaw_deg when the flown yaw was measured, then frame
+START = "start"  # the `row` of a table's (and a rows file's) first line: the hover before the stream
 
 
 def atomic_write(path: Path, text: str) -> None:
@@ -67,10 +74,12 @@ def atomic_write(path: Path, text: str) -> None:
 
 
 def write_table(path: Path, times: np.ndarray, table: np.ndarray, frame: str) -> None:
-    """A table (the start, then one row per sample time) as CSV; the start's time reads `start`."""
-    lines = [f"# waypoint table, frame {frame}, yaw in degrees", TABLE_HEADER]
-    for t, (x, y, z, yaw) in zip(["start"] + [f"{t:.6g}" for t in times], table):
-        lines.append(f"{t},{x:.6f},{y:.6f},{z:.6f},{np.degrees(yaw):.4f}")
+    """A table (the start, then one row per sample time) as plain CSV: row 0 is the start (`row`
+    start, no t), then rows 0, 1, ... with their sample times; yaw in degrees; the frame in each line."""
+    lines = [",".join(TABLE_COLUMNS)]
+    labels = [START] + [str(j) for j in range(len(times))]
+    for label, t, (x, y, z, yaw) in zip(labels, [""] + [f"{t:.6g}" for t in times], table):
+        lines.append(f"{label},{t},{x:.6f},{y:.6f},{z:.6f},{np.degrees(yaw):.4f},{frame}")
     if path.exists():
         raise FileExistsError(f"{path} exists: tables are never overwritten")
     atomic_write(path, "\n".join(lines) + "\n")
@@ -88,11 +97,26 @@ def unused_path(path: Path) -> Path:
 def read_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(sample times, table with its start row) of a table file. Tables of earlier releases have
     no start row: their vehicle hovered at the first timed row, which becomes the start."""
-    has_start, data = _read_rows_csv(path, columns=5)
-    table = data[:, 1:5].copy()
+    times, table, _ = read_table_file(path)
+    return times, table
+
+
+def read_table_file(path: Path) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """(sample times, table with its start row, its frame) of a table file, of this release or
+    an earlier one; the frame is None where a file of an early release did not say it."""
+    text = _run_file_text(path)
+    if text.startswith("#"):  # earlier releases: a comment line naming the frame, the start's label as its t
+        has_start, data = _read_commented_csv(path, text, columns=5)
+        match = re.match(r"#[^\n]*\bframe (\w+)", text)
+        frame = match.group(1) if match else None
+        data[:, 4] = np.radians(data[:, 4])
+        times = data[1:, 0] if has_start else data[:, 0]
+        table = data[:, 1:5]
+        return times, table if has_start else np.r_[table[:1], table], frame
+    frame, data = _read_plain_csv(path, text, (TABLE_COLUMNS,))
+    table = data[:, 2:6]
     table[:, 3] = np.radians(table[:, 3])
-    times = data[1:, 0] if has_start else data[:, 0]
-    return times, table if has_start else np.r_[table[:1], table]
+    return data[1:, 1], table, frame
 
 
 @contextlib.contextmanager
@@ -158,17 +182,17 @@ def _table_brought_along(mission: Mission) -> Path | None:
 
 
 def _write_rows(path: Path, samples: np.ndarray, frame: str) -> None:
-    """Samples of a flight (x, y, z and, if measured, yaw in radians): at the end of the hover
-    (`start`), then of each row's hold. A yaw not measured (NaN) is left out: the file then has the
-    columns of earlier releases."""
+    """Samples of a flight (x, y, z and, if measured, yaw in radians) as plain CSV: at the end of
+    the hover (`row` start), then of each row's hold. A yaw not measured (NaN) is left out: the
+    file then has no yaw_deg column, as in earlier releases."""
     samples = np.asarray(samples, dtype=float)
     with_yaw = samples.shape[1] > 3 and bool(np.all(np.isfinite(samples[:, 3])))
-    lines = [f"# reported position at the end of the hover and of each row's hold, frame {frame}"
-             + (", yaw in degrees" if with_yaw else ""), ROWS_HEADER + (",yaw_deg" if with_yaw else "")]
-    labels = ["start"] + [str(j) for j in range(len(samples) - 1)]
+    lines = [",".join(ROWS_COLUMNS + (("yaw_deg",) if with_yaw else ()) + ("frame",))]
+    labels = [START] + [str(j) for j in range(len(samples) - 1)]
     for label, sample in zip(labels, samples):
         x, y, z = sample[:3]
-        lines.append(f"{label},{x:.6f},{y:.6f},{z:.6f}" + (f",{np.degrees(sample[3]):.4f}" if with_yaw else ""))
+        lines.append(f"{label},{x:.6f},{y:.6f},{z:.6f}" + (f",{np.degrees(sample[3]):.4f}" if with_yaw else "")
+                     + f",{frame}")
     atomic_write(path, "\n".join(lines) + "\n")
 
 
@@ -176,37 +200,86 @@ def read_rows(path: Path) -> np.ndarray:
     """The samples `_write_rows` wrote, (N + 1, 4): x, y, z and yaw in radians, NaN where the file
     has no yaw (earlier releases: their yaw error counts as not measured). Files of still earlier
     releases have no start sample: their row 0 stands in for it (the vehicle had hovered at row 0)."""
-    has_start, data = _read_rows_csv(path, columns=(4, 5))
-    samples = np.c_[data[:, 1:4], np.radians(data[:, 4]) if data.shape[1] > 4 else np.full(len(data), np.nan)]
-    return samples if has_start else np.r_[samples[:1], samples]
+    text = _run_file_text(path)
+    if text.startswith("#"):  # earlier releases: a comment line first
+        has_start, data = _read_commented_csv(path, text, columns=(4, 5))
+        samples = np.c_[data[:, 1:4], np.radians(data[:, 4]) if data.shape[1] > 4 else np.full(len(data), np.nan)]
+        return samples if has_start else np.r_[samples[:1], samples]
+    _, data = _read_plain_csv(path, text, (ROWS_COLUMNS + ("frame",), ROWS_COLUMNS + ("yaw_deg", "frame")))
+    return np.c_[data[:, 1:4], np.radians(data[:, 4]) if data.shape[1] > 4 else np.full(len(data), np.nan)]
 
 
 # A run's file is a few thousand rows; anything far larger is not one (and must not fill the memory).
 RUN_FILE_LIMIT = 16 * 1024 * 1024  # bytes
 
 
-def _read_rows_csv(path: Path, columns: int | tuple[int, ...]) -> tuple[bool, np.ndarray]:
-    """(whether the first row is labelled `start`, the numbers) of a table or rows file: two header
-    lines, then one labelled row per line of `columns` finite numbers (one of them, the same on
-    every line, where several are allowed)."""
-    allowed = (columns,) if isinstance(columns, int) else tuple(columns)
-    fix = "restore it from a copy (fly writes only whole rows of finite numbers)"
+_FIX = "restore it from a copy (fly writes only whole rows of finite numbers)"
+
+
+def _run_file_text(path: Path) -> str:
+    """A run's CSV file as text, read bounded; RunFileError naming the fix."""
     try:
         with open(path, "rb") as handle:
             raw = handle.read(RUN_FILE_LIMIT + 1)
         if len(raw) > RUN_FILE_LIMIT:
-            raise RunFileError(f"{path} is over {RUN_FILE_LIMIT // 2**20} MiB: not a file fly wrote; {fix}")
-        text = raw.decode("utf-8")
+            raise RunFileError(f"{path} is over {RUN_FILE_LIMIT // 2**20} MiB: not a file fly wrote; {_FIX}")
+        return raw.decode("utf-8")
     except OSError as problem:
         raise RunFileError(f"{path}: cannot read: {problem.strerror or problem}") from None
     except UnicodeDecodeError:
-        raise RunFileError(f"{path} is not text: {fix}") from None
+        raise RunFileError(f"{path} is not text: {_FIX}") from None
+
+
+def _read_plain_csv(path: Path, text: str, headers: tuple[tuple[str, ...], ...]) -> tuple[str, np.ndarray]:
+    """(the frame, the numbers) of a table or rows file of this release: one of `headers`, then the
+    start (`row` start, its t empty: NaN), then rows 0, 1, ... of finite numbers, all in one frame.
+    The `row` column reads as its number (the start's as NaN); the frame column is left out."""
+    from .frames import FRAMES
+
+    lines = text.splitlines()
+    header = tuple(lines[0].split(",")) if lines else ()
+    if header not in headers:
+        raise RunFileError(f"{path}:1: the header is not {' or '.join(','.join(h) for h in headers)}, got "
+                           f"{lines[0][:60] if lines else ''!r}: not a table fly wrote; {_FIX}")
+    rows, frame = [], None
+    for number, line in enumerate(lines[1:], start=2):
+        if not line:
+            continue
+        cells = line.split(",")
+        label = START if not rows else str(len(rows) - 1)
+        values = []
+        if len(cells) == len(header) and cells[0] == label and (frame is None or cells[-1] == frame):
+            try:
+                values = [math.nan if not rows else float(len(rows) - 1)] + [
+                    math.nan if not rows and cell == "" and name == "t" else float(cell)
+                    for name, cell in zip(header[1:-1], cells[1:-1])]
+            except ValueError:
+                values = []
+        if not values or not all(math.isfinite(v) for v in values[1 if rows else 2 if "t" in header else 1:]):
+            raise RunFileError(f"{path}:{number}: expected row {label}: {len(header) - 2} finite numbers and the "
+                               f"frame{' ' + frame if frame else ''}, got {line[:60]!r}: {_FIX}")
+        if frame is None:
+            frame = cells[-1]
+            if frame not in FRAMES:
+                raise RunFileError(f"{path}:{number}: the frame {frame[:20]!r} is not one of {', '.join(FRAMES)}: "
+                                   f"{_FIX}")
+        rows.append(values)
+    if len(rows) < 2:
+        raise RunFileError(f"{path} holds no timed rows: {_FIX}")
+    return frame, np.array(rows)
+
+
+def _read_commented_csv(path: Path, text: str, columns: int | tuple[int, ...]) -> tuple[bool, np.ndarray]:
+    """(whether the first row is labelled `start`, the numbers) of a table or rows file of an
+    earlier release: a comment line and a header, then one labelled row per line of `columns`
+    finite numbers (one of them, the same on every line, where several are allowed)."""
+    allowed = (columns,) if isinstance(columns, int) else tuple(columns)
     rows, has_start = [], False
     for number, line in enumerate(text.splitlines(), start=1):
         if number <= 2 or not line or line.startswith("#"):
             continue
         cells = line.split(",")
-        start = not rows and cells[0] == "start"  # the start row's label stands where its time would
+        start = not rows and cells[0] == START  # the start row's label stands where its time would
         try:
             values = [math.nan if start else float(cells[0])] + [float(cell) for cell in cells[1:]]
         except ValueError:
@@ -215,11 +288,11 @@ def _read_rows_csv(path: Path, columns: int | tuple[int, ...]) -> tuple[bool, np
         if len(values) not in expected or not all(math.isfinite(v) for v in values[1 if start else 0:]):
             also = f" (or {', '.join(map(str, expected[1:]))})" if len(expected) > 1 else ""
             raise RunFileError(f"{path}:{number}: expected {expected[0]} finite numbers{also}, got {line[:60]!r}: "
-                               f"{fix}")
+                               f"{_FIX}")
         has_start = has_start or start
         rows.append(values)
     if not rows:
-        raise RunFileError(f"{path} holds no rows: {fix}")
+        raise RunFileError(f"{path} holds no rows: {_FIX}")
     return has_start, np.array(rows)
 
 

@@ -59,7 +59,7 @@ def test_arming_never_acknowledged(tmp_path):
     run = only_run(tmp_path / "runs")
     summary = json.loads((run / "summary.json").read_text())
     assert "no answer to arming" in summary["stop_reason"] and summary["iterations"] == []
-    assert (run / "tables" / "u_000.csv").read_text().count("\n") == 46  # headers, the start, 43 rows
+    assert (run / "tables" / "u_000.csv").read_text().count("\n") == 45  # the header, the start, 43 rows
     # The whole-link log holds the vehicle's side and the three unanswered commands.
     log = tlog_types(run / "flights" / "link_from_000.tlog")
     assert log["HEARTBEAT"] > 2 and log["COMMAND_LONG"] >= 3

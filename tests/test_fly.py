@@ -148,7 +148,7 @@ def test_kill_9_mid_flight_the_vehicle_fails_safe_and_the_files_read_back(tmp_pa
     assert final["armed"] == 0 and abs(final["true_d"]) < 0.02
     run = only_run(tmp_path / "runs")
     json.loads((run / "summary.json").read_text())  # written atomically: never half a file
-    assert (run / "tables" / "u_000.csv").read_text().count("\n") == 46  # 2 header lines, the start, 43 rows
+    assert (run / "tables" / "u_000.csv").read_text().count("\n") == 45  # the header, the start, 43 rows
     cut = run / "flights" / "flight_000.mcap"
     topics = collections.Counter(topic for topic, _, _ in read_messages(cut))
     assert topics["/waypoint"] >= 8 and topics["/vehicle/pose"] >= 50 * 8 and topics["/reference/path"] == 1

@@ -17,7 +17,8 @@ from ilc_companion.learning import FlownTable, LearningLoop, Stop
 from ilc_companion.missions import load_mission
 from ilc_companion.plant import ControlTaken, LinearPlant
 from ilc_companion.recorder import FlightRecorder
-from ilc_companion.run_directory import RunDirectory, RunFileError, read_rows, read_table, write_table
+from ilc_companion.run_directory import (RunDirectory, RunFileError, read_rows, read_table, read_table_file,
+                                         write_table)
 from ilc_companion.session import Session
 
 from fakes import FakeFlight, new_run_directory, new_session
@@ -201,7 +202,17 @@ def test_tables_keep_their_start_and_older_tables_start_at_their_first_row(tmp_p
     times, back = read_table(tmp_path / "u_001.csv")
     np.testing.assert_allclose(back, table, atol=1e-6)
     np.testing.assert_allclose(times, mission.times)
-    assert (tmp_path / "u_001.csv").read_text().splitlines()[2].startswith("start,0.120000,-0.340000,")
+    lines = (tmp_path / "u_001.csv").read_text().splitlines()
+    assert lines[0] == "row,t,x,y,z,yaw_deg,frame" and lines[1].startswith("start,,0.120000,-0.340000,")
+    assert lines[2].startswith("0,0,") and lines[-1].startswith("42,21,") and lines[-1].endswith(",enu")
+    # A table of the release before: a comment line, the start's label in the t column.
+    previous = tmp_path / "u_002.csv"
+    previous.write_text("# waypoint table, frame ned, yaw in degrees\nt,x,y,z,yaw_deg\nstart,0.1,0.2,-1,0\n"
+                        "0,0.3,0.4,-1,90\n0.5,0.5,0.6,-1,0\n")
+    times, back, frame = read_table_file(previous)
+    np.testing.assert_allclose(times, [0.0, 0.5])
+    np.testing.assert_allclose(back, [[0.1, 0.2, -1, 0], [0.3, 0.4, -1, np.pi / 2], [0.5, 0.6, -1, 0]])
+    assert frame == "ned"
     # A table of the previous release: no start row, the vehicle hovered at its row 0.
     older = tmp_path / "u_000.csv"
     older.write_text("# waypoint table, frame enu, yaw in degrees\nt,x,y,z,yaw_deg\n0,0.1,0.2,1,0\n0.5,0.3,0.4,1,0\n")
@@ -210,13 +221,36 @@ def test_tables_keep_their_start_and_older_tables_start_at_their_first_row(tmp_p
     np.testing.assert_allclose(back[:, :3], [[0.1, 0.2, 1], [0.1, 0.2, 1], [0.3, 0.4, 1]])
 
 
+def test_pandas_reads_a_learned_table_and_a_rows_file_as_they_are(tmp_path):
+    """Issue 23: tables and rows files are plain CSV, the start their row 0, named so."""
+    import pandas
+
+    mission = load_mission("lemniscate")
+    session = new_session(tmp_path, mission, iterations=1)
+    session.fly(FakeFlight(mission))
+    path = session.run_dir / "tables" / "u_001.csv"
+    table = pandas.read_csv(path)
+    assert list(table.columns) == ["row", "t", "x", "y", "z", "yaw_deg", "frame"] and len(table) == 44
+    assert table["row"][0] == "start" and np.isnan(table["t"][0]) and list(table["row"][1:4]) == ["0", "1", "2"]
+    assert set(table["frame"]) == {"enu"}
+    times, learned = read_table(path)
+    np.testing.assert_allclose(table["t"][1:], times)
+    np.testing.assert_allclose(table[["x", "y", "z"]], learned[:, :3], atol=1e-6)
+    np.testing.assert_allclose(np.radians(table["yaw_deg"]), learned[:, 3], atol=1e-6)
+    assert np.abs(learned[1:, :2] - mission.rows[:, :2]).max() > 0.01  # a learned table: not the reference
+    rows = pandas.read_csv(session.run_dir / "flights" / "flight_001_rows.csv")
+    assert list(rows.columns) == ["row", "x", "y", "z", "yaw_deg", "frame"] and rows["row"][0] == "start"
+    np.testing.assert_allclose(rows[["x", "y", "z"]], read_rows(session.run_dir / "flights" /
+                                                                  "flight_001_rows.csv")[:, :3])
+
+
 def test_row_samples_keep_the_hover_and_older_files_read_back(tmp_path):
     session = new_session(tmp_path, load_mission("lemniscate"), iterations=0)
     flight = FakeFlight(session.mission)
     session.fly(flight)
     rows = (session.run_dir / "flights" / "flight_000_rows.csv").read_text().splitlines()
-    assert rows[2].startswith("start,") and rows[3].startswith("0,") and len(rows) == 2 + 1 + 43
-    assert rows[1] == "row,x,y,z,yaw_deg"
+    assert rows[1].startswith("start,") and rows[2].startswith("0,") and len(rows) == 1 + 1 + 43
+    assert rows[0] == "row,x,y,z,yaw_deg,frame" and rows[-1].startswith("42,") and rows[-1].endswith(",enu")
     assert read_rows(session.run_dir / "flights" / "flight_000_rows.csv").shape == (44, 4)
     older = tmp_path / "flight_000_rows.csv"  # an earlier release: row samples only, no yaw
     older.write_text("# reported position at the end of each row's hold, frame enu\nrow,x,y,z\n0,1,2,3\n1,4,5,6\n")
@@ -297,18 +331,19 @@ def edit_cell(path: Path, line: int, column: int, value: str) -> None:
 
 def test_resume_refuses_a_flown_table_that_is_not_finite(tmp_path):
     mission, run = flown_then_pending(tmp_path)
-    edit_cell(run / "tables" / "u_000.csv", 10, 2, "nan")  # row 6's y
-    with pytest.raises(SessionError, match=r"u_000.csv:10: expected 5 finite numbers, got '3,[0-9.]+,nan,"):
+    edit_cell(run / "tables" / "u_000.csv", 9, 3, "nan")  # row 6's y
+    with pytest.raises(SessionError, match=r"u_000.csv:9: expected row 6: 5 finite numbers and the frame enu, "
+                                           r"got '6,3,[0-9.]+,nan,"):
         Session.resume(run, mission, None)
 
 
-@pytest.mark.parametrize("cell, limit", [((20, 1, "5.0"), "fence"), ((20, 2, "nan"), "finite")])
+@pytest.mark.parametrize("cell, limit", [((19, 2, "5.0"), "fence"), ((19, 3, "nan"), "finite")])
 def test_resume_checks_a_pending_table_against_the_guards_before_take_off(tmp_path, cell, limit):
     mission, run = flown_then_pending(tmp_path)
     edit_cell(run / "tables" / "u_001.csv", *cell)  # row 16, 5 m east: the fence is +-1.6 m
     flight = FakeFlight(mission)
     if limit == "finite":  # reading it already refuses it
-        with pytest.raises(SessionError, match="u_001.csv:20: expected 5 finite numbers"):
+        with pytest.raises(SessionError, match="u_001.csv:19: expected row 16: 5 finite numbers"):
             Session.resume(run, mission, None).fly(flight)
     else:
         with pytest.raises(SessionError, match="fence: table tables/u_001.csv refused before it flew, row 16 is"):
@@ -346,7 +381,7 @@ def test_resume_with_a_garbled_file_names_the_file_and_the_line(tmp_path, name, 
     lines = (run / name).read_text().splitlines()
     lines[line - 1] = text
     (run / name).write_text("\n".join(lines) + "\n")
-    with pytest.raises(SessionError, match=f"{name}:{line}: expected . finite numbers"):
+    with pytest.raises(SessionError, match=f"{name}:{line}: expected row {line - 3}: . finite numbers"):
         Session.resume(run, mission, None)
 
 
@@ -464,7 +499,7 @@ def test_no_table_that_breaks_the_guards_reaches_the_vehicle_from_any_entry_poin
         for row, column, value in cells:
             with np.errstate(over="ignore"):
                 column_value = np.degrees(value) if column == 3 else value
-            edit_cell(path, 3 + row, 1 + column, repr(float(column_value)))
+            edit_cell(path, 2 + row, 2 + column, repr(float(column_value)))  # the header, then the start
     flight = FakeFlight(mission)
     try:
         Session.resume(run, mission, 2).fly(flight)
