@@ -45,7 +45,8 @@ class UsageError(BadInput):
 
 def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", default="lemniscate",
-                        help="mission name (see 'ilc-companion missions') or path to a mission YAML file "
+                        help="mission name (see 'ilc-companion missions'), path to a mission YAML file, or path "
+                             "to a CSV t,x,y,z[,yaw_deg] flown at the rate of its t column with default keys "
                              "(default lemniscate)")
     parser.add_argument("--connect", metavar="URL",
                         help="fly a real vehicle or an already running SITL: udpin:0.0.0.0:14540 (PX4), "
@@ -104,7 +105,7 @@ def _add_law_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def add_check_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("mission", nargs="?", help="mission name or path to a YAML file")
+    parser.add_argument("mission", nargs="?", help="mission name, or path to a YAML file or a CSV t,x,y,z[,yaw_deg]")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     _add_law_argument(parser)
     parser.add_argument("--vehicle", choices=tuple(feasibility.VEHICLE_CLASSES),
@@ -686,7 +687,8 @@ def check(args: argparse.Namespace) -> int:
         return 0
     try:
         if args.mission is None:
-            raise UsageError("give a mission name or path to a YAML file (or --fields for what one may hold)")
+            raise UsageError("give a mission name, or path to a YAML file or a CSV path (or --fields for what one "
+                             "may hold)")
         mission = _mission_to_fly(args)
     except (MissionError, UsageError) as problem:
         print(f"ilc-companion check: {one_line(str(problem))}", file=sys.stderr)

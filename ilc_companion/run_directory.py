@@ -162,7 +162,7 @@ def _new_run_directory(out: Path, mission: Mission) -> Path:
             continue
     (run / "tables").mkdir()
     (run / "flights").mkdir()
-    if mission.overrides:  # the mission as flown, keys set on the command line (or by a sweep) applied
+    if mission.text:  # the mission as flown: keys set on the command line (or by a sweep) applied, or a CSV's
         atomic_write(run / "mission.yaml", mission.text)
     else:
         shutil.copyfile(mission.source, run / "mission.yaml")

@@ -387,4 +387,5 @@ def test_a_law_registered_in_a_test_is_one_check_knows(capsys, monkeypatch):
 
 def test_check_without_a_mission_says_what_to_give(capsys):
     code, out, err = run(capsys, "check")
-    assert code == 2 and out == "" and "give a mission name or path to a YAML file" in one_line(err, "check")
+    assert code == 2 and out == "" and "give a mission name, or path to a YAML file or a CSV" in one_line(err, "check")
+

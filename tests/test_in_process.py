@@ -73,3 +73,29 @@ def test_a_circle_nose_along_the_path_learns_its_heading_lag_with_a_yaw_gain_and
     assert learned[0] == unlearned[0] > 0.3  # the autopilot alone lags the turning nose (deg)
     assert learned[-1] < 0.4 * learned[0] and learned[-1] < learned[1] < learned[0], learned
     assert min(unlearned) > 0.8 * unlearned[0], unlearned
+
+
+def test_a_csv_path_flies_as_a_mission_at_the_rate_of_its_t_column(tmp_path, capsys):
+    """Issue 23: `fly --mission path.csv` (rows 0.1 s apart) flies them at 10 rows/s, and resumes."""
+    import math
+
+    path = tmp_path / "slow circle.csv"
+    path.write_text("t,x,y,z\n" + "".join(f"{0.1 * i:.1f},{0.3 * math.cos(0.05 * i) - 0.3:.4f},"
+                                          f"{0.3 * math.sin(0.05 * i):.4f},1.0\n" for i in range(60)))
+    code = main(["fly", "--mission", str(path), "--plant", "in-process", "--iterations", "0", "--json", "--no-report",
+                 "--out", str(tmp_path / "runs")])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    result = json.loads(out.splitlines()[-1])
+    run = Path(result["run_dir"])
+    entry = result["iterations"][0]
+    assert entry["waypoint_rate"] == 10.0 and entry["speed"] == 1.0
+    assert 0 < entry["mse"] < 0.05 and entry["lag_s"] is not None
+    assert run.name.startswith("slow circle-")
+    assert (run / "slow circle.csv").read_text() == path.read_text()  # the run flies and reports on its own
+    kept = (run / "mission.yaml").read_text()
+    assert "waypoint_rate: 10.0" in kept and "file: slow circle.csv" in kept
+    assert main(["fly", "--plant", "in-process", "--resume", str(run), "--iterations", "1", "--quiet",
+                 "--no-report"]) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert [e["waypoint_rate"] for e in summary["iterations"]] == [10.0, 10.0]

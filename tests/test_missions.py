@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from ilc_companion import cli, commands, laws, shapes
 from ilc_companion.frames import from_ned, to_ned
-from ilc_companion.missions import Mission, MissionError, bundled_missions, load_mission
+from ilc_companion.missions import Mission, MissionError, Override, bundled_missions, load_mission
 
 from mission_texts import GOOD_CSV, LEMNISCATE_TEXT, csv_mission, edit, write
 
@@ -482,6 +482,82 @@ def test_csv_file_that_is_a_directory(tmp_path):
     (tmp_path / "table.csv").mkdir()
     text = csv_mission()
     assert_error(write(tmp_path, text), line_of(text, "file:"), "reference.file", "cannot read the table")
+
+
+def circle_csv(step: float, rows: int = 63, radius: float = 0.5) -> str:
+    """A circle at 1 m, 0.1 rad and `step` s between rows (t written to 4 decimals, as a spreadsheet
+    would), the nose turning with it."""
+    return "t,x,y,z,yaw_deg\n" + "".join(
+        f"{i * step:.4f},{radius * math.cos(0.1 * i) - radius:.4f},{radius * math.sin(0.1 * i):.4f},1.0,"
+        f"{math.degrees(0.1 * i) - 180:.2f}\n" for i in range(rows))
+
+
+@pytest.mark.parametrize("step, rate", [(0.1, 10.0), (0.5, 2.0), (1 / 30, 30.0), (2.0, 0.5)])
+def test_a_csv_path_is_a_mission_at_the_rate_of_its_t_column(tmp_path, capsys, step, rate):
+    path = write(tmp_path, circle_csv(step), "my circle.csv")
+    assert cli.main(["check", str(path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["waypoint_rate"] == rate and summary["rows"] == 63 and summary["reference"] == "csv:my circle.csv"
+    assert summary["duration_s"] == pytest.approx(63 * step, rel=1e-3) and summary["name"] == "my circle"
+    m = load_mission(str(path))
+    assert m.times == pytest.approx(np.round(np.arange(63) * step, 4))
+    assert m.rows[1, 3] == pytest.approx(0.1 - math.pi, abs=1e-4)
+    assert (m.frame, m.safety.max_speed, m.learning.law) == ("enu", 2.0, "p-type-filtered")  # the defaults
+    assert m.timing.setpoint_rate == max(20.0, rate)  # every row sent
+    lo, hi = m.rows[:, :3].min(axis=0), m.rows[:, :3].max(axis=0)
+    assert np.allclose(m.safety.fence_min[:2], lo[:2] - 1.0, atol=1e-3) and m.safety.fence_min[2] == 0.3
+    assert np.allclose(m.safety.fence_max, hi + 1.0, atol=1e-3)
+    # The mission written from it loads as a YAML mission beside the table: what a run directory keeps.
+    kept = write(tmp_path, m.text, "kept.yaml")
+    again = load_mission(str(kept))
+    assert again.timing.waypoint_rate == rate and again.summary() == {**m.summary(), "file": str(kept)}
+
+
+def test_a_csv_mission_takes_set_and_its_errors_name_the_csv_and_the_key(tmp_path):
+    path = write(tmp_path, circle_csv(0.1), "fast.csv")
+    m = load_mission(str(path), (Override.parse("learning.iterations=2"), Override.parse("safety.max_speed=3")))
+    assert (m.learning.iterations, m.safety.max_speed) == (2, 3.0) and m.text.startswith("# fast.csv with --set")
+    message = str(pytest.raises(MissionError, load_mission, str(path), (Override.parse("safety.max_speed=0.1"),))
+                  .value)
+    assert message.startswith("--set safety.max_speed=0.1: safety.max_speed: rows 0->1 need 0.50 m/s")
+    fast = write(tmp_path, circle_csv(0.1, radius=3.0), "faster.csv")  # 3 m/s: over the default max_speed 2
+    message = mission_error(fast)
+    assert message.startswith(f"{fast} (a CSV mission: --set KEY.PATH=VALUE changes a key): safety.max_speed: "), \
+        message
+    assert "over max_speed 2" in message
+
+
+@pytest.mark.parametrize("content, fragments", [
+    ("t,x,y,z\n0,0,0,1\n0.1,0.01,0,1\n0.25,0.02,0,1\n0.35,0.03,0,1\n",
+     [":4: row 2 is 0.15 s after row 1, but most rows are 0.1 s apart", "evenly spaced"]),
+    ("t,x,y,z\n0,0,0,1\n0.01,0.001,0,1\n0.02,0.002,0,1\n", [":", "0.01 s apart", "100 rows/s, over the 50",
+                                                             "resample it at 0.02 s or more"]),
+    ("t,x,y,z\n0,0,0,1\n1,0.1,0,1\n1,0.2,0,1\n", ["must increase"]),
+    ("row,t,x,y,z,yaw_deg,frame\nstart,,0,0,1,0,enu\n0,0,0,0,1,0,enu\n1,1,0,0,1,0,enu\n",
+     ["a waypoint table a run wrote", "fly --table"]),
+])
+def test_a_csv_mission_that_cannot_fly_is_one_line_naming_the_rows(tmp_path, capsys, content, fragments):
+    path = write(tmp_path, content, "path.csv")
+    message = mission_error(path)
+    assert message.startswith(str(path)), message
+    for fragment in fragments:
+        assert fragment in message, message
+    assert cli.main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"ilc-companion check: {message}\n"
+
+
+def test_a_yaml_mission_whose_csv_spacing_is_not_its_waypoint_rate_names_both(tmp_path, capsys):
+    (tmp_path / "table.csv").write_text(circle_csv(0.1), encoding="utf-8")
+    text = edit(csv_mission(), "max_speed: 1.5", "max_speed: 2")  # the mission's rate: 1 row/s; the table's: 10
+    path = write(tmp_path, text)
+    assert_error(path, line_of(text, "waypoint_rate:"), "timing.waypoint_rate", "1 rows/s holds each row 1 s",
+                 "the rows of table.csv are 0.1 s apart", "write waypoint_rate: 10")
+    assert cli.main(["check", str(path)]) == 2
+    assert "are 0.1 s apart" in capsys.readouterr().err
+    assert load_mission(str(write(tmp_path, edit(text, "waypoint_rate: 1.0", "waypoint_rate: 10"), "ok.yaml")))
+    (tmp_path / "table.csv").write_text("t,x,y,z\n0,0,0,1\n1,0.1,0,1\n3,0.2,0,1\n4,0.3,0,1\n", encoding="utf-8")
+    assert_error(path, line_of(text, "file: table.csv"), "reference.file", "table.csv:4: row 2 is 2 s after row 1")
 
 
 # ---- 3. YAML safety ---------------------------------------------------------------------------
@@ -1327,11 +1403,12 @@ def test_the_exponent_hint_suggests_a_form_yaml_reads_as_the_same_number(tmp_pat
 # ---- a mission's size, duration and learning cost (issue 19, item 4) -----------------------------
 
 
-def slow_path_csv(rows: int) -> str:
-    """A table of `rows` rows 0.02 s apart along a slow figure-eight (steps of a few mm)."""
-    t = np.arange(rows) * 0.02
-    table = np.c_[t, np.sin(0.003 * t), 0.5 * np.sin(0.006 * t), np.ones(rows)]
-    return "t,x,y,z\n" + "".join(f"{r[0]:.2f},{r[1]:.5f},{r[2]:.5f},{r[3]:.1f}\n" for r in table)
+def slow_path_csv(rows: int, rate: float = 50.0) -> str:
+    """A table of `rows` rows along a slow figure-eight (steps of a few mm), 1/rate s apart: a CSV's
+    t spacing is its waypoint rate (issue 23), so a table flown at another rate is sampled at it."""
+    along = np.arange(rows) * 0.02  # the path's shape does not depend on the rate
+    table = np.c_[np.arange(rows) / rate, np.sin(0.003 * along), 0.5 * np.sin(0.006 * along), np.ones(rows)]
+    return "t,x,y,z\n" + "".join(f"{r[0]:.12g},{r[1]:.5f},{r[2]:.5f},{r[3]:.1f}\n" for r in table)
 
 
 def fast_mission(law: str = "norm-optimal", rate: str = "50", file: str = "table.csv") -> str:
@@ -1450,7 +1527,7 @@ def _sized_mission(draw):
     return law, rows, min(rate, 50.0), draw(st.sampled_from(["csv", "samples"]))
 
 
-_TABLES: dict[int, str] = {}
+_TABLES: dict[tuple[int, str], str] = {}
 
 
 @pytest.mark.slow  # 60 hypothesis cases, tables of up to 100,000 rows
@@ -1461,11 +1538,12 @@ def test_missions_at_the_size_and_duration_limits_load_within_them_or_name_the_l
     from ilc_companion import missions
 
     law, rows, rate, how = case
-    if how == "csv":
-        if rows not in _TABLES:
-            _TABLES[rows] = f"table-{rows}.csv"
-            (fuzz_dir / _TABLES[rows]).write_text(slow_path_csv(rows), encoding="utf-8")
-        text = fast_mission(law, missions.yaml_float(rate), _TABLES[rows])
+    if how == "csv":  # sampled at the rate it flies at: a CSV's t says its rate
+        written = missions.yaml_float(rate)
+        if (rows, written) not in _TABLES:
+            _TABLES[rows, written] = f"table-{rows}-{len(_TABLES)}.csv"
+            (fuzz_dir / _TABLES[rows, written]).write_text(slow_path_csv(rows, float(written)), encoding="utf-8")
+        text = fast_mission(law, written, _TABLES[rows, written])
     else:  # the lemniscate's 21 s sampled into `rows` rows
         text = edit(T, "samples: {start: 0.0, stop: 21.0, step: 0.5}",
                     f"samples: {{start: 0.0, stop: 21.0, step: {missions.yaml_float(21.0 / (rows - 1))}}}")

@@ -33,7 +33,7 @@ def resolve(name_or_path: str) -> Path:
         exists, is_file = path.exists(), path.is_file()
     except OSError as problem:  # a name over 255 bytes, a symlink loop
         raise MissionError(f"{_one_line(str(path))}: cannot read: {problem.strerror or problem}") from None
-    if path.suffix in (".yaml", ".yml") or exists:
+    if path.suffix.lower() in (".yaml", ".yml", ".csv") or exists:
         if not is_file:
             raise MissionError(f"{_one_line(str(path))}: no such mission file")
         return path
@@ -83,6 +83,8 @@ def load_mission(name_or_path: str, overrides: tuple[Override, ...] = ()) -> Mis
     """The mission of a bundled name or a file, with `overrides` applied to its keys before they
     are checked; MissionError for the first problem."""
     source = resolve(name_or_path)
+    if source.suffix.lower() == ".csv":
+        return _csv_mission(source, overrides)
     try:
         with open(source, "rb") as handle:
             raw = handle.read(schema.MISSION_FILE_LIMIT + 1)
@@ -95,11 +97,15 @@ def load_mission(name_or_path: str, overrides: tuple[Override, ...] = ()) -> Mis
     return parse_mission(text, source, overrides)
 
 
-def parse_mission(text: str, source: Path, overrides: tuple[Override, ...] = ()) -> Mission:
+def parse_mission(text: str, source: Path, overrides: tuple[Override, ...] = (), generated: str = "") -> Mission:
+    """The mission `text` holds (read from `source`); `generated`: the text is not the file's but
+    written from it (a CSV mission), and this label names the file in every error about its keys."""
     doc = Document(text, source)
     if doc.data is None:
         raise MissionError(f"{source}:1: (top level): the file is empty (write a mission; see the bundled "
                            f"lemniscate.yaml)")
+    if generated:  # no line of the file to point at: the errors name the file and the key
+        doc.overridden.update({(key,): generated for key in doc.data})
     for override in overrides:
         doc.override(override.path, override.value, override.label)
     top = Section(doc, doc.data, ())
@@ -112,13 +118,20 @@ def parse_mission(text: str, source: Path, overrides: tuple[Override, ...] = ())
     description = top.read("description")
     frame = top.read("frame")
     origin = top.read("origin")
-    times, rows, generator = _reference(doc, top.section("reference"), source)
+    times, rows, generator, table_rows_rate = _reference(doc, top.section("reference"), source)
     timing = _timing(top.section("timing"))
+    if table_rows_rate is not None and not rate_fits(times, timing.waypoint_rate):
+        table = generator.removeprefix("csv:")
+        raise doc.error(("timing", "waypoint_rate"), f"{timing.waypoint_rate:g} rows/s holds each row "
+                                                     f"{1 / timing.waypoint_rate:.6g} s, but the rows of {table} are "
+                                                     f"{1 / table_rows_rate:.6g} s apart (its t column): write "
+                                                     f"waypoint_rate: {table_rows_rate:g}, or resample the table (a "
+                                                     f"slower first flight: learning.speeds)")
     learning = _learning(top.section("learning"))
     safety = _safety(top.section("safety"))
     top.finish()
     given = tuple(str(o) for o in overrides)
-    flown_text = _with_overrides(doc.data, source, overrides) if overrides else ""
+    flown_text = _with_overrides(doc.data, source, overrides) if overrides else text if generated else ""
     mission = Mission(name, description, source, frame, generator, times, rows, timing, learning, safety, origin,
                       given, flown_text)
     check_mission(doc, mission)
@@ -138,8 +151,10 @@ def _reference(doc: Document, ref: Section, source: Path):
     if generator == "csv":
         file = ref.read("file")
         ref.finish()
-        times, rows = _read_csv(doc, ref.path + ("file",), (source.parent / file))
-        return times, rows, f"csv:{file}"
+        where = ref.path + ("file",)
+        times, rows, lines = read_reference_csv(source.parent / file, lambda message: doc.error(where, message))
+        rate = table_rate(times, lines, _one_line(file), lambda message: doc.error(where, message))
+        return times, rows, f"csv:{file}", rate
     times, shape_times = _sample_times(doc, ref.section("samples"))
     shape = shapes.SHAPES[generator]
     params_section = ref.section("parameters")
@@ -152,7 +167,7 @@ def _reference(doc: Document, ref: Section, source: Path):
     if bad.size:
         raise doc.error(ref.path + ("parameters",), f"reference row {int(bad[0])} is not finite (at t = "
                                                     f"{times[bad[0]]}): the parameters are too large")
-    return times, rows, generator
+    return times, rows, generator, None
 
 
 def _sample_times(doc: Document, samples: Section) -> tuple[np.ndarray, np.ndarray]:
@@ -202,54 +217,136 @@ def _one_line(text: str) -> str:
     return text if text.isprintable() else repr(text)
 
 
-def _read_csv(doc: Document, path: tuple, file: Path):
-    """A table of rows: header t,x,y,z[,yaw_deg]; one row per line."""
+def read_reference_csv(file: Path, error) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """(times, rows with yaw in rad, the line of each row) of a reference table: header
+    t,x,y,z[,yaw_deg], one row per line; `error(message)` is the MissionError to raise."""
     shown = _one_line(str(file))  # a name with a line break must not break the message
     if file.exists() and not file.is_file():  # /dev/zero, a FIFO: a read would never end
-        raise doc.error(path, f"cannot read the table {shown}: not a regular file (name a CSV table)")
+        raise error(f"cannot read the table {shown}: not a regular file (name a CSV table)")
     try:
         with open(file, "rb") as handle:
             raw = handle.read(schema.REFERENCE_FILE_LIMIT + 1)
     except OSError as problem:
-        raise doc.error(path, f"cannot read the table {shown}: {problem.strerror or problem}") from None
+        raise error(f"cannot read the table {shown}: {problem.strerror or problem}") from None
     if len(raw) > schema.REFERENCE_FILE_LIMIT:
-        raise doc.error(path, f"{shown} is over {schema.REFERENCE_FILE_LIMIT // 2**20} MiB: a reference table is "
+        raise error(f"{shown} is over {schema.REFERENCE_FILE_LIMIT // 2**20} MiB: a reference table is "
                               f"at most {schema.MAX_ROWS} rows")
     try:
         text = raw.decode("utf-8-sig")  # -sig: spreadsheets write a BOM
         lines = list(csv.reader(io.StringIO(text, newline="")))
     except (UnicodeDecodeError, csv.Error, ValueError) as problem:
-        raise doc.error(path, f"cannot read the table {shown}: {problem}") from None
+        raise error(f"cannot read the table {shown}: {problem}") from None
     if not lines:
-        raise doc.error(path, f"{shown} is empty")
+        raise error(f"{shown} is empty")
     header = [h.strip() for h in lines[0]]
+    if header[:5] == ["row", "t", "x", "y", "z"]:
+        raise error(f"{shown} is a waypoint table a run wrote (its tables/u_K.csv), not a reference: fly it once "
+                    f"with fly --table {shown} --iterations 0 --mission MISSION, or give a path t,x,y,z[,yaw_deg]")
     if header[:4] != ["t", "x", "y", "z"] or header[4:] not in ([], ["yaw_deg"]):
-        raise doc.error(path, f"{shown}:1: header must be t,x,y,z or t,x,y,z,yaw_deg, "
+        raise error(f"{shown}:1: header must be t,x,y,z or t,x,y,z,yaw_deg, "
                               f"got {_one_line(','.join(header))}")
     count = sum(1 for line in lines[1:] if line and any(cell.strip() for cell in line))
     if count > schema.MAX_ROWS:
-        raise doc.error(path, f"{shown} has {count} rows, over the {schema.MAX_ROWS} a mission may have: sample the "
+        raise error(f"{shown} has {count} rows, over the {schema.MAX_ROWS} a mission may have: sample the "
                               f"path more coarsely, or split it into missions")
-    values = []
+    values, numbers = [], []
     for number, line in enumerate(lines[1:], start=2):
         if not line or all(not cell.strip() for cell in line):
             continue
         if len(line) != len(header):
-            raise doc.error(path, f"{shown}:{number}: expected {len(header)} columns, got {len(line)}")
+            raise error(f"{shown}:{number}: expected {len(header)} columns, got {len(line)}")
         try:
             row = [float(cell) for cell in line]
         except ValueError:
-            raise doc.error(path, f"{shown}:{number}: not a number in {_one_line(','.join(line))}") from None
+            raise error(f"{shown}:{number}: not a number in {_one_line(','.join(line))}") from None
         if not all(math.isfinite(v) for v in row):
-            raise doc.error(path, f"{shown}:{number}: values must be finite")
+            raise error(f"{shown}:{number}: values must be finite")
         values.append(row if len(row) == 5 else row + [0.0])
+        numbers.append(number)
     if len(values) < 2:
-        raise doc.error(path, f"{shown}: needs at least 2 rows")
+        raise error(f"{shown}: needs at least 2 rows")
     table = np.array(values)
     if np.any(np.diff(table[:, 0]) <= 0):
-        raise doc.error(path, f"{shown}: times in column t must increase")
+        raise error(f"{shown}: times in column t must increase")
     table[:, 4] = np.radians(table[:, 4])
-    return table[:, 0], table[:, 1:]
+    return table[:, 0], table[:, 1:], numbers
+
+
+# How far the t column of a CSV reference may stray from even spacing, and its spacing from
+# 1/waypoint_rate, as a share of the spacing: a row is held 1/waypoint_rate s whatever its t says, so
+# t must say that; 1 % leaves room for times written with few digits (1/30 s as 0.033, 0.067, ...).
+SPACING_TOLERANCE = 0.01
+
+
+def table_rate(times: np.ndarray, lines: list[int], shown: str, error) -> float:
+    """Rows per second of a CSV reference, from its t column: the simplest rate (fewest digits)
+    whose rows, i / rate s after the first, each lie within SPACING_TOLERANCE of a row of their t;
+    `error(message)` naming the first row off, at its line, if t is not evenly spaced."""
+    gaps = np.diff(times)
+    typical = float(np.median(gaps))
+    off = np.flatnonzero(np.abs(gaps - typical) > SPACING_TOLERANCE * typical)
+    if off.size:
+        j = int(off[0]) + 1
+        raise error(f"{shown}:{lines[j]}: row {j} is {gaps[j - 1]:.6g} s after row {j - 1}, but most rows are "
+                    f"{typical:.6g} s apart: each row is held 1/waypoint_rate s, so t must be evenly spaced "
+                    f"(resample the table)")
+    fitted = (len(times) - 1) / float(times[-1] - times[0])
+    for rate in [float(f"{fitted:.{digits}g}") for digits in range(1, 7)] + [fitted]:
+        if rate_fits(times, rate):
+            return rate
+    drift = np.abs(times - times[0] - np.arange(len(times)) / fitted)
+    j = int(np.argmax(drift))
+    raise error(f"{shown}:{lines[j]}: row {j} is at t = {times[j]:.6g} s, {drift[j]:.3g} s from where rows "
+                f"{1 / fitted:.6g} s apart put it: each row is held 1/waypoint_rate s, so t must be evenly spaced "
+                f"(resample the table)")
+
+
+def rate_fits(times: np.ndarray, rate: float) -> bool:
+    """Rows flown i / rate s after the first stay within SPACING_TOLERANCE of a row of their t."""
+    drift = np.abs(times - times[0] - np.arange(len(times)) / rate)
+    return bool(np.max(drift) <= SPACING_TOLERANCE / rate)
+
+
+# A CSV path given as a mission flies with these; its fence is its path's box this far out.
+CSV_MISSION_LAW = "p-type-filtered"  # learns any number of rows, and learns what repeats, not one flight's noise
+CSV_MISSION_STOP_MSE = 0.001  # m^2: about 3 cm RMS
+CSV_MISSION_ITERATIONS = 5
+CSV_MISSION_FENCE_MARGIN = 1.0  # m: the default max_tracking_error, so a flight is aborted before the fence
+
+
+def _csv_mission(source: Path, overrides: tuple[Override, ...]) -> Mission:
+    """A CSV path t,x,y,z[,yaw_deg] as a mission: its rate from its t column, the keys' defaults for
+    timing and safety, a fence around its path, the CSV_MISSION_* learning; the mission YAML written
+    from them is what its run directory keeps (and a resume flies)."""
+    shown = _one_line(str(source))
+    times, rows, lines = read_reference_csv(source, MissionError)
+    rate = table_rate(times, lines, shown, MissionError)
+    spacing = 1 / rate
+    high = schema.FIELD["timing.waypoint_rate"].high
+    if rate > high * (1 + 1e-9):
+        raise MissionError(f"{shown}: its rows are {spacing:.6g} s apart (its t column), {rate:g} rows/s, over the "
+                           f"{high:g} a mission streams: resample it at {1 / high:g} s or more")
+    setpoint = schema.FIELD["timing.setpoint_rate"].default
+    margin = CSV_MISSION_FENCE_MARGIN
+    lo, hi = rows[:, :3].min(axis=0) - margin, rows[:, :3].max(axis=0) + margin
+    floor = max(0.0, min(0.3, (lo[2] + margin) / 2))  # below the lowest row, never below the ground (z = 0)
+    fence = {"min": [round(float(v), 3) for v in (lo[0], lo[1], floor)], "max": [round(float(v), 3) for v in hi]}
+    data = {
+        "name": source.stem,
+        "description": f"the path of {source.name}, flown at the rate of its t column",
+        "frame": "enu",
+        "reference": {"generator": "csv", "file": source.name},
+        # every row is sent: above the setpoint rate's default, rows are re-sent at the waypoint rate
+        "timing": {"waypoint_rate": rate, **({"setpoint_rate": float(math.ceil(rate))} if rate > setpoint else {})},
+        "learning": {"law": CSV_MISSION_LAW, "stop_mse": CSV_MISSION_STOP_MSE, "iterations": CSV_MISSION_ITERATIONS},
+        "safety": {"fence": fence},
+    }
+    text = "\n".join(_one_line(line) for line in [
+        f"# {source.name} as a mission, written by ilc-companion: rows {spacing:.6g} s apart fly at {rate:g} rows/s;",
+        f"# every other key is its default (ilc-companion check --fields), the fence the path's box {margin:g} m out",
+    ]) + "\n" + yaml.safe_dump(data, sort_keys=False, allow_unicode=True, default_flow_style=None)
+    label = f"{shown} (a CSV mission: --set KEY.PATH=VALUE changes a key)"
+    return parse_mission(text, source, overrides, generated=label)
 
 
 def _timing(s: Section) -> Timing:

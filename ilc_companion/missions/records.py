@@ -77,7 +77,8 @@ class Mission:
     # surveyed).
     origin: str = "takeoff"
     # Keys set from outside the file (--set, --gain, a sweep's axis) as KEY.PATH=VALUE; `text` is then
-    # the mission as flown, the file with them applied, which the run directory keeps as mission.yaml.
+    # the mission as flown, the file with them applied, which the run directory keeps as mission.yaml
+    # (for a CSV path given as the mission, always: the mission YAML written from it).
     overrides: tuple[str, ...] = ()
     text: str = ""
 

@@ -30,7 +30,8 @@ FIELDS: tuple[Setting, ...] = (
     Setting("reference.generator", "str", None, choices=lambda: (*shapes.SHAPES, "csv"),
           help="the shape (its parameters: 'ilc-companion check --fields'), or csv"),
     Setting("reference.file", "str", None, default_text="required with csv",
-          help="the CSV table t,x,y,z[,yaw_deg], relative to the mission file"),
+          help="the CSV table t,x,y,z[,yaw_deg], relative to the mission file; t evenly spaced, "
+               "1/waypoint_rate apart"),
     Setting("reference.parameters", "mapping", None, default_text="required with a shape",
           help="the shape's parameters; those not given are the shape's defaults"),
     Setting("reference.samples", "mapping", None, default_text="required with a shape",

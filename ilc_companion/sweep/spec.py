@@ -160,7 +160,7 @@ def _parse(text: str, source: Path) -> Spec:
     top.finish()
     mission = read["mission"]
     relative = source.parent / mission
-    if relative.suffix in (".yaml", ".yml") or relative.exists():
+    if relative.suffix.lower() in (".yaml", ".yml", ".csv") or relative.exists():
         mission = str(relative.resolve())
     if not _RANK.match(read["rank_by"]):
         raise doc.error(("rank_by",), f"{read['rank_by']!r} is not one of: mse-last, mse-best, mse-sum, rms-last, "
