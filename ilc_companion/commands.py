@@ -435,7 +435,7 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
                 session.vehicle, session.seeds = vehicle, seeds  # what flies from here: each flight keeps its own
                 progress.message(f"resuming {run_dir} after {len(session.records)} flights")
             else:
-                run = RunDirectory.create(Path(args.out), mission)
+                run = RunDirectory.create(Path(args.out), mission, run_tags(args))
                 run_dir = run.path
                 stack.enter_context(run.lock())
                 progress.message(f"run directory {run_dir}")
@@ -466,6 +466,28 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
         return Outcome(code, f"interrupted; {what}" + (f"; resume with --resume {run_dir}" if run_dir else ""),
                        run_dir, session, "interrupted")
     return Outcome(0, run_dir=run_dir, session=session)
+
+
+def run_tags(args: argparse.Namespace) -> tuple[str, ...]:
+    """What this fly's command line changed of the mission and the bundled SITL, for the run's name
+    (its mission and law name it first: run_directory.run_name): g0.5 (--gain), KEY+VALUE of each
+    --set (weight0.1 for learning.options.weight=0.1; g for learning.gain), table-NAME (--table),
+    wind-PROFILE and s+SEED (the SITL's, when it flies and they are not the defaults)."""
+    tags = []
+    if args.gain is not None:
+        tags.append(f"g{args.gain}")
+    for text in args.set:
+        key, _, value = text.partition("=")
+        last = key.strip().split(".")[-1]
+        tags.append(("g" if last == "gain" else last) + value.strip().strip("[]"))
+    if getattr(args, "table", None):
+        tags.append(f"table-{Path(args.table).stem}")
+    if args.connect is None:  # the bundled SITL flies (its process, or in-process): its disturbances
+        if args.wind != "lab":
+            tags.append(f"wind-{args.wind}")
+        if args.seed:
+            tags.append(f"s{args.seed}")
+    return tuple(tags)
 
 
 def _mavlink_plant(args, mission, stack, connection, signing_key, progress):

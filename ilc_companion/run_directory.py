@@ -151,10 +151,33 @@ def run_directory_lock(run_dir: Path):
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-def _new_run_directory(out: Path, mission: Mission) -> Path:
+# A run directory's name: MISSION-LAW[-TAGS]-YYYYmmdd-HHMMSS[-n], TAGS what the command line changed
+# (fly's run_tags), cut to fit a file name's 255 bytes with room to spare.
+NAME_BYTES = 240
+TAGS_BYTES = 64  # at most, of the tags: a name stays readable in a listing; longer ones end in a digest
+
+
+def tag_text(text: str) -> str:
+    """`text` as a piece of a file name: letters, digits and . + - kept; the rest one _ each run."""
+    return re.sub(r"[^A-Za-z0-9.+-]+", "_", text).strip("_")
+
+
+def run_name(mission: str, law: str, tags: tuple[str, ...], stamp: str) -> str:
+    """MISSION-LAW[-TAGS]-STAMP, at most NAME_BYTES bytes: tags that do not fit are cut, ending in
+    ~ and 8 hex digits of their digest, so two runs that differ in a long tag still differ by name."""
+    joined = "-".join(tag for tag in (tag_text(t) for t in tags) if tag)
+    room = min(TAGS_BYTES, NAME_BYTES - len(f"{mission}-{law}--{stamp}-99".encode("utf-8")))
+    if len(joined) > room:
+        digest = hashlib.sha256(joined.encode("utf-8")).hexdigest()[:8]
+        joined = joined[:max(0, room - 9)].rstrip("-_") + "~" + digest if room >= 9 else ""
+    return "-".join(part for part in (mission, law, joined, stamp) if part)
+
+
+def _new_run_directory(out: Path, mission: Mission, tags: tuple[str, ...] = ()) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
+    name = run_name(mission.name, mission.learning.law, tags, stamp)
     for suffix in [""] + [f"-{i}" for i in range(1, 100)]:
-        run = out / f"{mission.name}-{stamp}{suffix}"
+        run = out / f"{name}{suffix}"
         try:
             run.mkdir(parents=True)
             break
@@ -456,8 +479,9 @@ class RunDirectory:
         self.path = Path(path)
 
     @classmethod
-    def create(cls, out: Path, mission: Mission) -> "RunDirectory":
-        return cls(_new_run_directory(Path(out), mission))
+    def create(cls, out: Path, mission: Mission, tags: tuple[str, ...] = ()) -> "RunDirectory":
+        """A new run directory in `out`, named by the mission, its law and `tags` (run_name)."""
+        return cls(_new_run_directory(Path(out), mission, tags))
 
     def __str__(self) -> str:
         return str(self.path)

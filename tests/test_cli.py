@@ -389,3 +389,36 @@ def test_check_without_a_mission_says_what_to_give(capsys):
     code, out, err = run(capsys, "check")
     assert code == 2 and out == "" and "give a mission name, or path to a YAML file or a CSV" in one_line(err, "check")
 
+
+def fly_args(*argv):
+    from ilc_companion.cli import build_parser
+
+    return build_parser().parse_args(["fly", *argv])
+
+
+def test_a_run_is_named_by_its_mission_its_law_and_what_the_command_line_changed(tmp_path):
+    """Issue 23: MISSION-LAW[-TAGS]-YYYYmmdd-HHMMSS, filesystem-safe and bounded."""
+    from ilc_companion.missions import load_mission
+    from ilc_companion.run_directory import RunDirectory, run_name
+
+    stamp = "20261221-184500"
+    assert run_name("lemniscate", "norm-optimal", commands.run_tags(fly_args("--gain", "0.5")), stamp) == \
+        "lemniscate-norm-optimal-g0.5-20261221-184500"
+    assert run_name("lemniscate", "p-type", commands.run_tags(fly_args()), stamp) == "lemniscate-p-type-" + stamp
+    tags = commands.run_tags(fly_args("--gain", "0.5,0.5,0,0", "--set", "learning.options.weight=0.1", "--set",
+                                      "safety.fence.min=[-2, -2, 0.3]", "--seed", "3", "--wind", "gusty"))
+    assert run_name("lemniscate", "norm-optimal", tags, stamp) == (
+        "lemniscate-norm-optimal-g0.5_0.5_0_0-weight0.1-min-2_-2_0.3-wind-gusty-s3-" + stamp)
+    assert run_name("m", "p-type", commands.run_tags(fly_args("--set", "description=a/b c\\d")), stamp) == \
+        "m-p-type-descriptiona_b_c_d-" + stamp
+    # the vehicle's own wind and noise are not the bundled SITL's: a --connect run is not tagged by them
+    assert commands.run_tags(fly_args("--connect", "udpin:0.0.0.0:14540", "--seed", "3", "--wind", "gusty")) == ()
+    # Long tags are cut with a digest, so two runs still differ by name; no name passes a file name's limit.
+    many = [fly_args(*sum((["--set", f"learning.options.option_{i}={i + extra}"] for i in range(12)), []))
+            for extra in (0, 1)]
+    names = [run_name("lemniscate", "norm-optimal", commands.run_tags(args), stamp) for args in many]
+    assert names[0] != names[1] and all(len(name) <= 240 and "~" in name for name in names)
+    longest = run_name("x" * 200, "p-type-filtered", commands.run_tags(many[0]), stamp)
+    assert len(longest.encode()) + len("-99") <= 255 and longest.startswith("x" * 200 + "-p-type-filtered-")
+    run = RunDirectory.create(tmp_path, load_mission("lemniscate").with_law("norm-optimal"), ("g0.5",))
+    assert run.path.name.startswith("lemniscate-norm-optimal-g0.5-2") and run.path.is_dir()

@@ -15,7 +15,8 @@ MAX_ROWS = 20_000
 # Seconds one flight streams its rows (rows / waypoint_rate): a multirotor's battery lasts 15 to 30
 # minutes, and the settle, the hover after and the return come on top.
 MAX_DURATION = 1800.0
-MAX_NAME_BYTES = 200  # a run directory is NAME-YYYYmmdd-HHMMSS[-n]: under the 255 bytes of a file name
+MAX_NAME_BYTES = 200  # a run directory is NAME-LAW[-TAGS]-YYYYmmdd-HHMMSS[-n], its tags cut to fit (run_name):
+#                      under the 255 bytes of a file name
 MISSION_FILE_LIMIT = 1024 * 1024  # bytes of YAML; the bundled missions are about 2 kB
 REFERENCE_FILE_LIMIT = 16 * 1024 * 1024  # bytes; read no more than this of a CSV reference
 
