@@ -29,7 +29,7 @@ from .progress import Progress, format_floor, format_mse, one_line
 from . import feasibility, laws
 from .report import ReportError, write_report
 from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, atomic_write, unused_path
-from .session import Session, SessionError
+from .session import Session, SessionError, given_table
 
 # The bundled SITL's pace under the MAVSDK backend, which cannot lockstep: the fastest at which the
 # recorded trajectory is as good as at real time (benchmarks/fly_timing.py; docs/timing.md).
@@ -60,7 +60,12 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                              "MAVLink: a session in seconds, for tuning a law; --wind and --seed apply)")
     parser.add_argument("--iterations", type=int, default=None, metavar="K",
                         help="learning iterations after the baseline flight, so at most K + 1 flights; 0 flies "
-                             "the reference once (default: the mission's iteration limit)")
+                             "the reference (or --table) once (default: the mission's iteration limit)")
+    parser.add_argument("--table", metavar="TABLE.csv",
+                        help="fly this waypoint table first instead of the reference: one a run wrote "
+                             "(RUN/tables/u_K.csv; another day's, another vehicle's), of this mission, checked against "
+                             "its rows, frame and every safety limit before anything starts. With --iterations 0 it "
+                             "flies once; with more, learning starts from it. Not with --resume")
     parser.add_argument("--out", default="runs", metavar="DIR", help="where run directories go (default runs/)")
     parser.add_argument("--resume", metavar="RUN_DIR",
                         help="continue a run directory from its last table (its mission.yaml is flown, by the law "
@@ -122,6 +127,8 @@ def _mission_to_fly(args: argparse.Namespace) -> Mission:
     resume = getattr(args, "resume", None)
     if resume and (args.set or args.gain is not None):
         raise UsageError(f"--resume {resume}: a run flies its own mission.yaml; --set and --gain are for a new run")
+    if resume and getattr(args, "table", None):
+        raise UsageError(f"--resume {resume}: a run flies on from its own last table; --table starts a new run")
     if resume:
         mission = load_mission(str(Path(resume) / "mission.yaml"))
     else:
@@ -396,6 +403,8 @@ def _fly(args: argparse.Namespace, progress: Progress, signals: Signals) -> Outc
                              f"folder 'fly' printed")
         mission = _mission_to_fly(args)
         _check_fly_arguments(args)
+        # Read and judged before the vehicle is asked anything: a table that cannot fly starts nothing.
+        first_table = given_table(Path(args.table), mission) if args.table else None
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
         bundled = args.connect is None
         connection = Connection("udpin", "127.0.0.1", 0) if bundled else parse_connection(args.connect)
@@ -406,12 +415,12 @@ def _fly(args: argparse.Namespace, progress: Progress, signals: Signals) -> Outc
         return Outcome(problem.exit_code, str(problem), kind="input")
     with contextlib.ExitStack() as stack:
         try:
-            return _fly_session(args, progress, signals, stack, mission, connection, signing_key)
+            return _fly_session(args, progress, signals, stack, mission, connection, signing_key, first_table)
         finally:
             signals.hold()  # before the stack shuts the link and the bundled SITL down
 
 
-def _fly_session(args, progress, signals, stack, mission, connection, signing_key) -> Outcome:
+def _fly_session(args, progress, signals, stack, mission, connection, signing_key, first_table=None) -> Outcome:
     iterations = mission.learning.iterations if args.iterations is None else args.iterations
     run_dir = plant = session = None
     if args.resume:  # owned and read before anything starts: another fly may be flying it
@@ -439,8 +448,11 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
                 run_dir = run.path
                 stack.enter_context(run.lock())
                 progress.message(f"run directory {run_dir}")
-                session = Session(mission, run, iterations, seeds=seeds, vehicle=vehicle)
-            if not session.records:
+                session = Session(mission, run, iterations, seeds=seeds, vehicle=vehicle, first_table=first_table,
+                                  table_from=str(Path(args.table).resolve()) if args.table else None)
+                if args.table:
+                    progress.message(f"flying {args.table} first, instead of the reference")
+            if not session.records and first_table is None:  # the prediction is the reference's, not a table's
                 _warn_if_first_flight_breaks(mission, plant, args, progress)
             session.fly(plant, progress)
         finally:

@@ -363,10 +363,13 @@ class IterationRecord:
     options: dict | None = None
     vehicle: dict | None = None
     seeds: dict | None = None
+    table_from: str | None = None  # the file `fly --table` gave for this (first) table; None: the run's own
     others: dict = field(default_factory=dict)  # keys another release wrote: kept as they were
 
     def to_json(self) -> dict:
         entry = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "others"}
+        if entry["table_from"] is None:  # said only of a table fly --table gave
+            del entry["table_from"]
         return {**entry, **self.others}
 
     @classmethod
@@ -378,7 +381,8 @@ class IterationRecord:
         record.index, record.mse = int(record.index), float(record.mse)
         if not record.table:
             raise KeyError("table")
-        for name, kind in (("law", str), ("gain", list), ("options", dict), ("vehicle", dict), ("seeds", dict)):
+        for name, kind in (("law", str), ("gain", list), ("options", dict), ("vehicle", dict), ("seeds", dict),
+                           ("table_from", str)):
             if not isinstance(getattr(record, name), (kind, type(None))):
                 raise TypeError(f"{name} is not a {kind.__name__}")
         return record

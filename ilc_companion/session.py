@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, laws
-from .errors import CompanionError
+from .errors import BadInput, CompanionError
 from .learning import FlownTable, LearningLoop, Stop, StopReason, yaw_rms
 from .missions import Mission, load_mission
 from .plant import ControlTaken, FlightAborted, FlightFiles, Plant, VehicleDisarmed
-from .run_directory import IterationRecord, RunDirectory, RunFileError, Summary, read_table
+from .run_directory import IterationRecord, RunDirectory, RunFileError, Summary, read_table, read_table_file
 
 
 class SessionError(CompanionError):
@@ -27,6 +27,51 @@ class UnsafeTableError(SessionError):
     """A table about to fly breaks the mission's guards."""
 
 
+class GivenTableError(BadInput):
+    """A table given to fly (`fly --table`) that does not fit the mission or breaks its guards."""
+
+
+def given_table(path: Path, mission: Mission) -> np.ndarray:
+    """The table in `path` (one a run wrote: tables/u_K.csv, of this release or an earlier one),
+    checked against `mission` before anything starts: its frame, rows, sample times, finite
+    values and every guard a learned table meets; GivenTableError naming the problem and the fix."""
+    given = f"--table {path}"
+    try:
+        with open(path, "rb") as handle:
+            first = handle.readline(200).decode("utf-8", errors="replace").strip().lstrip("\ufeff")
+    except OSError as problem:
+        raise GivenTableError(f"{given}: cannot read it ({problem.strerror or problem}); give a table a run "
+                              f"wrote (RUN/tables/u_K.csv)") from None
+    if first.replace(" ", "").startswith("t,x,y,z"):
+        raise GivenTableError(f"{given} is a reference path (t,x,y,z), not a waypoint table a run wrote: fly it as "
+                              f"the mission, --mission {path}")
+    try:
+        times, table, frame = read_table_file(path)
+    except RunFileError as problem:
+        raise GivenTableError(f"{given}: {str(problem).split(': restore it', 1)[0]}: give a table a run wrote, "
+                              f"whole (RUN/tables/u_K.csv)") from None
+    name = mission.name
+    if frame != mission.frame:
+        said = f"in the {frame} frame" if frame else "in no frame it names"
+        raise GivenTableError(f"{given}: its rows are {said}, the mission {name}'s in {mission.frame}: fly it with "
+                              f"the mission it was learned for, or convert it")
+    rows = len(mission.rows) + 1
+    if len(table) != rows:
+        raise GivenTableError(f"{given} has {len(table)} rows (its start and {len(table) - 1} timed rows), the "
+                              f"mission {name} {rows}: a table flies with the mission it was learned for")
+    off = np.flatnonzero(np.abs(times - mission.times) > 1e-5 * np.maximum(1.0, np.abs(mission.times)))
+    if off.size:
+        j = int(off[0])
+        raise GivenTableError(f"{given}: its row {j} is at t = {times[j]:g} s, the mission {name}'s at "
+                              f"{mission.times[j]:g} s: a table flies with the mission it was learned for")
+    broken = LearningLoop(mission, 0).violations(table)
+    if broken:
+        more = f" (and {len(broken) - 1} more)" if len(broken) > 1 else ""
+        raise GivenTableError(f"{given}: {broken[0].limit}: {broken[0].describe()}{more}: it breaks the mission "
+                              f"{name}'s safety limits, so it does not fly (a limit of the mission: --set safety.KEY)")
+    return table
+
+
 FLOWN_TO_ITS_END = (Stop.CRITERION, Stop.DIVERGING, Stop.ITERATION_LIMIT, Stop.TABLE_REFUSED)
 
 
@@ -34,7 +79,9 @@ class Session:
     """Learning iterations over one run directory; `resume` rebuilds one from what it holds."""
 
     def __init__(self, mission: Mission, run: RunDirectory, iterations: int, seeds: dict | None = None,
-                 vehicle: dict | None = None):
+                 vehicle: dict | None = None, first_table: np.ndarray | None = None, table_from: str | None = None):
+        """`first_table`: flown first instead of the reference (fly --table, checked by given_table),
+        `table_from` the file it came from, recorded with its flight."""
         self.mission = mission
         self.run = run
         self.loop = LearningLoop(mission, iterations)  # iterations: learning iterations after the baseline
@@ -53,6 +100,8 @@ class Session:
             raise RunFileError(f"{run.path / 'mission.yaml'}: cannot read it ({problem.strerror or problem}); "
                                f"restore it from a copy of this run") from None
         self.kept: dict = {}  # keys of a resumed run's summary this release does not write: kept
+        self.first_table = first_table
+        self.table_from = table_from
 
     @property
     def learned_by(self) -> dict:
@@ -134,6 +183,8 @@ class Session:
             learned = written if isinstance(written, dict) and written.get("table") == run.relative(on_disk.pending) \
                 else recorded  # an earlier release: the law the run had when it wrote the table
             session.next_table_learned_by = {key: learned.get(key) for key in ("law", "gain", "options")}
+            if isinstance(learned.get("table_from"), str):  # fly --table's, interrupted before it flew
+                session.next_table_learned_by["table_from"] = learned["table_from"]
         return session
 
     # -- flying --------------------------------------------------------------------------------
@@ -141,10 +192,11 @@ class Session:
         """Fly until the loop says stop; the summary says why at every step, also when it fails."""
         if self.pending_table is not None:
             u, self.pending_table = self.pending_table, None
-        elif not self.records:
-            u = self.loop.first_table()
+        elif not self.records:  # the reference, or the table given instead (copied: the run holds what flew)
+            u = self.loop.first_table() if self.first_table is None else np.asarray(self.first_table, dtype=float)
             self.next_table_path = self.run.write_table(0, self.mission, u)
-            self.next_table_learned_by = self.learned_by
+            self.next_table_learned_by = {**self.learned_by, **({"table_from": self.table_from} if self.table_from
+                                                                  else {})}
         else:
             u = self._learn()
             if u is None:  # a guard refused the next table: nothing to fly (the stop reason says why)

@@ -422,3 +422,76 @@ def test_a_run_is_named_by_its_mission_its_law_and_what_the_command_line_changed
     assert len(longest.encode()) + len("-99") <= 255 and longest.startswith("x" * 200 + "-p-type-filtered-")
     run = RunDirectory.create(tmp_path, load_mission("lemniscate").with_law("norm-optimal"), ("g0.5",))
     assert run.path.name.startswith("lemniscate-norm-optimal-g0.5-2") and run.path.is_dir()
+
+
+@pytest.fixture
+def no_plant(monkeypatch):
+    """Fail the test if fly gets as far as making a plant."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("fly made a plant for a table it must refuse")
+    monkeypatch.setattr(commands, "_in_process_plant", refuse)
+    monkeypatch.setattr(commands, "open_link", refuse)
+    monkeypatch.setattr(commands, "SitlChildProcess", refuse)
+
+
+def _tables(tmp_path):
+    """Tables of the lemniscate as a run writes them: fine, and each wrong in one way."""
+    from ilc_companion import laws
+    from ilc_companion.missions import load_mission
+    from ilc_companion.run_directory import write_table
+
+    mission = load_mission("lemniscate")
+    table = laws.initial_table(mission.rows)
+    table[1:, 0] += 0.05  # a correction a law could have learned
+    made = {}
+    for name, frame, rows, times in (("fine", "enu", table, mission.times), ("ned", "ned", table, mission.times),
+                                     ("short", "enu", table[:-1], mission.times[:-1]),
+                                     ("shifted", "enu", table, mission.times + 0.5)):
+        made[name] = tmp_path / f"{name}.csv"
+        write_table(made[name], times, rows, frame)
+    outside = table.copy()
+    outside[17, 0] = 5.0  # row 16, 5 m east: the fence is +-1.6 m
+    write_table(tmp_path / "outside.csv", mission.times, outside, "enu")
+    made["outside"] = tmp_path / "outside.csv"
+    lines = made["fine"].read_text().splitlines()
+    lines[9] = lines[9].replace(lines[9].split(",")[3], "nan", 1)  # row 7's y
+    made["nan"] = tmp_path / "nan.csv"
+    made["nan"].write_text("\n".join(lines) + "\n")
+    made["reference"] = tmp_path / "reference.csv"
+    made["reference"].write_text("t,x,y,z\n0,0,0,1\n1,0.1,0,1\n")
+    return made
+
+
+@pytest.mark.parametrize("name, fragments", [
+    ("ned", ["its rows are in the ned frame, the mission lemniscate's in enu"]),
+    ("short", ["has 43 rows (its start and 42 timed rows), the mission lemniscate 44"]),
+    ("shifted", ["its row 0 is at t = 0.5 s, the mission lemniscate's at 0 s"]),
+    ("outside", ["fence: row 16 is", "outside the fence", "safety limits, so it does not fly"]),
+    ("nan", ["nan.csv:10: expected row 7: 5 finite numbers", "give a table a run wrote"]),
+    ("reference", ["is a reference path (t,x,y,z)", "--mission"]),
+    ("missing", ["cannot read it (No such file or directory)"]),
+])
+def test_fly_table_refuses_a_table_that_does_not_fit_the_mission_before_anything_starts(tmp_path, capsys, no_plant,
+                                                                                        name, fragments):
+    tables = _tables(tmp_path)
+    path = tables.get(name, tmp_path / "missing.csv")
+    out = tmp_path / "runs"
+    code, stdout, err = run(capsys, "fly", "--plant", "in-process", "--table", str(path), "--iterations", "0",
+                            "--out", str(out), "--json")
+    message = one_line(err, "fly")
+    assert code == 2 and message.startswith(f"ilc-companion fly: --table {path}"), message
+    for fragment in fragments:
+        assert fragment in message, message
+    assert json.loads(stdout)["kind"] == "input" and not out.exists()
+
+
+def test_fly_table_is_not_for_a_resume(tmp_path, capsys, no_plant):
+    from ilc_companion.missions import load_mission
+    from ilc_companion.run_directory import RunDirectory
+    from ilc_companion.session import Session
+
+    mission = load_mission("lemniscate")
+    run_directory = RunDirectory.create(tmp_path, mission)
+    Session(mission, run_directory, 5)._write_summary()
+    code, _, err = run(capsys, "fly", "--resume", str(run_directory.path), "--table", str(_tables(tmp_path)["fine"]))
+    assert code == 2 and "--table starts a new run" in one_line(err, "fly")

@@ -99,3 +99,34 @@ def test_a_csv_path_flies_as_a_mission_at_the_rate_of_its_t_column(tmp_path, cap
                  "--no-report"]) == 0
     summary = json.loads((run / "summary.json").read_text())
     assert [e["waypoint_rate"] for e in summary["iterations"]] == [10.0, 10.0]
+
+
+def test_fly_table_flies_a_learned_table_once_and_learning_may_start_from_it(tmp_path, capsys):
+    """Issue 23: `fly --table RUN/tables/u_K.csv --iterations 0` flies that table, once, in a new
+    run; with --iterations 1 the law learns on from it."""
+    import numpy as np
+
+    from ilc_companion.missions import load_mission
+    from ilc_companion.run_directory import read_rows, read_table
+
+    out = tmp_path / "runs"
+    base = ["fly", "--plant", "in-process", "--no-report", "--json", "--out", str(out)]
+    assert main([*base, "--iterations", "1"]) == 0
+    first = json.loads(capsys.readouterr().out.splitlines()[-1])
+    learned = Path(first["run_dir"]) / "tables" / "u_001.csv"
+    assert main([*base, "--iterations", "0", "--table", str(learned)]) == 0
+    once = json.loads(capsys.readouterr().out.splitlines()[-1])
+    run = Path(once["run_dir"])
+    assert run.name.startswith("lemniscate-p-type-table-u_001-")
+    assert len(once["iterations"]) == 1 and once["stop"] == "iteration limit"
+    entry = once["iterations"][0]
+    assert entry["table_from"] == str(learned.resolve()) and entry["table"] == "tables/u_000.csv"
+    np.testing.assert_allclose(read_table(run / "tables" / "u_000.csv")[1], read_table(learned)[1])  # what flew
+    # the learned table flies better than the reference did (P-type leaves 0.84^2 of the MSE per flight)
+    assert entry["mse"] < 0.85 * first["iterations"][0]["mse"]
+    assert main([*base, "--iterations", "1", "--table", str(learned)]) == 0
+    onwards = Path(json.loads(capsys.readouterr().out.splitlines()[-1])["run_dir"])
+    mission = load_mission("lemniscate")
+    given, then = read_table(onwards / "tables" / "u_000.csv")[1], read_table(onwards / "tables" / "u_001.csv")[1]
+    errors = mission.rows[:, :3] - read_rows(onwards / "flights" / "flight_000_rows.csv")[1:, :3]
+    np.testing.assert_allclose(then[1:, :2], given[1:, :2] + 0.2 * errors[:, :2], atol=2e-6)  # u_1 = u_0 + Γ e_0

@@ -603,6 +603,8 @@ def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
              "seeds": {"sitl_noise": 0}, "battery": 0.8}
     assert IterationRecord.from_json(entry).to_json() == entry
     assert list(IterationRecord.from_json(entry).to_json()) == list(entry)  # summary.json's key order
+    given = {**{k: v for k, v in entry.items() if k != "battery"}, "table_from": "/runs/a/tables/u_005.csv"}
+    assert IterationRecord.from_json(given).to_json() == given and IterationRecord.from_json(given).table_from
     older = {"index": 0, "mse": 0.01, "table": "tables/u_000.csv"}  # no hover noise, no skipped rows
     assert IterationRecord.from_json(older).hover_noise is None
     assert IterationRecord.from_json(older).law is None  # not recorded: never made up here
@@ -818,3 +820,22 @@ def test_a_return_after_an_abort_that_fails_is_said_not_dropped(failure, command
     flight.abort("return")
     assert commands == commanded
     assert flight.left_vehicle == said
+
+
+def test_a_given_first_table_flies_instead_of_the_reference_and_a_resume_keeps_where_it_came_from(tmp_path):
+    mission = load_mission("lemniscate")
+    given = laws.initial_table(mission.rows)
+    given[1:, 1] -= 0.05
+    flight = FakeFlight(mission)
+    flight.fail_at = (0, RuntimeError("battery low"))
+    run = RunDirectory.create(tmp_path, mission)
+    session = Session(mission, run, 1, first_table=given, table_from="/elsewhere/u_004.csv")
+    with pytest.raises(RuntimeError):
+        session.fly(flight)
+    np.testing.assert_allclose(read_table(run.path / "tables" / "u_000.csv")[1], given, atol=1e-6)
+    resumed = Session.resume(run, mission, None)  # u_000 written, never flown: flown now, its origin kept
+    flight = FakeFlight(mission)
+    resumed.fly(flight)
+    np.testing.assert_allclose(flight.flown[0], given, atol=1e-6)
+    entries = json.loads((run.path / "summary.json").read_text())["iterations"]
+    assert entries[0]["table_from"] == "/elsewhere/u_004.csv" and "table_from" not in entries[1]
