@@ -30,7 +30,7 @@ from . import feasibility, laws
 from .comparison import write_comparison
 from .report import ReportError, parse_iterations, write_report
 from .run_directory import RunDirectory, RunDirectoryBusy, RunDirectoryError, atomic_write, unused_path
-from .session import Session, SessionError
+from .session import Session, SessionError, given_table
 
 # The bundled SITL's pace under the MAVSDK backend, which cannot lockstep: the fastest at which the
 # recorded trajectory is as good as at real time (benchmarks/fly_timing.py; docs/timing.md).
@@ -46,7 +46,8 @@ class UsageError(BadInput):
 
 def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", default="lemniscate",
-                        help="mission name (see 'ilc-companion missions') or path to a mission YAML file "
+                        help="mission name (see 'ilc-companion missions'), path to a mission YAML file, or path "
+                             "to a CSV t,x,y,z[,yaw_deg] flown at the rate of its t column with default keys "
                              "(default lemniscate)")
     parser.add_argument("--connect", metavar="URL",
                         help="fly a real vehicle or an already running SITL: udpin:0.0.0.0:14540 (PX4), "
@@ -60,7 +61,12 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                              "MAVLink: a session in seconds, for tuning a law; --wind and --seed apply)")
     parser.add_argument("--iterations", type=int, default=None, metavar="K",
                         help="learning iterations after the baseline flight, so at most K + 1 flights; 0 flies "
-                             "the reference once (default: the mission's iteration limit)")
+                             "the reference (or --table) once (default: the mission's iteration limit)")
+    parser.add_argument("--table", metavar="TABLE.csv",
+                        help="fly this waypoint table first instead of the reference: one a run wrote "
+                             "(RUN/tables/u_K.csv; another day's, another vehicle's), of this mission, checked against "
+                             "its rows, frame and every safety limit before anything starts. With --iterations 0 it "
+                             "flies once; with more, learning starts from it. Not with --resume")
     parser.add_argument("--out", default="runs", metavar="DIR", help="where run directories go (default runs/)")
     parser.add_argument("--resume", metavar="RUN_DIR",
                         help="continue a run directory from its last table (its mission.yaml is flown, by the law "
@@ -105,7 +111,7 @@ def _add_law_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def add_check_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("mission", nargs="?", help="mission name or path to a YAML file")
+    parser.add_argument("mission", nargs="?", help="mission name, or path to a YAML file or a CSV t,x,y,z[,yaw_deg]")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     _add_law_argument(parser)
     parser.add_argument("--vehicle", choices=tuple(feasibility.VEHICLE_CLASSES),
@@ -122,6 +128,8 @@ def _mission_to_fly(args: argparse.Namespace) -> Mission:
     resume = getattr(args, "resume", None)
     if resume and (args.set or args.gain is not None):
         raise UsageError(f"--resume {resume}: a run flies its own mission.yaml; --set and --gain are for a new run")
+    if resume and getattr(args, "table", None):
+        raise UsageError(f"--resume {resume}: a run flies on from its own last table; --table starts a new run")
     if resume:
         mission = load_mission(str(Path(resume) / "mission.yaml"))
     else:
@@ -396,6 +404,8 @@ def _fly(args: argparse.Namespace, progress: Progress, signals: Signals) -> Outc
                              f"folder 'fly' printed")
         mission = _mission_to_fly(args)
         _check_fly_arguments(args)
+        # Read and judged before the vehicle is asked anything: a table that cannot fly starts nothing.
+        first_table = given_table(Path(args.table), mission) if args.table else None
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
         bundled = args.connect is None
         connection = Connection("udpin", "127.0.0.1", 0) if bundled else parse_connection(args.connect)
@@ -406,12 +416,12 @@ def _fly(args: argparse.Namespace, progress: Progress, signals: Signals) -> Outc
         return Outcome(problem.exit_code, str(problem), kind="input")
     with contextlib.ExitStack() as stack:
         try:
-            return _fly_session(args, progress, signals, stack, mission, connection, signing_key)
+            return _fly_session(args, progress, signals, stack, mission, connection, signing_key, first_table)
         finally:
             signals.hold()  # before the stack shuts the link and the bundled SITL down
 
 
-def _fly_session(args, progress, signals, stack, mission, connection, signing_key) -> Outcome:
+def _fly_session(args, progress, signals, stack, mission, connection, signing_key, first_table=None) -> Outcome:
     iterations = mission.learning.iterations if args.iterations is None else args.iterations
     run_dir = plant = session = None
     if args.resume:  # owned and read before anything starts: another fly may be flying it
@@ -435,12 +445,15 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
                 session.vehicle, session.seeds = vehicle, seeds  # what flies from here: each flight keeps its own
                 progress.message(f"resuming {run_dir} after {len(session.records)} flights")
             else:
-                run = RunDirectory.create(Path(args.out), mission)
+                run = RunDirectory.create(Path(args.out), mission, run_tags(args))
                 run_dir = run.path
                 stack.enter_context(run.lock())
                 progress.message(f"run directory {run_dir}")
-                session = Session(mission, run, iterations, seeds=seeds, vehicle=vehicle)
-            if not session.records:
+                session = Session(mission, run, iterations, seeds=seeds, vehicle=vehicle, first_table=first_table,
+                                  table_from=str(Path(args.table).resolve()) if args.table else None)
+                if args.table:
+                    progress.message(f"flying {args.table} first, instead of the reference")
+            if not session.records and first_table is None:  # the prediction is the reference's, not a table's
                 _warn_if_first_flight_breaks(mission, plant, args, progress)
             session.fly(plant, progress)
         finally:
@@ -466,6 +479,28 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
         return Outcome(code, f"interrupted; {what}" + (f"; resume with --resume {run_dir}" if run_dir else ""),
                        run_dir, session, "interrupted")
     return Outcome(0, run_dir=run_dir, session=session)
+
+
+def run_tags(args: argparse.Namespace) -> tuple[str, ...]:
+    """What this fly's command line changed of the mission and the bundled SITL, for the run's name
+    (its mission and law name it first: run_directory.run_name): g0.5 (--gain), KEY+VALUE of each
+    --set (weight0.1 for learning.options.weight=0.1; g for learning.gain), table-NAME (--table),
+    wind-PROFILE and s+SEED (the SITL's, when it flies and they are not the defaults)."""
+    tags = []
+    if args.gain is not None:
+        tags.append(f"g{args.gain}")
+    for text in args.set:
+        key, _, value = text.partition("=")
+        last = key.strip().split(".")[-1]
+        tags.append(("g" if last == "gain" else last) + value.strip().strip("[]"))
+    if getattr(args, "table", None):
+        tags.append(f"table-{Path(args.table).stem}")
+    if args.connect is None:  # the bundled SITL flies (its process, or in-process): its disturbances
+        if args.wind != "lab":
+            tags.append(f"wind-{args.wind}")
+        if args.seed:
+            tags.append(f"s{args.seed}")
+    return tuple(tags)
 
 
 def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
@@ -695,7 +730,8 @@ def check(args: argparse.Namespace) -> int:
         return 0
     try:
         if args.mission is None:
-            raise UsageError("give a mission name or path to a YAML file (or --fields for what one may hold)")
+            raise UsageError("give a mission name, or path to a YAML file or a CSV path (or --fields for what one "
+                             "may hold)")
         mission = _mission_to_fly(args)
     except (MissionError, UsageError) as problem:
         print(f"ilc-companion check: {one_line(str(problem))}", file=sys.stderr)

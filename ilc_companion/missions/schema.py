@@ -15,7 +15,8 @@ MAX_ROWS = 20_000
 # Seconds one flight streams its rows (rows / waypoint_rate): a multirotor's battery lasts 15 to 30
 # minutes, and the settle, the hover after and the return come on top.
 MAX_DURATION = 1800.0
-MAX_NAME_BYTES = 200  # a run directory is NAME-YYYYmmdd-HHMMSS[-n]: under the 255 bytes of a file name
+MAX_NAME_BYTES = 200  # a run directory is NAME-LAW[-TAGS]-YYYYmmdd-HHMMSS[-n], its tags cut to fit (run_name):
+#                      under the 255 bytes of a file name
 MISSION_FILE_LIMIT = 1024 * 1024  # bytes of YAML; the bundled missions are about 2 kB
 REFERENCE_FILE_LIMIT = 16 * 1024 * 1024  # bytes; read no more than this of a CSV reference
 
@@ -30,7 +31,8 @@ FIELDS: tuple[Setting, ...] = (
     Setting("reference.generator", "str", None, choices=lambda: (*shapes.SHAPES, "csv"),
           help="the shape (its parameters: 'ilc-companion check --fields'), or csv"),
     Setting("reference.file", "str", None, default_text="required with csv",
-          help="the CSV table t,x,y,z[,yaw_deg], relative to the mission file"),
+          help="the CSV table t,x,y,z[,yaw_deg], relative to the mission file; t evenly spaced, "
+               "1/waypoint_rate apart"),
     Setting("reference.parameters", "mapping", None, default_text="required with a shape",
           help="the shape's parameters; those not given are the shape's defaults"),
     Setting("reference.samples", "mapping", None, default_text="required with a shape",
