@@ -462,7 +462,9 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
         bundled = args.connect is None
         then = f"; {plant.left_vehicle}" if plant and plant.left_vehicle and not bundled else ""
         code = problem.exit_code if isinstance(problem, CompanionError) else 1
-        return Outcome(code, f"{problem}{then}" + (f" (run kept in {run_dir})" if run_dir else ""), run_dir,
+        # A run that flew reports what flew until it stopped (an abort's recording included).
+        kept = f" (run kept in {run_dir}; 'ilc-companion report {run_dir}' shows what flew)" if run_dir else ""
+        return Outcome(code, f"{problem}{then}{kept}", run_dir,
                        session, failure_kind(problem))
     except KeyboardInterrupt as interrupt:
         code = getattr(interrupt, "exit_code", 130)

@@ -28,6 +28,7 @@ def test_a_fast_circle_that_aborts_mid_path_is_reported_from_its_recording(tmp_p
     code, run, err = fly(tmp_path, capsys, "--mission", "circle-fast", "--set", "timing.feed_forward=none",
                          "--set", "safety.max_tracking_error=0.5")
     assert code == 1 and "max_tracking_error 0.5 m" in err, err
+    assert f"'ilc-companion report {run}' shows what flew" in err  # fly says how to see it
     summary = json.loads((run / "summary.json").read_text())
     assert summary["iterations"] == [] and (run / "flights" / "flight_000.mcap").is_file()
     row = int(re.search(r"at row (\d+)", summary["stop_reason"]).group(1))
