@@ -68,7 +68,10 @@ class Flight(Plant):
     left_vehicle: str = ""  # what the link saw of the vehicle when the companion stopped early
     _armed_by_companion: bool = False  # armed (or found flying) by this flight: a later disarm is news
     _warned_feed_forward: bool = False  # said once that the vehicle ignores the feed-forward
+    live: object | None = None  # a live.LiveView (fly --live): what is recorded goes there too, and between flights
     _recorder: FlightRecorder | None = None
+    _between: FlightRecorder | None = None  # between flights: to the live view alone
+    _epoch_at_boot: float | None = None  # the epoch s the vehicle's clock read 0 at, fixed for the session
     _phase: str = ""
     _samples: list[Sample] = field(default_factory=list)
     # (vehicle s, NED yaw rad) of each attitude report
@@ -252,7 +255,8 @@ class Flight(Plant):
         # Under exact lockstep the vehicle waits for the companion's turn: the recording is written
         # while it steps instead (the link calls while_waiting then), everything and in order.
         defer = files is not None and self.link.lockstep and hasattr(self.link, "while_waiting")
-        recorder = FlightRecorder(files.recording, deferred=defer) if files else None
+        recorder = FlightRecorder(files.recording, deferred=defer, boot_epoch=self._boot_epoch(), about=files.about,
+                                  live=self.live) if files else None
         self._recorder = recorder
         if defer:
             self.link.while_waiting = lambda: recorder.catch_up(RECORDED_WHILE_WAITING)
@@ -272,6 +276,7 @@ class Flight(Plant):
         reference = self.mission.rows_ned()
         if recorder:
             recorder.reference_path(self._now(), reference)
+            recorder.table(self._now(), table_ned)
         start, rows = table_ned[0], table_ned[1:]
         self._set_phase("go-to-start")
         settle = self._settle_detector(start)
@@ -349,9 +354,25 @@ class Flight(Plant):
     def _set_phase(self, phase: str) -> None:
         self._phase = phase
         t = self._now() if self.link.clock.valid else 0.0
-        if self._recorder:
-            self._recorder.phase(t, phase)
+        if sink := self._sink():
+            sink.phase(t, phase)
         self.progress({"phase": phase, "time": t})
+
+    def _sink(self) -> FlightRecorder | None:
+        """Where what the vehicle does goes: the flight's recording (and the live view), or between
+        flights the live view alone, once the vehicle's clock runs."""
+        if self._recorder is not None or self.live is None:
+            return self._recorder
+        if self._between is None and self.link.clock.valid:
+            self._between = FlightRecorder(None, boot_epoch=self._boot_epoch(), live=self.live)
+        return self._between
+
+    def _boot_epoch(self) -> float:
+        """The epoch s at which the vehicle's clock read 0, as recordings place its times: fixed the
+        first time it is asked, so every flight of a session shares one timeline."""
+        if self._epoch_at_boot is None:
+            self._epoch_at_boot = time.time() - self._now()
+        return self._epoch_at_boot
 
     def _now(self) -> float:
         return self.link.clock.now()
@@ -384,16 +405,17 @@ class Flight(Plant):
                               f"Check the vehicle's stream rates (LOCAL_POSITION_NED; another ground station "
                               f"may be changing them) and the link's bandwidth")
         status = self.link.status
+        sink = self._sink()
         if new:
             self._samples.extend(new)
-            if self._recorder:
+            if sink:
                 for s in new:
-                    self._recorder.vehicle(s.time, s.position, s.velocity, status.attitude)
+                    sink.vehicle(s.time, s.position, s.velocity, status.attitude)
         while status.attitudes:
             t, attitude = status.attitudes.popleft()
             self._headings.append((t, float(attitude[2])))
-            if self._recorder:
-                self._recorder.attitude(t, attitude)
+            if sink:
+                sink.attitude(t, attitude)
         return new
 
     def _pump_until(self, vehicle_time: float) -> list[Sample]:
@@ -423,8 +445,8 @@ class Flight(Plant):
 
     def _send(self, row: np.ndarray, now: float) -> None:
         self.link.send_setpoint(row[:3] + self.origin, row[3])
-        if self._recorder:
-            self._recorder.setpoint(now, row[:3], row[3])
+        if sink := self._sink():
+            sink.setpoint(now, row[:3], row[3])
 
     def _warn_if_feed_forward_ignored(self, since: float) -> None:
         """Say once if the vehicle's echo of what it tracks, from the stream on, uses none of the

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +48,8 @@ class FlightFiles:
 
     recording: Path  # MCAP, Foxglove-readable
     link_log: Path  # the flight's MAVLink traffic (tlog); plants without a link write none
+    # What the recording's Metadata says of the flight (mission, law, gain, iteration, origin, vehicle)
+    about: dict = field(default_factory=dict)
 
 
 class Plant(ABC):

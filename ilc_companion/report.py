@@ -169,7 +169,7 @@ def _read_recording(path: Path, frame: str) -> Recording:
     streaming = False
     for topic, t, data in read_messages(path, topics=["/phase", "/vehicle/pose", "/waypoint"]):
         if topic == "/phase":
-            streaming = data["phase"] == "stream"
+            streaming = data["message"] == "stream"  # a foxglove.Log of the phase
         elif not streaming:
             continue
         elif topic == "/waypoint":

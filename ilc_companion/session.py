@@ -7,6 +7,7 @@ directory (run_directory.py: every file). `fly`, the benchmarks and the tests al
 from __future__ import annotations
 
 import platform
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -220,7 +221,7 @@ class Session:
             while True:
                 k = len(self.records)
                 self._check_before_flight(u)
-                files = self.run.new_flight_files(k)
+                files = replace(self.run.new_flight_files(k), about=self._about_flight(k))
                 flown = plant.fly(k, u, files, speed=self.loop.speed(k))
                 if self._record(k, u, flown, files, progress):
                     break
@@ -261,6 +262,14 @@ class Session:
         if plant.left_vehicle:
             self.stop = self.stop.then(plant.left_vehicle)
         self._write_summary()
+
+    def _about_flight(self, k: int) -> dict:
+        """What flight k's recording says of itself (its Metadata record)."""
+        learned_by = self.next_table_learned_by or self.learned_by
+        return {"mission": self.mission.name, "mission_digest": self.mission_digest, "iteration": k,
+                "table": self.run.relative(self.next_table_path) if self.next_table_path else None,
+                "law": learned_by["law"], "gain": learned_by["gain"], "options": learned_by["options"],
+                "speed": self.loop.speed(k), "origin": self.origin, "vehicle": self.vehicle, "seeds": self.seeds}
 
     def _record(self, k: int, table: np.ndarray, flown: FlownTable, files: FlightFiles, progress) -> bool:
         """Keep flight k; True when the session should stop after it."""

@@ -10,6 +10,8 @@ rate. Its figures are those of a perfect link: docs/architecture.md says where t
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ilc_companion.errors import BadInput
@@ -41,6 +43,7 @@ class InProcessPlant(Plant):
         self.sim = Simulator(profile=profile, seed=seed)
         self.origin = np.zeros(3)
         self._recorder: FlightRecorder | None = None
+        self._boot_epoch = time.time() - self.sim.time  # its recordings place the simulator's clock here
         self._offboard = False
         self._steps = 0
 
@@ -60,7 +63,8 @@ class InProcessPlant(Plant):
         return self.origin
 
     def fly(self, index: int, table: np.ndarray, files: FlightFiles | None, speed: float = 1.0) -> FlownTable:
-        self._recorder = FlightRecorder(files.recording) if files else None
+        self._recorder = FlightRecorder(files.recording, boot_epoch=self._boot_epoch, about=files.about) if files \
+            else None
         try:
             return self._fly(to_ned(table, self.mission.frame), speed)
         finally:

@@ -427,7 +427,7 @@ def test_resume_recovers_a_recording_a_kill_cut_short_and_keeps_it_with_its_flig
     recorder.reference_path(1.0, mission.rows_ned())
     for i in range(200):
         recorder.vehicle(1.0 + i / 50, np.zeros(3), np.zeros(3), np.zeros(3))
-    recorder._file.flush()
+    recorder.flush()  # what its flush interval does: the chunk so far is on disk
     original = cut.read_bytes()
     with pytest.raises(Exception):
         list(make_reader(open(cut, "rb")).iter_messages())  # what the hostile review saw
