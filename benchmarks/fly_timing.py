@@ -1,6 +1,6 @@
 """Setpoint timing of `ilc-companion fly`, measured where it matters: on the vehicle.
 
-    python benchmarks/fly_timing.py [--speeds 1,8] [--clocks free,lockstep,exact] [--mission lemniscate]
+    python benchmarks/fly_timing.py [--speeds 1,8] [--clocks free,lockstep,exact] [--mission lemniscate] [--live]
 
 For each speed and clock (free-running like a real vehicle; --lockstep, the bounded hold; or
 --exact-lockstep, as `fly` runs its own SITL, where `max` is its default speed) it runs the bundled
@@ -12,6 +12,10 @@ the schedule t0 + j / waypoint_rate (t0 from the run's summary). The stream gap 
 interval between arrivals while the table streams. The SITL stamps each arrival with its clock at
 that moment (between two 5 ms control ticks, as a real autopilot stamps what it receives); its
 controller acts on the setpoint at the next tick.
+
+With --live each case is flown twice, without and then with `fly --live` and a Foxglove WebSocket
+client attached (tests/foxglove_client.py, subscribed to every channel and reading them all), and
+both rows are printed one under the other, with the messages the client received.
 
 It first prints how late a bare 1 ms sleep wakes up on this machine: the floor under any
 wall-clock figure (a VM paused by its host shows it here), and for what share of the probe it
@@ -34,6 +38,7 @@ import numpy as np
 from ilc_companion.missions import load_mission
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
 
 
 def wakeup_latency(seconds: float = 10.0) -> tuple[float, float, float]:
@@ -59,9 +64,10 @@ def free_port() -> int:
 CLOCK_FLAGS = {"free": [], "lockstep": ["--lockstep"], "exact": ["--exact-lockstep"]}
 
 
-def fly(speed: str, clock: str, mission: str, flights: int, folder: Path) -> tuple[list[dict], np.ndarray]:
+def fly(speed: str, clock: str, mission: str, flights: int, folder: Path,
+        live: bool = False) -> tuple[list[dict], np.ndarray, int | None]:
     port = free_port()
-    name = f"{speed}-{clock}"
+    name = f"{speed}-{clock}" + ("-live" if live else "")
     log = folder / f"setpoints-{name}.csv"
     # As `fly` sets for its own SITL: 1 s of the companion's time (exact lockstep: of the vehicle's).
     loss = 1.0 if clock == "exact" else max(1.0, 100.0 if speed == "max" else float(speed))
@@ -69,22 +75,39 @@ def fly(speed: str, clock: str, mission: str, flights: int, folder: Path) -> tup
                              "--gcs-port", "0", "--ready-json", "--setpoint-log", str(log),
                              "--param", f"COM_OF_LOSS_T={loss:g}"] + CLOCK_FLAGS[clock],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    client = None
     try:
         json.loads(sitl.stdout.readline())
         out = folder / f"runs-{name}"
+        watch = []
+        if live:
+            from foxglove_client import FoxgloveClient, free_tcp_port
+
+            from ilc_companion.live import LIVE_CHANNELS
+
+            live_port = free_tcp_port()
+            watch = ["--live", str(live_port)]
+            client = FoxgloveClient(live_port, list(LIVE_CHANNELS))
+            client.start()
         subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", mission,
                         "--iterations", str(flights - 1), "--connect", f"udpin:127.0.0.1:{port}", "--out", str(out),
-                        "--quiet", "--no-report"] + (["--exact-lockstep"] if clock == "exact" else []),
+                        "--quiet", "--no-report", *watch] + (["--exact-lockstep"] if clock == "exact" else []),
                        check=True, cwd=REPO, stdout=subprocess.DEVNULL)
     finally:
         sitl.terminate()
         sitl.wait(timeout=10)
+        if client is not None:
+            client.stop.set()
+            client.join(10)
     run = next(out.iterdir())
     summary = json.loads((run / "summary.json").read_text())
-    return summary["iterations"], np.loadtxt(log, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
+    arrivals = np.loadtxt(log, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
+    if client is not None and (client.problem or not client.subscribed.is_set()):
+        raise SystemExit(f"the live client did not subscribe: {client.problem}")
+    return summary["iterations"], arrivals, None if client is None else len(client.received)
 
 
-def analyse(entries: list[dict], arrivals: np.ndarray, rows: int) -> dict:
+def analyse(entries: list[dict], arrivals: np.ndarray, received: int | None, rows: int) -> dict:
     """Per flight: row switches 1..rows-1 of the table against their schedule, the return to the
     first row at the end time, and the longest gap between arrivals from t0 to the end; pooled."""
     switch_errors, return_errors, gaps = [], [], []
@@ -111,7 +134,8 @@ def analyse(entries: list[dict], arrivals: np.ndarray, rows: int) -> dict:
             "median": float(np.median(signed)), "early": int(np.sum(signed < -10.0)),
             "p50": float(np.percentile(errors, 50)), "p99": float(np.percentile(errors, 99)),
             "max": float(errors.max()), "return": float(max(return_errors)), "gap": float(max(gaps)),
-            "mse": entries[0]["mse"], "skipped": [e["skipped_rows"] for e in entries if e["skipped_rows"]]}
+            "mse": entries[0]["mse"], "skipped": [e["skipped_rows"] for e in entries if e["skipped_rows"]],
+            "received": received}
 
 
 def main() -> int:
@@ -125,6 +149,9 @@ def main() -> int:
                              "own SITL (default free,lockstep)")
     parser.add_argument("--mission", default="lemniscate")
     parser.add_argument("--flights", type=int, default=3, help="flights per speed and clock (default 3)")
+    parser.add_argument("--live", action="store_true",
+                        help="fly each case again with `fly --live` and a Foxglove client reading every channel "
+                             "(needs the [live] extra and websockets)")
     args = parser.parse_args()
     mission = load_mission(args.mission)
     p99, worst, frozen = wakeup_latency()
@@ -132,10 +159,11 @@ def main() -> int:
           f"paused over 5 ms at a stretch for {frozen:.1%} of the 10 s probe")
     with tempfile.TemporaryDirectory() as tmp:
         for speed in args.speeds.split(","):
-            for clock in args.clocks.split(","):
-                r = analyse(*fly(speed, clock, args.mission, args.flights, Path(tmp)),
+            for clock, live in ((c, live) for c in args.clocks.split(",") for live in (False, True)[:1 + args.live]):
+                r = analyse(*fly(speed, clock, args.mission, args.flights, Path(tmp), live),
                             rows=len(mission.rows_ned()))
-                print(f"speed {speed}{'' if speed == 'max' else 'x'} {clock}: {r['switches']} row switches in "
+                watched = f", a live client attached ({r['received']} messages to it)" if live else ""
+                print(f"speed {speed}{'' if speed == 'max' else 'x'} {clock}{watched}: {r['switches']} row switches in "
                       f"{r['flights']} flights, "
                       f"{r['within10']} within 10 ms of schedule ({r['early']} of the rest early); median "
                       f"{r['median']:+.1f} ms (+ late); |error| p50 {r['p50']:.1f} ms, "

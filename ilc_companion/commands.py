@@ -22,6 +22,7 @@ from .sitl_child import SitlChildProcess, SitlChildUsageError
 from . import extras
 from .errors import BadInput, CompanionError
 from .flight import Flight
+from .live import DEFAULT_PORT, LiveView, parse_address
 from .link import BACKENDS, Connection, LinkError, open_link, parse_connection
 from .plant import FlightAborted
 from .missions import Mission, MissionError, Override, bundled_missions, fields_table, load_mission
@@ -92,6 +93,11 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                              "SITL is started with the same key); never printed or logged")
     parser.add_argument("--timeout", type=float, default=60.0, metavar="S",
                         help="seconds to wait for the vehicle and its position estimate (default 60)")
+    parser.add_argument("--live", nargs="?", const=str(DEFAULT_PORT), default=None, metavar="[HOST:]PORT",
+                        help=f"serve the recording's channels while it flies, to Foxglove (Open connection, "
+                             f"Foxglove WebSocket, ws://HOST:PORT; default port {DEFAULT_PORT}, host 127.0.0.1, "
+                             f"0.0.0.0 for other machines); with the bundled SITL give --speed 1 to watch at real "
+                             f"time (needs the [live] extra)")
     output = parser.add_mutually_exclusive_group()
     output.add_argument("--quiet", action="store_true", help="print only the result")
     output.add_argument("--json", action="store_true", help="progress and result as JSON lines (for scripts)")
@@ -272,6 +278,9 @@ def _check_fly_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
     if args.exact_lockstep and args.backend != "pymavlink":
         raise UsageError("--exact-lockstep needs --backend pymavlink: MAVSDK keeps its own time")
+    if args.plant == "in-process" and args.live is not None:
+        raise UsageError("--live serves a vehicle's flight as it flies; --plant in-process has no clock to watch it "
+                         "by: fly it over MAVLink (the default plant) to watch it")
     if args.plant == "in-process" and (args.connect is not None or args.backend != "pymavlink"):
         raise UsageError("--plant in-process flies the bundled SITL inside this process, without MAVLink: it takes "
                          "no --connect or --backend")
@@ -416,12 +425,21 @@ def _fly(args: argparse.Namespace, progress: Progress, signals: Signals) -> Outc
         return Outcome(problem.exit_code, str(problem), kind="input")
     with contextlib.ExitStack() as stack:
         try:
-            return _fly_session(args, progress, signals, stack, mission, connection, signing_key, first_table)
+            live = None
+            if args.live is not None:
+                try:
+                    live = LiveView(*parse_address(args.live))
+                except BadInput as problem:
+                    return Outcome(problem.exit_code, str(problem), kind="input")
+                stack.callback(live.close)
+                progress.message(f"live on {live.address} (Foxglove: Open connection, Foxglove WebSocket)")
+            return _fly_session(args, progress, signals, stack, mission, connection, signing_key, first_table, live)
         finally:
             signals.hold()  # before the stack shuts the link and the bundled SITL down
 
 
-def _fly_session(args, progress, signals, stack, mission, connection, signing_key, first_table=None) -> Outcome:
+def _fly_session(args, progress, signals, stack, mission, connection, signing_key, first_table=None,
+                live=None) -> Outcome:
     iterations = mission.learning.iterations if args.iterations is None else args.iterations
     run_dir = plant = session = None
     if args.resume:  # owned and read before anything starts: another fly may be flying it
@@ -441,6 +459,7 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
                 progress.message(f"in-process SITL ({args.wind}, seed {args.seed}): no MAVLink, no wall clock")
             else:
                 plant, vehicle, seeds = _mavlink_plant(args, mission, stack, connection, signing_key, progress)
+                plant.live = live
             if args.resume:
                 session.vehicle, session.seeds = vehicle, seeds  # what flies from here: each flight keeps its own
                 progress.message(f"resuming {run_dir} after {len(session.records)} flights")
@@ -455,7 +474,7 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
                     progress.message(f"flying {args.table} first, instead of the reference")
             if not session.records and first_table is None:  # the prediction is the reference's, not a table's
                 _warn_if_first_flight_breaks(mission, plant, args, progress)
-            session.fly(plant, progress)
+            session.fly(plant, live.watching(progress) if live else progress)
         finally:
             signals.hold()
     except (CompanionError, OSError) as problem:  # OSError: a full disk, a folder that cannot be written

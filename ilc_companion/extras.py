@@ -1,6 +1,7 @@
 """The optional parts of ilc-companion and what each needs: the core flies a vehicle from its
 companion computer with pymavlink, numpy, pyyaml, mcap and pyserial; the bundled SITL, the MAVSDK
-backend, the report's plots and sweeps (Ray) each install as an extra (pyproject.toml)."""
+backend, the report's plots, sweeps (Ray) and the live view (foxglove-sdk) each install as an extra
+(pyproject.toml)."""
 
 from __future__ import annotations
 
@@ -12,9 +13,9 @@ from .errors import BadInput
 from .progress import one_line
 
 # The package each extra brings, by the name it is imported as.
-EXTRAS = {"numba": "sitl", "mavsdk": "mavsdk", "matplotlib": "report", "ray": "sweep"}
+EXTRAS = {"numba": "sitl", "mavsdk": "mavsdk", "matplotlib": "report", "ray": "sweep", "foxglove": "live"}
 NEEDS = {"sitl": "the bundled SITL needs", "mavsdk": "the MAVSDK backend needs", "report": "the report's plots need",
-         "sweep": "sweeps need"}
+         "sweep": "sweeps need", "live": "fly --live needs foxglove-sdk's"}
 
 
 class ExtraMissing(BadInput):

@@ -1,6 +1,6 @@
 """The core install flies a vehicle; each extra missing is one line naming the pip command.
 
-The companion runs here in an interpreter where numba, matplotlib and MAVSDK cannot be imported,
+The companion runs here in an interpreter where numba, matplotlib, MAVSDK and foxglove-sdk cannot be imported,
 as after `pip install ilc-companion` on a companion computer (the README's own commands install
 them all)."""
 
@@ -23,7 +23,7 @@ WITHOUT_EXTRAS = """
 import importlib.abc, sys
 class NotInstalled(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] in ("numba", "matplotlib", "mavsdk"):
+        if name.split(".")[0] in ("numba", "matplotlib", "mavsdk", "foxglove"):
             raise ModuleNotFoundError(f"No module named {name!r}", name=name)
 sys.meta_path.insert(0, NotInstalled())
 from ilc_companion.cli import main
@@ -41,6 +41,7 @@ def core(*argv: str, timeout: float = 240) -> subprocess.CompletedProcess:
     (("fly", "--plant", "in-process", "--iterations", "0"), "sitl"),
     (("sitl", "--duration", "1"), "sitl"),
     (("fly", "--backend", "mavsdk", "--connect", "udpin://127.0.0.1:14999", "--timeout", "2"), "mavsdk"),
+    (("fly", "--live", "--iterations", "0"), "live"),
 ])
 def test_a_missing_extra_is_one_line_naming_its_pip_command(tmp_path, argv, extra):
     result = core(*argv, "--out", str(tmp_path / "runs")) if argv[0] == "fly" else core(*argv)
