@@ -386,17 +386,17 @@ def _records(path: Path, topics=None, metadata_only: bool = False):
     wanted = None if topics is None else set(topics)
     with open(path, "rb") as handle:
         if is_complete(path):
-            reader = make_reader(handle)
-            about = next((m.metadata for m in reader.iter_metadata() if m.name == METADATA_NAME), {})
-            if metadata_only:
-                yield about
-                return
-            boot, upgrade = _timeline(about)
             try:
+                reader = make_reader(handle)
+                about = next((m.metadata for m in reader.iter_metadata() if m.name == METADATA_NAME), {})
+                if metadata_only:
+                    yield about
+                    return
+                boot, upgrade = _timeline(about)
                 for schema, channel, message in reader.iter_messages(topics=topics):
                     yield _decoded(channel.topic, schema.name if schema else "", message, boot, upgrade)
             except (McapError, EOFError):
-                return
+                return  # damaged past its magic: what came before it is what there is
             return
         about: dict = {}
         schema_names: dict[int, str] = {}
