@@ -19,6 +19,8 @@ from pymavlink import mavutil  # noqa: E402
 
 from link_proxy import LinkProxy  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port  # noqa: E402
+from mcap.reader import make_reader  # noqa: E402
+
 from flying import (EXACT, EXACT_PACED, NO_FAILSAFE_TRIP, REPO, fly, fly_until_row, mcap_topics,  # noqa: E402
                     mode_sequence, only_run, settled_end, tlog_types)
 
@@ -40,7 +42,26 @@ def check_flight_files(run: Path, min_rows=43):
     assert types["SET_POSITION_TARGET_LOCAL_NED"] >= 20 * 43
     # Every ATTITUDE the vehicle sent while the flight was recorded, not one per batch of positions.
     assert topics["/vehicle/attitude"] >= 0.98 * types["ATTITUDE"]
+    check_recording_format(run / entry["flight"], summary, entry)
     return summary
+
+
+def check_recording_format(path: Path, summary: dict, entry: dict) -> None:
+    """Chunked zstd with its index, the flight's Metadata, log times on today's epoch
+    (docs/recordings.md)."""
+    from ilc_companion.recorder import read_messages, read_metadata
+
+    with open(path, "rb") as handle:
+        chunks = make_reader(handle).get_summary().chunk_indexes
+    assert chunks and all(c.compression == "zstd" and c.message_index_offsets for c in chunks)
+    about = read_metadata(path)
+    assert about["mission"] == summary["mission"] and about["iteration"] == str(entry["index"])
+    assert about["law"] == entry["law"] and json.loads(about["gain"]) == entry["gain"]
+    assert json.loads(about["origin"]) == summary["origin"] and json.loads(about["vehicle"]) == entry["vehicle"]
+    boot = int(about["boot_epoch_ns"])
+    assert abs(boot / 1e9 + entry["t0"] - time.time()) < 3600  # the stream began today, not in 1970
+    stream = next(t for topic, t, data in read_messages(path, topics=["/phase"]) if data["message"] == "stream")
+    assert abs(stream - entry["t0"]) < 0.1  # read back on the vehicle's clock, as t0
 
 
 def test_fly_one_iteration_on_the_bundled_sitl(tmp_path):
