@@ -175,3 +175,17 @@ def test_the_live_view_gets_what_is_recorded_and_between_flights_nothing_is_buil
     unwatched.is_subscribed = True
     between.phase(2.0, "go-to-start")
     assert [topic for topic, _, _ in unwatched.sent] == ["/phase"]
+
+
+@pytest.mark.sitl
+def test_the_seed_flight_s_recording_is_a_third_of_the_unchunked_one_or_less(tmp_path):
+    """Issue 22's measure: flight 0 of the seed's mission over MAVLink (exact lockstep), which the
+    unchunked, uncompressed writer of 10f1737 recorded in 3,025,477 bytes."""
+    from ilc_companion.cli import main
+
+    assert main(["fly", "--mission", "lemniscate", "--iterations", "0", "--out", str(tmp_path), "--quiet",
+                 "--no-report"]) == 0
+    recording = next(tmp_path.glob("*/flights/flight_000.mcap"))
+    assert recording.stat().st_size <= 3_025_477 / 3
+    with recording.open("rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages(topics=["/vehicle/pose"])) > 1000
