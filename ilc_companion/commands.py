@@ -35,6 +35,8 @@ from .session import Session, SessionError, given_table
 # The bundled SITL's pace under the MAVSDK backend, which cannot lockstep: the fastest at which the
 # recorded trajectory is as good as at real time (benchmarks/fly_timing.py; docs/timing.md).
 MAVSDK_SITL_SPEED = "8"
+# Where the bundled SITL's ground-station link sends: PX4 SITL's and QGroundControl's default.
+GCS_PORT = 14550
 
 
 PLANTS = ("mavlink", "in-process")
@@ -77,8 +79,14 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", default=None, metavar="F|max",
                         help="pace of the bundled SITL: by default it runs in exact lockstep with the companion, "
                              "as fast as the two go and the same run every time; a factor (1 = real time) also "
-                             f"paces it to the wall clock, for watching in a ground station; with --backend mavsdk "
-                             f"(no lockstep) the default is {MAVSDK_SITL_SPEED}; ignored with --connect")
+                             "paces it to the wall clock, for watching: open QGroundControl, or 'mavproxy.py "
+                             f"--master=udpin:0.0.0.0:{GCS_PORT}', then 'fly --speed 1' (docs/watching.md); the "
+                             f"run is the same at any pace; with --backend mavsdk (no lockstep) the default is "
+                             f"{MAVSDK_SITL_SPEED}; ignored with --connect")
+    parser.add_argument("--gcs-port", type=int, default=GCS_PORT, metavar="PORT",
+                        help="UDP port on 127.0.0.1 the bundled SITL's ground-station link sends to, where "
+                             f"QGroundControl and MAVProxy listen (default {GCS_PORT}, as PX4 SITL's); 0 closes the "
+                             "link; it never changes a flight; ignored with --connect")
     parser.add_argument("--exact-lockstep", action="store_true",
                         help="with --connect: the vehicle is a bundled SITL you started with --exact-lockstep, whose "
                              "time moves only as fly grants it (for timing studies; never a real vehicle, which "
@@ -270,6 +278,9 @@ def _check_fly_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--timeout {args.timeout:g}: give a positive number of seconds (default 60)")
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed} is negative: give 0 or a positive whole number")
+    if not 0 <= args.gcs_port <= 65535:
+        raise UsageError(f"--gcs-port {args.gcs_port} is outside 0..65535: give a UDP port, or 0 to close the "
+                         f"ground-station link (default {GCS_PORT})")
     if args.exact_lockstep and args.backend != "pymavlink":
         raise UsageError("--exact-lockstep needs --backend pymavlink: MAVSDK keeps its own time")
     if args.plant == "in-process" and (args.connect is not None or args.backend != "pymavlink"):
@@ -522,12 +533,14 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
         port = link.local_port() if connection.port == 0 else connection.port
         lockstep = "exact" if exact else "off"  # MAVSDK keeps its own time: no lockstep through it
         sitl = stack.enter_context(SitlChildProcess(port, speed, args.wind, args.seed, signing_key=signing_key,
-                                                lockstep=lockstep, on_stop=progress.message))
+                                                lockstep=lockstep, on_stop=progress.message,
+                                                gcs_port=args.gcs_port))
         seeds = {"sitl_noise": args.seed}
         vehicle.update({"sitl_speed": speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
                         "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})
         progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, "
-                         + ("exact lockstep" if exact else "free-running") + f", speed {speed})")
+                         + ("exact lockstep" if exact else "free-running") + f", speed {speed}"
+                         + (f"; ground station: udpin:0.0.0.0:{args.gcs_port}" if args.gcs_port else "") + ")")
     progress.message("connecting" if bundled else f"waiting for the vehicle on {connection}")
     link.connect(args.timeout)
     link.wait_position(args.timeout)  # a vehicle that cannot tell where it is leaves no run directory

@@ -50,11 +50,16 @@ class SitlChildProcess:
     """The bundled SITL (`python -m sitl`) started as this process's child for one `fly`: a context
     manager that waits for it to be ready and always stops it."""
     def __init__(self, api_port: int, speed: str, wind: str, seed: int, autopilot: str = "px4",
-                 signing_key: bytes | None = None, lockstep: str = "off", on_stop=lambda line: None):
+                 signing_key: bytes | None = None, lockstep: str = "off", on_stop=lambda line: None,
+                 gcs_port: int = 0):
         # In exact lockstep the vehicle waits for the companion, which keeps the stream alive on the
         # vehicle's clock: the failsafe keeps a real vehicle's 1 s.
         self.offboard_loss_timeout = 1.0 if lockstep == "exact" else offboard_loss_timeout(speed)
-        self.command = [sys.executable, "-m", "sitl", "--api-port", str(api_port), "--gcs-port", "0",
+        # Its ground-station link sends to `gcs_port` (0: none) from a port the kernel picks: every
+        # SITL of a sweep or a test run sends there side by side, and one that nobody listens to
+        # costs a send and no more. The link only sends and answers: in exact lockstep the vehicle
+        # reads it where it stands, as it does the companion's.
+        self.command = [sys.executable, "-m", "sitl", "--api-port", str(api_port), "--gcs-port", str(gcs_port),
                         "--speed", speed, "--wind", wind, "--seed", str(seed), "--autopilot", autopilot,
                         "--param", f"COM_OF_LOSS_T={self.offboard_loss_timeout:g}", "--ready-json",
                         "--exit-with-parent"]

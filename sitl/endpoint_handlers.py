@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .commander import FlightMode, Result
 from .endpoint_params import decode_param, encode_param, param_name
-from .endpoint_streams import (AUTOPILOT_VERSION, DEFAULT_STREAM_INTERVALS_US, DISABLED, TYPEMASK_ACCELERATION,
+from .endpoint_streams import (AUTOPILOT_VERSION, DISABLED, TYPEMASK_ACCELERATION,
                                TYPEMASK_POSITION, TYPEMASK_VELOCITY)
 from .parameters import ParameterError
 from ilc_companion.link import lockstep
@@ -308,7 +308,10 @@ class Handlers:
             stream.interval = stream.due = DISABLED
             return Result.ACCEPTED
         if interval == 0:
-            interval = DEFAULT_STREAM_INTERVALS_US[msgid]
+            interval = link.default_intervals[msgid]
+            if interval == DISABLED:
+                stream.interval = stream.due = DISABLED
+                return Result.ACCEPTED
         elif interval < 1:
             return Result.DENIED
         # The new rate starts now, in the stream's own phase (two 50 Hz streams asked for at once

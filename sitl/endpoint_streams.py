@@ -268,3 +268,14 @@ STREAMS = (
 )
 # message id -> default interval (us)
 DEFAULT_STREAM_INTERVALS_US = {spec.message.id: spec.interval_us for spec in STREAMS}
+# A ground-station link starts slower, as PX4's does (its "normal" mode against the onboard link's):
+# enough for a map, a HUD and a mode display, and every message it sends costs the vehicle's tick
+# the same as the companion's, which in exact lockstep is the session's pace. A client that wants
+# more asks (SET_MESSAGE_INTERVAL).
+GCS_STREAM_INTERVALS_US = {
+    _ATTITUDE.id: 100_000,  # 10 Hz
+    _ATTITUDE_QUATERNION.id: DISABLED,
+    _LOCAL_POSITION_NED.id: 100_000,
+    _GLOBAL_POSITION_INT.id: 200_000,  # 5 Hz
+    _GPS_RAW_INT.id: 1_000_000,
+}

@@ -48,6 +48,8 @@ class LinkSpec:
     name: str  # "api" or "gcs"
     bind: tuple[str, int]  # local UDP address to bind (port 0 = ephemeral)
     default_peer: tuple[str, int] | None  # where to send before anyone talks to us
+    # message id -> the interval (us) this link starts with, where not the stream's default (DISABLED: off)
+    intervals_us: dict[int, float] | None = None
 
 
 class _Stream:
@@ -74,6 +76,8 @@ class _Link:
         self.streams = streams
         self.stream_by_id = {stream.msgid: stream for stream in streams}
         self.signed = mav.signing.secret_key is not None  # only signed packets count, but a radio's
+        # What SET_MESSAGE_INTERVAL's "default" (0) brings back on this link.
+        self.default_intervals = {**DEFAULT_STREAM_INTERVALS_US, **(spec.intervals_us or {})}
 
 
 class MavlinkEndpoint(Telemetry, Handlers):
@@ -204,7 +208,7 @@ class MavlinkEndpoint(Telemetry, Handlers):
         if spec.default_peer is not None:
             # Peers are compared with recvfrom() addresses, which are numeric.
             host, port = spec.default_peer
-            spec = LinkSpec(spec.name, spec.bind, (socket.gethostbyname(host), port))
+            spec = LinkSpec(spec.name, spec.bind, (socket.gethostbyname(host), port), spec.intervals_us)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.setblocking(False)
@@ -220,9 +224,10 @@ class MavlinkEndpoint(Telemetry, Handlers):
         # are 0 on a port no ground station configured).
         when_asked = self._personality.streams_when_asked
         streams = []
+        starting = spec.intervals_us or {}
         for stream in STREAMS:
             msgid = stream.message.id
-            interval = stream.interval_us if stream.unasked or not when_asked else DISABLED
+            interval = starting.get(msgid, stream.interval_us) if stream.unasked or not when_asked else DISABLED
             streams.append(_Stream(msgid, self._crc_extras[msgid], self._builders[msgid], interval, stream.phase_us))
         return _Link(spec, sock, mav, streams)
 

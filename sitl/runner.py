@@ -126,6 +126,7 @@ STREAMED_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
 
 def main(args: argparse.Namespace) -> int:
     # Imported here: they load numba, which `ilc-companion fly` and `--help` need not pay for.
+    from .endpoint_streams import GCS_STREAM_INTERVALS_US
     from .mavlink_endpoint import LinkSpec, MavlinkEndpoint
     from .simulator import Simulator
     from .truth_log import SetpointLog, TruthLog
@@ -183,7 +184,7 @@ def main(args: argparse.Namespace) -> int:
                       ("127.0.0.1", api_port))]
     if gcs_port:
         links.append(LinkSpec("gcs", ("127.0.0.1", GCS_LOCAL_BASE + n if args.gcs_port is None else 0),
-                              ("127.0.0.1", gcs_port)))
+                              ("127.0.0.1", gcs_port), GCS_STREAM_INTERVALS_US))
     try:
         endpoint = MavlinkEndpoint(sim, links, signing_key=signing_key)
     except OSError as problem:

@@ -47,6 +47,7 @@ def one_line(err: str, command: str) -> str:
     (["--connect", ""], "empty"),
     (["--out", ""], "--out '': give a folder"),
     (["--iterations", "101"], "--iterations 101 is outside 0..100"),
+    (["--gcs-port", "70000"], "--gcs-port 70000 is outside 0..65535: give a UDP port, or 0 to close"),
     # The bundled SITL checks its own --wind and --speed: these start it.
     pytest.param(["--wind", "hurricane"], "argument --wind: invalid choice: 'hurricane'", marks=pytest.mark.sitl),
     pytest.param(["--speed", "fast"], "--speed must be a number or 'max', not 'fast'", marks=pytest.mark.sitl),

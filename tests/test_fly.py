@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -438,3 +439,36 @@ def test_a_signal_while_the_report_is_written_says_so_and_how_to_write_it_again(
     report = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "report", str(run)], cwd=REPO,
                             capture_output=True, text=True, timeout=120)
     assert report.returncode == 0 and (run / "report" / "report.md").is_file()
+
+
+def test_a_ground_station_on_the_gcs_port_sees_the_mode_and_the_position_of_a_plain_fly(tmp_path):
+    # A ground station listens where `fly --gcs-port` points the bundled SITL's ground-station link
+    # (a free port: another SITL's on 14550 must not count), and only listens, as MAVProxy does.
+    station = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=254)
+    port = station.port.getsockname()[1]
+    modes, heights, spans, mode = collections.Counter(), [], [], None
+    process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", "lemniscate",
+                                "--iterations", "0", "--gcs-port", str(port), "--out", str(tmp_path), "--quiet",
+                                "--no-report"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        while process.poll() is None:
+            msg = station.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
+            if msg is None:
+                continue
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1:
+                mode = mavutil.mode_string_v10(msg)
+                modes[mode] += 1
+            elif msg.get_type() == "LOCAL_POSITION_NED" and mode == "OFFBOARD":
+                heights.append(-msg.z)
+                spans.append((msg.x, msg.y))
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        station.close()
+    assert process.returncode == 0, stderr
+    assert {"OFFBOARD", "LAND"} <= set(modes), modes  # the mode as PX4 names it, as it changes
+    # Positions while it flew the lemniscate: at its 1 m, and moving about (not one hover point).
+    assert len(heights) > 100 and 0.8 < np.median(heights) < 1.2, (len(heights), np.median(heights))
+    xy = np.array(spans)
+    assert np.ptp(xy[:, 0]) > 1.0 and np.ptp(xy[:, 1]) > 0.5, np.ptp(xy, axis=0)

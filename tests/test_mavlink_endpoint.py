@@ -7,6 +7,7 @@ and timestamp here is exact.
 
 from __future__ import annotations
 
+import collections
 import math
 import random
 import socket
@@ -615,6 +616,40 @@ def test_statustext_drains_the_commander_and_chunks_long_texts(rig):
         assert len(chunks) == 2 and len({m.id for m in chunks}) == 1 and chunks[0].id != 0
         assert [m.chunk_seq for m in chunks] == [0, 1]
         assert "".join(m.text for m in chunks) == long_text
+
+
+def test_a_link_may_start_at_rates_of_its_own_and_its_default_is_those(rig):
+    from sitl.endpoint_streams import GCS_STREAM_INTERVALS_US
+
+    station = Client(0, system=245, component=190)
+    rig.endpoint.close()
+    rig.endpoint = MavlinkEndpoint(rig.sim, [LinkSpec("api", ("127.0.0.1", 0), rig.api.address),
+                                             LinkSpec("gcs", ("127.0.0.1", 0), station.address,
+                                                      GCS_STREAM_INTERVALS_US)])
+    station.port = rig.endpoint.bound_ports()["gcs"]
+    rig.api.port = rig.endpoint.bound_ports()["api"]
+    rig.clients = [rig.api, station]
+
+    def per_second(client):
+        rig.api.receive()
+        station.receive()
+        rig.tick(TICKS_PER_SECOND)
+        return collections.Counter(m.get_type() for m in client.receive())
+
+    per_second(station)  # the first second also has the streams' first messages at its start
+    api, gcs = per_second(rig.api), per_second(station)
+    assert api["LOCAL_POSITION_NED"] == 50 and api["ATTITUDE_QUATERNION"] == 50  # the API link's own
+    assert gcs["LOCAL_POSITION_NED"] == 10 and gcs["ATTITUDE"] == 10 and gcs["GLOBAL_POSITION_INT"] == 5
+    assert gcs["ATTITUDE_QUATERNION"] == 0 and gcs["HEARTBEAT"] == 1
+    msgid = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    assert rig.command(station, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 20_000).result == 0
+    assert per_second(station)["LOCAL_POSITION_NED"] == 50  # a ground station that wants more asks
+    assert rig.command(station, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 0).result == 0
+    assert per_second(station)["LOCAL_POSITION_NED"] == 10  # "default" is the link's own
+    quaternion = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+    assert rig.command(station, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, quaternion, 0).result == 0
+    assert per_second(station)["ATTITUDE_QUATERNION"] == 0
+    station.close()
 
 
 def test_silent_peers_are_forgotten_but_the_default_peer_is_not(rig):
