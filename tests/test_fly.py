@@ -472,3 +472,29 @@ def test_a_ground_station_on_the_gcs_port_sees_the_mode_and_the_position_of_a_pl
     assert len(heights) > 100 and 0.8 < np.median(heights) < 1.2, (len(heights), np.median(heights))
     xy = np.array(spans)
     assert np.ptp(xy[:, 0]) > 1.0 and np.ptp(xy[:, 1]) > 0.5, np.ptp(xy, axis=0)
+
+
+def test_a_lockstep_flight_s_tlog_lasts_its_simulated_time_on_the_epoch(tmp_path):
+    started = time.time()
+    result = fly("--mission", "lemniscate", "--iterations", "0", "--out", str(tmp_path), "--quiet", "--no-report")
+    ended = time.time()
+    assert result.returncode == 0, result.stderr
+    tlog = only_run(tmp_path) / "flights" / "flight_000.tlog"
+    log = mavutil.mavlink_connection(str(tlog))
+    stamps, boot = [], []
+    while (msg := log.recv_match()) is not None:
+        stamps.append(msg._timestamp)
+        if msg.get_srcSystem() == 1 and hasattr(msg, "time_boot_ms"):
+            boot.append(msg.time_boot_ms / 1000.0)
+    flown = boot[-1] - boot[0]  # the flight's duration on the vehicle's own clock
+    assert flown > 50 and ended - started < flown  # faster than real time: the wall's would be shorter
+    summary = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavsummarize", str(tlog)], capture_output=True,
+                             text=True, timeout=120)
+    said = [line for line in summary.stdout.splitlines() if line.startswith("Total time (mm:ss):")]
+    minutes, seconds = said[-1].removeprefix("Total time (mm:ss):").split(":")
+    assert abs(int(minutes) * 60 + int(seconds) - flown) <= 0.05 * flown, (said, flown)
+    assert abs(stamps[-1] - stamps[0] - flown) <= 0.05 * flown
+    # On the epoch: from the wall time the session began, advanced by the vehicle's time when the
+    # flight began (its take-off came first); and it never goes back.
+    assert started + boot[0] - 1 <= stamps[0] <= ended + boot[0], (started, stamps[0], boot[0], ended)
+    assert all(b >= a for a, b in zip(stamps, stamps[1:]))

@@ -1,5 +1,8 @@
 """The vehicle link's pure parts: connection strings and the vehicle clock."""
 
+import struct
+import time
+
 import pytest
 
 from ilc_companion.link.clocks import VehicleClock
@@ -358,3 +361,30 @@ def test_a_disarm_only_said_ends_a_flight_only_when_a_limit_breaks_or_the_heartb
     status.heard_heartbeat_armed(False)
     with pytest.raises(VehicleDisarmed, match="disarmed in flight"):
         flight._check_armed()
+
+
+def test_a_tlog_on_the_vehicle_s_clock_is_anchored_on_the_epoch_and_never_goes_back(tmp_path):
+    from ilc_companion.link.tlog import TlogWriter
+
+    vehicle = [None]
+    writer = TlogWriter(lambda: vehicle[0])
+    writer.start(tmp_path / "a.tlog")
+    before = time.time()
+    writer.write(b"\xfd")  # the vehicle's time not known yet: the wall's
+    vehicle[0] = 100.0
+    writer.write(b"\xfd")  # known: the epoch now, at vehicle time 100 s
+    vehicle[0] = 150.0
+    writer.write(b"\xfd")  # 50 s of the vehicle's later, however little wall time passed
+    vehicle[0] = 149.0
+    writer.write(b"\xfd")  # a clock that stepped back: the log does not
+    after = time.time()
+    writer.stop()
+    data = (tmp_path / "a.tlog").read_bytes()
+    stamps = [struct.unpack(">Q", data[i:i + 8])[0] / 1e6 for i in range(0, len(data), 9)]
+    assert before <= stamps[0] <= stamps[1] <= after
+    assert stamps[2] - stamps[1] == pytest.approx(50.0, abs=1e-5) and stamps[3] == stamps[2]
+    wall = TlogWriter()  # a vehicle that keeps its own time: the wall clock
+    wall.start(tmp_path / "b.tlog")
+    wall.write(b"\xfd")
+    wall.stop()
+    assert before <= struct.unpack(">Q", (tmp_path / "b.tlog").read_bytes()[:8])[0] / 1e6 <= time.time()

@@ -38,7 +38,6 @@ class VehicleLink(abc.ABC):
     arm_retry = 1.0  # s (link clock) between arming attempts the vehicle turned down for now
 
     def __init__(self, lockstep: bool = False):
-        self._tlog = TlogWriter()
         self.status = VehicleStatus()
         # Chosen once, from the first autopilot heartbeat; until then the MAVLink common reading.
         self.autopilot_profile: AutopilotProfile = autopilots.UNKNOWN
@@ -46,6 +45,9 @@ class VehicleLink(abc.ABC):
         # and every wait and stamp of the link counts on that clock instead of the wall's.
         self.lockstep = lockstep
         self.clock: Clock = LockstepClock() if lockstep else VehicleClock()
+        # In lockstep the .tlog is on the vehicle's clock, which the link knows exactly; a vehicle
+        # that keeps its own time is logged on the wall's, as a ground station logs it.
+        self._tlog = TlogWriter(self._lockstep_time if lockstep else None)
         self.now: Callable[[], float] = self.clock.now if lockstep else time.monotonic
         self.status.now = self.now
         self.last_sample: Sample | None = None
@@ -158,6 +160,9 @@ class VehicleLink(abc.ABC):
     def stop_tlog(self, path=None) -> None:
         """Close the .tlog at `path`, or every open one."""
         self._tlog.stop(path)
+
+    def _lockstep_time(self) -> float | None:
+        return self.clock.now() if self.clock.valid else None
 
     def _tlog_write(self, message: bytes) -> None:
         self._tlog.write(message)
