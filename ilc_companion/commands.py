@@ -23,6 +23,7 @@ from . import extras
 from .errors import BadInput, CompanionError
 from .flight import Flight
 from .link import BACKENDS, Connection, LinkError, open_link, parse_connection
+from .link.log_download import NoVehicleLogs
 from .plant import FlightAborted
 from .missions import Mission, MissionError, Override, bundled_missions, fields_table, load_mission
 from .progress import Progress, format_floor, format_mse, one_line
@@ -91,6 +92,12 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --connect: the vehicle is a bundled SITL you started with --exact-lockstep, whose "
                              "time moves only as fly grants it (for timing studies; never a real vehicle, which "
                              "waits for nobody). Without --connect it is how fly always runs its own SITL")
+    parser.add_argument("--fetch-ulog", action="store_true",
+                        help="after landing, download the vehicle's own flight log over MAVLink (as QGroundControl "
+                             "does) into the run's flights/ folder, named for the flights it covers "
+                             "(flight_000-005.ulg; ArduPilot's dataflash log as .bin); report plots PX4's estimate "
+                             "and ground truth from it; a vehicle without logs (the bundled SITL) is said once, "
+                             "and a failed download is a warning: the run is kept as it is")
     parser.add_argument("--wind", default="lab", help="disturbance profile of the bundled SITL (default lab; the "
                                                       "profiles: "
                                                       "ilc-companion sitl --help)")
@@ -281,6 +288,10 @@ def _check_fly_arguments(args: argparse.Namespace) -> None:
     if not 0 <= args.gcs_port <= 65535:
         raise UsageError(f"--gcs-port {args.gcs_port} is outside 0..65535: give a UDP port, or 0 to close the "
                          f"ground-station link (default {GCS_PORT})")
+    if args.fetch_ulog and args.backend != "pymavlink":
+        raise UsageError("--fetch-ulog needs --backend pymavlink: the MAVSDK backend downloads no logs")
+    if args.fetch_ulog and args.plant == "in-process":
+        raise UsageError("--fetch-ulog downloads a vehicle's log over MAVLink: --plant in-process has no vehicle")
     if args.exact_lockstep and args.backend != "pymavlink":
         raise UsageError("--exact-lockstep needs --backend pymavlink: MAVSDK keeps its own time")
     if args.plant == "in-process" and (args.connect is not None or args.backend != "pymavlink"):
@@ -434,7 +445,7 @@ def _fly(args: argparse.Namespace, progress: Progress, signals: Signals) -> Outc
 
 def _fly_session(args, progress, signals, stack, mission, connection, signing_key, first_table=None) -> Outcome:
     iterations = mission.learning.iterations if args.iterations is None else args.iterations
-    run_dir = plant = session = None
+    run_dir = plant = session = first = None  # first: the record this fly's first flight will be
     if args.resume:  # owned and read before anything starts: another fly may be flying it
         run = RunDirectory(Path(args.resume))
         run_dir = run.path
@@ -466,10 +477,13 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
                     progress.message(f"flying {args.table} first, instead of the reference")
             if not session.records and first_table is None:  # the prediction is the reference's, not a table's
                 _warn_if_first_flight_breaks(mission, plant, args, progress)
+            first = len(session.records)
             session.fly(plant, progress)
         finally:
             signals.hold()
     except (CompanionError, OSError) as problem:  # OSError: a full disk, a folder that cannot be written
+        if failure_kind(problem) in ("guard", "vehicle") and session is not None:  # it stopped, the link lives
+            _fetch_vehicle_log(args, plant, session, first, progress, signals)
         bundled = args.connect is None
         then = f"; {plant.left_vehicle}" if plant and plant.left_vehicle and not bundled else ""
         code = problem.exit_code if isinstance(problem, CompanionError) else 1
@@ -491,6 +505,7 @@ def _fly_session(args, progress, signals, stack, mission, connection, signing_ke
             what = "the vehicle was not armed, so nothing was commanded"
         return Outcome(code, f"interrupted; {what}" + (f"; resume with --resume {run_dir}" if run_dir else ""),
                        run_dir, session, "interrupted")
+    _fetch_vehicle_log(args, plant, session, first, progress, signals)
     return Outcome(0, run_dir=run_dir, session=session)
 
 
@@ -514,6 +529,42 @@ def run_tags(args: argparse.Namespace) -> tuple[str, ...]:
         if args.seed:
             tags.append(f"s{args.seed}")
     return tuple(tags)
+
+
+def _fetch_vehicle_log(args, plant, session: Session, first: int, progress, signals: Signals) -> None:
+    """--fetch-ulog: the vehicle's own log of the flights this fly flew (from record `first` on),
+    into the run directory, and named in their summary entries. It never changes how the run
+    ended: what went wrong is one warning line, and a Ctrl-C stops only the download."""
+    flown = session.records[first:] if first is not None else []
+    if not args.fetch_ulog or not isinstance(plant, Flight) or not flown:
+        return
+    if plant.link.status.armed:
+        _warn("--fetch-ulog: the vehicle is still armed, so its log is not closed; download it with a ground "
+              "station once it has landed")
+        return
+    name = f"flight_{flown[0].index:03d}" + (f"-{flown[-1].index:03d}" if len(flown) > 1 else "")
+    flights = session.run.path / "flights"
+    progress.message("downloading the vehicle's log")
+    try:
+        with signals.interruptible():
+            log = plant.link.download_newest_log(lambda suffix: unused_path(flights / f"{name}{suffix}"), args.timeout)
+    except NoVehicleLogs as problem:
+        _warn(f"--fetch-ulog: {problem}; the run is complete without it")
+        return
+    except (LinkError, OSError) as problem:
+        _warn(f"--fetch-ulog: the vehicle's log was not downloaded ({problem}); the run is complete without it")
+        return
+    except Interrupted:
+        _warn("--fetch-ulog: interrupted: the vehicle's log was not downloaded (nothing of it was written)")
+        return
+    relative = session.run.relative(log.path)
+    session.attach_vehicle_log(relative, first)
+    progress.message(f"vehicle log {relative}: {log.size / 1e6:.1f} MB in {log.seconds:.1f} s "
+                     f"({log.requests} request{'s' if log.requests > 1 else ''})")
+
+
+def _warn(text: str) -> None:
+    print(f"ilc-companion fly: warning: {one_line(text)}", file=sys.stderr)
 
 
 def _mavlink_plant(args, mission, stack, connection, signing_key, progress):

@@ -12,7 +12,7 @@ from .errors import BadInput
 from .progress import one_line
 
 # The package each extra brings, by the name it is imported as.
-EXTRAS = {"numba": "sitl", "mavsdk": "mavsdk", "matplotlib": "report", "ray": "sweep"}
+EXTRAS = {"numba": "sitl", "mavsdk": "mavsdk", "matplotlib": "report", "pyulog": "report", "ray": "sweep"}
 NEEDS = {"sitl": "the bundled SITL needs", "mavsdk": "the MAVSDK backend needs", "report": "the report's plots need",
          "sweep": "sweeps need"}
 

@@ -26,6 +26,7 @@ from .recorder import read_messages
 from .run_directory import (IterationRecord, RunDirectory, RunDirectoryBusy, RunDirectoryError, Summary, read_rows,
                             read_table)
 from .trajectory import reference_path
+from .ulog import vehicle_log_section
 
 _REPORT_DIR = "report"
 FIGURE_DPI = 110
@@ -803,7 +804,9 @@ def write_report(run_dir: Path, iterations: list[int] | None = None, out: Path |
         ("yaw.png", with_yaw and _yaw_figure(plt, view, colours, out)),
     ] if made]
     _write_iterations_csv(view, out)
-    (out / "report.md").write_text("\n".join(_markdown(view, drawn, with_yaw)) + "\n", encoding="utf-8")
+    lines = _markdown(view, drawn, with_yaw)
+    lines += vehicle_log_section(view.run_dir, view.summary, view.mission, out, plt)  # fly --fetch-ulog's, if any
+    (out / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     return out
 
 

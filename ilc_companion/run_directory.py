@@ -14,6 +14,8 @@ back by `fly --resume` and `report`. Nothing here knows how a table was learned 
                              the end of the hover (row `start`), then of each row: plain CSV too,
                              header row,x,y,z[,yaw_deg],frame (earlier releases: a comment line first)
     flights/link_from_000.tlog  the whole link of one `fly` (take-off, aborts, landing), from flight 000
+    flights/flight_000-005.ulg  the vehicle's own log of the flights one `fly` flew (fly --fetch-ulog; .bin
+                             from ArduPilot), downloaded after it landed
     flights/*.unfinished.*   recordings of a flight that did not finish, set aside when it is flown again
     flights/*.recovered.mcap a complete, indexed copy of a recording cut short by a kill (--resume, report)
     summary.json             per flight: MSE, the files it wrote, the law that learned its table and the
@@ -356,6 +358,9 @@ class IterationRecord:
     skipped_rows: list = field(default_factory=list)
     hover_noise: float | None = None
     yaw_rms_deg: float | None = None  # the flown heading's row error; None: not measured
+    # The autopilot's own log (PX4 ULog, ArduPilot dataflash) that covers this flight (fly --fetch-ulog):
+    # one per landing, so every flight of one fly names the same file. None: not downloaded.
+    vehicle_log: str | None = None
     # What learned the table (the first table is the reference, flown by the run's law) and what
     # flew it: a resume may change either. None in entries of releases that did not record them.
     law: str | None = None

@@ -252,6 +252,12 @@ class Session:
         finally:
             self._write_summary()
 
+    def attach_vehicle_log(self, path: str, first: int) -> None:
+        """The vehicle's own log (`path`, relative to the run) covers the flights from record `first` on."""
+        for record in self.records[first:]:
+            record.vehicle_log = path
+        self._write_summary()
+
     def _stopped(self, reason: StopReason) -> None:
         self.stop = reason
         self._write_summary()

@@ -185,3 +185,31 @@ def test_a_fast_path_flies_with_its_motion_and_the_vehicle_says_it_tracks_it(tmp
     velocity_and_acceleration = 0x1F8  # their IGNORE bits
     assert len(echoes) >= 5 and all(m.type_mask & velocity_and_acceleration == 0 for m in echoes), \
         sorted({hex(m.type_mask) for m in echoes})
+
+
+def test_px4_fetch_ulog_stores_its_log_of_the_flights_and_the_report_draws_it(tmp_path):
+    from pyulog import ULog
+
+    with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="rtk") as px4:
+        result = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "1", "--fetch-ulog",
+                     "--out", str(tmp_path / "runs"))
+        written = px4.ulogs()
+    assert result.returncode == 0, result.stderr
+    assert "warning" not in result.stderr and "Traceback" not in result.stderr, result.stderr
+    run = only_run(tmp_path / "runs")
+    summary = json.loads((run / "summary.json").read_text())
+    entries = summary["iterations"]
+    assert [e["vehicle_log"] for e in entries] == ["flights/flight_000-001.ulg"] * 2  # one arming, both flights
+    fetched = run / entries[0]["vehicle_log"]
+    assert fetched.read_bytes() == written[-1].read_bytes()  # whole: the very file PX4 wrote
+    estimate = ULog(str(fetched), ["vehicle_local_position"]).get_dataset("vehicle_local_position")
+    t = estimate.data["timestamp"] / 1e6
+    for entry in entries:  # it covers every stream, densely
+        during = (t >= entry["t0"]) & (t <= entry["t0"] + 43 / entry["waypoint_rate"])
+        assert during.sum() > 10 * 43, during.sum()
+    report = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "report", str(run)], cwd=REPO,
+                            capture_output=True, text=True, timeout=300)
+    assert report.returncode == 0, report.stderr
+    text = (run / "report" / "report.md").read_text()
+    assert "Vehicle log of flights 0, 1: `flights/flight_000-001.ulg`. PX4's estimate and the ground truth" in text
+    assert "(vehicle_log_0.png)" in text and (run / "report" / "vehicle_log_0.png").stat().st_size > 10_000

@@ -8,6 +8,7 @@ from __future__ import annotations
 import abc
 import math
 import time
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -151,6 +152,14 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     def stop_commanding(self) -> None:
         """Stop streaming and command nothing: someone else (the pilot, a failsafe) flies now."""
+
+    # -- the vehicle's own log -------------------------------------------------------------------
+    def download_newest_log(self, path_for: Callable[[str], Path], stall: float):
+        """The vehicle's newest flight log (the flight that just landed) downloaded over MAVLink into
+        `path_for(suffix)` (the autopilot's: .ulg, .bin); a VehicleLog (log_download.py). NoVehicleLogs
+        if it keeps none, LogDownloadFailed if it did not come whole."""
+        raise LinkError(f"the {self.backend} backend cannot download the vehicle's logs: fly with --backend "
+                        f"pymavlink")
 
     # -- recording ------------------------------------------------------------------------------
     def start_tlog(self, path) -> None:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import socket
 import threading
 import time
 from collections import deque
@@ -14,6 +16,7 @@ import numpy as np
 from . import autopilots, lockstep
 from .base import VehicleLink
 from .errors import LinkError
+from .log_download import LogDownload, LogProtocol
 from .status import Sample, SetpointEcho
 from .connection import Connection
 from .mavlink2 import mavlink, mavutil
@@ -59,6 +62,8 @@ _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupport
             6: "cancelled"}
 
 
+# Bytes of socket buffer asked for while the vehicle's log downloads (the system may give less).
+DOWNLOAD_BUFFER = 8 * 1024 * 1024
 # Bytes of MAVLink packets one datagram carries at most when the outbox coalesces them (a UDP
 # payload that fits a 1500-byte Ethernet MTU).
 DATAGRAM_BYTES = 1472
@@ -139,6 +144,7 @@ class PymavlinkLink(VehicleLink):
         self._inbox: deque = deque()  # (message, sender's address) of a UDP datagram not handled yet
         self._tail_from = None  # the address whose bytes the parser holds between two datagrams
         self._acks: dict[int, int] = {}
+        self._log_listener: Callable | None = None  # a log download's: every LOG_ENTRY and LOG_DATA
         self._heard: dict[str, float] = {}  # message type -> when (link clock) it last came from the vehicle
         self.telemetry_refused: dict[str, bool] = {}
         self._telemetry_asked = 0.0
@@ -456,6 +462,30 @@ class PymavlinkLink(VehicleLink):
             int(stamp * 1000) & 0xFFFFFFFF, self._target[0], self._target[1], mavlink.MAV_FRAME_LOCAL_NED,
             mask, *fields)
 
+    # -- the vehicle's own log -------------------------------------------------------------------
+    def download_newest_log(self, path_for, stall: float):
+        target = self._target
+
+        def send(encode, *fields) -> None:
+            with self._send_lock:
+                self._conn.mav.send(encode(*target, *fields))
+
+        mav = self._conn.mav
+        download = LogDownload(LogProtocol(
+            request_list=lambda first, last: send(mav.log_request_list_encode, first, last),
+            request_data=lambda log_id, offset, count: send(mav.log_request_data_encode, log_id, offset, count),
+            request_end=lambda: send(mav.log_request_end_encode),
+            pump=self.pump_for, now=self.now))
+        if self._udp:  # a bigger buffer loses fewer packets of a fast autopilot to this slower reader
+            with contextlib.suppress(OSError):
+                self._conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, DOWNLOAD_BUFFER)
+        self._log_listener = download.heard
+        try:
+            newest = download.newest()
+            return download.download(newest, path_for(self.autopilot_profile.log_suffix), stall)
+        finally:
+            self._log_listener = None
+
     # -- recording ------------------------------------------------------------------------------
     def _on_send(self, msg, *args) -> None:
         self._tlog_write(msg.get_msgbuf())
@@ -523,6 +553,9 @@ class PymavlinkLink(VehicleLink):
                 self.status.rangefinder = (self.now(), msg.current_distance / 100.0)
         elif kind == "STATUSTEXT":
             self.status.said(msg.text)
+        elif kind in ("LOG_ENTRY", "LOG_DATA"):
+            if self._log_listener is not None:
+                self._log_listener(msg)
         elif kind == "POSITION_TARGET_LOCAL_NED" and msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED:
             self.status.setpoint_echo = SetpointEcho(msg.time_boot_ms / 1000.0,
                                                      uses_velocity=msg.type_mask & IGNORE_VELOCITY != IGNORE_VELOCITY,

@@ -62,6 +62,7 @@ class AutopilotProfile:
     # REQUEST_DATA_STREAM groups (MAV_DATA_STREAM -> Hz) for firmware that ignores
     # SET_MESSAGE_INTERVAL; empty: that message is never sent.
     stream_groups: dict[int, int] = {}
+    log_suffix = ".log"  # of the flight logs it sends over MAVLink (LOG_DATA)
 
     def mode_name(self, custom_mode: int) -> str:
         """The mode a HEARTBEAT's custom_mode says the vehicle is in (a made-up name if unknown)."""

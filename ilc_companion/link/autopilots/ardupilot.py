@@ -18,6 +18,7 @@ EKF_POSITION_FLAGS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlin
 
 class ArduCopter(AutopilotProfile):
     name = "ardupilot"
+    log_suffix = ".bin"  # dataflash: what MAVExplorer and mavlogdump read
     autopilots = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,)
     companion_mode = "guided"
     takeoff_mode = "guided"  # NAV_TAKEOFF is taken in GUIDED, which the vehicle stays in

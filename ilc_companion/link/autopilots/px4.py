@@ -24,6 +24,7 @@ def _numbers(custom_mode: int) -> tuple[int, int]:
 
 class PX4(AutopilotProfile):
     name = "px4"
+    log_suffix = ".ulg"  # ULog: what pyulog and PX4 Flight Review read
     autopilots = (mavlink.MAV_AUTOPILOT_PX4,)
     companion_mode = "offboard"
     takeoff_mode = "takeoff"  # AUTO_TAKEOFF, which ends in Hold

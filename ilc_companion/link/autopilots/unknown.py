@@ -9,6 +9,7 @@ from .px4 import PX4
 
 class Unknown(PX4):
     name = "unknown"
+    log_suffix = ".log"
     autopilots = ()
 
     def mode_name(self, custom_mode: int) -> str:
