@@ -47,6 +47,8 @@ def one_line(err: str, command: str) -> str:
     (["--connect", ""], "empty"),
     (["--out", ""], "--out '': give a folder"),
     (["--iterations", "101"], "--iterations 101 is outside 0..100"),
+    (["--fetch-ulog", "--backend", "mavsdk"], "--fetch-ulog needs --backend pymavlink"),
+    (["--fetch-ulog", "--plant", "in-process"], "--fetch-ulog downloads a vehicle's log over MAVLink"),
     (["--gcs-port", "70000"], "--gcs-port 70000 is outside 0..65535: give a UDP port, or 0 to close"),
     # The bundled SITL checks its own --wind and --speed: these start it.
     pytest.param(["--wind", "hurricane"], "argument --wind: invalid choice: 'hurricane'", marks=pytest.mark.sitl),

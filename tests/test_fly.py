@@ -498,3 +498,17 @@ def test_a_lockstep_flight_s_tlog_lasts_its_simulated_time_on_the_epoch(tmp_path
     # flight began (its take-off came first); and it never goes back.
     assert started + boot[0] - 1 <= stamps[0] <= ended + boot[0], (started, stamps[0], boot[0], ended)
     assert all(b >= a for a, b in zip(stamps, stamps[1:]))
+
+
+def test_fetch_ulog_on_a_vehicle_without_logs_says_so_once_and_keeps_the_run(tmp_path):
+    result = fly("--mission", "lemniscate", "--iterations", "0", "--fetch-ulog", "--out", str(tmp_path), "--quiet",
+                 "--no-report")
+    assert result.returncode == 0, result.stderr
+    warnings = [line for line in result.stderr.splitlines() if "warning" in line]
+    assert warnings == ["ilc-companion fly: warning: --fetch-ulog: the vehicle did not answer LOG_REQUEST_LIST (3 "
+                        "tries): it keeps no logs it can send over MAVLink (the bundled SITL has none); the run is "
+                        "complete without it"], result.stderr
+    run = only_run(tmp_path)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["iterations"][0]["vehicle_log"] is None and summary["stop"] == "iteration limit"
+    assert sorted(p.suffix for p in (run / "flights").iterdir()) == [".csv", ".mcap", ".tlog", ".tlog"]

@@ -598,7 +598,7 @@ def test_iteration_records_round_trip_and_keep_what_another_release_wrote():
              "waypoint_rate": 1.0,
              "speed": 1.0, "table": "tables/u_003.csv", "flight": "flights/flight_003.mcap", "tlog": None,
              "rows": "flights/flight_003_rows.csv", "skipped_rows": [], "hover_noise": 1e-5, "yaw_rms_deg": 0.4,
-             "law": "p-type",
+             "vehicle_log": "flights/flight_000-003.ulg", "law": "p-type",
              "gain": [0.2, 0.2, 0.0, 0.0], "options": {}, "vehicle": {"plant": "in-process SITL"},
              "seeds": {"sitl_noise": 0}, "battery": 0.8}
     assert IterationRecord.from_json(entry).to_json() == entry
