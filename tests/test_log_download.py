@@ -136,6 +136,19 @@ def test_a_log_still_growing_is_taken_once_its_size_stands_still():
     assert download.newest().size == 1000 and len(listed) == 3
 
 
+def test_a_log_that_grows_on_after_disarming_is_taken_as_far_as_it_came():
+    autopilot = FakeAutopilot({0: log_bytes(100_000)})
+    original = autopilot._request_list
+
+    def growing(first, last):  # ArduPilot logs on for a while after disarming
+        autopilot.sizes[0] += 100
+        original(first, last)
+    autopilot.sizes[0] = 50_000
+    autopilot.protocol = lambda: LogProtocol(growing, autopilot._request_data, autopilot._request_end,
+                                            autopilot._pump, lambda: autopilot.time)
+    assert downloading(autopilot).newest().size == 50_000 + 100 * (1 + LogDownload.settle_attempts)
+
+
 def test_a_log_that_stops_coming_fails_after_the_stall_and_writes_nothing(tmp_path):
     (tmp_path / "flight_000.mcap").write_bytes(b"kept")
     autopilot = FakeAutopilot({0: log_bytes(100_000)}, stops_after=300)

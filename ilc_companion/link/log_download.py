@@ -59,6 +59,7 @@ class LogDownload:
     list_wait = 1.0  # s (link clock) for the list's answers before asking again
     list_attempts = 3
     settle = 0.5  # s (link clock) between the two listings whose sizes must agree
+    settle_attempts = 5
     quiet = 0.2  # s (link clock) without a packet of the range asked for before it is asked for again
     # Bytes asked for at once: a window that came whole doubles, one that lost packets halves. A
     # reader slower than the autopilot's link (Python is) loses what overflows its socket's buffer,
@@ -95,16 +96,17 @@ class LogDownload:
 
     # -- the list ---------------------------------------------------------------------------------
     def newest(self) -> VehicleLog:
-        """The newest log, once its size stands still; NoVehicleLogs if there is none."""
+        """The newest log, once its size stands still (PX4 closes it a moment after disarming), or
+        as far as it had come after `settle_attempts` listings (ArduPilot logs on for a while after
+        disarming, and stops once a download begins); NoVehicleLogs if there is none."""
         entry = self._list()
-        for _ in range(5):
+        for _ in range(self.settle_attempts):
             self.protocol.pump(self.settle)
             again = self._list()
             if (again.id, again.size) == (entry.id, entry.size):
-                return VehicleLog(again.id, again.size, again.time_utc)
+                break
             entry = again
-        raise LogDownloadFailed(f"the vehicle's newest log (id {entry.id}) was still growing after "
-                                f"{5 * self.settle:g} s: it may still be writing it (is it disarmed?)")
+        return VehicleLog(entry.id, entry.size, entry.time_utc)
 
     def _list(self):
         """The newest entry of a complete listing (every one of num_logs came; the ones lost are asked for
