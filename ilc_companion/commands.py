@@ -81,9 +81,9 @@ def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pace of the bundled SITL: by default it runs in exact lockstep with the companion, "
                              "as fast as the two go and the same run every time; a factor (1 = real time) also "
                              "paces it to the wall clock, for watching: open QGroundControl, or 'mavproxy.py "
-                             f"--master=udpin:0.0.0.0:{GCS_PORT}', then 'fly --speed 1' (docs/watching.md); the "
-                             f"run is the same at any pace; with --backend mavsdk (no lockstep) the default is "
-                             f"{MAVSDK_SITL_SPEED}; ignored with --connect")
+                             f"--master=udpin:0.0.0.0:{GCS_PORT}', then 'fly --speed 1' (docs/watching.md); in "
+                             "lockstep the run is the same at any pace; with --backend mavsdk (no lockstep) the "
+                             f"default is {MAVSDK_SITL_SPEED}; ignored with --connect")
     parser.add_argument("--gcs-port", type=int, default=GCS_PORT, metavar="PORT",
                         help="UDP port on 127.0.0.1 the bundled SITL's ground-station link sends to, where "
                              f"QGroundControl and MAVProxy listen (default {GCS_PORT}, as PX4 SITL's); 0 closes the "
