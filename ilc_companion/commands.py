@@ -558,7 +558,12 @@ def _fetch_vehicle_log(args, plant, session: Session, first: int, progress, sign
         _warn("--fetch-ulog: interrupted: the vehicle's log was not downloaded (nothing of it was written)")
         return
     relative = session.run.relative(log.path)
-    session.attach_vehicle_log(relative, first)
+    try:
+        session.attach_vehicle_log(relative, first)
+    except OSError as problem:  # summary.json could not be rewritten (a full disk): the log is there all the same
+        _warn(f"--fetch-ulog: the vehicle's log is {log.path}, but summary.json could not name it "
+              f"({problem.strerror or problem})")
+        return
     progress.message(f"vehicle log {relative}: {log.size / 1e6:.1f} MB in {log.seconds:.1f} s "
                      f"({log.requests} request{'s' if log.requests > 1 else ''})")
 
