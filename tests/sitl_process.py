@@ -94,14 +94,15 @@ def child_pids(pid: int) -> list[int]:
             for child in (task / "children").read_text().split()]
 
 
-def ports_of_fly(process) -> tuple[int, int]:
-    """(the companion's UDP port, its bundled SITL's) of a running `fly` (a Popen); ValueError while
-    they are not both open yet."""
+def ports_of_fly(process) -> tuple[int, tuple[int, ...]]:
+    """(the companion's UDP port, its bundled SITL's: its API link's and, unless `fly --gcs-port 0`,
+    its ground-station link's, in no order) of a running `fly` (a Popen); ValueError while they are
+    not all open yet."""
     (sitl,) = child_pids(process.pid)
     (companion,) = udp_ports_of(process.pid)
-    (vehicle,) = udp_ports_of(sitl)
-    if vehicle == companion:  # forked, not yet the SITL: the child still holds the companion's socket
-        raise ValueError("the bundled SITL has not opened its port yet")
+    vehicle = tuple(sorted(udp_ports_of(sitl)))
+    if not vehicle or companion in vehicle:  # forked, not yet the SITL: the child holds the companion's socket
+        raise ValueError("the bundled SITL has not opened its ports yet")
     return companion, vehicle
 
 

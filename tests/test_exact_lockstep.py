@@ -174,22 +174,25 @@ def mse_of(out: Path) -> list[float]:
     return [entry["mse"] for entry in json.loads((run_of(out) / "summary.json").read_text())["iterations"]]
 
 
-def lockstep_stranger(vehicle_port: int, companion_port: int, stop: threading.Event) -> None:
-    """A stranger on the loopback: grants (absurd, behind, releases) to the vehicle, and answers that
-    would move the companion's clock, under the vehicle's own ids, to the companion."""
+def lockstep_stranger(vehicle_ports: tuple[int, ...], companion_port: int, stop: threading.Event) -> None:
+    """A stranger on the loopback: grants (absurd, behind, releases) to the vehicle, on each of its
+    links (the API's and the ground station's), and answers that would move the companion's clock,
+    under the vehicle's own ids, to the companion."""
     rng = random.Random(19)
-    to_vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{vehicle_port}", source_system=255,
-                                            source_component=191)  # the companion's ids, not its address
+    to_vehicle = [mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                                             source_component=191) for port in vehicle_ports]  # the companion's ids
     as_vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{companion_port}", source_system=1,
                                             source_component=1)
     try:
         while not stop.wait(0.005):
-            granted = rng.choice((2_000_000_000, 0, lockstep.RELEASE, rng.randrange(0, 200_000)))
-            to_vehicle.mav.named_value_int_send(0, lockstep.NAME, granted)
+            for link in to_vehicle:
+                granted = rng.choice((2_000_000_000, 0, lockstep.RELEASE, rng.randrange(0, 200_000)))
+                link.mav.named_value_int_send(0, lockstep.NAME, granted)
             reached = rng.choice((2_000_000_000, rng.randrange(0, 200_000)))
             as_vehicle.mav.named_value_int_send(reached, lockstep.NAME, reached)
     finally:
-        to_vehicle.close()
+        for link in to_vehicle:
+            link.close()
         as_vehicle.close()
 
 
@@ -301,14 +304,14 @@ def test_a_stranger_s_disarm_texts_and_heartbeats_change_nothing_in_a_fly(tmp_pa
     """Someone on the network sends the companion 'Disarmed' texts and disarmed heartbeats under the
     vehicle's ids: the flight goes on as flown without them (it used to stop at once, 'disarmed in
     flight', leaving an armed vehicle uncommanded in the air)."""
-    returncode, stderr = fly_alone_and_beside(tmp_path, lambda vehicle_port, companion_port, stop:
+    returncode, stderr = fly_alone_and_beside(tmp_path, lambda vehicle_ports, companion_port, stop:
                                               arming_stranger(companion_port, stop))
     assert returncode == 0, stderr
     assert mse_of(tmp_path / "beside") == mse_of(tmp_path / "alone")
 
 
 def fly_alone_and_beside(tmp_path, stranger_at):
-    """Fly the reference once alone (tmp_path/alone) and once with `stranger_at(vehicle_port,
+    """Fly the reference once alone (tmp_path/alone) and once with `stranger_at(vehicle_ports,
     companion_port, stop)` running in a thread from row 3 on (tmp_path/beside): the second fly's
     (exit status, stderr)."""
     alone = fly("--iterations", "0", "--out", str(tmp_path / "alone"))
@@ -316,8 +319,9 @@ def fly_alone_and_beside(tmp_path, stranger_at):
     process = fly_until_row(None, tmp_path / "beside", 3, "--no-report")
     stop = threading.Event()
     try:
-        companion_port, vehicle_port = ports_of_fly(process)
-        stranger = threading.Thread(target=stranger_at, args=(vehicle_port, companion_port, stop))
+        companion_port, vehicle_ports = ports_of_fly(process)
+        assert len(vehicle_ports) == 2, vehicle_ports  # its API link and its ground-station link
+        stranger = threading.Thread(target=stranger_at, args=(vehicle_ports, companion_port, stop))
         stranger.start()
         _, stderr = process.communicate(timeout=120)
     finally:

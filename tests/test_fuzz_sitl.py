@@ -849,7 +849,9 @@ def test_strangers_change_nothing_in_a_signed_fly(tmp_path):
     key_file.write_text("correct horse battery staple\n")
     # Paced to 10x (exact lockstep: the pace does not change the flight) so that the strangers have
     # the whole flight's few seconds to send each message kind.
-    flight = ("--iterations", "0", "--speed", "10", "--signing-key", f"file:{key_file}", "--no-report", "--quiet")
+    # The ground-station link closed: the vehicle's one port is the API link's.
+    flight = ("--iterations", "0", "--speed", "10", "--signing-key", f"file:{key_file}", "--no-report", "--quiet",
+              "--gcs-port", "0")
     alone = fly(*flight, "--out", str(tmp_path / "alone"))
     assert alone.returncode == 0, alone.stderr
     rng = random.Random(19)
@@ -871,7 +873,7 @@ def test_strangers_change_nothing_in_a_signed_fly(tmp_path):
         deadline = time.monotonic() + 60
         while True:  # from the moment the vehicle's port is open
             try:
-                companion_port, vehicle_port = ports_of_fly(process)
+                companion_port, (vehicle_port,) = ports_of_fly(process)
                 break
             except (ValueError, OSError):  # not started yet
                 assert time.monotonic() < deadline and process.poll() is None, process.communicate()
