@@ -13,7 +13,8 @@ from .errors import BadInput
 from .progress import one_line
 
 # The package each extra brings, by the name it is imported as.
-EXTRAS = {"numba": "sitl", "mavsdk": "mavsdk", "matplotlib": "report", "ray": "sweep", "foxglove": "live"}
+EXTRAS = {"numba": "sitl", "mavsdk": "mavsdk", "matplotlib": "report", "pyulog": "report", "ray": "sweep",
+          "foxglove": "live"}
 NEEDS = {"sitl": "the bundled SITL needs", "mavsdk": "the MAVSDK backend needs", "report": "the report's plots need",
          "sweep": "sweeps need", "live": "fly --live needs foxglove-sdk's"}
 

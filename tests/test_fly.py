@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -459,3 +460,76 @@ def test_a_signal_while_the_report_is_written_says_so_and_how_to_write_it_again(
     report = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "report", str(run)], cwd=REPO,
                             capture_output=True, text=True, timeout=120)
     assert report.returncode == 0 and (run / "report" / "report.md").is_file()
+
+
+def test_a_ground_station_on_the_gcs_port_sees_the_mode_and_the_position_of_a_plain_fly(tmp_path):
+    # A ground station listens where `fly --gcs-port` points the bundled SITL's ground-station link
+    # (a free port: another SITL's on 14550 must not count), and only listens, as MAVProxy does.
+    station = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=254)
+    port = station.port.getsockname()[1]
+    modes, heights, spans, mode = collections.Counter(), [], [], None
+    process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", "lemniscate",
+                                "--iterations", "0", "--gcs-port", str(port), "--out", str(tmp_path), "--quiet",
+                                "--no-report"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        while process.poll() is None:
+            msg = station.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
+            if msg is None:
+                continue
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1:
+                mode = mavutil.mode_string_v10(msg)
+                modes[mode] += 1
+            elif msg.get_type() == "LOCAL_POSITION_NED" and mode == "OFFBOARD":
+                heights.append(-msg.z)
+                spans.append((msg.x, msg.y))
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        station.close()
+    assert process.returncode == 0, stderr
+    assert {"OFFBOARD", "LAND"} <= set(modes), modes  # the mode as PX4 names it, as it changes
+    # Positions while it flew the lemniscate: at its 1 m, and moving about (not one hover point).
+    assert len(heights) > 100 and 0.8 < np.median(heights) < 1.2, (len(heights), np.median(heights))
+    xy = np.array(spans)
+    assert np.ptp(xy[:, 0]) > 1.0 and np.ptp(xy[:, 1]) > 0.5, np.ptp(xy, axis=0)
+
+
+def test_a_lockstep_flight_s_tlog_lasts_its_simulated_time_on_the_epoch(tmp_path):
+    started = time.time()
+    result = fly("--mission", "lemniscate", "--iterations", "0", "--out", str(tmp_path), "--quiet", "--no-report")
+    ended = time.time()
+    assert result.returncode == 0, result.stderr
+    tlog = only_run(tmp_path) / "flights" / "flight_000.tlog"
+    log = mavutil.mavlink_connection(str(tlog))
+    stamps, boot = [], []
+    while (msg := log.recv_match()) is not None:
+        stamps.append(msg._timestamp)
+        if msg.get_srcSystem() == 1 and hasattr(msg, "time_boot_ms"):
+            boot.append(msg.time_boot_ms / 1000.0)
+    flown = boot[-1] - boot[0]  # the flight's duration on the vehicle's own clock
+    assert flown > 50 and ended - started < flown  # faster than real time: the wall's would be shorter
+    summary = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavsummarize", str(tlog)], capture_output=True,
+                             text=True, timeout=120)
+    said = [line for line in summary.stdout.splitlines() if line.startswith("Total time (mm:ss):")]
+    minutes, seconds = said[-1].removeprefix("Total time (mm:ss):").split(":")
+    assert abs(int(minutes) * 60 + int(seconds) - flown) <= 0.05 * flown, (said, flown)
+    assert abs(stamps[-1] - stamps[0] - flown) <= 0.05 * flown
+    # On the epoch: from the wall time the session began, advanced by the vehicle's time when the
+    # flight began (its take-off came first); and it never goes back.
+    assert started + boot[0] - 1 <= stamps[0] <= ended + boot[0], (started, stamps[0], boot[0], ended)
+    assert all(b >= a for a, b in zip(stamps, stamps[1:]))
+
+
+def test_fetch_ulog_on_a_vehicle_without_logs_says_so_once_and_keeps_the_run(tmp_path):
+    result = fly("--mission", "lemniscate", "--iterations", "0", "--fetch-ulog", "--out", str(tmp_path), "--quiet",
+                 "--no-report")
+    assert result.returncode == 0, result.stderr
+    warnings = [line for line in result.stderr.splitlines() if "warning" in line]
+    assert warnings == ["ilc-companion fly: warning: --fetch-ulog: the vehicle did not answer LOG_REQUEST_LIST (3 "
+                        "tries): it keeps no logs it can send over MAVLink (the bundled SITL has none); the run is "
+                        "complete without it"], result.stderr
+    run = only_run(tmp_path)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["iterations"][0]["vehicle_log"] is None and summary["stop"] == "iteration limit"
+    assert sorted(p.suffix for p in (run / "flights").iterdir()) == [".csv", ".mcap", ".tlog", ".tlog"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 import abc
 import math
 import time
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -38,7 +39,6 @@ class VehicleLink(abc.ABC):
     arm_retry = 1.0  # s (link clock) between arming attempts the vehicle turned down for now
 
     def __init__(self, lockstep: bool = False):
-        self._tlog = TlogWriter()
         self.status = VehicleStatus()
         # Chosen once, from the first autopilot heartbeat; until then the MAVLink common reading.
         self.autopilot_profile: AutopilotProfile = autopilots.UNKNOWN
@@ -46,6 +46,9 @@ class VehicleLink(abc.ABC):
         # and every wait and stamp of the link counts on that clock instead of the wall's.
         self.lockstep = lockstep
         self.clock: Clock = LockstepClock() if lockstep else VehicleClock()
+        # In lockstep the .tlog is on the vehicle's clock, which the link knows exactly; a vehicle
+        # that keeps its own time is logged on the wall's, as a ground station logs it.
+        self._tlog = TlogWriter(self._lockstep_time if lockstep else None)
         self.now: Callable[[], float] = self.clock.now if lockstep else time.monotonic
         self.status.now = self.now
         self.last_sample: Sample | None = None
@@ -150,6 +153,14 @@ class VehicleLink(abc.ABC):
     def stop_commanding(self) -> None:
         """Stop streaming and command nothing: someone else (the pilot, a failsafe) flies now."""
 
+    # -- the vehicle's own log -------------------------------------------------------------------
+    def download_newest_log(self, path_for: Callable[[str], Path], stall: float):
+        """The vehicle's newest flight log (the flight that just landed) downloaded over MAVLink into
+        `path_for(suffix)` (the autopilot's: .ulg, .bin); a VehicleLog (log_download.py). NoVehicleLogs
+        if it keeps none, LogDownloadFailed if it did not come whole."""
+        raise LinkError(f"the {self.backend} backend cannot download the vehicle's logs: fly with --backend "
+                        f"pymavlink")
+
     # -- recording ------------------------------------------------------------------------------
     def start_tlog(self, path) -> None:
         """Record every MAVLink message in and out to a .tlog file at `path`; several can be open."""
@@ -158,6 +169,9 @@ class VehicleLink(abc.ABC):
     def stop_tlog(self, path=None) -> None:
         """Close the .tlog at `path`, or every open one."""
         self._tlog.stop(path)
+
+    def _lockstep_time(self) -> float | None:
+        return self.clock.now() if self.clock.valid else None
 
     def _tlog_write(self, message: bytes) -> None:
         self._tlog.write(message)
