@@ -100,6 +100,7 @@ class ExactLockstep:
         self._unanswered = 0  # grants not answered yet
         self._endpoint = endpoint
         endpoint.lockstep_grant_listener = self._grant
+        endpoint.hold_outgoing(True)  # what the vehicle sends while it steps goes out where it stands
         self.waits = 0
         self.waited_wall = 0.0  # wall s spent standing still for the companion
         self._released_at: float | None = None
@@ -116,6 +117,7 @@ class ExactLockstep:
         if granted_ms == lockstep.RELEASE:
             if peer == self._companion and not self.released:
                 self._answer()  # nobody is left waiting for an answer that would never come
+                self._endpoint.hold_outgoing(False)  # time runs on its own: telemetry goes as it comes
                 self.released, self._released_at = True, time.monotonic()
             return
         if granted_ms > self._sim.time_us // 1000 + lockstep.MAX_GRANT_AHEAD_MS:
@@ -125,6 +127,7 @@ class ExactLockstep:
         if self.released:
             self.released = False
             self._released_wall += time.monotonic() - self._released_at
+            self._endpoint.hold_outgoing(True)
         self.granted_us = max(self.granted_us, int(granted_ms) * 1000)
         self._unanswered += 1
 
@@ -146,11 +149,14 @@ class ExactLockstep:
     def stand(self, time_us: int, timeout: float) -> None:
         """At a granted time: answer every grant, then wait up to `timeout` wall s for the next.
         Until a first grant came, the heartbeat goes out again every `announce_period` wall s."""
+        endpoint = self._endpoint
         self._answer()
         started = time.monotonic()
         if not self.granted_us and started - self._announced >= self.announce_period:
             self._announced = started
-            self._endpoint.announce()
-        self._endpoint.wait_for_input(timeout)
+            endpoint.announce()
+        endpoint.send_held()  # what it sent while stepping, if nobody waits for an answer
+        endpoint.wait_for_input(timeout)
+        endpoint.send_held()  # its replies to what it just read, at once
         self.waits += 1
         self.waited_wall += time.monotonic() - started

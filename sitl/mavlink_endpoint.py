@@ -111,6 +111,9 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self._link_of = {link.sock: link for link in self._links}
         self._housekeeping_due = self._now + _HOUSEKEEPING_US
         self._next_due = self._now
+        # Exact lockstep: what is sent while the vehicle steps towards a grant, held per peer until
+        # it stands (ilc_companion/link/lockstep.py); None while everything goes out at once.
+        self._held: dict[tuple[_Link, tuple], list[bytes]] | None = None
 
     # ---- public -------------------------------------------------------------------------------
 
@@ -163,10 +166,28 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self._warn_once(text)
 
     def lockstep_reached(self, link: _Link, address) -> None:
-        """Tell the companion that granted time the tick the vehicle stands at (after its telemetry)."""
+        """Tell the companion that granted time the tick the vehicle stands at (after its telemetry,
+        which goes first; the answer in a datagram of its own)."""
+        self.send_held()
         ms = self._sim.time_us // 1000
         message = link.mav.named_value_int_encode(ms & 0xFFFFFFFF, lockstep.NAME, ms)
-        self._reply(link, message, address)
+        self._send_to(link, pack(link.mav, message), address, hold=False)
+
+    def hold_outgoing(self, hold: bool) -> None:
+        """Exact lockstep: from now on hold what is sent (telemetry, replies) until `send_held`, or
+        send what is held and hold nothing more."""
+        if not hold:
+            self.send_held()
+        self._held = {} if hold else None
+
+    def send_held(self) -> None:
+        """Send what is held, to each peer in the order it was sent, coalesced into datagrams."""
+        held = self._held
+        if held:
+            self._held = {}
+            for (link, address), packets in held.items():
+                for datagram in lockstep.datagrams(packets):
+                    self._send_to(link, datagram, address, hold=False)
 
     def sockets(self) -> list[socket.socket]:
         return list(self._sockets)
@@ -175,6 +196,7 @@ class MavlinkEndpoint(Telemetry, Handlers):
         return {link.name: link.sock.getsockname()[1] for link in self._links}
 
     def close(self) -> None:
+        self.send_held()
         for link in self._links:
             link.sock.close()
 
@@ -298,7 +320,10 @@ class MavlinkEndpoint(Telemetry, Handlers):
 
     # ---- sending ------------------------------------------------------------------------------
 
-    def _send_to(self, link: _Link, packet: bytes, address) -> None:
+    def _send_to(self, link: _Link, packet: bytes, address, hold: bool = True) -> None:
+        if hold and self._held is not None:
+            self._held.setdefault((link, address), []).append(packet)
+            return
         try:
             link.sock.sendto(packet, address)
         except OSError:  # nobody listening, buffer full, network down: telemetry is best effort

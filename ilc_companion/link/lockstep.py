@@ -30,6 +30,13 @@ days). The companion grants 100 ms at most (the setpoint's keepalive), so it nev
 A grant or an answer lost on the way (a flooded socket) is sent again: the companion grants the
 same time again every RESEND_S of the wall while no answer comes, and the vehicle answers every
 grant, also one it already stands at.
+
+Both ends coalesce what they send in lockstep (the order kept, as MAVLink packets back to back in
+datagrams of at most DATAGRAM_BYTES): the companion its setpoint, heartbeat and commands with the
+grant; the vehicle the telemetry of the ticks it stepped, sent when it stands, before its answer,
+which goes in a datagram of its own (a lost answer loses nothing else). Every message is handled
+at the same tick and in the same order as one datagram each would be; each end pays a system call
+and the other a wake-up per grant instead of per message.
 """
 
 from __future__ import annotations
@@ -38,6 +45,24 @@ NAME = b"LOCKSTEP"  # NAMED_VALUE_INT.name, char[10]
 RELEASE = -1  # the grant that lets the vehicle's time run on its own
 MAX_GRANT_AHEAD_MS = 1000  # vehicle ms a grant may reach past the tick the vehicle stands at
 RESEND_S = 0.2  # wall s without an answer before the companion grants the same time again
+# Bytes of MAVLink packets one coalesced datagram carries at most (a UDP payload that fits a
+# 1500-byte Ethernet MTU).
+DATAGRAM_BYTES = 1472
+
+
+def datagrams(packets: list[bytes]) -> list[bytes]:
+    """`packets` back to back, in order, in as few datagrams of at most DATAGRAM_BYTES as they fit
+    (a packet longer than that goes alone)."""
+    out, datagram, size = [], [], 0
+    for packet in packets:
+        if size + len(packet) > DATAGRAM_BYTES and datagram:
+            out.append(b"".join(datagram))
+            datagram, size = [], 0
+        datagram.append(packet)
+        size += len(packet)
+    if datagram:
+        out.append(b"".join(datagram))
+    return out
 
 
 def is_lockstep(message) -> bool:

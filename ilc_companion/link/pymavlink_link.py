@@ -59,11 +59,6 @@ _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupport
             6: "cancelled"}
 
 
-# Bytes of MAVLink packets one datagram carries at most when the outbox coalesces them (a UDP
-# payload that fits a 1500-byte Ethernet MTU).
-DATAGRAM_BYTES = 1472
-
-
 class _Outbox:
     """Where pymavlink writes the packets it packs, under exact lockstep: they are held and go out
     together, in the order written, when the link grants time or waits (`flush`). The vehicle reads
@@ -83,14 +78,8 @@ class _Outbox:
         if not packets:
             return
         self._packets = []
-        datagram, size = [], 0
-        for packet in packets:
-            if size + len(packet) > DATAGRAM_BYTES and datagram:
-                self._connection.write(b"".join(datagram))
-                datagram, size = [], 0
-            datagram.append(packet)
-            size += len(packet)
-        self._connection.write(b"".join(datagram))
+        for datagram in lockstep.datagrams(packets):
+            self._connection.write(datagram)
 
 
 class CommandUnanswered(LinkError):
