@@ -26,6 +26,7 @@ from types import MethodType
 from pymavlink.dialects.v20 import common as mavlink
 
 from ilc_companion.link import lockstep
+from ilc_companion.link.datagrams import DatagramDecoder
 
 from .endpoint_framing import COMPONENT_ID, SYSTEM_ID, crc_extra, frame, pack, sign
 from .endpoint_handlers import Handlers
@@ -74,6 +75,7 @@ class _Link:
         self.streams = streams
         self.stream_by_id = {stream.msgid: stream for stream in streams}
         self.signed = mav.signing.secret_key is not None  # only signed packets count, but a radio's
+        self.decoder = DatagramDecoder(mavlink, mav)
 
 
 class MavlinkEndpoint(Telemetry, Handlers):
@@ -264,6 +266,11 @@ class MavlinkEndpoint(Telemetry, Handlers):
                 self._datagram(link, view[:size], address, now)
 
     def _datagram(self, link: _Link, data, address, now: int) -> None:
+        messages = link.decoder.decode(data)  # whole packets, the common case: at once
+        if messages is not None:
+            for message in messages:
+                self._dispatch(link, message, address, now)
+            return
         mav = link.mav
         try:
             messages = mav.parse_buffer(data) or ()

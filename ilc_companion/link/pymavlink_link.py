@@ -16,6 +16,7 @@ from .base import VehicleLink
 from .errors import LinkError
 from .status import Sample, SetpointEcho
 from .connection import Connection
+from .datagrams import DatagramDecoder
 from .mavlink2 import mavlink, mavutil
 from .signing import verify_signature_before_timestamp
 
@@ -116,6 +117,7 @@ class PymavlinkLink(VehicleLink):
             self._conn.setup_signing(signing_key, sign_outgoing=True)
             verify_signature_before_timestamp(self._conn.mav)
         self._conn.mav.set_send_callback(self._on_send)
+        self._decoder = DatagramDecoder(mavlink, self._conn.mav)
         self._outbox = None
         if exact_lockstep:  # what is sent waits for the grant (or a wait) to go out with it
             self._outbox = self._conn.mav.file = _Outbox(self._conn)
@@ -260,12 +262,18 @@ class PymavlinkLink(VehicleLink):
             conn.last_address = sender
         if conn.first_byte:
             conn.auto_mavlink_version(data)
+        # pymavlink's bookkeeping of what it parsed (post_message: its per-system message table,
+        # its packet-loss count) is not kept: the link keeps its own (_handle), and nothing reads
+        # pymavlink's.
+        messages = self._decoder.decode(data)  # whole packets, the common case: at once
+        if messages is not None:
+            self._inbox.extend((message, sender) for message in messages)
+            return self._inbox.popleft() if self._inbox else (None, None)
         mav = conn.mav
         spliced = mav.buf_len() > 0 and self._tail_from != sender
         messages = mav.parse_buffer(data) or ()
         self._tail_from = sender if mav.buf_len() > 0 else None
         for message in messages:
-            conn.post_message(message)
             self._inbox.append((message, None if spliced else sender))
         return self._inbox.popleft() if self._inbox else (None, None)
 
