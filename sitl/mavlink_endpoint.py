@@ -42,6 +42,7 @@ MAX_PEERS = 16  # per link: spoofed source addresses must not grow the fan-out w
 _MAX_DATAGRAMS = 256  # per link and service() call, so a flood cannot stall the simulation
 _HOUSEKEEPING_US = 1_000_000
 _MAX_STATUSTEXT = mavlink.MAVLink_statustext_message.array_lengths[1]  # 50 characters a chunk
+_NAMED_VALUE_INT = mavlink.MAVLink_named_value_int_message  # its unpacker is the wire-order struct
 
 
 @dataclass
@@ -99,7 +100,8 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self._rx = bytearray(65536)
         self._rx_view = memoryview(self._rx)
         self._builders = {spec.message.id: MethodType(spec.build, self) for spec in STREAMS}
-        self._crc_extras = {msgid: crc_extra(msgid) for msgid in (*self._builders, AUTOPILOT_VERSION.id)}
+        self._crc_extras = {msgid: crc_extra(msgid) for msgid in (*self._builders, AUTOPILOT_VERSION.id,
+                                                                  _NAMED_VALUE_INT.id)}
         self._autopilot_version_payload = self._autopilot_version()
         self._setup_handlers()
         self._links: list[_Link] = []
@@ -172,8 +174,9 @@ class MavlinkEndpoint(Telemetry, Handlers):
         which goes first; the answer in a datagram of its own)."""
         self.send_held()
         ms = self._sim.time_us // 1000
-        message = link.mav.named_value_int_encode(ms & 0xFFFFFFFF, lockstep.NAME, ms)
-        self._send_to(link, pack(link.mav, message), address, hold=False)
+        payload = _NAMED_VALUE_INT.unpacker.pack(ms & 0xFFFFFFFF, ms, lockstep.NAME)  # framed by hand: once a grant
+        self._send_to(link, frame(link.mav, _NAMED_VALUE_INT.id, self._crc_extras[_NAMED_VALUE_INT.id], payload),
+                      address, hold=False)
 
     def hold_outgoing(self, hold: bool) -> None:
         """Exact lockstep: from now on hold what is sent (telemetry, replies) until `send_held`, or

@@ -231,11 +231,13 @@ def main(args: argparse.Namespace) -> int:
                     exact.stand(sim.time_us, STAND_WAIT)
                     pacer.restart(sim.time)  # stood for the companion: no sprint to catch up
                     continue
-                sim.step()
-                if truth:
-                    truth.record(sim)
-                pacer.wait(sim.time, [], None)  # a pace cap only: input waits for the next stand
-                endpoint.transmit()
+                # To the granted tick in one go (at most MAX_GRANT_AHEAD_MS): nothing is read on the way.
+                while exact.may_step(sim.time_us) and not stop and (end_us is None or sim.time_us < end_us):
+                    sim.step()
+                    if truth:
+                        truth.record(sim)
+                    pacer.wait(sim.time, [], None)  # a pace cap only: input waits for the next stand
+                    endpoint.transmit()
                 continue
             sim.step()
             if truth:

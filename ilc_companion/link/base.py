@@ -120,18 +120,19 @@ class VehicleLink(abc.ABC):
         """Stream one setpoint (local NED, m; yaw rad), with the path's motion where given (m/s,
         m/s^2, rad/s) as feed-forward. The last line of defence: a value that is not finite never
         reaches the wire, whatever table it came from."""
-        parts = {"NED": position_ned, "velocity": velocity_ned, "acceleration": acceleration_ned}
-        vectors = {name: None if v is None else tuple(float(x) for x in np.asarray(v, dtype=float).reshape(3))
-                   for name, v in parts.items()}
-        scalars = {"yaw": float(yaw), "yaw rate": None if yaw_rate is None else float(yaw_rate)}
-        values = [x for v in vectors.values() if v for x in v] + [x for x in scalars.values() if x is not None]
-        if not all(math.isfinite(v) and abs(v) < FLOAT32_MAX for v in values):  # MAVLink carries float32
+        position, velocity, acceleration = (None if v is None else tuple(np.asarray(v, dtype=float).reshape(3).tolist())
+                                            for v in (position_ned, velocity_ned, acceleration_ned))
+        yaw, yaw_rate = float(yaw), None if yaw_rate is None else float(yaw_rate)
+        values = position + (velocity or ()) + (acceleration or ()) + (yaw,) + (() if yaw_rate is None else (yaw_rate,))
+        # Finite and within float32, which MAVLink carries (a NaN fails both comparisons). Checked at
+        # every setpoint, the stream's rate: written for speed.
+        if not all(-FLOAT32_MAX < v < FLOAT32_MAX for v in values):
+            vectors = {"NED": position, "velocity": velocity, "acceleration": acceleration}
             shown = ", ".join(f"{name} {' '.join(f'{x:g}' for x in v)}" for name, v in vectors.items() if v)
             raise LinkError(f"refused to send a setpoint that is not a finite float32 ({shown}, yaw {yaw:g}"
                             + (f", yaw rate {yaw_rate:g}" if yaw_rate is not None else "")
                             + "): nothing was sent; the table it came from is corrupt")
-        self._send_setpoint(vectors["NED"], scalars["yaw"], vectors["velocity"], vectors["acceleration"],
-                            scalars["yaw rate"])
+        self._send_setpoint(position, yaw, velocity, acceleration, yaw_rate)
 
     @abc.abstractmethod
     def _send_setpoint(self, position: tuple, yaw: float, velocity: tuple | None, acceleration: tuple | None,
