@@ -5,6 +5,7 @@ import json
 import os
 import random
 import re
+import socket
 import subprocess
 import sys
 import threading
@@ -18,6 +19,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from link_proxy import LinkProxy  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common  # noqa: E402
 from sitl_process import SitlProcess, free_udp_port, ports_of_fly  # noqa: E402
 from flying import fly_until_row  # noqa: E402
 
@@ -61,6 +63,34 @@ def test_the_vehicle_runs_to_the_granted_time_and_stands_there():
             assert late is None or late.time_boot_ms <= 1900
     finally:
         client.close()
+
+
+def test_what_the_vehicle_sends_while_it_steps_comes_where_it_stands_and_the_answer_alone():
+    """The telemetry of the ticks stepped for a grant arrives when the vehicle stands, in order and
+    coalesced into datagrams of at most lockstep.DATAGRAM_BYTES; the answer follows in a datagram of
+    its own (a lost answer loses nothing else)."""
+    companion = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    companion.bind(("127.0.0.1", 0))
+    companion.settimeout(5)
+    parser, sender = common.MAVLink(None), common.MAVLink(None, 255, 190)
+    try:
+        with SitlProcess(api_port=companion.getsockname()[1], speed="max", extra_args=["--exact-lockstep"]) as sitl:
+            vehicle = ("127.0.0.1", sitl.info["bound"]["api"])
+            while "HEARTBEAT" not in [m.get_type() for m in parser.parse_buffer(companion.recv(65535)) or ()]:
+                pass
+            companion.sendto(sender.named_value_int_encode(0, lockstep.NAME, 1000).pack(sender), vehicle)
+            datagrams = []
+            while not datagrams or [m.get_type() for m in datagrams[-1][1]] != ["NAMED_VALUE_INT"]:
+                data = companion.recv(65535)
+                datagrams.append((len(data), parser.parse_buffer(data) or []))
+    finally:
+        companion.close()
+    telemetry = [m for _, messages in datagrams[:-1] for m in messages]
+    stamps = [m.time_boot_ms for m in telemetry if hasattr(m, "time_boot_ms")]
+    assert datagrams[-1][1][0].value == 1000
+    assert len(stamps) > 100 and stamps == sorted(stamps) and stamps[-1] <= 1000  # a second of 50 Hz streams
+    assert all(size <= lockstep.DATAGRAM_BYTES for size, _ in datagrams)
+    assert len(datagrams) - 1 <= len(telemetry) / 10, [len(messages) for _, messages in datagrams]
 
 
 def reached_after(client, granted: int) -> int:
