@@ -80,22 +80,30 @@ class LinkProxy:
                 self.on_up(message)
         return True
 
-    def _passes_down(self, data: bytes) -> bool:
+    def _down(self, data: bytes) -> bytes | None:
+        """What of a datagram from the vehicle goes on to the companion: None if it is lost whole
+        (lost_down), else it without the messages held back (dropped_down, on_down). The vehicle
+        coalesces what it sends in exact lockstep, so a stream or a message is held back alone,
+        not with the datagram it shares."""
         if not self.dropped_down and not self.lost_down and self.on_down is None:
-            return True
+            return data
         messages = self._down_parser.parse_buffer(data) or ()
         for message in messages:
             kind = message.get_type()
-            if kind in self.dropped_down:
-                return False
             if self._lost(kind, self.lost_down, self._seen_down):
                 self.dropped.append(f"lost {kind} down")
-                return False
+                return None
+        kept = []
         for message in messages:
+            if message.get_type() in self.dropped_down:
+                continue
             if self.on_down is not None and self.on_down(message) is False:
                 self.dropped.append(f"{message.get_type()} down")
-                return False
-        return True
+                continue
+            kept.append(bytes(message.get_msgbuf()))
+        if len(kept) == len(messages):
+            return data
+        return b"".join(kept) or None
 
     def _relay(self) -> None:
         sockets = [self._vehicle_side, self._companion_side]
@@ -107,7 +115,8 @@ class LinkProxy:
                     continue
                 if sock is self._vehicle_side:
                     self._vehicle_address = address
-                    if self._passes_down(data):
-                        self._companion_side.sendto(data, self.companion)
+                    passed = self._down(data)
+                    if passed is not None:
+                        self._companion_side.sendto(passed, self.companion)
                 elif self._vehicle_address is not None and self._passes_up(data):
                     self._vehicle_side.sendto(data, self._vehicle_address)
