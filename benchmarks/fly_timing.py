@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ilc_companion.missions import load_mission
+from ilc_companion.sitl_child import SitlChildProcess, offboard_loss_timeout
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -56,7 +57,7 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
-CLOCK_FLAGS = {"free": [], "lockstep": ["--lockstep"], "exact": ["--exact-lockstep"]}
+LOCKSTEP = {"free": "off", "lockstep": "bounded", "exact": "exact"}  # --clocks: the SITL's lockstep
 
 
 def fly(speed: str, clock: str, mission: str, flights: int, folder: Path) -> tuple[list[dict], np.ndarray]:
@@ -64,21 +65,14 @@ def fly(speed: str, clock: str, mission: str, flights: int, folder: Path) -> tup
     name = f"{speed}-{clock}"
     log = folder / f"setpoints-{name}.csv"
     # As `fly` sets for its own SITL: 1 s of the companion's time (exact lockstep: of the vehicle's).
-    loss = 1.0 if clock == "exact" else max(1.0, 100.0 if speed == "max" else float(speed))
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--speed", speed, "--api-port", str(port),
-                             "--gcs-port", "0", "--ready-json", "--setpoint-log", str(log),
-                             "--param", f"COM_OF_LOSS_T={loss:g}"] + CLOCK_FLAGS[clock],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        json.loads(sitl.stdout.readline())
-        out = folder / f"runs-{name}"
+    loss = 1.0 if clock == "exact" else offboard_loss_timeout(speed)
+    out = folder / f"runs-{name}"
+    with SitlChildProcess(port, speed, lockstep=LOCKSTEP[clock], setpoint_log=log, params={"COM_OF_LOSS_T": loss},
+                          cwd=REPO):
         subprocess.run([sys.executable, "-m", "ilc_companion.cli", "fly", "--mission", mission,
                         "--iterations", str(flights - 1), "--connect", f"udpin:127.0.0.1:{port}", "--out", str(out),
                         "--quiet", "--no-report"] + (["--exact-lockstep"] if clock == "exact" else []),
                        check=True, cwd=REPO, stdout=subprocess.DEVNULL)
-    finally:
-        sitl.terminate()
-        sitl.wait(timeout=10)
     run = next(out.iterdir())
     summary = json.loads((run / "summary.json").read_text())
     return summary["iterations"], np.loadtxt(log, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)

@@ -33,6 +33,8 @@ from pathlib import Path
 
 from reproduce_seed import mission_text, noise_floor
 
+from ilc_companion.sitl_child import SitlChildProcess
+
 REPO = Path(__file__).resolve().parents[1]
 CLOSING = re.compile(r"stood (\d+) times, ([\d.]+) s wall waiting for the companion, ([\d.]+) s stepping")
 
@@ -68,19 +70,12 @@ def free_port() -> int:
 def real_time_figures(folder: Path, text: str, flights: int) -> dict:
     """A session of `text` flown on a SITL that keeps real time, over --connect (no lockstep)."""
     port = free_port()
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--speed", "1", "--api-port", str(port), "--gcs-port",
-                             "0", "--ready-json"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            text=True)
-    try:
-        json.loads(sitl.stdout.readline())
+    with SitlChildProcess(port, "1", cwd=REPO):
         path = folder / f"mission-{port}.yaml"
         path.write_text(text)
         summary, run, _, _ = fly(folder / "realtime", "--mission", str(path), "--connect", f"udpin:127.0.0.1:{port}",
                                  "--iterations", str(flights - 1), "--quiet", "--no-report")
         return {"summary": summary, "run": run}
-    finally:
-        sitl.terminate()
-        sitl.wait(timeout=10)
 
 
 def main() -> int:

@@ -9,15 +9,19 @@ Prints simulated seconds per wall second, and the client's parse rate.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import subprocess
 import sys
 import time
 
+from pathlib import Path
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
+
+from ilc_companion.sitl_child import SitlChildProcess  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def main() -> int:
@@ -26,12 +30,7 @@ def main() -> int:
     args = parser.parse_args()
     link = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
     port = link.port.getsockname()[1]
-    sitl = subprocess.Popen(
-        [sys.executable, "-m", "sitl", "--speed", "max", "--wind", "lab", "--gcs-port", "0",
-         "--api-port", str(port), "--ready-json", "--duration", str(args.seconds + 10.0)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        json.loads(sitl.stdout.readline())
+    with SitlChildProcess(port, "max", duration=args.seconds + 10.0, cwd=REPO):
         link.wait_heartbeat(timeout=30)
         counts: dict[str, int] = {}
         first_boot_ms = last_boot_ms = None
@@ -64,9 +63,6 @@ def main() -> int:
         print(f"client parsed {total} messages ({total / wall:.0f}/s wall, {total / simulated:.0f}/s simulated); "
               f"vehicle {'flew (take-off sent)' if takeoff_sent else 'did not take off'}")
         print("per simulated second: " + ", ".join(f"{k} {v / simulated:.1f}" for k, v in sorted(counts.items())))
-    finally:
-        sitl.terminate()
-        sitl.wait(timeout=10)
     return 0
 
 

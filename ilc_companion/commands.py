@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .link.signing import load_signing_key
 
-from .sitl_child import SitlChildProcess, SitlChildUsageError
+from .sitl_child import SitlChildProcess, SitlChildUsageError, offboard_loss_timeout
 from . import extras
 from .errors import BadInput, CompanionError
 from .flight import Flight
@@ -478,11 +478,15 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
     if bundled:
         port = link.local_port() if connection.port == 0 else connection.port
         lockstep = "exact" if exact else "off"  # MAVSDK keeps its own time: no lockstep through it
-        sitl = stack.enter_context(SitlChildProcess(port, speed, args.wind, args.seed, signing_key=signing_key,
-                                                lockstep=lockstep, on_stop=progress.message))
+        # In exact lockstep the vehicle waits for the companion, which keeps the stream alive on the
+        # vehicle's clock: the failsafe keeps a real vehicle's 1 s.
+        loss = 1.0 if exact else offboard_loss_timeout(speed)
+        stack.enter_context(SitlChildProcess(port, speed, args.wind, args.seed, signing_key=signing_key,
+                                             lockstep=lockstep, params={"COM_OF_LOSS_T": loss},
+                                             on_stop=progress.message))
         seeds = {"sitl_noise": args.seed}
         vehicle.update({"sitl_speed": speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
-                        "sitl_COM_OF_LOSS_T": sitl.offboard_loss_timeout})
+                        "sitl_COM_OF_LOSS_T": loss})
         progress.message(f"bundled SITL started ({args.wind}, seed {args.seed}, "
                          + ("exact lockstep" if exact else "free-running") + f", speed {speed})")
     progress.message("connecting" if bundled else f"waiting for the vehicle on {connection}")

@@ -1,14 +1,21 @@
-"""The bundled SITL as a child process, for `fly` without --connect. It is always stopped: on
-success, on error and on Ctrl-C, and it stops by itself when the companion is killed outright."""
+"""The bundled SITL as a child process: the one way to start it, for `fly` without --connect and
+for the tests and benchmarks (tests/sitl_process.py, benchmarks/*.py). It is always stopped: on
+success, on error and on Ctrl-C, and it stops by itself when the program that started it is
+killed outright. The companion does not import the SITL: it runs `python -m sitl`, which checks
+its own arguments."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
 import os
+import queue
 import subprocess
 import sys
+import tempfile
 import threading
+import time
+from pathlib import Path
 
 from . import extras
 from .errors import BadInput, CompanionError
@@ -37,6 +44,7 @@ def offboard_loss_timeout(speed: str) -> float:
 
 
 KEY_VARIABLE = "ILC_COMPANION_SITL_SIGNING_KEY"  # hands the key to the child, never on its command line
+LOCKSTEP_FLAGS = {"off": [], "bounded": ["--lockstep"], "exact": ["--exact-lockstep"]}
 
 
 def _sitl_installed() -> bool:
@@ -47,75 +55,147 @@ def _sitl_installed() -> bool:
 
 
 class SitlChildProcess:
-    """The bundled SITL (`python -m sitl`) started as this process's child for one `fly`: a context
-    manager that waits for it to be ready and always stops it."""
-    def __init__(self, api_port: int, speed: str, wind: str, seed: int, autopilot: str = "px4",
-                 signing_key: bytes | None = None, lockstep: str = "off", on_stop=lambda line: None):
-        # In exact lockstep the vehicle waits for the companion, which keeps the stream alive on the
-        # vehicle's clock: the failsafe keeps a real vehicle's 1 s.
-        self.offboard_loss_timeout = 1.0 if lockstep == "exact" else offboard_loss_timeout(speed)
-        self.command = [sys.executable, "-m", "sitl", "--api-port", str(api_port), "--gcs-port", "0",
-                        "--speed", speed, "--wind", wind, "--seed", str(seed), "--autopilot", autopilot,
-                        "--param", f"COM_OF_LOSS_T={self.offboard_loss_timeout:g}", "--ready-json",
-                        "--exit-with-parent"]
-        if lockstep != "off":
-            self.command.append({"bounded": "--lockstep", "exact": "--exact-lockstep"}[lockstep])
+    """`python -m sitl` started as this process's child: a context manager (or `start()` and
+    `stop()`) that waits for its ready line (`info`, what it announced) and always stops it.
+
+    The API link sends to `api_port` on 127.0.0.1 (where the caller listens); the ground-station
+    link is off. `lockstep`: off, bounded (`--lockstep`) or exact (`--exact-lockstep`, with only the
+    peer at `api_port` granting time). `params` set writable parameters (`--param NAME=VALUE`);
+    `extra_args` are passed as they are. `cwd`, when given, is where it runs and is put first on its
+    PYTHONPATH (a checkout's tests and benchmarks run its own `sitl`). `on_stop` is given the SITL's
+    closing line (time simulated, wall, the lockstep's split) once it stopped."""
+
+    def __init__(self, api_port: int, speed: str = "1", wind: str = "lab", seed: int = 0, autopilot: str = "px4", *,
+                 signing_key: bytes | None = None, lockstep: str = "off", params: dict | None = None,
+                 duration: float | None = None, truth_log: str | os.PathLike | None = None,
+                 setpoint_log: str | os.PathLike | None = None, extra_args=(), cwd: str | os.PathLike | None = None,
+                 ready_timeout: float = 300.0, on_stop=lambda line: None):
+        self.api_port = int(api_port)
+        self.command = [sys.executable, "-m", "sitl", "--api-port", str(self.api_port), "--gcs-port", "0",
+                        "--speed", str(speed), "--wind", wind, "--seed", str(seed), "--autopilot", autopilot,
+                        "--ready-json", "--exit-with-parent", *LOCKSTEP_FLAGS[lockstep]]
         if lockstep == "exact":  # its time is this companion's alone, from the vehicle's first tick
-            self.command += ["--lockstep-companion", f"127.0.0.1:{api_port}"]
-        self.environment = dict(os.environ)
+            self.command += ["--lockstep-companion", f"127.0.0.1:{self.api_port}"]
+        for name, value in (params or {}).items():
+            self.command += ["--param", f"{name}={value:g}" if isinstance(value, float) else f"{name}={value}"]
+        if duration is not None:
+            self.command += ["--duration", str(duration)]
+        self.truth_log = Path(truth_log) if truth_log is not None else None
+        for option, path in (("--truth-log", truth_log), ("--setpoint-log", setpoint_log)):
+            if path is not None:
+                self.command += [option, str(path)]
+        self.command += [str(arg) for arg in extra_args]
+        self.environment = dict(os.environ, PYTHONUNBUFFERED="1")  # its ready and closing lines at once
+        self.cwd = None if cwd is None else str(cwd)
+        if self.cwd is not None:
+            self.environment["PYTHONPATH"] = os.pathsep.join(filter(None, (self.cwd, os.environ.get("PYTHONPATH"))))
         if signing_key is not None:
             self.environment[KEY_VARIABLE] = signing_key.hex()
             self.command += ["--signing-key", f"env:{KEY_VARIABLE}"]
+        self.ready_timeout = ready_timeout  # the first start compiles the kernels: allow it its time
         self.process: subprocess.Popen | None = None
         self.info: dict = {}
-        self._stderr: list[str] = []
-        self._on_stop = on_stop  # given the SITL's closing line (time simulated, wall, the lockstep's split)
-        self._collector: threading.Thread | None = None
+        self.stdout_lines: list[str] = []
+        self._lines: queue.Queue = queue.Queue()
+        self._stderr = None
+        self._on_stop = on_stop
 
-    def __enter__(self) -> "SitlChildProcess":
+    # -- lifecycle ------------------------------------------------------------------------------
+    def start(self) -> "SitlChildProcess":
         if not _sitl_installed():
             raise SitlChildError("the bundled SITL is not installed with this copy of ilc-companion: fly a "
-                                    "vehicle with --connect, or install the package with its sitl/ folder")
+                                 "vehicle with --connect, or install the package with its sitl/ folder")
         extras.require("sitl", " (fly without --connect starts it; with --connect a vehicle flies)")
+        # Appended to by the child wherever this process last read it (stderr_text).
+        self._stderr = tempfile.TemporaryFile(mode="a+", encoding="utf-8")
         # A session of its own: a terminal's Ctrl-C goes to the companion's process group only, and
         # the companion brings its vehicle down in order before it stops the SITL.
-        self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, text=True, env=self.environment,
+        self.process = subprocess.Popen(self.command, cwd=self.cwd, env=self.environment, stdin=subprocess.DEVNULL,
+                                        stdout=subprocess.PIPE, stderr=self._stderr, text=True,
                                         start_new_session=True)
-        self._collector = collector = threading.Thread(target=self._collect_stderr, daemon=True)
-        collector.start()
-        line = self.process.stdout.readline()  # the first start compiles the kernels: allow it its time
+        threading.Thread(target=self._drain_stdout, daemon=True).start()
         try:
-            self.info = json.loads(line)
-        except ValueError:
+            self.info = self._wait_ready()
+        except BaseException:
             self.stop()
-            collector.join(timeout=5)
-            said = [text.strip() for text in self._stderr if text.strip()]
-            if self.process.returncode == 2 and said:  # its one-line refusal of an argument
-                last = said[-1]
-                raise SitlChildUsageError(last.split(": error: ", 1)[-1].removeprefix("ilc-companion sitl: "))
-            raise SitlChildError("the bundled SITL did not start: " + (" / ".join(said[-5:])
-                                                                          or line.strip() or "no output")) from None
+            raise
         return self
 
-    def _collect_stderr(self) -> None:
-        for line in self.process.stderr:
-            self._stderr.append(line)
-            del self._stderr[:-50]
+    def _drain_stdout(self) -> None:
+        for line in self.process.stdout:
+            self.stdout_lines.append(line)
+            self._lines.put(line)
+        self._lines.put(None)
 
-    def stop(self) -> None:
-        if self.process and self.process.poll() is None:
-            self.process.terminate()
+    def _wait_ready(self) -> dict:
+        deadline = time.monotonic() + self.ready_timeout
+        while (remaining := deadline - time.monotonic()) > 0:
             try:
-                self.process.wait(timeout=10)
+                line = self._lines.get(timeout=min(remaining, 0.5))
+            except queue.Empty:
+                continue
+            if line is None:  # it exited before it was ready
+                break
+            if line.strip().startswith("{"):
+                try:
+                    return json.loads(line)
+                except ValueError:
+                    pass
+        else:
+            raise SitlChildError(f"the bundled SITL was not ready after {self.ready_timeout:.0f} s: "
+                                 + (" / ".join(self._said()[-5:]) or "it said nothing"))
+        try:
+            self.process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            pass
+        said = self._said()
+        if self.process.returncode == 2 and said:  # its one-line refusal of an argument
+            raise SitlChildUsageError(said[-1].split(": error: ", 1)[-1].removeprefix("ilc-companion sitl: "))
+        raise SitlChildError("the bundled SITL did not start: " + (" / ".join(said[-5:]) or "no output"))
+
+    def _said(self) -> list[str]:
+        return [text.strip() for text in self.stderr_text().splitlines() if text.strip()]
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        """SIGTERM, then SIGKILL; its exit code."""
+        process = self.process
+        if process is None:
+            return None
+        if process.poll() is None:
+            process.terminate()
+            try:
+                process.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+                process.kill()
+                process.wait()
+        return process.returncode
+
+    def __enter__(self) -> "SitlChildProcess":
+        return self.start()
 
     def __exit__(self, *exc) -> None:
         self.stop()
-        if self._collector:
-            self._collector.join(timeout=2)
-        closing = [line.strip() for line in self._stderr if line.startswith("SITL stopped at")]
+        closing = [line.strip() for line in self.stderr_text().splitlines() if line.startswith("SITL stopped at")]
         if closing:
             self._on_stop(closing[-1])
+
+    # -- inspection -----------------------------------------------------------------------------
+    def alive(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.process is None else self.process.poll()
+
+    def stderr_text(self) -> str:
+        """What it wrote to stderr so far."""
+        if self._stderr is None:
+            return ""
+        self._stderr.flush()
+        self._stderr.seek(0)
+        text = self._stderr.read()
+        self._stderr.seek(0, os.SEEK_END)
+        return text
+
+    def describe(self) -> str:
+        return f"command: {' '.join(self.command)}\nstderr (tail):\n{self.stderr_text()[-3000:]}"

@@ -17,16 +17,9 @@ every message that carries it. Wall-clock timeouts are only generous safety nets
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
-import queue
-import signal
 import socket
-import subprocess
-import sys
-import tempfile
-import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -34,6 +27,8 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: speak MAVLink 2
 
 from pymavlink import mavutil  # noqa: E402
+
+from ilc_companion.sitl_child import SitlChildProcess  # noqa: E402
 
 mavlink = mavutil.mavlink
 
@@ -105,119 +100,14 @@ def ports_of_fly(process) -> tuple[int, int]:
     return companion, vehicle
 
 
-class SitlError(RuntimeError):
-    pass
+class SitlProcess(SitlChildProcess):
+    """The one launcher of the bundled SITL (ilc_companion/sitl_child.py, what `fly` starts its own
+    with) with the tests' defaults: 10x, calm air, this checkout's own `sitl`, a minute to be ready;
+    and its truth log read back."""
 
-
-class SitlProcess:
-    """`python -m sitl` in a subprocess; a context manager that always terminates it."""
-
-    def __init__(self, api_port: int, *, speed="10", seed: int = 0, wind: str = "calm",
-                 autopilot: str = "px4", duration: float | None = None, params: dict | None = None,
-                 truth_log: str | os.PathLike | None = None, extra_args=(), ready_timeout: float = 60.0):
-        self.api_port = int(api_port)
-        self.args = [sys.executable, "-m", "sitl", "--ready-json", "--gcs-port", "0",
-                     "--api-port", str(self.api_port), "--speed", str(speed), "--seed", str(seed),
-                     "--wind", wind, "--autopilot", autopilot]
-        if duration is not None:
-            self.args += ["--duration", str(duration)]
-        for name, value in (params or {}).items():
-            self.args += ["--param", f"{name}={value}"]
-        if truth_log is not None:
-            self.args += ["--truth-log", str(truth_log)]
-        self.args += list(extra_args)
-        self.truth_log = Path(truth_log) if truth_log is not None else None
-        self.ready_timeout = ready_timeout
-        self.proc: subprocess.Popen | None = None
-        self.info: dict | None = None
-        self._stderr = None
-        self._lines: queue.Queue = queue.Queue()
-        self.stdout_lines: list[str] = []
-
-    # -- lifecycle ----------------------------------------------------------------------------
-
-    def start(self) -> "SitlProcess":
-        self._stderr = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
-        env = dict(os.environ)
-        env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-        env.setdefault("PYTHONUNBUFFERED", "1")
-        self.proc = subprocess.Popen(self.args, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.PIPE, stderr=self._stderr, text=True)
-        threading.Thread(target=self._drain_stdout, daemon=True).start()
-        try:
-            self.info = self._wait_ready()
-        except BaseException:
-            self.stop()
-            raise
-        return self
-
-    def _drain_stdout(self) -> None:
-        for line in self.proc.stdout:
-            self.stdout_lines.append(line)
-            self._lines.put(line)
-        self._lines.put(None)
-
-    def _wait_ready(self) -> dict:
-        deadline = time.monotonic() + self.ready_timeout
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise SitlError(f"SITL not ready after {self.ready_timeout:.0f} s\n{self.describe()}")
-            try:
-                line = self._lines.get(timeout=min(remaining, 0.5))
-            except queue.Empty:
-                continue
-            if line is None:
-                self.proc.wait(timeout=5)
-                raise SitlError(f"SITL exited before it was ready (rc {self.proc.returncode})\n{self.describe()}")
-            line = line.strip()
-            if line.startswith("{"):
-                try:
-                    return json.loads(line)
-                except json.JSONDecodeError:
-                    pass
-
-    def stop(self, timeout: float = 5.0) -> int | None:
-        """SIGTERM, then SIGKILL; returns the exit code."""
-        proc = self.proc
-        if proc is None:
-            return None
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=timeout)
-        return proc.returncode
-
-    def __enter__(self) -> "SitlProcess":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    # -- inspection ---------------------------------------------------------------------------
-
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    @property
-    def returncode(self) -> int | None:
-        return None if self.proc is None else self.proc.poll()
-
-    def stderr_text(self) -> str:
-        if self._stderr is None:
-            return ""
-        self._stderr.flush()
-        self._stderr.seek(0)
-        text = self._stderr.read()
-        self._stderr.seek(0, os.SEEK_END)
-        return text
-
-    def describe(self) -> str:
-        tail = self.stderr_text()[-3000:]
-        return f"command: {' '.join(self.args)}\nstderr (tail):\n{tail}"
+    def __init__(self, api_port: int, *, speed="10", seed: int = 0, wind: str = "calm", autopilot: str = "px4",
+                 ready_timeout: float = 60.0, **options):
+        super().__init__(api_port, speed, wind, seed, autopilot, cwd=REPO, ready_timeout=ready_timeout, **options)
 
     def read_truth(self) -> list[dict]:
         """Rows of the truth log (numbers as floats, mode as text) written so far."""

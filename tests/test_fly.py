@@ -108,10 +108,10 @@ def test_vehicle_that_goes_silent_mid_flight(tmp_path):
     with SitlProcess(api_port=port, speed=5, wind="lab", params=NO_FAILSAFE_TRIP) as sitl:
         process = fly_until_row(port, tmp_path, 5)
         try:
-            sitl.proc.send_signal(signal.SIGSTOP)
+            sitl.process.send_signal(signal.SIGSTOP)
             _, stderr = process.communicate(timeout=60)
         finally:
-            sitl.proc.send_signal(signal.SIGCONT)
+            sitl.process.send_signal(signal.SIGCONT)
             if process.poll() is None:
                 process.kill()
     assert process.returncode == 1
