@@ -72,7 +72,10 @@ class DatagramDecoder:
             fields = [wire[i] for i in orders]
             for i in strings:
                 fields[i] = fields[i].rstrip(b"\x00")
-            message = cls(*fields)
+            try:
+                message = cls(*fields)
+            except Exception:  # as pymavlink's decoder guards it: its parser then says BAD_DATA
+                return None
             message._msgbuf = bytearray(data[start:end])
             message._payload = data[start + 6:end - 2]
             message._crc = checksum
