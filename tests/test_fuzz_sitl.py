@@ -857,7 +857,7 @@ def test_strangers_change_nothing_in_a_signed_fly(tmp_path):
     process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", *flight, "--out",
                                 str(tmp_path / "beside")], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
-    stop, failed = threading.Event(), []
+    stop, failed, sender = threading.Event(), [], None
 
     def send_until_stopped(destinations):
         try:
@@ -884,9 +884,10 @@ def test_strangers_change_nothing_in_a_signed_fly(tmp_path):
         stop.set()
         if process.poll() is None:
             process.kill()
+        if sender is not None:
+            sender.join(timeout=5)  # before its sockets close under it (EBADF in a send)
         for stranger in strangers:
             stranger.sock.close()
-    sender.join(timeout=5)
     assert process.returncode == 0, stderr
     assert not failed, failed
     assert all(stranger.rounds > len(stranger.messages) for stranger in strangers), [  # every kind, to both ports
