@@ -26,6 +26,7 @@ from types import MethodType
 from pymavlink.dialects.v20 import common as mavlink
 
 from ilc_companion.link import lockstep
+from ilc_companion.link.datagrams import DatagramDecoder
 
 from .endpoint_framing import COMPONENT_ID, SYSTEM_ID, crc_extra, frame, pack, sign
 from .endpoint_handlers import Handlers
@@ -41,6 +42,7 @@ MAX_PEERS = 16  # per link: spoofed source addresses must not grow the fan-out w
 _MAX_DATAGRAMS = 256  # per link and service() call, so a flood cannot stall the simulation
 _HOUSEKEEPING_US = 1_000_000
 _MAX_STATUSTEXT = mavlink.MAVLink_statustext_message.array_lengths[1]  # 50 characters a chunk
+_NAMED_VALUE_INT = mavlink.MAVLink_named_value_int_message  # its unpacker is the wire-order struct
 
 
 @dataclass
@@ -78,6 +80,7 @@ class _Link:
         self.signed = mav.signing.secret_key is not None  # only signed packets count, but a radio's
         # What SET_MESSAGE_INTERVAL's "default" (0) brings back on this link.
         self.default_intervals = {**DEFAULT_STREAM_INTERVALS_US, **(spec.intervals_us or {})}
+        self.decoder = DatagramDecoder(mavlink, mav)
 
 
 class MavlinkEndpoint(Telemetry, Handlers):
@@ -101,7 +104,8 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self._rx = bytearray(65536)
         self._rx_view = memoryview(self._rx)
         self._builders = {spec.message.id: MethodType(spec.build, self) for spec in STREAMS}
-        self._crc_extras = {msgid: crc_extra(msgid) for msgid in (*self._builders, AUTOPILOT_VERSION.id)}
+        self._crc_extras = {msgid: crc_extra(msgid) for msgid in (*self._builders, AUTOPILOT_VERSION.id,
+                                                                  _NAMED_VALUE_INT.id)}
         self._autopilot_version_payload = self._autopilot_version()
         self._setup_handlers()
         self._links: list[_Link] = []
@@ -115,6 +119,9 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self._link_of = {link.sock: link for link in self._links}
         self._housekeeping_due = self._now + _HOUSEKEEPING_US
         self._next_due = self._now
+        # Exact lockstep: what is sent while the vehicle steps towards a grant, held per peer until
+        # it stands (ilc_companion/link/lockstep.py); None while everything goes out at once.
+        self._held: dict[tuple[_Link, tuple], list[bytes]] | None = None
 
     # ---- public -------------------------------------------------------------------------------
 
@@ -167,10 +174,29 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self._warn_once(text)
 
     def lockstep_reached(self, link: _Link, address) -> None:
-        """Tell the companion that granted time the tick the vehicle stands at (after its telemetry)."""
+        """Tell the companion that granted time the tick the vehicle stands at (after its telemetry,
+        which goes first; the answer in a datagram of its own)."""
+        self.send_held()
         ms = self._sim.time_us // 1000
-        message = link.mav.named_value_int_encode(ms & 0xFFFFFFFF, lockstep.NAME, ms)
-        self._reply(link, message, address)
+        payload = _NAMED_VALUE_INT.unpacker.pack(ms & 0xFFFFFFFF, ms, lockstep.NAME)  # framed by hand: once a grant
+        self._send_to(link, frame(link.mav, _NAMED_VALUE_INT.id, self._crc_extras[_NAMED_VALUE_INT.id], payload),
+                      address, hold=False)
+
+    def hold_outgoing(self, hold: bool) -> None:
+        """Exact lockstep: from now on hold what is sent (telemetry, replies) until `send_held`, or
+        send what is held and hold nothing more."""
+        if not hold:
+            self.send_held()
+        self._held = {} if hold else None
+
+    def send_held(self) -> None:
+        """Send what is held, to each peer in the order it was sent, coalesced into datagrams."""
+        held = self._held
+        if held:
+            self._held = {}
+            for (link, address), packets in held.items():
+                for datagram in lockstep.datagrams(packets):
+                    self._send_to(link, datagram, address, hold=False)
 
     def sockets(self) -> list[socket.socket]:
         return list(self._sockets)
@@ -179,6 +205,7 @@ class MavlinkEndpoint(Telemetry, Handlers):
         return {link.name: link.sock.getsockname()[1] for link in self._links}
 
     def close(self) -> None:
+        self.send_held()
         for link in self._links:
             link.sock.close()
 
@@ -247,6 +274,11 @@ class MavlinkEndpoint(Telemetry, Handlers):
                 self._datagram(link, view[:size], address, now)
 
     def _datagram(self, link: _Link, data, address, now: int) -> None:
+        messages = link.decoder.decode(data)  # whole packets, the common case: at once
+        if messages is not None:
+            for message in messages:
+                self._dispatch(link, message, address, now)
+            return
         mav = link.mav
         try:
             messages = mav.parse_buffer(data) or ()
@@ -303,7 +335,10 @@ class MavlinkEndpoint(Telemetry, Handlers):
 
     # ---- sending ------------------------------------------------------------------------------
 
-    def _send_to(self, link: _Link, packet: bytes, address) -> None:
+    def _send_to(self, link: _Link, packet: bytes, address, hold: bool = True) -> None:
+        if hold and self._held is not None:
+            self._held.setdefault((link, address), []).append(packet)
+            return
         try:
             link.sock.sendto(packet, address)
         except OSError:  # nobody listening, buffer full, network down: telemetry is best effort
