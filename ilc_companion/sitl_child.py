@@ -61,9 +61,10 @@ class SitlChildProcess:
     The API link sends to `api_port` on 127.0.0.1 (where the caller listens); the ground-station
     link to `gcs_port` (0, the default: none). `lockstep`: off, bounded (`--lockstep`) or exact
     (`--exact-lockstep`, with only the peer at `api_port` granting time). `params` set writable
-    parameters (`--param NAME=VALUE`); `extra_args` are passed as they are. `cwd`, when given, is where it runs and is put first on its
-    PYTHONPATH (a checkout's tests and benchmarks run its own `sitl`). `on_stop` is given the SITL's
-    closing line (time simulated, wall, the lockstep's split) once it stopped."""
+    parameters (`--param NAME=VALUE`); `extra_args` are passed as they are. `cwd`, when given, is
+    where it runs and is put first on its PYTHONPATH (a checkout's tests and benchmarks run its own
+    `sitl`). `on_stop` is given the SITL's closing line (time simulated, wall, the lockstep's split)
+    once it stopped."""
 
     def __init__(self, api_port: int, speed: str = "1", wind: str = "lab", seed: int = 0, autopilot: str = "px4", *,
                  signing_key: bytes | None = None, lockstep: str = "off", params: dict | None = None,
