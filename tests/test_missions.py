@@ -1650,3 +1650,14 @@ def test_a_speed_schedule_whose_slow_stage_streams_too_long_is_refused(tmp_path)
                  "start the schedule at 0.0239")
     fine = load_mission(str(write(tmp_path, edit(text, "[0.001, 1.0]", "[0.5, 1.0]"), "fine.yaml")))
     assert fine.summary()["slowest_flight_s"] == 2 * fine.summary()["duration_s"]
+
+
+def test_a_ramp_of_a_few_ulps_is_the_clock_without_one_and_warns_of_nothing():
+    """Found by the mutated-tree fuzz: ramp 5e-324 s overflowed t / ramp (a RuntimeWarning escaped)."""
+    from ilc_companion.missions import ramped_clock
+
+    t = np.linspace(-1.0, 10.0, 111)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tiny = ramped_clock(t, 0.0, 9.0, 5e-324)
+    assert tiny == pytest.approx(ramped_clock(t, 0.0, 9.0, 0.0).clip(0.0, None), abs=1e-12)

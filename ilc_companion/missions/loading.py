@@ -209,8 +209,9 @@ def ramped_clock(t: np.ndarray, start: float, stop: float, ramp: float) -> np.nd
     def gained(x):  # the integral of the smoothstep 3x^2 - 2x^3 from 0 to x, x in [0, 1]
         x = np.clip(x, 0.0, 1.0)
         return x ** 3 - x ** 4 / 2
-    return (start + ramp * gained((t - start) / ramp) + np.clip(np.minimum(t, stop) - start - ramp, 0.0, None)
-            - ramp * gained((t - (stop - ramp)) / ramp))
+    with np.errstate(over="ignore"):  # a ramp of a few ulps: t / ramp is inf, which the clip makes 1
+        return (start + ramp * gained((t - start) / ramp) + np.clip(np.minimum(t, stop) - start - ramp, 0.0, None)
+                - ramp * gained((t - (stop - ramp)) / ramp))
 
 
 def _one_line(text: str) -> str:
