@@ -267,10 +267,19 @@ def test_interrupted_before_the_vehicle_answered_says_nothing_was_commanded(tmp_
     process = subprocess.Popen([sys.executable, "-m", "ilc_companion.cli", "fly", "--connect",
                                 f"udpin:127.0.0.1:{port}", "--out", str(tmp_path)], cwd=REPO,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)  # waiting for the vehicle's heartbeat
+    # Signalled once it says it waits for the vehicle's heartbeat (its handlers are in place by
+    # then), not after a fixed time: on a loaded machine its start alone can take seconds.
+    said = []
+    deadline = time.monotonic() + 120
+    while not any("waiting for the vehicle" in line for line in said) and time.monotonic() < deadline:
+        line = process.stderr.readline()
+        if not line:
+            break
+        said.append(line)
     process.send_signal(signum)
-    _, stderr = process.communicate(timeout=30)
-    assert process.returncode == status  # 128 + the signal, as a shell reports it
+    _, rest = process.communicate(timeout=30)
+    stderr = "".join(said) + rest
+    assert process.returncode == status, stderr  # 128 + the signal, as a shell reports it
     assert "interrupted; the vehicle was not armed, so nothing was commanded" in stderr, stderr
     assert list(tmp_path.iterdir()) == []  # no vehicle ever answered: no run directory
 
