@@ -163,12 +163,13 @@ def _cancel(ray, refs: list, grace: float) -> None:
     for ref in refs:
         ray.cancel(ref, force=False)
     try:
-        ray.wait(refs, num_returns=len(refs), timeout=grace)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        for ref in refs:  # a task that ended meanwhile: nothing happens
-            ray.cancel(ref, force=True)
+        unfinished = ray.wait(refs, num_returns=len(refs), timeout=grace)[1]
+    except KeyboardInterrupt:  # a second Ctrl-C: kill them all now
+        unfinished = refs
+    # Only those still running: Ray 2.61's core worker aborts ("Tried to complete task that was not
+    # pending") when a task is force-cancelled while its reply comes in.
+    for ref in unfinished:
+        ray.cancel(ref, force=True)
 
 
 def _cause(problem: Exception) -> str:
