@@ -38,6 +38,7 @@ class ReportError(BadInput):
 
 # -- which iterations --------------------------------------------------------------------------
 
+
 def parse_iterations(text: str | None) -> list[int] | None:
     """`--iterations 0,3,5` or `0-2,5` (or `all`): the flights to draw, None for all of them."""
     if text is None or text.strip().lower() == "all":
@@ -398,6 +399,13 @@ def _figure(value: float | None, form: str) -> str:
 
 # -- figures -----------------------------------------------------------------------------------
 
+def _save(plt, fig, path: Path) -> None:
+    """Lay a figure out, write it, and free it (a report draws many)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=FIGURE_DPI)
+    plt.close(fig)
+
+
 def _colours(plt, flights: list[FlightView]) -> dict[int, tuple]:
     """Iterations from dark (early) to light (late); the flight that did not finish in red."""
     finished = [f.index for f in flights if f.finished]
@@ -470,9 +478,7 @@ def _mse_figure(plt, view: RunView, out: Path) -> bool:
     ax.set_xticks(index + ([view.unfinished.index] if view.unfinished else []))
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    fig.savefig(out / "mse.png", dpi=FIGURE_DPI)
-    plt.close(fig)
+    _save(plt, fig, out / "mse.png")
     return True
 
 
@@ -502,9 +508,7 @@ def _top_view(plt, view: RunView, colours, out: Path) -> bool:
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    fig.savefig(out / "top_view.png", dpi=FIGURE_DPI)
-    plt.close(fig)
+    _save(plt, fig, out / "top_view.png")
     return True
 
 
@@ -534,9 +538,7 @@ def _tracking_figure(plt, view: RunView, colours, out: Path) -> bool:
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    fig.savefig(out / "tracking_error.png", dpi=FIGURE_DPI)
-    plt.close(fig)
+    _save(plt, fig, out / "tracking_error.png")
     return True
 
 
@@ -593,9 +595,7 @@ def _axes_figure(plt, view: RunView, colours, out: Path) -> bool:
     axes[2, 0].set_xlabel("time since row 0 [s]")
     axes[2, 1].set_xlabel("time since row 0 [s]")
     fig.suptitle(f"{mission.name}: per-axis position and row error")
-    fig.tight_layout()
-    fig.savefig(out / "axes.png", dpi=FIGURE_DPI)
-    plt.close(fig)
+    _save(plt, fig, out / "axes.png")
     return True
 
 
@@ -646,9 +646,7 @@ def _correction_figure(plt, view: RunView, colours, out: Path, with_yaw: bool) -
     axes[0].legend(fontsize=7, loc="best", ncol=2)
     axes[-1].set_xlabel("time since row 0 [s] (row j becomes active at j / waypoint rate)")
     fig.suptitle(f"{mission.name}: learned correction per axis, the table flown minus the reference")
-    fig.tight_layout()
-    fig.savefig(out / "correction.png", dpi=FIGURE_DPI)
-    plt.close(fig)
+    _save(plt, fig, out / "correction.png")
     return True
 
 
@@ -680,9 +678,7 @@ def _yaw_figure(plt, view: RunView, colours, out: Path) -> bool:
     for a in (ax, err):
         a.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    fig.savefig(out / "yaw.png", dpi=FIGURE_DPI)
-    plt.close(fig)
+    _save(plt, fig, out / "yaw.png")
     return True
 
 

@@ -67,3 +67,15 @@ def mavlink_sitl(tmp_path):
     yield start
     for close in reversed(opened):
         close()
+
+
+@pytest.fixture
+def no_vehicle(monkeypatch):
+    """Fail the test if fly gets as far as making a plant: opening a link, starting the bundled
+    SITL or stepping it in-process (what it must refuse, it refuses first)."""
+    from ilc_companion import commands
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("fly went on to make a plant for what it must refuse")
+    for name in ("_in_process_plant", "open_link", "SitlChildProcess"):
+        monkeypatch.setattr(commands, name, refuse)

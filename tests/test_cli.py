@@ -427,16 +427,6 @@ def test_a_run_is_named_by_its_mission_its_law_and_what_the_command_line_changed
     assert run.path.name.startswith("lemniscate-norm-optimal-g0.5-2") and run.path.is_dir()
 
 
-@pytest.fixture
-def no_plant(monkeypatch):
-    """Fail the test if fly gets as far as making a plant."""
-    def refuse(*args, **kwargs):
-        raise AssertionError("fly made a plant for a table it must refuse")
-    monkeypatch.setattr(commands, "_in_process_plant", refuse)
-    monkeypatch.setattr(commands, "open_link", refuse)
-    monkeypatch.setattr(commands, "SitlChildProcess", refuse)
-
-
 def _tables(tmp_path):
     """Tables of the lemniscate as a run writes them: fine, and each wrong in one way."""
     from ilc_companion import laws
@@ -474,7 +464,7 @@ def _tables(tmp_path):
     ("reference", ["is a reference path (t,x,y,z)", "--mission"]),
     ("missing", ["cannot read it (No such file or directory)"]),
 ])
-def test_fly_table_refuses_a_table_that_does_not_fit_the_mission_before_anything_starts(tmp_path, capsys, no_plant,
+def test_fly_table_refuses_a_table_that_does_not_fit_the_mission_before_anything_starts(tmp_path, capsys, no_vehicle,
                                                                                         name, fragments):
     tables = _tables(tmp_path)
     path = tables.get(name, tmp_path / "missing.csv")
@@ -488,7 +478,7 @@ def test_fly_table_refuses_a_table_that_does_not_fit_the_mission_before_anything
     assert json.loads(stdout)["kind"] == "input" and not out.exists()
 
 
-def test_fly_table_is_not_for_a_resume(tmp_path, capsys, no_plant):
+def test_fly_table_is_not_for_a_resume(tmp_path, capsys, no_vehicle):
     from ilc_companion.missions import load_mission
     from ilc_companion.run_directory import RunDirectory
     from ilc_companion.session import Session

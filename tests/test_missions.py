@@ -656,15 +656,6 @@ def test_cli_check_never_tracebacks(tmp_path, capsys, content):
     assert err.startswith(f"ilc-companion check: {path}") and err.count("\n") == 1
 
 
-@pytest.fixture
-def no_vehicle(monkeypatch):
-    """Fail the test if fly gets as far as opening a link or starting the bundled SITL."""
-    def refuse(*args, **kwargs):
-        raise AssertionError("fly tried to connect before validating its arguments")
-    monkeypatch.setattr(commands, "open_link", refuse)
-    monkeypatch.setattr(commands, "SitlChildProcess", refuse)
-
-
 def test_cli_fly_refuses_a_bad_mission_before_connecting(tmp_path, capsys, no_vehicle):
     text = edit(T, "max_speed: 1.5", "max_speed: 0.1")
     path = write(tmp_path, text)
