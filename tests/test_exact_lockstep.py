@@ -5,6 +5,7 @@ import json
 import os
 import random
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -24,6 +25,9 @@ from sitl_process import SitlProcess, free_udp_port, ports_of_fly  # noqa: E402
 from flying import fly_until_row  # noqa: E402
 
 from ilc_companion.link import lockstep  # noqa: E402
+from ilc_companion.link.connection import Connection  # noqa: E402
+from ilc_companion.link.errors import LinkError  # noqa: E402
+from ilc_companion.link.pymavlink_link import PymavlinkLink  # noqa: E402
 
 pytestmark = pytest.mark.sitl
 
@@ -255,6 +259,32 @@ def test_a_lost_grant_or_answer_is_sent_again(tmp_path):
         mse[name] = mse_of(tmp_path / name)
     assert proxy.dropped == ["lost NAMED_VALUE_INT"] * 2 + ["lost NAMED_VALUE_INT down"]
     assert mse["lossy"] == mse["intact"]
+
+
+def test_a_vehicle_that_stops_answering_grants_is_lost_after_the_patience_and_not_before():
+    """A stopped SITL's time stands with it: the link waits out its patience (a loaded machine
+    can deschedule the vehicle for seconds), then names the problem."""
+    port = free_udp_port()
+    with SitlProcess(api_port=port, speed="max", extra_args=["--exact-lockstep"]) as sitl:
+        link = PymavlinkLink(Connection("udpin", "127.0.0.1", port), exact_lockstep=True)
+        try:
+            link.connect(timeout=10)
+            link.pump_until(1.0)
+            sitl.process.send_signal(signal.SIGSTOP)  # descheduled 6 s, as CI's load once did
+            threading.Timer(6.0, sitl.process.send_signal, (signal.SIGCONT,)).start()
+            link.pump_until(2.0)
+            assert link.clock.now() >= 2.0
+            link.lockstep_patience = 2.0
+            sitl.process.send_signal(signal.SIGSTOP)
+            try:
+                started = time.monotonic()
+                with pytest.raises(LinkError, match=r"stopped answering the lockstep for 2 s at 2\.0\d\d s"):
+                    link.pump_until(3.0)
+                assert time.monotonic() - started >= 2.0
+            finally:
+                sitl.process.send_signal(signal.SIGCONT)
+        finally:
+            link.close()
 
 
 def test_the_same_seed_is_the_same_run_and_another_seed_is_not(tmp_path):

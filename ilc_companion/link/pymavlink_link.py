@@ -100,9 +100,10 @@ class PymavlinkLink(VehicleLink):
     command_attempts = 3
     keepalive_period = 0.1  # vehicle s: the longest the setpoint stream may pause (PX4 wants >= 2 Hz)
 
-    # Wall s without a lockstep answer after which the vehicle counts as gone (it steps a few ms of
-    # its time per grant, far below this on any machine).
-    lockstep_patience = 5.0
+    # Wall s without a lockstep answer after which the vehicle counts as gone. It steps a few ms of
+    # its time per grant, but a loaded machine can deschedule it for seconds (CI saw 5 s); while it
+    # stands its time stands too, so waiting long costs nothing but the wait.
+    lockstep_patience = 30.0
     waits_for_grants = False  # a vehicle in exact lockstep said where it stands, to a link that grants nothing
     # Exact lockstep: called, when set, while the link waits for the vehicle to reach a grant and
     # nothing has come in, to do a little of what can wait for it (the flight's recording); True
