@@ -158,13 +158,21 @@ def test_a_signed_command_captured_before_a_restart_is_refused_after_it(tmp_path
     senders' timestamps on restart would obey a replayed ARM. It keeps them beside its key."""
     key_file = tmp_path / "key"
     key_file.write_text("correct horse battery staple\n")
+    # The listener checks no signatures: each restarted vehicle is a new stream to it.
     client = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
-    client.setup_signing(load_signing_key(f"file:{key_file}"), sign_outgoing=True)
     port = client.port.getsockname()[1]
-    arm = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    # The genuine ARM as an eavesdropper records it, stamped ten minutes ahead (a sender whose
+    # clock runs fast): a stream over a minute old is refused by any vehicle, and the forgetful one
+    # below must not depend on how fast this machine starts three SITLs (a loaded CI run took over
+    # a minute once).
+    sender = mavlink.MAVLink(None, 255, 190)
+    sender.signing.secret_key = load_signing_key(f"file:{key_file}")
+    sender.signing.sign_outgoing = True
+    sender.signing.timestamp = int((time.time() - 1420070400 + 600) * 100_000)  # 10 us since 2015
+    captured = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0,
+                                                    0).pack(sender)
     signed = ["--signing-key", f"file:{key_file}"]
     try:
-        captured = arm.pack(client.mav)  # what an eavesdropper records of the genuine ARM
         with SitlProcess(api_port=port, speed=REPLAY_SPEED, extra_args=signed):
             assert _replay_arms(client, captured)  # the genuine packet, obeyed
         assert (tmp_path / "key.timestamps.json").is_file()
