@@ -167,7 +167,9 @@ class Flight(Plant):
 
     def abort(self, action: str) -> None:
         self._hold()
-        self._after_abort(action)
+        # Aborted before the stream: it never hovered still at the start, where a return would
+        # send it to settle again; it lands where it is, beside the start.
+        self._after_abort("land" if self._phase == "go-to-start" else action)
 
     def interrupted(self, land: bool) -> None:
         if self._phase in ("land", "landed") and not self.link.status.armed:
@@ -486,8 +488,9 @@ class Flight(Plant):
         while not done():
             now = self._now()
             if now - start > timeout:
-                raise FlightError(f"the vehicle did not hover still at the start within {timeout:.0f} s"
-                                  + (f": {done.explain()}" if isinstance(done, SettleDetector) else ""))
+                if isinstance(done, SettleDetector):
+                    raise done.timed_out()
+                raise FlightError(f"streaming one row did not end within {timeout:.0f} s")
             self._send(row, now)
             self._pump_until(now + period)
             self._check_in_control()

@@ -10,6 +10,7 @@ import numpy as np
 
 from .link.status import Sample
 from .missions import Mission
+from .plant import FlightAborted
 
 MIN_START_TOLERANCE = 0.3  # m: the default distance from the start a settled hover may be
 
@@ -71,6 +72,12 @@ class SettleDetector:
             return False
         self.hover_noise = float(np.mean(positions.var(axis=0)))
         return True
+
+    def timed_out(self) -> FlightAborted:
+        """What ends a repetition that never settled: an abort, so the mission's on_abort brings the
+        vehicle down (or back) rather than leaving it hovering for someone to land."""
+        return FlightAborted(f"the vehicle did not hover still at the start within {self.timing.settle_timeout:.0f} s: "
+                             f"{self.explain()}")
 
     def explain(self) -> str:
         limits = self.limits()

@@ -102,8 +102,7 @@ class InProcessPlant(Plant):
         deadline = sim.time + timing.settle_timeout
         while not settle():
             if sim.time > deadline:
-                raise FlightError(f"the vehicle did not hover still at the start within "
-                                  f"{timing.settle_timeout:.0f} s: {settle.explain()}")
+                raise settle.timed_out()
             self._hold_row(start, REPORT_EVERY)
             self._check_in_control()
         self._phase("stream")

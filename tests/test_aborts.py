@@ -54,6 +54,29 @@ def test_tracking_error_over_the_limit_aborts_then_lands_or_returns(tmp_path, ac
     assert after_abort[:3] == (["hold", "offboard", "land"] if action == "return" else ["hold", "land"])
 
 
+def test_a_vehicle_that_never_hovers_still_at_the_start_is_aborted_and_lands_beside_it(tmp_path):
+    """A settle that never comes (here a spread of 0.1 mm asked in the lab's draught) aborts the
+    repetition: the mission's on_abort brings the vehicle down, and a return, which would send it to
+    settle at the start again, lands where it is. It used to be told to hold and left hovering."""
+    path = mission(tmp_path, on_abort="return")
+    path.write_text(path.read_text().replace("position_tolerance: 0.05", "position_tolerance: 0.0001")
+                    .replace("timeout: 60}", "timeout: 6}"))
+    port = free_udp_port()
+    with SitlProcess(api_port=port, wind="lab", truth_log=tmp_path / "truth.csv", params=NO_FAILSAFE_TRIP,
+                     **EXACT) as sitl:
+        result = fly("--connect", f"udpin:127.0.0.1:{port}", "--exact-lockstep", "--mission", str(path),
+                     "--iterations", "0", "--out", str(tmp_path / "runs"), "--quiet", timeout=180)
+        final = settled_end(sitl)
+    assert result.returncode == 1
+    assert "did not hover still at the start within 6 s" in result.stderr.strip().splitlines()[-1], result.stderr
+    summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
+    assert summary["stop_reason"].startswith("aborted: the vehicle did not hover still"), summary["stop_reason"]
+    assert summary["stop_reason"].endswith("; the vehicle landed"), summary["stop_reason"]
+    assert final["armed"] == 0 and abs(final["true_d"]) < 0.02
+    modes = mode_sequence(sitl.read_truth())
+    assert modes[modes.index("offboard") + 1:][:2] == ["hold", "land"]
+
+
 def test_ctrl_c_holds_then_lands(tmp_path):
     port = free_udp_port()
     with SitlProcess(api_port=port, wind="lab", truth_log=tmp_path / "truth.csv", params=NO_FAILSAFE_TRIP,

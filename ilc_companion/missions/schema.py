@@ -93,7 +93,8 @@ FIELDS: tuple[Setting, ...] = (
     Setting("safety.on_violation", "str", "refuse", choices=("refuse", "clip"),
           help="a learned table over a limit: stop the session, or clip it back inside"),
     Setting("safety.on_abort", "str", "return", choices=("return", "land"),
-          help="after an aborted flight: fly back to the first row and land there, or land where it is"),
+          help="after an aborted flight: fly back to the first row and land there, or land where it is (one that "
+               "never hovered still at its start lands where it is)"),
     Setting("safety.on_interrupt", "str", "land", choices=("land", "hold"), help="after Ctrl-C or SIGTERM"),
 )
 FIELD = {f.name: f for f in FIELDS}
