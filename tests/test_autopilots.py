@@ -44,42 +44,60 @@ def stream_heights(ulog: Path, summary: dict, rows: int) -> list[np.ndarray]:
     return streams
 
 
-def test_px4_rtk_flies_the_seed_lemniscate_at_its_height_above_the_take_off_point(tmp_path):
+def test_px4_rtk_flies_the_seed_lemniscate_at_its_height_above_the_take_off_point_and_its_ulog_is_fetched(tmp_path):
+    """Learns on PX4, at the mission's height above the take-off point (from PX4's own ULog, which
+    `--fetch-ulog` stores whole and `report` draws), and flies again on the same vehicle. One
+    PX4 for all of it: the real autopilots run with the machine to themselves, so each boot costs
+    the whole test run its time."""
+    from pyulog import ULog
+
     with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="rtk") as px4:
-        result = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "1",
-                     "--out", str(tmp_path / "runs"), "--quiet")
+        result = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "1", "--fetch-ulog",
+                     "--out", str(tmp_path / "runs"))
         assert result.returncode == 0, result.stderr
-        summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
-        heights_per_stream = stream_heights(px4.ulogs()[-1], summary, 43)
+        written = px4.ulogs()
         # Flown again on the same vehicle: PX4 went back to offboard after landing and arms only
         # once told another mode.
         again = fly("--connect", px4.connect, "--resume", str(only_run(tmp_path / "runs")), "--iterations", "2",
                     "--quiet")
     assert again.returncode == 0, again.stderr
-    mse = [e["mse"] for e in summary["iterations"]]
-    assert len(mse) == 2 and mse[1] < 0.8 * mse[0], mse  # the seed's law learns on PX4 too
+    assert "warning" not in result.stderr and "Traceback" not in result.stderr, result.stderr
+    run = only_run(tmp_path / "runs")
+    summary = json.loads((run / "summary.json").read_text())
+    entries = summary["iterations"]
+    mse = [e["mse"] for e in entries]
+    assert len(mse) == 3 and mse[1] < 0.8 * mse[0], mse  # the seed's law learns on PX4 too
     assert summary["origin"]["mode"] == "takeoff" and len(summary["origin"]["local_ned"]) == 3
     assert summary["noise_floor"]["flights"] < mse[1]
-    for heights in heights_per_stream:
+    # The first fly's log: one arming, both of its flights; the resumed fly fetched none.
+    assert [e.get("vehicle_log") for e in entries] == ["flights/flight_000-001.ulg"] * 2 + [None]
+    fetched = run / entries[0]["vehicle_log"]
+    assert fetched.read_bytes() == written[-1].read_bytes()  # whole: the very file PX4 wrote
+    for heights in stream_heights(fetched, {"iterations": entries[:2]}, 43):
         assert np.abs(heights - 1.0).max() < 0.15, (heights.min(), heights.max())
-    resumed = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
-    assert [e["mse"] for e in resumed["iterations"]][:2] == mse and len(resumed["iterations"]) == 3
+    estimate = ULog(str(fetched), ["vehicle_local_position"]).get_dataset("vehicle_local_position")
+    t = estimate.data["timestamp"] / 1e6
+    for entry in entries[:2]:  # it covers every stream, densely
+        during = (t >= entry["t0"]) & (t <= entry["t0"] + 43 / entry["waypoint_rate"])
+        assert during.sum() > 10 * 43, during.sum()
+    report = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "report", str(run)], cwd=REPO,
+                            capture_output=True, text=True, timeout=300)
+    assert report.returncode == 0, report.stderr
+    text = (run / "report" / "report.md").read_text()
+    assert "Vehicle log of flights 0, 1: `flights/flight_000-001.ulg`. PX4's estimate and the ground truth" in text
+    assert "(vehicle_log_0.png)" in text and (run / "report" / "vehicle_log_0.png").stat().st_size > 10_000
 
 
-def test_px4_stock_sensors_the_default_mission_stops_and_explains_the_wander(tmp_path):
+def test_px4_stock_sensors_the_default_mission_stops_and_explains_the_wander_and_the_gps_mission_flies(tmp_path):
     with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="stock") as px4:
-        result = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "0",
-                     "--out", str(tmp_path / "runs"))
-    assert result.returncode == 1
-    error = result.stderr.strip().splitlines()[-1]
-    assert "did not hover still at the start" in error and "measured spread" in error, error
-    assert "lemniscate-gps" in error and "Traceback" not in result.stderr
-
-
-def test_px4_stock_sensors_fly_the_gps_mission_above_the_ground(tmp_path):
-    with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="stock") as px4:
+        wander = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "0",
+                     "--out", str(tmp_path / "wander"))
         result = fly("--connect", px4.connect, "--mission", "lemniscate-gps", "--iterations", "1",
                      "--out", str(tmp_path / "runs"), "--quiet")
+    assert wander.returncode == 1
+    error = wander.stderr.strip().splitlines()[-1]
+    assert "did not hover still at the start" in error and "measured spread" in error, error
+    assert "lemniscate-gps" in error and "Traceback" not in wander.stderr
     assert result.returncode == 0, result.stderr
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
     assert len(summary["iterations"]) == 2
@@ -185,31 +203,3 @@ def test_a_fast_path_flies_with_its_motion_and_the_vehicle_says_it_tracks_it(tmp
     velocity_and_acceleration = 0x1F8  # their IGNORE bits
     assert len(echoes) >= 5 and all(m.type_mask & velocity_and_acceleration == 0 for m in echoes), \
         sorted({hex(m.type_mask) for m in echoes})
-
-
-def test_px4_fetch_ulog_stores_its_log_of_the_flights_and_the_report_draws_it(tmp_path):
-    from pyulog import ULog
-
-    with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="rtk") as px4:
-        result = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "1", "--fetch-ulog",
-                     "--out", str(tmp_path / "runs"))
-        written = px4.ulogs()
-    assert result.returncode == 0, result.stderr
-    assert "warning" not in result.stderr and "Traceback" not in result.stderr, result.stderr
-    run = only_run(tmp_path / "runs")
-    summary = json.loads((run / "summary.json").read_text())
-    entries = summary["iterations"]
-    assert [e["vehicle_log"] for e in entries] == ["flights/flight_000-001.ulg"] * 2  # one arming, both flights
-    fetched = run / entries[0]["vehicle_log"]
-    assert fetched.read_bytes() == written[-1].read_bytes()  # whole: the very file PX4 wrote
-    estimate = ULog(str(fetched), ["vehicle_local_position"]).get_dataset("vehicle_local_position")
-    t = estimate.data["timestamp"] / 1e6
-    for entry in entries:  # it covers every stream, densely
-        during = (t >= entry["t0"]) & (t <= entry["t0"] + 43 / entry["waypoint_rate"])
-        assert during.sum() > 10 * 43, during.sum()
-    report = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "report", str(run)], cwd=REPO,
-                            capture_output=True, text=True, timeout=300)
-    assert report.returncode == 0, report.stderr
-    text = (run / "report" / "report.md").read_text()
-    assert "Vehicle log of flights 0, 1: `flights/flight_000-001.ulg`. PX4's estimate and the ground truth" in text
-    assert "(vehicle_log_0.png)" in text and (run / "report" / "vehicle_log_0.png").stat().st_size > 10_000
