@@ -23,7 +23,10 @@ def _no_sitl(args: argparse.Namespace) -> int:
     return 2
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(sitl_arguments: bool = True) -> argparse.ArgumentParser:
+    """The whole command line. Without `sitl_arguments` the `sitl` command is listed but its
+    arguments are not declared: they come from the bundled SITL, whose import (its physics, numba)
+    costs every other command most of a second."""
     from . import commands
 
     parser = argparse.ArgumentParser(
@@ -71,17 +74,18 @@ def build_parser() -> argparse.ArgumentParser:
         "sitl", help="run the bundled simulated quadrotor (PX4- or ArduPilot-style MAVLink)",
         description="Run the bundled SITL quadrotor: Parrot-Mambo physics, the seed paper's closed "
                     "cascaded autopilot, and a PX4-style MAVLink 2 endpoint.")
-    runner = _bundled_sitl()
-    if runner is None:
-        sitl.set_defaults(handler=_no_sitl)
-    else:
+    runner = _bundled_sitl() if sitl_arguments else None
+    if runner is not None:
         runner.add_arguments(sitl)
         sitl.set_defaults(handler=runner.main)
+    else:
+        sitl.set_defaults(handler=_no_sitl)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(sitl_arguments="sitl" in argv)
     args = parser.parse_args(argv)
     if not getattr(args, "handler", None):
         parser.print_help()

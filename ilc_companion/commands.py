@@ -410,7 +410,7 @@ def fly_quietly(argv: list[str], on_iteration=lambda info: None) -> Outcome:
     from .cli import build_parser
 
     try:
-        args = build_parser().parse_args(["fly", *argv])
+        args = build_parser(sitl_arguments=False).parse_args(["fly", *argv])
     except SystemExit:
         return Outcome(2, f"not a fly command line: {' '.join(argv)}", kind="input")
     signals = Signals()

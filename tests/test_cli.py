@@ -488,3 +488,17 @@ def test_fly_table_is_not_for_a_resume(tmp_path, capsys, no_vehicle):
     Session(mission, run_directory, 5)._write_summary()
     code, _, err = run(capsys, "fly", "--resume", str(run_directory.path), "--table", str(_tables(tmp_path)["fine"]))
     assert code == 2 and "--table starts a new run" in one_line(err, "fly")
+
+
+@pytest.mark.slow
+def test_commands_other_than_sitl_do_not_load_the_simulator():
+    """Only `sitl` declares the bundled SITL's arguments: importing it (its physics, numba) cost
+    every other command, `fly` over MAVLink too, most of a second."""
+    code = ("import sys; from ilc_companion.cli import main; main(['check', 'lemniscate']); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('sitl', 'numba')))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]"
+    help_text = subprocess.run([sys.executable, "-m", "ilc_companion.cli", "sitl", "--help"], capture_output=True,
+                               text=True, timeout=60).stdout
+    assert "--exact-lockstep" in help_text  # `sitl` still has them all
