@@ -203,13 +203,19 @@ def _step_response(system: np.ndarray, most: int) -> np.ndarray:
     """x after k + 1 steps (k = 0, 1, ...) for a unit input held over the first step only, from
     rest: the loops' memory, up to `most` steps or until it has died away."""
     transition, gain = _discrete(system, STEP)
-    out, state = [], gain
-    for _ in range(most):
-        out.append(state[0])
-        if len(out) % 100 == 0 and np.abs(state).max() < 1e-13 * max(abs(v) for v in out):
+    block = 100  # steps per matrix product: a step at a time in Python took most of a fly's start
+    states = [gain]
+    for _ in range(block - 1):
+        states.append(transition @ states[-1])
+    chunk, jump = np.stack(states, axis=1), np.linalg.matrix_power(transition, block)
+    out, peak = [], 0.0
+    while len(out) * block < most:
+        out.append(chunk[0])
+        peak = max(peak, float(np.abs(chunk[0]).max()))
+        if np.abs(chunk[:, -1]).max() < 1e-13 * peak:
             break
-        state = transition @ state
-    return np.array(out)
+        chunk = jump @ chunk
+    return np.concatenate(out)[:most]
 
 
 def _discrete(system: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
