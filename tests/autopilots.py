@@ -68,6 +68,7 @@ def _locked(name: str, mode: int):
 
 def machine_alone():
     """Wait until no other test runs, and hold the machine: the open lock file (close it to release)."""
+    release_kept_machine()  # this process's own hold would keep it waiting on itself
     turnstile = _locked("turnstile", fcntl.LOCK_EX)
     try:
         return _locked("machine", fcntl.LOCK_EX)
@@ -77,8 +78,23 @@ def machine_alone():
 
 def machine_shared():
     """Wait until no real autopilot runs, and hold a share of the machine (close it to release)."""
+    release_kept_machine()
     with _locked("turnstile", fcntl.LOCK_EX):
         return _locked("machine", fcntl.LOCK_SH)
+
+
+# Taking the machine waits until every other worker's test has ended, while the workers that wait
+# stand idle: held from one autopilot test to the next one of the same worker (conftest.py says
+# when), the machine is drained once for a run of them, not once each.
+keep_between_tests = False
+_kept = None
+
+
+def release_kept_machine() -> None:
+    global _kept
+    if _kept is not None:
+        _kept.close()
+        _kept = None
 
 
 class Autopilot:
@@ -131,12 +147,18 @@ class Autopilot:
             pass
 
     def _take_turn(self) -> None:
+        global _kept
         if self._turn is None:
-            self._turn = machine_alone()
+            self._turn, _kept = _kept or machine_alone(), None
 
     def _end_turn(self) -> None:
+        global _kept
         if self._turn is not None:
-            self._turn.close()  # closing the file releases the lock
+            if keep_between_tests:
+                release_kept_machine()
+                _kept = self._turn
+            else:
+                self._turn.close()  # closing the file releases the lock
             self._turn = None
 
     def __enter__(self) -> "Autopilot":

@@ -21,6 +21,19 @@ def pytest_configure(config):
     import tempfile
 
     os.environ.setdefault("XDG_STATE_HOME", tempfile.mkdtemp(prefix="ilc-test-state-"))
+    import autopilots
+
+    autopilots.keep_between_tests = True  # released by pytest_runtest_teardown
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    """An autopilot keeps the machine for the next test of this worker if it is one too."""
+    yield
+    if item.get_closest_marker("autopilot") and not (nextitem and nextitem.get_closest_marker("autopilot")):
+        import autopilots
+
+        autopilots.release_kept_machine()
 
 
 HOLDS_A_SHARE = "ILC_TEST_HOLDS_A_SHARE"  # set while a test holds its share: a pytest it runs needs none

@@ -44,6 +44,7 @@ def stream_heights(ulog: Path, summary: dict, rows: int) -> list[np.ndarray]:
     return streams
 
 
+@pytest.mark.timeout(900)  # several flights on one PX4: 60-95 s, three times that on a slow VM
 def test_px4_rtk_flies_the_seed_lemniscate_at_its_height_above_the_take_off_point_and_its_ulog_is_fetched(tmp_path):
     """Learns on PX4, at the mission's height above the take-off point (from PX4's own ULog, which
     `--fetch-ulog` stores whole and `report` draws), and flies again on the same vehicle. One
@@ -88,6 +89,7 @@ def test_px4_rtk_flies_the_seed_lemniscate_at_its_height_above_the_take_off_poin
     assert "(vehicle_log_0.png)" in text and (run / "report" / "vehicle_log_0.png").stat().st_size > 10_000
 
 
+@pytest.mark.timeout(900)  # several flights on one PX4: 60-95 s, three times that on a slow VM
 def test_px4_stock_sensors_the_default_mission_stops_and_explains_the_wander_and_the_gps_mission_flies(tmp_path):
     with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="stock") as px4:
         wander = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "0",
