@@ -89,17 +89,23 @@ def test_px4_rtk_flies_the_seed_lemniscate_at_its_height_above_the_take_off_poin
     assert "(vehicle_log_0.png)" in text and (run / "report" / "vehicle_log_0.png").stat().st_size > 10_000
 
 
-@pytest.mark.timeout(900)  # several flights on one PX4: 60-95 s, three times that on a slow VM
-def test_px4_stock_sensors_the_default_mission_stops_and_explains_the_wander_and_the_gps_mission_flies(tmp_path):
+def test_px4_stock_sensors_the_default_mission_stops_and_explains_the_wander(tmp_path):
     with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="stock") as px4:
-        wander = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "0",
-                     "--out", str(tmp_path / "wander"))
+        result = fly("--connect", px4.connect, "--mission", "lemniscate", "--iterations", "0",
+                     "--out", str(tmp_path / "runs"))
+    assert result.returncode == 1
+    error = result.stderr.strip().splitlines()[-1]
+    assert "did not hover still at the start" in error and "measured spread" in error, error
+    assert "lemniscate-gps" in error and "Traceback" not in result.stderr
+    assert "the vehicle landed" in error, error  # an abort: the mission's on_abort, not a hold
+
+
+def test_px4_stock_sensors_fly_the_gps_mission_above_the_ground(tmp_path):
+    # A PX4 of its own: flown again after the wander's abort, its GPS-class estimate once said 1 m
+    # while the rangefinder read 0 m (CI; the rangefinder floor stopped it).
+    with Px4Sih(tmp_path / "px4", speed=SPEED, sensors="stock") as px4:
         result = fly("--connect", px4.connect, "--mission", "lemniscate-gps", "--iterations", "1",
                      "--out", str(tmp_path / "runs"), "--quiet")
-    assert wander.returncode == 1
-    error = wander.stderr.strip().splitlines()[-1]
-    assert "did not hover still at the start" in error and "measured spread" in error, error
-    assert "lemniscate-gps" in error and "Traceback" not in wander.stderr
     assert result.returncode == 0, result.stderr
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
     assert len(summary["iterations"]) == 2
