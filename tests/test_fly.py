@@ -28,7 +28,7 @@ from flying import (EXACT, EXACT_PACED, NO_FAILSAFE_TRIP, REPO, fly, fly_until_r
 pytestmark = pytest.mark.sitl  # every test here flies the bundled SITL
 
 
-def check_flight_files(run: Path, min_rows=43):
+def check_flight_files(run: Path, min_rows=43, attitude_share=0.98):
     summary = json.loads((run / "summary.json").read_text())
     assert (run / "mission.yaml").is_file() and (run / "tables" / "u_000.csv").is_file()
     entry = summary["iterations"][0]
@@ -42,7 +42,7 @@ def check_flight_files(run: Path, min_rows=43):
     assert types["HEARTBEAT"] > 40 and types["LOCAL_POSITION_NED"] >= 50 * 43
     assert types["SET_POSITION_TARGET_LOCAL_NED"] >= 20 * 43
     # Every ATTITUDE the vehicle sent while the flight was recorded, not one per batch of positions.
-    assert topics["/vehicle/attitude"] >= 0.98 * types["ATTITUDE"]
+    assert topics["/vehicle/attitude"] >= attitude_share * types["ATTITUDE"]
     check_recording_format(run / entry["flight"], summary, entry)
     return summary
 
@@ -86,7 +86,9 @@ def test_fly_with_the_mavsdk_backend(tmp_path):
     result = fly("--mission", "lemniscate", "--iterations", "0", "--backend", "mavsdk", "--speed", "8",
                  "--out", str(tmp_path), "--quiet")
     assert result.returncode == 0, result.stderr
-    summary = check_flight_files(only_run(tmp_path))
+    # MAVSDK hands attitudes over as a subscription that skips some when the companion's loop is
+    # late (97.7 % of the tlog's in a CI run on a slowed VM); one per batch of positions is far fewer.
+    summary = check_flight_files(only_run(tmp_path), attitude_share=0.9)
     assert 0.005 <= summary["iterations"][0]["mse"] <= 0.05
 
 
