@@ -174,13 +174,13 @@ class MavlinkEndpoint(Telemetry, Handlers):
         self._warn_once(text)
 
     def lockstep_reached(self, link: _Link, address) -> None:
-        """Tell the companion that granted time the tick the vehicle stands at (after its telemetry,
-        which goes first; the answer in a datagram of its own)."""
-        self.send_held()
+        """Tell the companion that granted time the tick the vehicle stands at: after its telemetry,
+        at the end of that telemetry's last datagram."""
         ms = self._sim.time_us // 1000
         payload = _NAMED_VALUE_INT.unpacker.pack(ms & 0xFFFFFFFF, ms, lockstep.NAME)  # framed by hand: once a grant
         self._send_to(link, frame(link.mav, _NAMED_VALUE_INT.id, self._crc_extras[_NAMED_VALUE_INT.id], payload),
-                      address, hold=False)
+                      address)
+        self.send_held()
 
     def hold_outgoing(self, hold: bool) -> None:
         """Exact lockstep: from now on hold what is sent (telemetry, replies) until `send_held`, or

@@ -69,10 +69,14 @@ def test_the_vehicle_runs_to_the_granted_time_and_stands_there():
         client.close()
 
 
-def test_what_the_vehicle_sends_while_it_steps_comes_where_it_stands_and_the_answer_alone():
+def _is_answer(message) -> bool:
+    return message.get_type() == "NAMED_VALUE_INT" and lockstep.is_lockstep(message)
+
+
+def test_what_the_vehicle_sends_while_it_steps_comes_where_it_stands_and_its_answer_last():
     """The telemetry of the ticks stepped for a grant arrives when the vehicle stands, in order and
-    coalesced into datagrams of at most lockstep.DATAGRAM_BYTES; the answer follows in a datagram of
-    its own (a lost answer loses nothing else)."""
+    coalesced into datagrams of at most lockstep.DATAGRAM_BYTES, and the answer ends the last of
+    them: the companion wakes once for a grant's whole answer."""
     companion = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     companion.bind(("127.0.0.1", 0))
     companion.settimeout(5)
@@ -84,17 +88,40 @@ def test_what_the_vehicle_sends_while_it_steps_comes_where_it_stands_and_the_ans
                 pass
             companion.sendto(sender.named_value_int_encode(0, lockstep.NAME, 1000).pack(sender), vehicle)
             datagrams = []
-            while not datagrams or [m.get_type() for m in datagrams[-1][1]] != ["NAMED_VALUE_INT"]:
+            while not datagrams or not any(_is_answer(m) for m in datagrams[-1][1]):
                 data = companion.recv(65535)
                 datagrams.append((len(data), parser.parse_buffer(data) or []))
     finally:
         companion.close()
-    telemetry = [m for _, messages in datagrams[:-1] for m in messages]
+    messages = [m for _, received in datagrams for m in received]
+    answers = [m for m in messages if _is_answer(m)]
+    assert [m.value for m in answers] == [1000] and messages[-1] is answers[0]
+    telemetry = messages[:-1]
     stamps = [m.time_boot_ms for m in telemetry if hasattr(m, "time_boot_ms")]
-    assert datagrams[-1][1][0].value == 1000
     assert len(stamps) > 100 and stamps == sorted(stamps) and stamps[-1] <= 1000  # a second of 50 Hz streams
     assert all(size <= lockstep.DATAGRAM_BYTES for size, _ in datagrams)
-    assert len(datagrams) - 1 <= len(telemetry) / 10, [len(messages) for _, messages in datagrams]
+    assert len(datagrams) <= len(messages) / 10, [len(received) for _, received in datagrams]
+
+
+def test_a_grant_s_whole_answer_is_one_datagram():
+    """A grant of one setpoint period (50 ms) is answered with a single datagram: its telemetry and
+    then the answer."""
+    companion = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    companion.bind(("127.0.0.1", 0))
+    companion.settimeout(5)
+    parser, sender = common.MAVLink(None), common.MAVLink(None, 255, 190)
+    try:
+        with SitlProcess(api_port=companion.getsockname()[1], speed="max", extra_args=["--exact-lockstep"]) as sitl:
+            vehicle = ("127.0.0.1", sitl.info["bound"]["api"])
+            while "HEARTBEAT" not in [m.get_type() for m in parser.parse_buffer(companion.recv(65535)) or ()]:
+                pass
+            for granted in range(50, 550, 50):
+                companion.sendto(sender.named_value_int_encode(0, lockstep.NAME, granted).pack(sender), vehicle)
+                received = parser.parse_buffer(companion.recv(65535)) or []
+                assert len(received) > 1 and _is_answer(received[-1]) and received[-1].value == granted, \
+                    [m.get_type() for m in received]
+    finally:
+        companion.close()
 
 
 def reached_after(client, granted: int) -> int:

@@ -33,10 +33,10 @@ grant, also one it already stands at.
 
 Both ends coalesce what they send in lockstep (the order kept, as MAVLink packets back to back in
 datagrams of at most DATAGRAM_BYTES): the companion its setpoint, heartbeat and commands with the
-grant; the vehicle the telemetry of the ticks it stepped, sent when it stands, before its answer,
-which goes in a datagram of its own (a lost answer loses nothing else). Every message is handled
-at the same tick and in the same order as one datagram each would be; each end pays a system call
-and the other a wake-up per grant instead of per message.
+grant; the vehicle the telemetry of the ticks it stepped, sent when it stands, its answer last
+(a datagram lost loses the telemetry in it either way; the answer comes again to the grant sent
+again). Every message is handled at the same tick and in the same order as one datagram each
+would be; each end pays a system call and the other a wake-up per grant instead of per message.
 """
 
 from __future__ import annotations
