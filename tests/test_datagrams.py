@@ -3,7 +3,6 @@ parser gives, for every message it takes on (both dialects: the companion's and 
 anything else is left to that parser."""
 
 import random
-import struct
 
 import pytest
 from pymavlink.dialects.v20 import common
@@ -11,32 +10,13 @@ from pymavlink.dialects.v20 import common
 from ilc_companion.link.datagrams import DatagramDecoder
 from ilc_companion.link.mavlink2 import mavlink as ardupilotmega
 
-_INTEGERS = {"int8_t": "b", "uint8_t": "B", "int16_t": "h", "uint16_t": "H", "int32_t": "i", "uint32_t": "I",
-             "int64_t": "q", "uint64_t": "Q"}
-
-
-def _value(kind: str, length: int, rng: random.Random):
-    if kind == "char":
-        return bytes(rng.choice(b"ABCXYZ_09") for _ in range(rng.randrange(0, length + 1)))
-    if kind in ("float", "double"):
-        return struct.unpack("<f", struct.pack("<f", rng.uniform(-1e3, 1e3)))[0] if rng.random() > 0.2 else 0.0
-    bits = 8 * struct.calcsize(_INTEGERS[kind])
-    signed = not kind.startswith("u")
-    low, high = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if signed else (0, (1 << bits) - 1)
-    return rng.choice((0, 1, low, high, rng.randint(low, high)))
-
-
-def _random_message(cls, rng: random.Random):
-    lengths = dict(zip(cls.fieldnames, cls.array_lengths or [0] * len(cls.fieldnames)))
-    return cls(*(_value(kind, lengths.get(name) or 1, rng) for name, kind in zip(cls.fieldnames, cls.fieldtypes)))
-
+from mavlink_messages import random_message
 
 def _plain(message) -> tuple:
-    header = message._header
-    fields = {name: getattr(message, name) for name in message.get_fieldnames()}
-    return (message.get_type(), fields, bytes(message.get_msgbuf()), bytes(message._payload), message._crc,
-            message._signed, (header.msgId, header.incompat_flags, header.compat_flags, header.mlen, header.seq,
-                              header.srcSystem, header.srcComponent))
+    """Everything a message holds: its type, every attribute and its header's."""
+    attributes = {key: bytes(value) if isinstance(value, bytearray) else value for key, value in vars(message).items()
+                  if key != "_header"}
+    return type(message), attributes, vars(message._header)
 
 
 def _decoders(dialect):
@@ -58,7 +38,7 @@ def test_whole_packets_decode_as_pymavlink_parses_them(dialect):
     assert lockstep_traffic <= {cls.msgname for cls in taken}
     for cls in taken:
         for _ in range(3):
-            packets = [_random_message(cls, rng).pack(sender) for _ in range(rng.randrange(1, 4))]
+            packets = [random_message(cls, rng).pack(sender) for _ in range(rng.randrange(1, 4))]
             sender.seq = rng.randrange(256)
             datagram = b"".join(packets)
             decoded = decoder.decode(datagram)

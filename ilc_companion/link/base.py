@@ -174,8 +174,8 @@ class VehicleLink(abc.ABC):
     def _lockstep_time(self) -> float | None:
         return self.clock.now() if self.clock.valid else None
 
-    def _tlog_write(self, message: bytes) -> None:
-        self._tlog.write(message)
+    def _tlog_write(self, *messages: bytes) -> None:
+        self._tlog.write(*messages)
 
     # -- what a backend reports ------------------------------------------------------------------
     def _heard_position(self, t: float, position, velocity) -> Sample:

@@ -15,12 +15,8 @@ parser, which says BAD_DATA, checks signatures and keeps a tail for the next dat
 
 from __future__ import annotations
 
-try:
-    from fastcrc.crc16 import mcrf4xx as _crc16  # what pymavlink checks a packet's CRC with
-except ImportError:  # an older pymavlink without it: its own, in Python
-    _crc16 = None
+from .framing import MARKER_V2, crc16
 
-_MARKER_V2 = 0xFD
 _HEADER_V2 = 10  # bytes before the payload
 _CHECKSUM = 2
 
@@ -33,7 +29,6 @@ class DatagramDecoder:
     def __init__(self, dialect, mav):
         self._mav = mav
         self._header = dialect.MAVLink_header
-        self._crc = _crc16 or _python_crc16(dialect)
         # msgid -> (message class, its CRC_EXTRA as bytes, wire-order struct, its size, wire
         # position of each field in declaration order, the char fields' declaration positions)
         self._messages = {}
@@ -51,9 +46,9 @@ class DatagramDecoder:
         if mav.signing.secret_key is not None or len(mav.buf) - mav.buf_index:
             return None
         data = bytes(data)
-        messages, start, size, crc = [], 0, len(data), self._crc
+        messages, start, size, crc = [], 0, len(data), crc16
         while start < size:
-            if size - start < _HEADER_V2 + _CHECKSUM or data[start] != _MARKER_V2 or data[start + 2]:
+            if size - start < _HEADER_V2 + _CHECKSUM or data[start] != MARKER_V2 or data[start + 2]:
                 return None  # not MAVLink 2, signed or with unknown flags, or too short
             length = data[start + 1]
             end = start + _HEADER_V2 + length + _CHECKSUM
@@ -85,11 +80,3 @@ class DatagramDecoder:
             start = end
         return messages
 
-
-def _python_crc16(dialect):
-    def crc16(data: bytes, crc: int) -> int:
-        checksum = dialect.x25crc()
-        checksum.crc = crc
-        checksum.accumulate(data)
-        return checksum.crc
-    return crc16

@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import autopilots, lockstep
+from . import autopilots, framing, lockstep
 from .base import VehicleLink
 from .errors import LinkError
 from .log_download import LogDownload, LogProtocol
@@ -42,6 +42,12 @@ IGNORE_ACCELERATION = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSI
                        | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
 IGNORE_YAW_RATE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 POSITION_AND_YAW = IGNORE_VELOCITY | IGNORE_ACCELERATION | IGNORE_YAW_RATE  # 0x09F8: the seed's setpoint
+
+# The two messages sent at every grant, framed by hand (framing.py): fields in wire order.
+_SETPOINT = mavlink.MAVLink_set_position_target_local_ned_message
+_SETPOINT_EXTRA = framing.crc_extra(_SETPOINT)
+_NAMED_VALUE_INT = mavlink.MAVLink_named_value_int_message
+_NAMED_VALUE_INT_EXTRA = framing.crc_extra(_NAMED_VALUE_INT)
 
 _LANDED = {1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 # What the companion needs from the vehicle, asked for on connect (Hz of the vehicle's clock): a
@@ -213,8 +219,7 @@ class PymavlinkLink(VehicleLink):
             self._sender.join(timeout=1.0)
         if self.lockstep and self._heard:
             try:  # the vehicle goes on without this companion, as a real one would
-                self._conn.mav.named_value_int_send(round(self.clock.now() * 1000) & 0xFFFFFFFF, lockstep.NAME,
-                                                    lockstep.RELEASE)
+                self._send_lockstep(round(self.clock.now() * 1000), lockstep.RELEASE)
             except OSError:
                 pass
         try:
@@ -256,7 +261,10 @@ class PymavlinkLink(VehicleLink):
         Here each datagram is parsed whole; a message that began in another sender's datagram has
         no address (None, as every message off UDP)."""
         if not self._udp:
-            return self._conn.recv_msg(), None
+            msg = self._conn.recv_msg()
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                self._tlog_write(msg.get_msgbuf())
+            return msg, None
         if self._inbox:
             return self._inbox.popleft()
         conn = self._conn
@@ -275,15 +283,16 @@ class PymavlinkLink(VehicleLink):
         # its packet-loss count) is not kept: the link keeps its own (_handle), and nothing reads
         # pymavlink's.
         messages = self._decoder.decode(data)  # whole packets, the common case: at once
-        if messages is not None:
+        if messages is None:
+            mav = conn.mav
+            spliced = mav.buf_len() > 0 and self._tail_from != sender
+            messages = [message for message in mav.parse_buffer(data) or () if message.get_type() != "BAD_DATA"]
+            self._tail_from = sender if mav.buf_len() > 0 else None
+            if spliced:  # they follow a packet begun in another sender's datagram
+                sender = None
+        if messages:
+            self._tlog_write(*(message.get_msgbuf() for message in messages))
             self._inbox.extend((message, sender) for message in messages)
-            return self._inbox.popleft() if self._inbox else (None, None)
-        mav = conn.mav
-        spliced = mav.buf_len() > 0 and self._tail_from != sender
-        messages = mav.parse_buffer(data) or ()
-        self._tail_from = sender if mav.buf_len() > 0 else None
-        for message in messages:
-            self._inbox.append((message, None if spliced else sender))
         return self._inbox.popleft() if self._inbox else (None, None)
 
     def _take(self, msg, sender, samples: list[Sample]) -> None:
@@ -327,8 +336,20 @@ class PymavlinkLink(VehicleLink):
             samples += self._receive_until(now_ms, grant)
 
     def _send_grant(self, now_ms: int, grant_ms: int) -> None:
-        self._conn.mav.named_value_int_send(now_ms & 0xFFFFFFFF, lockstep.NAME, grant_ms)
+        self._send_lockstep(now_ms, grant_ms)
         self._flush()  # with what was sent since the last grant, before it
+
+    def _send_lockstep(self, now_ms: int, value: int) -> None:
+        self._send_framed(_NAMED_VALUE_INT.id, _NAMED_VALUE_INT_EXTRA,
+                          _NAMED_VALUE_INT.unpacker.pack(now_ms & 0xFFFFFFFF, value, lockstep.NAME))
+
+    def _send_framed(self, msgid: int, crc_extra: bytes, payload: bytes) -> None:
+        """Send a packet framed here (what pymavlink's send does with a message object: the file it
+        writes to, the next sequence number, signing, the .tlog)."""
+        mav = self._conn.mav
+        packet = framing.frame(mav, msgid, crc_extra, payload)
+        mav.file.write(packet)
+        self._tlog_write(packet)
 
     def _flush(self) -> None:
         """Send what the outbox holds (exact lockstep): before the link waits for anything."""
@@ -458,9 +479,9 @@ class PymavlinkLink(VehicleLink):
         # When it went: on the wall for the keepalive thread, in vehicle ms under exact lockstep.
         self._setpoint_sent = round(self.clock.now() * 1000) if self.lockstep else time.monotonic()
         stamp = self.clock.now() if self.clock.valid else 0.0  # vehicle time: what --lockstep reads
-        self._conn.mav.set_position_target_local_ned_send(
-            int(stamp * 1000) & 0xFFFFFFFF, self._target[0], self._target[1], mavlink.MAV_FRAME_LOCAL_NED,
-            mask, *fields)
+        self._send_framed(_SETPOINT.id, _SETPOINT_EXTRA, _SETPOINT.unpacker.pack(
+            int(stamp * 1000) & 0xFFFFFFFF, *fields, mask, self._target[0], self._target[1],
+            mavlink.MAV_FRAME_LOCAL_NED))
 
     # -- the vehicle's own log -------------------------------------------------------------------
     def download_newest_log(self, path_for, stall: float):
@@ -495,7 +516,6 @@ class PymavlinkLink(VehicleLink):
         kind = msg.get_type()
         if kind == "BAD_DATA":
             return None
-        self._tlog_write(msg.get_msgbuf())
         if msg.get_srcSystem() != self._target[0] and self.status.heartbeats:
             return None
         if self._vehicle is not None and None not in (sender, self._vehicle[2]) and sender != self._vehicle[2]:

@@ -53,12 +53,14 @@ class TlogWriter:
             self._anchor = (time.time(), vehicle)
         return int((self._anchor[0] + vehicle - self._anchor[1]) * 1e6)
 
-    def write(self, message: bytes) -> None:
+    def write(self, *messages: bytes) -> None:
+        """Messages sent or handled at one moment (a datagram's): one stamp, one write per file."""
         if not self._files:
             return
         with self._lock:
             # .tlog: each message preceded by its time, big-endian microseconds since 1970.
             self._last_us = max(self._last_us, self.stamp_us())
-            record = struct.pack(">Q", self._last_us) + bytes(message)
+            stamp = struct.pack(">Q", self._last_us)
+            record = b"".join(stamp + bytes(message) for message in messages)
             for handle in self._files.values():
                 handle.write(record)
