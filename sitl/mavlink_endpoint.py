@@ -175,11 +175,14 @@ class MavlinkEndpoint(Telemetry, Handlers):
 
     def lockstep_reached(self, link: _Link, address) -> None:
         """Tell the companion that granted time the tick the vehicle stands at: after its telemetry,
-        at the end of that telemetry's last datagram."""
+        at the end of that telemetry's last datagram, before anything is sent to anyone else (a
+        ground station's share goes while the companion takes its turn)."""
         ms = self._sim.time_us // 1000
         payload = _NAMED_VALUE_INT.unpacker.pack(ms & 0xFFFFFFFF, ms, lockstep.NAME)  # framed by hand: once a grant
-        self._send_to(link, frame(link.mav, _NAMED_VALUE_INT.id, self._crc_extras[_NAMED_VALUE_INT.id], payload),
-                      address)
+        held = self._held.pop((link, address), []) if self._held is not None else []
+        held.append(frame(link.mav, _NAMED_VALUE_INT.id, self._crc_extras[_NAMED_VALUE_INT.id], payload))
+        for datagram in lockstep.datagrams(held):
+            self._send_to(link, datagram, address, hold=False)
         self.send_held()
 
     def hold_outgoing(self, hold: bool) -> None:
