@@ -8,6 +8,7 @@ import os
 import sys
 
 from . import __version__, extras
+from .sitl_child import SitlStartedAhead
 
 
 def _bundled_sitl():
@@ -40,7 +41,7 @@ def build_parser(sitl_arguments: bool = True) -> argparse.ArgumentParser:
                          description="Fly a mission over MAVLink (the bundled SITL unless --connect is given), "
                                      "record every flight, and rewrite the waypoint table between flights.")
     commands.add_fly_arguments(fly)
-    fly.set_defaults(handler=commands.fly)
+    fly.set_defaults(handler=commands.fly, sitl_ahead=None)
 
     report = sub.add_parser(
         "report", help="write plots and a Markdown report of a run directory, or compare runs",
@@ -83,13 +84,34 @@ def build_parser(sitl_arguments: bool = True) -> argparse.ArgumentParser:
     return parser
 
 
+def _may_start_the_bundled_sitl(argv: list[str]) -> bool:
+    """Whether this is a `fly` that may start the bundled SITL, guessed from its words before the
+    parser is built: it only decides whether the SITL starts ahead (a wrong guess costs time, not
+    a different flight)."""
+    return argv[:1] == ["fly"] and not any(word in ("-h", "--help") or word.startswith(("--connect", "--plant"))
+                                           for word in argv[1:])
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    # The SITL's own start (numba's kernels above all) runs beside the companion's imports, on the
+    # other core, instead of after them.
+    ahead = SitlStartedAhead.if_installed() if _may_start_the_bundled_sitl(argv) else None
+    try:
+        return _run(argv, ahead)
+    finally:
+        if ahead is not None:
+            ahead.close()
+
+
+def _run(argv: list[str], ahead: SitlStartedAhead | None) -> int:
     parser = build_parser(sitl_arguments="sitl" in argv)
     args = parser.parse_args(argv)
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2
+    if ahead is not None and args.command == "fly":
+        args.sitl_ahead = ahead
     try:
         return args.handler(args)
     except KeyboardInterrupt as interrupt:

@@ -612,7 +612,8 @@ def _mavlink_plant(args, mission, stack, connection, signing_key, progress):
         loss = 1.0 if exact else offboard_loss_timeout(speed)
         stack.enter_context(SitlChildProcess(port, speed, args.wind, args.seed, signing_key=signing_key,
                                              lockstep=lockstep, params={"COM_OF_LOSS_T": loss},
-                                             on_stop=progress.message, gcs_port=args.gcs_port))
+                                             on_stop=progress.message, gcs_port=args.gcs_port,
+                                             ahead=args.sitl_ahead))
         seeds = {"sitl_noise": args.seed}
         vehicle.update({"sitl_speed": speed, "sitl_wind": args.wind, "sitl_lockstep": lockstep,
                         "sitl_COM_OF_LOSS_T": loss})

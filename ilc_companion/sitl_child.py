@@ -6,6 +6,7 @@ its own arguments."""
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import os
@@ -54,6 +55,62 @@ def _sitl_installed() -> bool:
         return False
 
 
+ARGUMENTS_ON_STDIN = "--arguments-on-stdin"  # the SITL's: start now, take the arguments on stdin later
+
+
+class SitlStartedAhead:
+    """`python -m sitl` started before its arguments are known: it loads and compiles everything
+    (most of its start) while this program imports and reads its own, and a SitlChildProcess
+    given it (`ahead=`) sends it its arguments instead of starting another. One not taken by
+    the time it is closed (a fly that needs no SITL, or refused its arguments) stops at once."""
+
+    def __init__(self):
+        self._stderr = tempfile.TemporaryFile(mode="a+", encoding="utf-8")
+        self.process = subprocess.Popen([sys.executable, "-m", "sitl", ARGUMENTS_ON_STDIN],
+                                        env=dict(os.environ, PYTHONUNBUFFERED="1"), stdin=subprocess.PIPE,
+                                        stdout=subprocess.PIPE, stderr=self._stderr, text=True,
+                                        start_new_session=True)
+
+    @classmethod
+    def if_installed(cls) -> "SitlStartedAhead | None":
+        """One started now if this copy has the bundled SITL and what it runs on, else None (a
+        SitlChildProcess then says what is missing, as without it)."""
+        if not (_sitl_installed() and extras.installed("sitl")):
+            return None
+        return cls()
+
+    def take(self, command: list[str], environment: dict[str, str]):
+        """(process, stderr file) of this SITL given `command`'s arguments (what follows `python -m
+        sitl`; the signing key's variable of `environment`), or None if it is gone (then the caller
+        starts one as usual, which says why if it fails too)."""
+        process = self.process
+        if process is None:
+            return None
+        passed = {name: environment[name] for name in (KEY_VARIABLE,) if name in environment}
+        try:
+            if process.poll() is not None:
+                raise BrokenPipeError
+            process.stdin.write(json.dumps({"argv": command[3:], "environment": passed}) + "\n")
+            process.stdin.close()
+        except OSError:  # it exited, or did on the way
+            self.close()
+            return None
+        self.process = None
+        return process, self._stderr
+
+    def close(self) -> None:
+        """Stop it, unless a SitlChildProcess took it: at once, since it holds nothing yet (no
+        socket, no file) and would take its whole start to read that it is not needed."""
+        process, self.process = self.process, None
+        if process is None:
+            return
+        process.kill()
+        process.wait()
+        with contextlib.suppress(OSError):
+            process.stdin.close()
+        self._stderr.close()
+
+
 class SitlChildProcess:
     """`python -m sitl` started as this process's child: a context manager (or `start()` and
     `stop()`) that waits for its ready line (`info`, what it announced) and always stops it.
@@ -70,7 +127,8 @@ class SitlChildProcess:
                  signing_key: bytes | None = None, lockstep: str = "off", params: dict | None = None,
                  duration: float | None = None, truth_log: str | os.PathLike | None = None,
                  setpoint_log: str | os.PathLike | None = None, extra_args=(), cwd: str | os.PathLike | None = None,
-                 ready_timeout: float = 300.0, on_stop=lambda line: None, gcs_port: int = 0):
+                 ready_timeout: float = 300.0, on_stop=lambda line: None, gcs_port: int = 0,
+                 ahead: SitlStartedAhead | None = None):
         self.api_port = int(api_port)
         # The ground-station link sends to `gcs_port` from a port the kernel picks: every SITL of a
         # sweep or a test run sends there side by side, and one that nobody listens to costs a send
@@ -104,6 +162,9 @@ class SitlChildProcess:
         self._lines: queue.Queue = queue.Queue()
         self._stderr = None
         self._on_stop = on_stop
+        # Started ahead by `fly` (the program's own SITL, run from its own checkout): given this
+        # one's arguments instead of starting another.
+        self._ahead = ahead if self.cwd is None else None
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> "SitlChildProcess":
@@ -111,13 +172,17 @@ class SitlChildProcess:
             raise SitlChildError("the bundled SITL is not installed with this copy of ilc-companion: fly a "
                                  "vehicle with --connect, or install the package with its sitl/ folder")
         extras.require("sitl", " (fly without --connect starts it; with --connect a vehicle flies)")
-        # Appended to by the child wherever this process last read it (stderr_text).
-        self._stderr = tempfile.TemporaryFile(mode="a+", encoding="utf-8")
-        # A session of its own: a terminal's Ctrl-C goes to the companion's process group only, and
-        # the companion brings its vehicle down in order before it stops the SITL.
-        self.process = subprocess.Popen(self.command, cwd=self.cwd, env=self.environment, stdin=subprocess.DEVNULL,
-                                        stdout=subprocess.PIPE, stderr=self._stderr, text=True,
-                                        start_new_session=True)
+        taken = self._ahead.take(self.command, self.environment) if self._ahead is not None else None
+        if taken is not None:
+            self.process, self._stderr = taken
+        else:
+            # Appended to by the child wherever this process last read it (stderr_text).
+            self._stderr = tempfile.TemporaryFile(mode="a+", encoding="utf-8")
+            # A session of its own: a terminal's Ctrl-C goes to the companion's process group only,
+            # and the companion brings its vehicle down in order before it stops the SITL.
+            self.process = subprocess.Popen(self.command, cwd=self.cwd, env=self.environment,
+                                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._stderr,
+                                            text=True, start_new_session=True)
         threading.Thread(target=self._drain_stdout, daemon=True).start()
         try:
             self.info = self._wait_ready()

@@ -28,6 +28,9 @@ API_LOCAL_BASE = 14580
 GCS_REMOTE = 14550  # the ground-station link sends to 14550, where QGroundControl listens
 GCS_LOCAL_BASE = 18570
 PARENT_CHECK_PERIOD = 0.2  # wall s between checks that the starting program still runs (--exit-with-parent)
+# The one argument of a SITL started before its companion knew what to ask of it (its arguments
+# come on stdin).
+ARGUMENTS_ON_STDIN = "--arguments-on-stdin"
 STAND_WAIT = 0.05  # wall s a lockstep stand waits for input at a time: how soon a stop is noticed
 
 
@@ -300,4 +303,22 @@ def _announce(args, speed, api_port, gcs_port, ports) -> None:
 def standalone() -> int:
     parser = argparse.ArgumentParser(prog="python -m sitl", description=__doc__)
     add_arguments(parser)
+    if sys.argv[1:] == [ARGUMENTS_ON_STDIN]:
+        return _started_ahead(parser)
     return main(parser.parse_args())
+
+
+def _started_ahead(parser: argparse.ArgumentParser) -> int:
+    """Started by a companion before it knew the arguments (ilc_companion/sitl_child.py): load and
+    compile everything now, beside the companion's own start, then take them from stdin as one JSON
+    line, {"argv": [...], "environment": {...}} (the environment a signing key comes in). No line
+    (stdin closed): nobody needs this vehicle, and it stops."""
+    from .simulator import Simulator
+
+    Simulator.warm_up()
+    line = sys.stdin.readline()
+    if not line.strip():
+        return 0
+    request = json.loads(line)
+    os.environ.update(request.get("environment", {}))
+    return main(parser.parse_args(request["argv"]))

@@ -70,12 +70,16 @@ class Simulator:
         self.setpoint = None
         self.estimate = self.estimator.update(0.0, self.physics, self.disturbances)
 
-    @staticmethod
-    def warm_up() -> None:
-        """Compile every kernel now, by flying a throwaway vehicle briefly.
+    _warm = False  # this process compiled its kernels
+
+    @classmethod
+    def warm_up(cls) -> None:
+        """Compile every kernel now, by flying a throwaway vehicle briefly (once a process).
 
         numba compiles (or loads from its cache) on first use; without this the first take-off
         would stall the simulated vehicle for a second while its controller compiles."""
+        if cls._warm:
+            return
         scratch = Simulator(profile="calm")
         for _ in range(int(1.2 * scratch.rate)):
             scratch.step()
@@ -83,6 +87,7 @@ class Simulator:
         scratch.commander.request_takeoff(1.0)
         for _ in range(10):
             scratch.step()
+        cls._warm = True
 
     @property
     def time(self) -> float:
