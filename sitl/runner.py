@@ -236,11 +236,15 @@ def main(args: argparse.Namespace) -> int:
                     pacer.restart(sim.time)  # stood for the companion: no sprint to catch up
                     continue
                 # To the granted tick in one go (at most MAX_GRANT_AHEAD_MS): nothing is read on the way.
-                while exact.may_step(sim.time_us) and not stop and (end_us is None or sim.time_us < end_us):
+                # The loop every tick of a flight goes through, twenty grants a vehicle second: lean.
+                until_us = exact.granted_us if end_us is None else min(exact.granted_us, end_us)
+                capped = pacer.speed is not None
+                while sim.time_us < until_us and not stop:
                     sim.step()
                     if truth:
                         truth.record(sim)
-                    pacer.wait(sim.time, [], None)  # a pace cap only: input waits for the next stand
+                    if capped:
+                        pacer.wait(sim.time, [], None)  # a pace cap only: input waits for the next stand
                     endpoint.transmit()
                 continue
             sim.step()
