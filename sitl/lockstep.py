@@ -106,6 +106,7 @@ class ExactLockstep:
         self._released_at: float | None = None
         self._released_wall = 0.0  # wall s run on its own after releases ended
         self._announced = time.monotonic()  # the runner sends the first heartbeat at tick 0
+        self._spinner = lockstep.Spinner()  # the companion's next grant, polled for before blocking
 
     def _grant(self, link, address, message) -> None:
         peer = (link, address, message.get_srcSystem(), message.get_srcComponent())
@@ -156,7 +157,7 @@ class ExactLockstep:
             self._announced = started
             endpoint.announce()
         endpoint.send_held()  # what it sent while stepping, if nobody waits for an answer
-        endpoint.wait_for_input(timeout)
+        endpoint.wait_for_input(timeout, self._spinner)
         endpoint.send_held()  # its replies to what it just read, at once
         self.waits += 1
         self.waited_wall += time.monotonic() - started

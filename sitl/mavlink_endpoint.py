@@ -150,10 +150,15 @@ class MavlinkEndpoint(Telemetry, Handlers):
         if self._now >= self._next_due:
             self._send_due(self._now)
 
-    def wait_for_input(self, timeout: float) -> None:
-        """Block up to `timeout` wall s for a datagram, then handle every pending one."""
-        if select.select(self._sockets, (), (), timeout)[0]:
+    def wait_for_input(self, timeout: float, spinner: lockstep.Spinner | None = None) -> None:
+        """Wait up to `timeout` wall s for a datagram (polling first, as `spinner` says, then
+        blocking), then handle every pending one."""
+        polled = spinner is not None and spinner.poll(self._input_pending)
+        if polled or select.select(self._sockets, (), (), timeout)[0]:
             self.receive()
+
+    def _input_pending(self) -> bool:
+        return bool(select.select(self._sockets, (), (), 0)[0])
 
     def announce(self) -> None:
         """The heartbeat again, to every peer, at the time the vehicle stands at: how a vehicle that

@@ -41,6 +41,9 @@ would be; each end pays a system call and the other a wake-up per grant instead 
 
 from __future__ import annotations
 
+import time
+from typing import Callable
+
 NAME = b"LOCKSTEP"  # NAMED_VALUE_INT.name, char[10]
 RELEASE = -1  # the grant that lets the vehicle's time run on its own
 MAX_GRANT_AHEAD_MS = 1000  # vehicle ms a grant may reach past the tick the vehicle stands at
@@ -68,3 +71,39 @@ def datagrams(packets: list[bytes]) -> list[bytes]:
 def is_lockstep(message) -> bool:
     name = message.name
     return (name.encode() if isinstance(name, str) else bytes(name)).rstrip(b"\x00") == NAME
+
+
+# Wall s one end of the lockstep polls for the other's datagram before it blocks (Spinner).
+SPIN_BUDGET_S = 0.001
+_MOST_SKIPPED = 1024  # waits blocked at once, at most, after polling kept missing
+
+
+class Spinner:
+    """How each end waits for the other's datagram: by polling for up to SPIN_BUDGET_S before it
+    blocks, while polling pays. Woken from a blocked wait, a process runs tens of microseconds
+    after the datagram came (more on a virtual machine), twice a grant: as much as a grant's whole
+    turn of either end. With a core for each end the datagram is seen at once. On a busy machine
+    the other end is often not running: the poll misses, spends its budget and takes a core others
+    need, so each miss doubles the number of waits that block at once (up to _MOST_SKIPPED) before
+    polling is tried again, and each catch halves it."""
+
+    def __init__(self, budget: float = SPIN_BUDGET_S):
+        self.budget = budget
+        self._skip = 0  # waits left to block at once
+        self._backoff = 1  # how many to skip after the next miss
+
+    def poll(self, pending: Callable[[], bool]) -> bool:
+        """Whether `pending()` came true within the budget (False: block now, it did not, or this
+        wait is one to skip)."""
+        if self._skip:
+            self._skip -= 1
+            return False
+        deadline = time.monotonic() + self.budget
+        while not pending():
+            if time.monotonic() >= deadline:
+                self._skip = self._backoff
+                self._backoff = min(2 * self._backoff, _MOST_SKIPPED)
+                return False
+        self._backoff = max(1, self._backoff // 2)
+        return True
+

@@ -133,6 +133,7 @@ class PymavlinkLink(VehicleLink):
         self._conn.mav.set_send_callback(self._on_send)
         self._decoder = DatagramDecoder(mavlink, self._conn.mav)
         self._outbox = None
+        self._spinner = lockstep.Spinner()  # exact lockstep: the vehicle's answer, polled for before blocking
         if exact_lockstep:  # what is sent waits for the grant (or a wait) to go out with it
             self._outbox = self._conn.mav.file = _Outbox(self._conn)
         self._target = (1, 1)
@@ -381,7 +382,11 @@ class PymavlinkLink(VehicleLink):
                 with self._send_lock:
                     self._send_grant(now_ms, grant_ms)
             if msg is None and (self.while_waiting is None or not self.while_waiting()):
-                self._conn.select(0.01)
+                if not self._spinner.poll(self._input_pending):
+                    self._conn.select(0.01)
+
+    def _input_pending(self) -> bool:
+        return bool(self._inbox) or self._conn.select(0)
 
     def _send_heartbeat(self) -> None:
         self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
