@@ -37,17 +37,23 @@ def _px4_tree() -> Path:
     probe = bin_dir / "px4-param"
     if not probe.exists() or os.access(probe, os.X_OK):
         return AUTOPILOTS
-    tree = Path(tempfile.gettempdir()) / f"ilc-px4-tree-{os.getuid()}"
-    marker = tree / "px4" / "bin" / "px4-param"
-    if not marker.is_symlink():
-        shutil.rmtree(tree, ignore_errors=True)
-        (tree / "px4" / "bin").mkdir(parents=True)
-        (tree / "px4" / "etc").symlink_to(AUTOPILOTS / "px4" / "etc")
-        shutil.copy(AUTOPILOTS / "run-px4-sih", tree / "run-px4-sih")
-        for entry in bin_dir.iterdir():
-            link = tree / "px4" / "bin" / entry.name
-            names_px4 = entry.name != "px4" and entry.stat().st_size < 8 and entry.read_text().strip() == "px4"
-            link.symlink_to("px4" if names_px4 else entry)
+    tree = Path(tempfile.gettempdir()) / f"ilc-px4-links-{os.getuid()}"
+    if tree.exists():  # it came whole, by the rename below
+        return tree
+    # Made aside and renamed into place: the test workers of a fresh machine all make it at once
+    # (each PX4 they will fly is built before it waits for the machine).
+    made = Path(tempfile.mkdtemp(prefix=f"{tree.name}-", dir=tree.parent))
+    (made / "px4" / "bin").mkdir(parents=True)
+    (made / "px4" / "etc").symlink_to(AUTOPILOTS / "px4" / "etc")
+    shutil.copy(AUTOPILOTS / "run-px4-sih", made / "run-px4-sih")
+    for entry in bin_dir.iterdir():
+        link = made / "px4" / "bin" / entry.name
+        names_px4 = entry.name != "px4" and entry.stat().st_size < 8 and entry.read_text().strip() == "px4"
+        link.symlink_to("px4" if names_px4 else entry)
+    try:
+        made.rename(tree)
+    except OSError:  # another worker's came first: the same tree
+        shutil.rmtree(made, ignore_errors=True)
     return tree
 
 
