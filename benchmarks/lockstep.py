@@ -12,7 +12,8 @@ real time.
    identical; and seed 1 different.
 3. What MAVLink costs: the seed's session without its report over MAVLink (the SITL's process in
    exact lockstep) and on the in-process plant (the same simulator stepped in this process, no
-   link), each three times alternately; the best of each and their ratio.
+   link), each five times alternately; the best of each and their ratio, and the median ratio of the
+   five pairs (a machine that slows for a while slows both of a pair).
 4. With --realtime (about 10 minutes): the learning figures at 1 wp/s against a SITL that keeps
    real time whatever the companion does (as a vehicle does; `fly --connect` to `ilc-companion sitl
    --speed 1`): the first flight's MSE and the noise floor (4 flights of the reference table), next
@@ -25,6 +26,7 @@ import argparse
 import json
 import re
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -36,6 +38,7 @@ from reproduce_seed import mission_text, noise_floor
 from ilc_companion.sitl_child import SitlChildProcess
 
 REPO = Path(__file__).resolve().parents[1]
+SESSIONS = 5  # of each plant, alternately
 CLOSING = re.compile(r"stood (\d+) times, ([\d.]+) s wall waiting for the companion, ([\d.]+) s stepping")
 
 
@@ -107,15 +110,17 @@ def main() -> int:
         other = [e["mse"] for e in runs[3][0]["iterations"]] != [e["mse"] for e in first[0]["iterations"]]
         print(f"seed 1 differs from seed 0: {other}", flush=True)
         walls = {"mavlink": [], "in-process": []}
-        for _ in range(3):
+        for _ in range(SESSIONS):
             for plant in walls:
                 walls[plant].append(fly(folder / plant, "--mission", "lemniscate", "--plant", plant, "--quiet",
                                         "--no-report")[2])
         best = {plant: min(times) for plant, times in walls.items()}
+        pairs = statistics.median(m / i for m, i in zip(walls["mavlink"], walls["in-process"]))
         print("seed session without the report: over MAVLink " + " ".join(f"{t:.1f}" for t in walls["mavlink"])
               + " s, in-process " + " ".join(f"{t:.1f}" for t in walls["in-process"]) + f" s; best of each "
               f"{best['mavlink']:.1f} s against {best['in-process']:.1f} s: MAVLink costs "
-              f"{best['mavlink'] / best['in-process']:.2f}x the in-process session", flush=True)
+              f"{best['mavlink'] / best['in-process']:.2f}x the in-process session (the median of the "
+              f"{SESSIONS} pairs {pairs:.2f}x)", flush=True)
         if args.realtime:
             floor_text = mission_text(1.0, "p-type", 3, gain="[0, 0, 0, 0]")
             path = folder / "floor.yaml"

@@ -106,4 +106,3 @@ class Spinner:
                 return False
         self._backoff = max(1, self._backoff // 2)
         return True
-
