@@ -2,25 +2,12 @@
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING
-
+from .base import VehicleLink
 from .errors import LinkError
+from .status import Sample, VehicleStatus
 from .connection import Connection, ConnectionStringError, parse_connection
 
 BACKENDS = ("pymavlink", "mavsdk")
-# Imported when first asked for: the bundled SITL takes the MAVLink helpers it shares with the
-# companion (signing, framing, the lockstep protocol) from this package, and need not load the
-# link itself (pymavlink's dialects) as it starts.
-_LATER = {"VehicleLink": ".base", "Sample": ".status", "VehicleStatus": ".status"}
-if TYPE_CHECKING:
-    from .base import VehicleLink
-
-
-def __getattr__(name: str):
-    if name in _LATER:
-        return getattr(importlib.import_module(_LATER[name], __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def open_link(connection: Connection, backend: str = "pymavlink", signing_key: bytes | None = None,
