@@ -110,8 +110,11 @@ def _run(argv: list[str], ahead: SitlStartedAhead | None) -> int:
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2
-    if ahead is not None and args.command == "fly":
-        args.sitl_ahead = ahead
+    if ahead is not None:
+        if args.command == "fly" and args.connect is None and args.plant == "mavlink":
+            args.sitl_ahead = ahead
+        else:  # the guess was wrong (an abbreviated --connect): not kept idle through a whole session
+            ahead.close()
     try:
         return args.handler(args)
     except KeyboardInterrupt as interrupt:

@@ -65,28 +65,36 @@ class SitlStartedAhead:
     the time it is closed (a fly that needs no SITL, or refused its arguments) stops at once."""
 
     def __init__(self):
+        self._environment = dict(os.environ, PYTHONUNBUFFERED="1")
         self._stderr = tempfile.TemporaryFile(mode="a+", encoding="utf-8")
-        self.process = subprocess.Popen([sys.executable, "-m", "sitl", ARGUMENTS_ON_STDIN],
-                                        env=dict(os.environ, PYTHONUNBUFFERED="1"), stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, stderr=self._stderr, text=True,
-                                        start_new_session=True)
+        try:
+            self.process = subprocess.Popen([sys.executable, "-m", "sitl", ARGUMENTS_ON_STDIN],
+                                            env=self._environment, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                            stderr=self._stderr, text=True, start_new_session=True)
+        except BaseException:
+            self._stderr.close()
+            raise
 
     @classmethod
     def if_installed(cls) -> "SitlStartedAhead | None":
         """One started now if this copy has the bundled SITL and what it runs on, else None (a
-        SitlChildProcess then says what is missing, as without it)."""
+        SitlChildProcess then says what is missing, as without it); None too if it cannot be
+        started now (no memory, no processes left): a SitlChildProcess tries again, and says why."""
         if not (_sitl_installed() and extras.installed("sitl")):
             return None
-        return cls()
+        try:
+            return cls()
+        except OSError:
+            return None
 
     def take(self, command: list[str], environment: dict[str, str]):
         """(process, stderr file) of this SITL given `command`'s arguments (what follows `python -m
-        sitl`; the signing key's variable of `environment`), or None if it is gone (then the caller
-        starts one as usual, which says why if it fails too)."""
+        sitl`) and what `environment` has that its own had not (the signing key's variable), or
+        None if it is gone (then the caller starts one as usual, which says why if it fails too)."""
         process = self.process
         if process is None:
             return None
-        passed = {name: environment[name] for name in (KEY_VARIABLE,) if name in environment}
+        passed = {name: value for name, value in environment.items() if self._environment.get(name) != value}
         try:
             if process.poll() is not None:
                 raise BrokenPipeError
@@ -106,8 +114,9 @@ class SitlStartedAhead:
             return
         process.kill()
         process.wait()
-        with contextlib.suppress(OSError):
-            process.stdin.close()
+        for pipe in (process.stdin, process.stdout):
+            with contextlib.suppress(OSError):
+                pipe.close()
         self._stderr.close()
 
 
@@ -162,8 +171,8 @@ class SitlChildProcess:
         self._lines: queue.Queue = queue.Queue()
         self._stderr = None
         self._on_stop = on_stop
-        # Started ahead by `fly` (the program's own SITL, run from its own checkout): given this
-        # one's arguments instead of starting another.
+        # Started ahead by `fly`: the installed SITL, given this one's arguments instead of starting
+        # another (a caller running a checkout's SITL, with `cwd`, starts its own).
         self._ahead = ahead if self.cwd is None else None
 
     # -- lifecycle ------------------------------------------------------------------------------

@@ -12,7 +12,6 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from ilc_companion.link import framing
 from ilc_companion.link.framing import frame
 from ilc_companion.link.signing import verify_signature_before_timestamp
 
@@ -24,7 +23,7 @@ COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 
 def crc_extra(msgid: int) -> bytes:
     """The byte a message's checksum ends with (its definition's CRC_EXTRA)."""
-    return framing.crc_extra(mavlink.mavlink_map[msgid])
+    return bytes((mavlink.mavlink_map[msgid].crc_extra,))
 
 
 def pack(mav: mavlink.MAVLink, message) -> bytes:

@@ -15,6 +15,7 @@ from pathlib import Path
 from ilc_companion.errors import BadInput
 from ilc_companion.link.signing import load_signing_key
 from ilc_companion.progress import one_line
+from ilc_companion.sitl_child import ARGUMENTS_ON_STDIN
 
 from .clock import Pacer, parse_speed
 from .commander import FlightMode
@@ -28,13 +29,11 @@ API_LOCAL_BASE = 14580
 GCS_REMOTE = 14550  # the ground-station link sends to 14550, where QGroundControl listens
 GCS_LOCAL_BASE = 18570
 PARENT_CHECK_PERIOD = 0.2  # wall s between checks that the starting program still runs (--exit-with-parent)
-# The one argument of a SITL started before its companion knew what to ask of it (its arguments
-# come on stdin).
-ARGUMENTS_ON_STDIN = "--arguments-on-stdin"
 STAND_WAIT = 0.05  # wall s a lockstep stand waits for input at a time: how soon a stop is noticed
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.set_defaults(started_by=None)  # the pid that started a SITL started ahead (_started_ahead)
     parser.add_argument("--speed", default="1", metavar="F|max",
                         help="simulated seconds per wall second, or 'max' for as fast as the CPU allows (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the non-repeatable disturbances (default 0)")
@@ -217,7 +216,7 @@ def main(args: argparse.Namespace) -> int:
     end_us = None if args.duration is None else int(args.duration * 1e6)
     wall_start = time.monotonic()
     # A parent killed with SIGKILL cannot stop its child: the child notices it was orphaned.
-    parent = os.getppid() if args.exit_with_parent else None
+    parent = (args.started_by or os.getppid()) if args.exit_with_parent else None
     parent_checked = signing_saved = wall_start
     try:
         while not stop and (end_us is None or sim.time_us < end_us):
@@ -319,10 +318,13 @@ def _started_ahead(parser: argparse.ArgumentParser) -> int:
     (stdin closed): nobody needs this vehicle, and it stops."""
     from .simulator import Simulator
 
+    started_by = os.getppid()  # before the warm-up: a starter killed during it leaves its line behind
     Simulator.warm_up()
     line = sys.stdin.readline()
     if not line.strip():
         return 0
     request = json.loads(line)
     os.environ.update(request.get("environment", {}))
-    return main(parser.parse_args(request["argv"]))
+    args = parser.parse_args(request["argv"])
+    args.started_by = started_by
+    return main(args)

@@ -69,8 +69,10 @@ def test_the_vehicle_runs_to_the_granted_time_and_stands_there():
         client.close()
 
 
-def _is_answer(message) -> bool:
-    return message.get_type() == "NAMED_VALUE_INT" and lockstep.is_lockstep(message)
+def _is_answer(message, granted: int) -> bool:
+    """The vehicle's answer to a grant of `granted` ms (not the announce it sends every second of
+    the wall until its first grant, at the tick it stands at: 0)."""
+    return message.get_type() == "NAMED_VALUE_INT" and lockstep.is_lockstep(message) and message.value == granted
 
 
 def test_what_the_vehicle_sends_while_it_steps_comes_where_it_stands_and_its_answer_last():
@@ -88,14 +90,16 @@ def test_what_the_vehicle_sends_while_it_steps_comes_where_it_stands_and_its_ans
                 pass
             companion.sendto(sender.named_value_int_encode(0, lockstep.NAME, 1000).pack(sender), vehicle)
             datagrams = []
-            while not datagrams or not any(_is_answer(m) for m in datagrams[-1][1]):
+            while not datagrams or not any(_is_answer(m, 1000) for m in datagrams[-1][1]):
                 data = companion.recv(65535)
-                datagrams.append((len(data), parser.parse_buffer(data) or []))
+                received = parser.parse_buffer(data) or []
+                if not any(_is_answer(m, 0) for m in received):  # an announce from before the grant
+                    datagrams.append((len(data), received))
     finally:
         companion.close()
     messages = [m for _, received in datagrams for m in received]
-    answers = [m for m in messages if _is_answer(m)]
-    assert [m.value for m in answers] == [1000] and messages[-1] is answers[0]
+    answers = [m for m in messages if _is_answer(m, 1000)]
+    assert len(answers) == 1 and messages[-1] is answers[0]
     telemetry = messages[:-1]
     stamps = [m.time_boot_ms for m in telemetry if hasattr(m, "time_boot_ms")]
     assert len(stamps) > 100 and stamps == sorted(stamps) and stamps[-1] <= 1000  # a second of 50 Hz streams
@@ -117,9 +121,10 @@ def test_a_grant_s_whole_answer_is_one_datagram():
                 pass
             for granted in range(50, 550, 50):
                 companion.sendto(sender.named_value_int_encode(0, lockstep.NAME, granted).pack(sender), vehicle)
-                received = parser.parse_buffer(companion.recv(65535)) or []
-                assert len(received) > 1 and _is_answer(received[-1]) and received[-1].value == granted, \
-                    [m.get_type() for m in received]
+                received = []
+                while not received or any(_is_answer(m, 0) for m in received):  # skip an announce
+                    received = parser.parse_buffer(companion.recv(65535)) or []
+                assert len(received) > 1 and _is_answer(received[-1], granted), [m.get_type() for m in received]
     finally:
         companion.close()
 

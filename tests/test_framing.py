@@ -39,5 +39,5 @@ def test_a_packet_framed_by_hand_is_pymavlink_s_own(dialect, signed):
         expected = message.pack(theirs)
         theirs.seq = (theirs.seq + 1) % 256  # what MAVLink.send does after pack()
         wire = [_as_bytes(getattr(message, name)) for name in cls.ordered_fieldnames]
-        assert framing.frame(ours, cls.id, framing.crc_extra(cls), cls.unpacker.pack(*wire)) == expected, cls.msgname
+        assert framing.frame(ours, cls.id, bytes((cls.crc_extra,)), cls.unpacker.pack(*wire)) == expected, cls.msgname
         assert (ours.seq, ours.signing.timestamp) == (theirs.seq, theirs.signing.timestamp)

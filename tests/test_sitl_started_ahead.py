@@ -2,7 +2,12 @@
 --connect): given them later it is the SITL a fresh start gives, refusing what that refuses, and
 one never given them stops at once."""
 
+import os
+import signal
 import socket
+import subprocess
+import sys
+import textwrap
 import time
 
 import pytest
@@ -50,19 +55,22 @@ def test_the_arguments_it_refuses_are_refused_in_the_same_words():
     with pytest.raises(SitlChildUsageError) as fresh:
         SitlChildProcess(_free_port(), "fast").start()
     ahead = SitlStartedAhead()
+    started = ahead.process.pid
+    refused = SitlChildProcess(_free_port(), "fast", ahead=ahead)
     with pytest.raises(SitlChildUsageError) as given_later:
-        SitlChildProcess(_free_port(), "fast", ahead=ahead).start()
+        refused.start()
+    assert refused.process.pid == started and ahead.process is None  # the one started ahead refused them
     assert str(given_later.value) == str(fresh.value) and "--speed" in str(fresh.value)
-    ahead.close()
 
 
 def test_a_signing_key_reaches_it_through_its_stdin_not_its_command_line():
     key = bytes(range(32))
     ahead = SitlStartedAhead()
+    started = ahead.process.pid
     with SitlChildProcess(_free_port(), "max", signing_key=key, ahead=ahead) as sitl:
-        assert sitl.info["signing"] is True
-        with open(f"/proc/{sitl.process.pid}/cmdline", "rb") as command_line:
-            assert key.hex().encode() not in command_line.read()
+        assert sitl.process.pid == started and sitl.info["signing"] is True
+        with open(f"/proc/{started}/cmdline", "rb") as command_line:
+            assert command_line.read().split(b"\0")[-2] == b"--arguments-on-stdin"  # and nothing else
 
 
 def test_one_never_given_its_arguments_stops_at_once():
@@ -81,6 +89,35 @@ def test_a_sitl_that_died_before_it_was_given_its_arguments_is_started_afresh():
     with SitlChildProcess(_free_port(), "max", ahead=ahead) as sitl:
         assert sitl.info["api_port"] and sitl.alive()
     assert ahead.process is None
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            return any(line.startswith("State:") and "Z" in line.split()[1] for line in status)
+    except FileNotFoundError:
+        return True
+
+
+def test_a_sitl_whose_starter_died_while_it_warmed_up_stops_by_itself():
+    """The companion gave its arguments and was killed before the SITL read them: the SITL stops by
+    itself all the same, as one started the usual way does."""
+    starter = subprocess.run([sys.executable, "-c", textwrap.dedent(f"""
+        import os
+        from ilc_companion.sitl_child import SitlChildProcess, SitlStartedAhead
+        ahead = SitlStartedAhead()
+        sitl = SitlChildProcess({_free_port()}, "max", lockstep="exact")
+        process, _ = ahead.take(sitl.command, sitl.environment)
+        print(process.pid, flush=True)
+        os._exit(0)  # as a kill -9 would: nothing stops it
+    """)], capture_output=True, text=True, timeout=60, check=True)
+    orphan = int(starter.stdout)
+    deadline = time.monotonic() + 30
+    while not _gone(orphan):
+        if time.monotonic() > deadline:
+            os.kill(orphan, signal.SIGKILL)
+            pytest.fail("the SITL outlived the program that started it by 30 s")
+        time.sleep(0.1)
 
 
 def test_fly_starts_its_sitl_ahead_and_flies_that_one(tmp_path, monkeypatch):

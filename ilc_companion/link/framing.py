@@ -28,14 +28,10 @@ INCOMPAT_SIGNED = 0x01
 _HEADER = struct.Struct("<BBBBBBBHB")
 
 
-def crc_extra(message_class) -> bytes:
-    """The byte a message's checksum ends with (its definition's CRC_EXTRA), from its pymavlink class."""
-    return bytes((message_class.crc_extra,))
-
-
 def frame(mav, msgid: int, crc_extra: bytes, payload: bytes) -> bytes:
     """A MAVLink 2 packet of `payload` (the message's fields in wire order) from `mav`'s system and
-    component, with its next sequence number, signed when `mav` signs what it sends."""
+    component, with its next sequence number, signed when `mav` signs what it sends; `crc_extra` is
+    the byte its checksum ends with (the message definition's CRC_EXTRA)."""
     payload = payload.rstrip(b"\0") or b"\0"  # MAVLink 2 drops trailing zeros, keeps one byte
     signing = mav.signing
     packet = _HEADER.pack(MARKER_V2, len(payload), INCOMPAT_SIGNED if signing.sign_outgoing else 0, 0, mav.seq,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import select
 import socket
 import threading
 import time
@@ -45,9 +46,9 @@ POSITION_AND_YAW = IGNORE_VELOCITY | IGNORE_ACCELERATION | IGNORE_YAW_RATE  # 0x
 
 # The two messages sent at every grant, framed by hand (framing.py): fields in wire order.
 _SETPOINT = mavlink.MAVLink_set_position_target_local_ned_message
-_SETPOINT_EXTRA = framing.crc_extra(_SETPOINT)
+_SETPOINT_EXTRA = bytes((_SETPOINT.crc_extra,))
 _NAMED_VALUE_INT = mavlink.MAVLink_named_value_int_message
-_NAMED_VALUE_INT_EXTRA = framing.crc_extra(_NAMED_VALUE_INT)
+_NAMED_VALUE_INT_EXTRA = bytes((_NAMED_VALUE_INT.crc_extra,))
 
 _LANDED = {1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 # What the companion needs from the vehicle, asked for on connect (Hz of the vehicle's clock): a
@@ -292,7 +293,8 @@ class PymavlinkLink(VehicleLink):
             if spliced:  # they follow a packet begun in another sender's datagram
                 sender = None
         if messages:
-            self._tlog_write(*(message.get_msgbuf() for message in messages))
+            if self._tlog.recording:  # when it came: a .tlog opened meanwhile misses what the inbox holds
+                self._tlog_write(*(message.get_msgbuf() for message in messages))
             self._inbox.extend((message, sender) for message in messages)
         return self._inbox.popleft() if self._inbox else (None, None)
 
@@ -382,11 +384,11 @@ class PymavlinkLink(VehicleLink):
                 with self._send_lock:
                     self._send_grant(now_ms, grant_ms)
             if msg is None and (self.while_waiting is None or not self.while_waiting()):
-                if not self._spinner.poll(self._input_pending):
+                if not (self._udp and self._spinner.poll(self._datagram_pending)):
                     self._conn.select(0.01)
 
-    def _input_pending(self) -> bool:
-        return bool(self._inbox) or self._conn.select(0)
+    def _datagram_pending(self) -> bool:
+        return bool(select.select((self._conn.port,), (), (), 0)[0])
 
     def _send_heartbeat(self) -> None:
         self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
