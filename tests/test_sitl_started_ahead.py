@@ -137,6 +137,28 @@ def test_fly_starts_its_sitl_ahead_and_flies_that_one(tmp_path, monkeypatch):
     assert code == 0 and taken == [True]
 
 
+def test_one_started_on_a_wrong_guess_is_stopped_before_the_session(monkeypatch):
+    """An abbreviated --connect looks like a plain fly to the guess: the parsed arguments say no
+    SITL is needed, and the one started ahead is gone before the session begins."""
+    from ilc_companion import cli, commands
+
+    started, seen = [], []
+    original = SitlStartedAhead.__init__
+
+    def start(self):
+        original(self)
+        started.append(self.process)
+
+    def session(args):
+        seen.append((args.sitl_ahead, [process.poll() for process in started]))
+        return 0
+
+    monkeypatch.setattr(SitlStartedAhead, "__init__", start)
+    monkeypatch.setattr(commands, "fly", session)
+    assert cli.main(["fly", "--conn", "udpin:127.0.0.1:9"]) == 0
+    assert len(started) == 1 and seen == [(None, [-9])]
+
+
 @pytest.mark.parametrize("argv, ahead", [
     (["fly"], True), (["fly", "--mission", "circle", "--speed", "2"], True),
     (["fly", "--connect", "udpin:127.0.0.1:1"], False), (["fly", "--plant", "in-process"], False),
