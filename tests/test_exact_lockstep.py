@@ -1,6 +1,7 @@
 """Exact lockstep (ilc_companion/link/lockstep.py): the vehicle's time moves only as the companion
 grants it, every row switch lands on its tick, and the same seed is the same run."""
 
+import contextlib
 import json
 import os
 import random
@@ -75,28 +76,41 @@ def _is_answer(message, granted: int) -> bool:
     return message.get_type() == "NAMED_VALUE_INT" and lockstep.is_lockstep(message) and message.value == granted
 
 
-def test_what_the_vehicle_sends_while_it_steps_comes_where_it_stands_and_its_answer_last():
-    """The telemetry of the ticks stepped for a grant arrives when the vehicle stands, in order and
-    coalesced into datagrams of at most lockstep.DATAGRAM_BYTES, and the answer ends the last of
-    them: the companion wakes once for a grant's whole answer."""
+@contextlib.contextmanager
+def _vehicle_waiting_for_grants():
+    """A bundled SITL in exact lockstep whose first heartbeat came: (grant(ms), receive() -> (the
+    datagram, its messages)) of a companion socket it sends to."""
     companion = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     companion.bind(("127.0.0.1", 0))
     companion.settimeout(5)
     parser, sender = common.MAVLink(None), common.MAVLink(None, 255, 190)
+
+    def receive():
+        data = companion.recv(65535)
+        return data, parser.parse_buffer(data) or []
+
     try:
         with SitlProcess(api_port=companion.getsockname()[1], speed="max", extra_args=["--exact-lockstep"]) as sitl:
             vehicle = ("127.0.0.1", sitl.info["bound"]["api"])
-            while "HEARTBEAT" not in [m.get_type() for m in parser.parse_buffer(companion.recv(65535)) or ()]:
+            while "HEARTBEAT" not in [m.get_type() for m in receive()[1]]:
                 pass
-            companion.sendto(sender.named_value_int_encode(0, lockstep.NAME, 1000).pack(sender), vehicle)
-            datagrams = []
-            while not datagrams or not any(_is_answer(m, 1000) for m in datagrams[-1][1]):
-                data = companion.recv(65535)
-                received = parser.parse_buffer(data) or []
-                if not any(_is_answer(m, 0) for m in received):  # an announce from before the grant
-                    datagrams.append((len(data), received))
+            yield (lambda ms: companion.sendto(sender.named_value_int_encode(0, lockstep.NAME, ms).pack(sender),
+                                               vehicle)), receive
     finally:
         companion.close()
+
+
+def test_what_the_vehicle_sends_while_it_steps_comes_where_it_stands_and_its_answer_last():
+    """The telemetry of the ticks stepped for a grant arrives when the vehicle stands, in order and
+    coalesced into datagrams of at most lockstep.DATAGRAM_BYTES, and the answer ends the last of
+    them: the companion wakes once for a grant's whole answer."""
+    with _vehicle_waiting_for_grants() as (grant, receive):
+        grant(1000)
+        datagrams = []
+        while not datagrams or not any(_is_answer(m, 1000) for m in datagrams[-1][1]):
+            data, received = receive()
+            if not any(_is_answer(m, 0) for m in received):  # an announce from before the grant
+                datagrams.append((len(data), received))
     messages = [m for _, received in datagrams for m in received]
     answers = [m for m in messages if _is_answer(m, 1000)]
     assert len(answers) == 1 and messages[-1] is answers[0]
@@ -110,23 +124,13 @@ def test_what_the_vehicle_sends_while_it_steps_comes_where_it_stands_and_its_ans
 def test_a_grant_s_whole_answer_is_one_datagram():
     """A grant of one setpoint period (50 ms) is answered with a single datagram: its telemetry and
     then the answer."""
-    companion = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    companion.bind(("127.0.0.1", 0))
-    companion.settimeout(5)
-    parser, sender = common.MAVLink(None), common.MAVLink(None, 255, 190)
-    try:
-        with SitlProcess(api_port=companion.getsockname()[1], speed="max", extra_args=["--exact-lockstep"]) as sitl:
-            vehicle = ("127.0.0.1", sitl.info["bound"]["api"])
-            while "HEARTBEAT" not in [m.get_type() for m in parser.parse_buffer(companion.recv(65535)) or ()]:
-                pass
-            for granted in range(50, 550, 50):
-                companion.sendto(sender.named_value_int_encode(0, lockstep.NAME, granted).pack(sender), vehicle)
-                received = []
-                while not received or any(_is_answer(m, 0) for m in received):  # skip an announce
-                    received = parser.parse_buffer(companion.recv(65535)) or []
-                assert len(received) > 1 and _is_answer(received[-1], granted), [m.get_type() for m in received]
-    finally:
-        companion.close()
+    with _vehicle_waiting_for_grants() as (grant, receive):
+        for granted in range(50, 550, 50):
+            grant(granted)
+            received = []
+            while not received or any(_is_answer(m, 0) for m in received):  # skip an announce
+                received = receive()[1]
+            assert len(received) > 1 and _is_answer(received[-1], granted), [m.get_type() for m in received]
 
 
 def reached_after(client, granted: int) -> int:
